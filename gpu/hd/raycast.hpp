@@ -1,0 +1,303 @@
+/// @file gpu/hd/raycast.hpp
+/// @brief The ray-cast core shared by the CPU backend, the CUDA kernels and the double-precision
+///        reference: camera rays, volume entry/exit, the global sample grid, half-open brick
+///        ownership, trilinear sampling and front-to-back marching. g++ and nvcc.
+///
+/// Accuracy invariants (DESIGN.md), and how this file keeps them:
+/// - One sample grid per ray, fixed by the ray alone: the ray's path through the whole volume,
+///   [0, L] measured in world units from its entry point, is cut into segments at
+///   u = first + k * dt (k >= 0); segment 0 is [0, first], the last ends at L. Every brick
+///   recomputes the same grid from the same per-ray numbers (RaySetup), bit for bit.
+/// - DVR samples each segment at its midpoint and weights it by its true length:
+///   a = 1 - (1 - a_tf)^(len / unit). Interior segments have len = dt exactly, the first and
+///   last their partial lengths, so a homogeneous medium composites to 1 - (1 - a)^(L / unit)
+///   for any step. MIP takes the segment boundaries (0, first, first + dt, ..., L) as points,
+///   so a voxel at a whole number of steps from the entry face is sampled exactly.
+/// - A brick owns the sample points that fall in its half-open box [lo, hi) (closed on the
+///   volume's far faces), tested on the clamped sample position itself, so every sample is
+///   taken by exactly one brick whatever the rounding. Owned samples of a ray form one
+///   contiguous index range (a convex box crossed by a monotone sequence of points), found by
+///   a conservative estimate shrunk with the exact test.
+/// - Fragments carry the index of their first segment, so fragments of one pixel have a strict
+///   front-to-back order even when their depths are equal (views along an axis).
+#pragma once
+
+#include <cmath>
+#include <cstdint>
+
+#include "gpu/hd/config.hpp"
+#include "gpu/hd/vec.hpp"
+
+namespace vx::hd {
+
+/// Camera rays in world space. right/up/forward are orthonormal; pixel is the size of one
+/// pixel at unit distance (perspective) or in world units (parallel projection).
+template <class T>
+struct RayGen {
+    Vec3<T> eye, forward, right, up;
+    T pixel;
+    int width, height;
+    int parallel; ///< 0: perspective from eye, 1: parallel rays starting on the eye plane
+
+    /// Ray through the center of pixel (px, py); row 0 is the top row. d is unit length.
+    VX_HD_INLINE void ray(int px, int py, Vec3<T>& o, Vec3<T>& d) const
+    {
+        const T sx = (T(px) + T(0.5) - T(0.5) * T(width)) * pixel;
+        const T sy = (T(0.5) * T(height) - T(py) - T(0.5)) * pixel;
+        if (parallel) {
+            o = eye + right * sx + up * sy;
+            d = forward;
+        } else {
+            o = eye;
+            d = normalize(forward + right * sx + up * sy);
+        }
+    }
+};
+
+/// World -> voxel index space: voxel (i, j, k) sits at origin + (i, j, k) * spacing and the
+/// volume spans [0, extent] with extent = dims - 1.
+template <class T>
+struct VolumeFrame {
+    Vec3<T> origin, invSpacing, extent;
+};
+
+/// What every brick needs to know about one ray, computed identically for all bricks.
+template <class T>
+struct RaySetup {
+    Vec3<T> enter; ///< voxel-index position of the volume entry point
+    Vec3<T> dir;   ///< voxel-index displacement per world unit along the ray
+    Vec3<T> extent;
+    T length;      ///< world length inside the volume
+
+    /// Sample position u world units past the entry, clamped into the volume so that
+    /// rounding never pushes a sample out of every brick.
+    VX_HD_INLINE Vec3<T> at(T u) const
+    {
+        return {clampv(enter.x + dir.x * u, T(0), extent.x), clampv(enter.y + dir.y * u, T(0), extent.y),
+                clampv(enter.z + dir.z * u, T(0), extent.z)};
+    }
+};
+
+/// Intersects the ray (o, d) with the volume, keeping only t >= 0 (in front of the eye).
+/// @return false when the ray misses or only grazes it (length 0).
+template <class T>
+VX_HD_INLINE bool setupRay(const Vec3<T>& o, const Vec3<T>& d, const VolumeFrame<T>& vf, RaySetup<T>& r)
+{
+    const Vec3<T> ov = mul(o - vf.origin, vf.invSpacing);
+    const Vec3<T> dv = mul(d, vf.invSpacing);
+    T t0 = T(0), t1 = T(1e30);
+    for (int a = 0; a < 3; ++a) {
+        const T oa = ov[a], da = dv[a], ea = vf.extent[a];
+        if (da == T(0)) {
+            if (oa < T(0) || oa > ea) return false;
+            continue;
+        }
+        const T inv = T(1) / da;
+        T ta = (T(0) - oa) * inv, tb = (ea - oa) * inv;
+        if (ta > tb) {
+            const T s = ta;
+            ta = tb;
+            tb = s;
+        }
+        t0 = maxv(t0, ta);
+        t1 = minv(t1, tb);
+    }
+    if (!(t1 > t0)) return false;
+    r.enter = ov + dv * t0;
+    r.dir = dv;
+    r.extent = vf.extent;
+    r.length = t1 - t0;
+    return true;
+}
+
+/// The global sample grid of a ray (see the file comment).
+template <class T>
+struct SegmentGrid {
+    T dt;    ///< step in world units
+    T first; ///< end of segment 0, in (0, dt]; dt unless jittered
+
+    /// Number of segments on a ray of length L (0 for L <= 0).
+    VX_HD_INLINE int count(T L) const
+    {
+        if (!(L > T(0))) return 0;
+        if (L <= first) return 1;
+        return 1 + int(std::ceil((L - first) / dt));
+    }
+    VX_HD_INLINE T start(int i) const { return i == 0 ? T(0) : first + T(i - 1) * dt; }
+    VX_HD_INLINE T end(int i, int n, T L) const { return i + 1 >= n ? L : first + T(i) * dt; }
+    /// Index of the segment containing u (not clamped to the ray's count).
+    VX_HD_INLINE int segmentAt(T u) const { return u < first ? 0 : 1 + int(std::floor((u - first) / dt)); }
+};
+
+/// The region of the volume a brick owns, in voxel index space.
+template <class T>
+struct BrickBox {
+    Vec3<T> lo, hi;
+    int closedHi; ///< bit a set: the brick touches the volume's far face on axis a
+
+    VX_HD_INLINE bool owns(const Vec3<T>& p) const
+    {
+        for (int a = 0; a < 3; ++a) {
+            const T v = p[a];
+            if (v < lo[a]) return false;
+            if ((closedHi >> a) & 1) {
+                if (v > hi[a]) return false;
+            } else if (!(v < hi[a])) {
+                return false;
+            }
+        }
+        return true;
+    }
+};
+
+/// Owned index range [first, last] of a ray's sample points in a brick. pointU(i) gives the
+/// world offset of point i, for i in [0, count). Returns false when the brick owns none.
+template <class T, class PointU>
+VX_HD_INLINE bool ownedRange(const BrickBox<T>& box, const RaySetup<T>& r, const SegmentGrid<T>& grid, int count,
+                             PointU pointU, int& first, int& last)
+{
+    if (count <= 0) return false;
+    // Conservative candidate interval: the ray against the box grown by a margin.
+    const T eps = T(1e-3);
+    T ua = T(0), ub = r.length;
+    for (int a = 0; a < 3; ++a) {
+        const T lo = box.lo[a] - eps, hi = box.hi[a] + eps;
+        if (r.dir[a] == T(0)) {
+            const T v = clampv(r.enter[a], T(0), r.extent[a]);
+            if (v < lo || v > hi) return false;
+            continue;
+        }
+        const T inv = T(1) / r.dir[a];
+        T ta = (lo - r.enter[a]) * inv, tb = (hi - r.enter[a]) * inv;
+        if (ta > tb) {
+            const T s = ta;
+            ta = tb;
+            tb = s;
+        }
+        ua = maxv(ua, ta);
+        ub = minv(ub, tb);
+    }
+    if (ub < ua) return false;
+    // Two indices of slack on each side absorb rounding in the estimate; the exact
+    // ownership test then trims the ends.
+    int a = grid.segmentAt(ua) - 2, b = grid.segmentAt(ub) + 2;
+    if (a < 0) a = 0;
+    if (b > count - 1) b = count - 1;
+    while (a <= b && !box.owns(r.at(pointU(a)))) ++a;
+    while (b >= a && !box.owns(r.at(pointU(b)))) --b;
+    if (a > b) return false;
+    first = a;
+    last = b;
+    return true;
+}
+
+/// Trilinear interpolation in a dense brick of float voxels (x fastest) whose voxel (0,0,0)
+/// sits at index-space position lo. p must lie in [lo, lo + dims - 1].
+struct BrickView {
+    const float* data;
+    int nx, ny, nz;
+    Vec3f lo;
+
+    template <class T>
+    VX_HD_INLINE T operator()(const Vec3<T>& p) const
+    {
+        const T x = p.x - T(lo.x), y = p.y - T(lo.y), z = p.z - T(lo.z);
+        int ix = int(std::floor(x)), iy = int(std::floor(y)), iz = int(std::floor(z));
+        ix = ix < 0 ? 0 : (ix > nx - 2 ? (nx > 1 ? nx - 2 : 0) : ix);
+        iy = iy < 0 ? 0 : (iy > ny - 2 ? (ny > 1 ? ny - 2 : 0) : iy);
+        iz = iz < 0 ? 0 : (iz > nz - 2 ? (nz > 1 ? nz - 2 : 0) : iz);
+        const T fx = nx > 1 ? x - T(ix) : T(0), fy = ny > 1 ? y - T(iy) : T(0), fz = nz > 1 ? z - T(iz) : T(0);
+        const long sx = nx > 1 ? 1 : 0, sy = ny > 1 ? long(nx) : 0, sz = nz > 1 ? long(nx) * ny : 0;
+        const float* c = data + (long(iz) * ny + iy) * long(nx) + ix;
+        const T c00 = T(c[0]) + (T(c[sx]) - T(c[0])) * fx;
+        const T c10 = T(c[sy]) + (T(c[sy + sx]) - T(c[sy])) * fx;
+        const T c01 = T(c[sz]) + (T(c[sz + sx]) - T(c[sz])) * fx;
+        const T c11 = T(c[sz + sy]) + (T(c[sz + sy + sx]) - T(c[sz + sy])) * fx;
+        const T c0 = c00 + (c10 - c00) * fy;
+        const T c1 = c01 + (c11 - c01) * fy;
+        return c0 + (c1 - c0) * fz;
+    }
+};
+
+/// Transfer function as a table over [lo, hi]: rgbaStep holds color and the opacity already
+/// corrected for one full step; alphaUnit the opacity per opacity-unit length, for the partial
+/// segments at the ray's ends. Entries are interpolated linearly.
+struct TfTable {
+    const float* rgbaStep; ///< size * 4
+    const float* alphaUnit; ///< size
+    int size;
+    float lo, scale; ///< table position = (v - lo) * scale, clamped to [0, size - 1]
+
+    template <class T>
+    VX_HD_INLINE void classify(T v, T rgb[3], T& aStep, T& aUnit) const
+    {
+        T f = (v - T(lo)) * T(scale);
+        f = clampv(f, T(0), T(size - 1));
+        int i = int(f);
+        if (i > size - 2) i = size - 2;
+        const T w = f - T(i);
+        const float* e = rgbaStep + 4 * i;
+        rgb[0] = T(e[0]) + (T(e[4]) - T(e[0])) * w;
+        rgb[1] = T(e[1]) + (T(e[5]) - T(e[1])) * w;
+        rgb[2] = T(e[2]) + (T(e[6]) - T(e[2])) * w;
+        aStep = T(e[3]) + (T(e[7]) - T(e[3])) * w;
+        aUnit = T(alphaUnit[i]) + (T(alphaUnit[i + 1]) - T(alphaUnit[i])) * w;
+    }
+};
+
+/// Front-to-back emission-absorption over the owned segments [a, b] of one ray.
+/// out = premultiplied rgb and transmittance T; stops once T <= stopT (early termination;
+/// stopT = 1 - ert). Returns the segment index where it stopped, or -1 if it did not.
+template <class T, class Sampler, class Classifier>
+VX_HD_INLINE int marchDvr(const RaySetup<T>& r, const SegmentGrid<T>& g, int n, int a, int b, const Sampler& sample,
+                          const Classifier& tf, T invUnit, T stopT, T out[4])
+{
+    T cr = out[0], cg = out[1], cb = out[2], tr = out[3];
+    int stopped = -1;
+    for (int i = a; i <= b; ++i) {
+        const T u0 = g.start(i), u1 = g.end(i, n, r.length);
+        const T v = sample(r.at(T(0.5) * (u0 + u1)));
+        if (!(v == v)) continue; // NaN: transparent
+        T rgb[3], aStep, aUnit;
+        tf.classify(v, rgb, aStep, aUnit);
+        T alpha = aStep;
+        const T len = u1 - u0;
+        if (i == 0 || i == n - 1) {
+            // Partial segments at the ray's ends: weight by the true length.
+            alpha = aUnit >= T(1) ? T(1) : T(1) - std::pow(T(1) - aUnit, len * invUnit);
+        }
+        if (alpha > T(0)) {
+            const T w = tr * alpha;
+            cr += w * rgb[0];
+            cg += w * rgb[1];
+            cb += w * rgb[2];
+            tr -= w;
+            if (tr <= stopT) {
+                stopped = i;
+                break;
+            }
+        }
+    }
+    out[0] = cr;
+    out[1] = cg;
+    out[2] = cb;
+    out[3] = tr;
+    return stopped;
+}
+
+/// Maximum over the owned sample points [a, b] (NaN skipped). Returns false if every sample
+/// was NaN.
+template <class T, class Sampler, class PointU>
+VX_HD_INLINE bool marchMip(const RaySetup<T>& r, int a, int b, const Sampler& sample, PointU pointU, T& best)
+{
+    bool any = false;
+    for (int i = a; i <= b; ++i) {
+        const T v = sample(r.at(pointU(i)));
+        if (!(v == v)) continue;
+        if (!any || v > best) best = v;
+        any = true;
+    }
+    return any;
+}
+
+} // namespace vx::hd

@@ -1,0 +1,35 @@
+/// @file pipeline/error.hpp
+/// @brief The project's exception tiers (STYLE.md habit 4). Host compilers only.
+///
+/// InputError: the user's input is wrong (missing file, bad dataset, malformed JSON, absurd
+/// sizes): the CLI prints its one-line message and exits 2. Error: anything else that is
+/// recoverable (I/O failure, library error): exit 1. Invariant violations use VX_CHECK.
+#pragma once
+
+#include <stdexcept>
+#include <string>
+
+namespace vx {
+
+class Error : public std::runtime_error {
+public:
+    using std::runtime_error::runtime_error;
+};
+
+/// Bad input named by the message ("vol.h5:/density: dataset is 2-D, need 3-D").
+class InputError : public Error {
+public:
+    using Error::Error;
+};
+
+[[noreturn]] void checkFailed(const char* expr, const char* file, int line);
+
+} // namespace vx
+
+/// Invariant check that stays on in release builds: these guard memory safety.
+#define VX_CHECK(expr) ((expr) ? (void)0 : ::vx::checkFailed(#expr, __FILE__, __LINE__))
+#ifndef NDEBUG
+#  define VX_DCHECK(expr) VX_CHECK(expr)
+#else
+#  define VX_DCHECK(expr) ((void)0)
+#endif

@@ -1,0 +1,384 @@
+/// @file pipeline/mapreduce.hpp
+/// @brief The streaming MapReduce library: Chunk source -> Mapper -> Partition -> Sort ->
+///        Reducer on one oneTBB flow graph, bounded by token pools. Host compilers only.
+///
+/// It knows nothing about volumes (DESIGN.md). The user supplies three parts:
+///   Source   Item, Slot; bool next(Item&) (called serially, in plan order);
+///            void load(const Item&, Slot&) (fills a reusable slot: read, decode, assemble)
+///   Mapper   Value (a Record: trivially copyable with a dense `key`);
+///            std::size_t maxValues(const Item&) (upper bound on what map() emits for it);
+///            void map(const Item&, const Slot&, Emitter<Value>&) (may run concurrently)
+///   Reducer  Result; Result identity(); void reduce(Key, std::span<Value>, Result&)
+///            optional: static constexpr bool kOrdered = true; bool before(a, b) to order the
+///            values of one key (front to back) before reduce() sees them.
+/// Partition (key -> rank), transport, counting sort, scheduling, memory bounds and tracing
+/// belong to the library.
+///
+/// Data flow of run() (every arrow bounded):
+///
+///   input_node(next) --+
+///                      +--> join(reserving) --> load --> map --> partition --+--> ingest (local)
+///   free slots (N) ----+       ^                                             |
+///        ^                     |                                             +--> transport.send
+///        +---- slot returned after partition ---------------------------------+      |
+///   transport receiver (other ranks' batches) --> ingest <----------------------------+
+///   ... after the graph drains and the exchange ends:
+///   counting sort by key (dense, O(n)) --> order within key --> reduce per key (parallel)
+///
+/// A slot holds one item's loaded bytes and its emitted values, so N slots bound both the
+/// input and the map output in flight, whatever the volume size.
+#pragma once
+
+#include <algorithm>
+#include <atomic>
+#include <concepts>
+#include <cstring>
+#include <mutex>
+#include <span>
+#include <tuple>
+#include <type_traits>
+#include <utility>
+#include <vector>
+
+#include <tbb/flow_graph.h>
+#include <tbb/parallel_for.h>
+
+#include "pipeline/error.hpp"
+#include "pipeline/mapreduce_stats.hpp"
+#include "pipeline/partition.hpp"
+#include "pipeline/token_pool.hpp"
+#include "pipeline/trace.hpp"
+#include "pipeline/transport.hpp"
+
+namespace vx::pipeline {
+
+template <class V>
+concept Record = std::is_trivially_copyable_v<V> && requires(const V& v) {
+    { v.key } -> std::convertible_to<Key>;
+};
+
+/// Where a Mapper puts its values: a fixed-capacity array shared by the tasks mapping one
+/// item. Thread-safe; exceeding the item's maxValues() is a contract violation (VX_CHECK).
+template <Record V>
+class Emitter {
+public:
+    Emitter(V* data, std::size_t capacity) noexcept : m_data(data), m_capacity(capacity) {}
+    void emit(const V& v) { *reserve(1) = v; }
+    /// Room for n values written by the caller.
+    V* reserve(std::size_t n)
+    {
+        const std::size_t at = m_count.fetch_add(n, std::memory_order_relaxed);
+        VX_CHECK(at + n <= m_capacity);
+        return m_data + at;
+    }
+    void emit(std::span<const V> vs)
+    {
+        if (!vs.empty()) std::memcpy(static_cast<void*>(reserve(vs.size())), vs.data(), vs.size_bytes());
+    }
+    std::size_t size() const noexcept { return m_count.load(std::memory_order_relaxed); }
+    std::size_t capacity() const noexcept { return m_capacity; }
+
+private:
+    V* m_data;
+    std::size_t m_capacity;
+    std::atomic<std::size_t> m_count{0};
+};
+
+template <class S>
+concept ChunkSource = requires(S& s, typename S::Item& item, const typename S::Item& citem, typename S::Slot& slot) {
+    { s.next(item) } -> std::same_as<bool>;
+    { s.load(citem, slot) };
+} && std::copyable<typename S::Item> && std::default_initializable<typename S::Slot>;
+
+template <class M, class S>
+concept MapperFor = Record<typename M::Value> &&
+    requires(M& m, const typename S::Item& item, const typename S::Slot& slot, Emitter<typename M::Value>& e) {
+        { m.maxValues(item) } -> std::convertible_to<std::size_t>;
+        { m.map(item, slot, e) };
+    };
+
+template <class R, class V>
+concept ReducerFor = std::is_trivially_copyable_v<typename R::Result> &&
+    requires(const R& r, Key k, std::span<V> values, typename R::Result& out) {
+        { r.identity() } -> std::same_as<typename R::Result>;
+        { r.reduce(k, values, out) };
+    };
+
+template <class R, class V>
+concept OrderedReducer = ReducerFor<R, V> && R::kOrdered && requires(const R& r, const V& a, const V& b) {
+    { r.before(a, b) } -> std::convertible_to<bool>;
+};
+
+struct MapReduceConfig {
+    std::size_t slots = 8;            ///< items (loaded bytes + map output) in flight
+    std::size_t loadConcurrency = 1;  ///< parallel load() calls; 0 = unlimited
+    std::size_t batchBytes = 1 << 20; ///< size at which a batch for another rank is sent
+};
+
+
+template <class Result>
+struct MapReduceOutput {
+    std::vector<Result> results; ///< one per owned key, in KeyPartition::localIndex order
+    MapReduceStats stats;
+};
+
+template <ChunkSource Source, MapperFor<Source> Mapper, ReducerFor<typename Mapper::Value> Reducer>
+class MapReduce {
+public:
+    using Item = typename Source::Item;
+    using Value = typename Mapper::Value;
+    using Result = typename Reducer::Result;
+
+    MapReduce(const MapReduceConfig& config, const KeyPartition& partition, Transport& transport)
+        : m_config(config), m_partition(partition), m_transport(transport),
+          m_slots(config.slots, [](std::size_t) { return std::make_unique<SlotBox>(); })
+    {
+        if (partition.ranks() != transport.size())
+            throw Error("mapreduce: partition has " + std::to_string(partition.ranks()) + " ranks, transport " +
+                        std::to_string(transport.size()));
+        if (config.batchBytes < sizeof(Value)) throw Error("mapreduce: batch smaller than one value");
+    }
+
+    /// Runs one MapReduce over everything source.next() yields. Reusable: slots and their
+    /// buffers persist across runs (frames), so steady-state runs allocate little.
+    /// @throw whatever a user part throws (the graph is cancelled first), vx::Error.
+    MapReduceOutput<Result> run(Source& source, Mapper& mapper, const Reducer& reducer)
+    {
+        const int me = m_transport.rank();
+        m_store.reset(m_partition.ownedCount(me));
+        m_slots.resetPeak();
+        MapReduceOutput<Result> out;
+        std::atomic<std::size_t> items{0}, emitted{0}, kept{0}, sent{0};
+
+        m_transport.beginExchange([this](int, std::span<const std::byte> bytes) {
+            VX_CHECK(bytes.size() % sizeof(Value) == 0);
+            trace::ScopedSpan span("receive", -1, bytes.size());
+            std::vector<Value> values(bytes.size() / sizeof(Value));
+            std::memcpy(static_cast<void*>(values.data()), bytes.data(), bytes.size());
+            m_store.ingest(std::move(values), m_partition, m_transport.rank());
+            m_received.fetch_add(bytes.size() / sizeof(Value), std::memory_order_relaxed);
+        });
+        m_received = 0;
+        struct ExchangeGuard { // ends the exchange on the error path too
+            Transport& t; bool open = true;
+            void end() { if (open) { open = false; t.endExchange(); } }
+            ~ExchangeGuard() { try { end(); } catch (...) {} }
+        } guard{m_transport};
+
+        const std::uint64_t t0 = trace::nowNs();
+        {
+            namespace flow = tbb::flow;
+            flow::graph g;
+            bool exhausted = false;
+            flow::input_node<Item> input(g, [&](tbb::flow_control& fc) -> Item {
+                Item item{};
+                if (exhausted || !source.next(item)) {
+                    exhausted = true;
+                    fc.stop();
+                }
+                return item;
+            });
+            flow::buffer_node<SlotBox*> freeSlots(g);
+            flow::join_node<std::tuple<Item, SlotBox*>, flow::reserving> admit(g);
+            const std::size_t loadConcurrency = m_config.loadConcurrency == 0 ? std::size_t(flow::unlimited) : m_config.loadConcurrency;
+            flow::function_node<std::tuple<Item, SlotBox*>, SlotBox*> load(
+                g, loadConcurrency, [&](const std::tuple<Item, SlotBox*>& work) {
+                    SlotBox* box = std::get<1>(work);
+                    m_slots.acquired();
+                    box->item = std::get<0>(work);
+                    source.load(box->item, box->slot);
+                    return box;
+                });
+            flow::function_node<SlotBox*, SlotBox*> map(g, flow::unlimited, [&](SlotBox* box) {
+                const std::size_t capacity = mapper.maxValues(box->item);
+                if (box->values.size() < capacity) box->values.resize(capacity);
+                Emitter<Value> emitter(box->values.data(), capacity);
+                {
+                    trace::ScopedSpan span("map", std::int64_t(items.fetch_add(1)));
+                    mapper.map(box->item, box->slot, emitter);
+                }
+                box->count = emitter.size();
+                emitted.fetch_add(box->count, std::memory_order_relaxed);
+                return box;
+            });
+            flow::function_node<SlotBox*, flow::continue_msg> partition(g, flow::unlimited, [&](SlotBox* box) {
+                route(std::span<const Value>(box->values.data(), box->count), kept, sent);
+                m_slots.released();
+                freeSlots.try_put(box);
+                return flow::continue_msg{};
+            });
+            flow::make_edge(input, flow::input_port<0>(admit));
+            flow::make_edge(freeSlots, flow::input_port<1>(admit));
+            flow::make_edge(admit, load);
+            flow::make_edge(load, map);
+            flow::make_edge(map, partition);
+            for (std::size_t i = 0; i < m_slots.size(); ++i) freeSlots.try_put(m_slots.token(i));
+            input.activate();
+            g.wait_for_all();
+        }
+        const std::uint64_t t1 = trace::nowNs();
+        {
+            trace::ScopedSpan span("exchange");
+            guard.end();
+        }
+        const std::uint64_t t2 = trace::nowNs();
+
+        out.results.assign(m_partition.ownedCount(me), reducer.identity());
+        sortAndReduce(reducer, out.results, out.stats);
+
+        MapReduceStats& s = out.stats;
+        s.items = items.load();
+        s.valuesEmitted = emitted.load();
+        s.valuesKept = kept.load();
+        s.valuesSent = sent.load();
+        s.valuesReceived = m_received.load();
+        s.bytesSent = m_sentBytes.exchange(0);
+        s.batchesSent = m_sentBatches.exchange(0);
+        s.peakSlots = m_slots.peakInFlight();
+        s.mapPhaseMs = double(t1 - t0) * 1e-6;
+        s.exchangeMs = double(t2 - t1) * 1e-6;
+        return out;
+    }
+
+
+private:
+    struct SlotBox {
+        typename Source::Slot slot;
+        Item item{};
+        std::vector<Value> values; // grows to the largest maxValues() seen, then stays
+        std::size_t count = 0;
+    };
+
+    /// Values received for reduction here: batches as they arrived, with per-key counts
+    /// taken on arrival so the counting sort needs no second counting pass.
+    class Store {
+    public:
+        void reset(std::uint32_t ownedKeys)
+        {
+            m_batches.clear();
+            m_counts = std::vector<std::atomic<std::uint32_t>>(ownedKeys);
+        }
+        void ingest(std::vector<Value>&& values, const KeyPartition& partition, int me)
+        {
+            if (values.empty()) return;
+            trace::ScopedSpan span("sort", -1, values.size() * sizeof(Value));
+            for (const Value& v : values) {
+                const Key key = v.key;
+                VX_CHECK(key < partition.numKeys() && partition.owner(key) == me);
+                m_counts[partition.localIndex(key)].fetch_add(1, std::memory_order_relaxed);
+            }
+            std::lock_guard lock(m_mutex);
+            m_batches.push_back(std::move(values));
+        }
+        std::vector<std::vector<Value>>& batches() noexcept { return m_batches; }
+        std::vector<std::atomic<std::uint32_t>>& counts() noexcept { return m_counts; }
+
+    private:
+        std::mutex m_mutex;
+        std::vector<std::vector<Value>> m_batches;
+        std::vector<std::atomic<std::uint32_t>> m_counts;
+    };
+
+    void route(std::span<const Value> values, std::atomic<std::size_t>& kept, std::atomic<std::size_t>& sent)
+    {
+        if (values.empty()) return;
+        trace::ScopedSpan span("partition", -1, values.size_bytes());
+        const int me = m_transport.rank();
+        if (m_transport.size() == 1) {
+            kept.fetch_add(values.size(), std::memory_order_relaxed);
+            m_store.ingest(std::vector<Value>(values.begin(), values.end()), m_partition, me);
+            return;
+        }
+        const std::size_t perBatch = std::max<std::size_t>(1, m_config.batchBytes / sizeof(Value));
+        std::vector<std::vector<Value>> outgoing(std::size_t(m_transport.size()));
+        std::vector<Value> local;
+        auto flush = [&](int dest) {
+            std::vector<Value>& b = outgoing[std::size_t(dest)];
+            if (b.empty()) return;
+            trace::ScopedSpan sendSpan("send", -1, b.size() * sizeof(Value));
+            m_transport.send(dest, std::as_bytes(std::span<const Value>(b)));
+            sent.fetch_add(b.size(), std::memory_order_relaxed);
+            m_sentBytes.fetch_add(b.size() * sizeof(Value), std::memory_order_relaxed);
+            m_sentBatches.fetch_add(1, std::memory_order_relaxed);
+            b.clear();
+        };
+        for (const Value& v : values) {
+            const int dest = m_partition.owner(v.key);
+            if (dest == me) {
+                local.push_back(v);
+                continue;
+            }
+            std::vector<Value>& b = outgoing[std::size_t(dest)];
+            if (b.empty()) b.reserve(perBatch);
+            b.push_back(v);
+            if (b.size() >= perBatch) flush(dest);
+        }
+        for (int dest = 0; dest < m_transport.size(); ++dest) flush(dest);
+        kept.fetch_add(local.size(), std::memory_order_relaxed);
+        m_store.ingest(std::move(local), m_partition, me);
+    }
+
+    void sortAndReduce(const Reducer& reducer, std::vector<Result>& results, MapReduceStats& stats)
+    {
+        const int me = m_transport.rank();
+        auto& counts = m_store.counts();
+        auto& batches = m_store.batches();
+        const std::size_t keys = counts.size();
+        const std::uint64_t t0 = trace::nowNs();
+        // Counting sort: offsets from the arrival counts, then a parallel scatter.
+        std::vector<std::uint64_t> offsets(keys + 1, 0);
+        for (std::size_t k = 0; k < keys; ++k) offsets[k + 1] = offsets[k] + counts[k].load(std::memory_order_relaxed);
+        std::vector<Value> sorted(offsets[keys]);
+        {
+            trace::ScopedSpan span("sort", -1, sorted.size() * sizeof(Value));
+            std::vector<std::atomic<std::uint64_t>> cursor(keys);
+            for (std::size_t k = 0; k < keys; ++k) cursor[k].store(offsets[k], std::memory_order_relaxed);
+            tbb::parallel_for(std::size_t(0), batches.size(), [&](std::size_t b) {
+                for (const Value& v : batches[b])
+                    sorted[cursor[m_partition.localIndex(v.key)].fetch_add(1, std::memory_order_relaxed)] = v;
+            });
+            batches.clear();
+        }
+        const std::uint64_t t1 = trace::nowNs();
+        {
+            trace::ScopedSpan span("reduce", -1, sorted.size() * sizeof(Value));
+            tbb::parallel_for(tbb::blocked_range<std::size_t>(0, keys, 1024), [&](const tbb::blocked_range<std::size_t>& r) {
+                for (std::size_t k = r.begin(); k != r.end(); ++k) {
+                    const std::span<Value> seg(sorted.data() + offsets[k], sorted.data() + offsets[k + 1]);
+                    if (seg.empty()) continue;
+                    if constexpr (OrderedReducer<Reducer, Value>) {
+                        // Few values per key (one per brick a ray crosses): insertion sort.
+                        for (std::size_t i = 1; i < seg.size(); ++i) {
+                            const Value v = seg[i];
+                            std::size_t j = i;
+                            while (j > 0 && reducer.before(v, seg[j - 1])) {
+                                seg[j] = seg[j - 1];
+                                --j;
+                            }
+                            seg[j] = v;
+                        }
+                    }
+                    reducer.reduce(m_partition.keyAt(me, std::uint32_t(k)), seg, results[k]);
+                }
+            });
+        }
+        const std::uint64_t t2 = trace::nowNs();
+        stats.sortMs = double(t1 - t0) * 1e-6;
+        stats.reduceMs = double(t2 - t1) * 1e-6;
+    }
+
+    MapReduceConfig m_config;
+    const KeyPartition& m_partition;
+    Transport& m_transport;
+    TokenPool<SlotBox> m_slots;
+    Store m_store;
+    std::atomic<std::size_t> m_received{0};
+    std::atomic<std::size_t> m_sentBytes{0};
+    std::atomic<std::size_t> m_sentBatches{0};
+
+public:
+    /// Peak of slots out at once during the last run (for the token-bound test).
+    std::size_t lastPeakSlots() const noexcept { return m_slots.peakInFlight(); }
+};
+
+} // namespace vx::pipeline

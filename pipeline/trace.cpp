@@ -1,0 +1,111 @@
+#include "pipeline/trace.hpp"
+
+#include <algorithm>
+#include <atomic>
+#include <map>
+#include <memory>
+#include <mutex>
+
+namespace vx::pipeline::trace {
+namespace {
+
+struct ThreadBuffer {
+    std::uint32_t thread = 0;
+    std::vector<Span> spans;
+};
+
+struct Registry {
+    std::mutex mutex;
+    std::vector<std::unique_ptr<ThreadBuffer>> buffers; // never shrinks: threads keep pointers
+};
+
+Registry& registry()
+{
+    static Registry r;
+    return r;
+}
+
+std::atomic<bool> g_enabled{false};
+std::atomic<int> g_rank{0};
+
+ThreadBuffer& localBuffer()
+{
+    thread_local ThreadBuffer* buffer = [] {
+        Registry& r = registry();
+        std::lock_guard lock(r.mutex);
+        r.buffers.push_back(std::make_unique<ThreadBuffer>());
+        r.buffers.back()->thread = std::uint32_t(r.buffers.size() - 1);
+        r.buffers.back()->spans.reserve(4096);
+        return r.buffers.back().get();
+    }();
+    return *buffer;
+}
+
+double percentile(std::vector<double>& sorted, double q)
+{
+    if (sorted.empty()) return 0;
+    const double pos = q * double(sorted.size() - 1);
+    const std::size_t lo = std::size_t(pos);
+    const std::size_t hi = std::min(lo + 1, sorted.size() - 1);
+    return sorted[lo] + (sorted[hi] - sorted[lo]) * (pos - double(lo));
+}
+
+} // namespace
+
+void setEnabled(bool on) noexcept { g_enabled.store(on, std::memory_order_relaxed); }
+bool enabled() noexcept { return g_enabled.load(std::memory_order_relaxed); }
+void setRank(int rank) noexcept { g_rank.store(rank, std::memory_order_relaxed); }
+
+void record(const char* stage, std::uint64_t startNs, std::uint64_t endNs, std::int64_t item, std::uint64_t bytes)
+{
+    if (!enabled()) return;
+    ThreadBuffer& b = localBuffer();
+    b.spans.push_back(Span{stage, startNs, endNs, item, bytes, b.thread, g_rank.load(std::memory_order_relaxed)});
+}
+
+std::vector<Span> collect()
+{
+    Registry& r = registry();
+    std::lock_guard lock(r.mutex);
+    std::vector<Span> all;
+    for (const auto& b : r.buffers) all.insert(all.end(), b->spans.begin(), b->spans.end());
+    std::sort(all.begin(), all.end(), [](const Span& a, const Span& b) { return a.startNs < b.startNs; });
+    return all;
+}
+
+void clear()
+{
+    Registry& r = registry();
+    std::lock_guard lock(r.mutex);
+    for (auto& b : r.buffers) b->spans.clear();
+}
+
+std::vector<StageSummary> summarize(const std::vector<Span>& spans)
+{
+    std::vector<std::string> order;
+    std::map<std::string, std::vector<double>> durations;
+    std::map<std::string, std::uint64_t> bytes;
+    for (const Span& s : spans) {
+        auto [it, inserted] = durations.try_emplace(s.stage);
+        if (inserted) order.push_back(s.stage);
+        it->second.push_back(double(s.endNs - s.startNs) * 1e-6);
+        bytes[s.stage] += s.bytes;
+    }
+    std::vector<StageSummary> out;
+    for (const std::string& name : order) {
+        std::vector<double>& d = durations[name];
+        std::sort(d.begin(), d.end());
+        StageSummary s;
+        s.stage = name;
+        s.count = d.size();
+        for (double v : d) s.totalMs += v;
+        s.meanMs = s.totalMs / double(d.size());
+        s.p50Ms = percentile(d, 0.5);
+        s.p95Ms = percentile(d, 0.95);
+        s.bytes = bytes[name];
+        out.push_back(s);
+    }
+    return out;
+}
+
+} // namespace vx::pipeline::trace

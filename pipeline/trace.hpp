@@ -1,0 +1,82 @@
+/// @file pipeline/trace.hpp
+/// @brief Spans: which stage ran, on which thread, for which item, how long, how many bytes.
+///        Host compilers only.
+///
+/// Each thread appends to its own buffer, so the hot path takes no lock; buffers are
+/// registered once per thread under a mutex. collect() and clear() must only run while no
+/// span is being recorded (between frames), which is how the pipeline uses them.
+#pragma once
+
+#include <chrono>
+#include <cstdint>
+#include <string>
+#include <vector>
+
+namespace vx::pipeline::trace {
+
+struct Span {
+    const char* stage;        ///< static string: "read", "map", "partition", "sort", ...
+    std::uint64_t startNs;    ///< steady clock, nanoseconds
+    std::uint64_t endNs;
+    std::int64_t item;        ///< work item (brick) id, or -1
+    std::uint64_t bytes;      ///< bytes handled by the span, or 0
+    std::uint32_t thread;     ///< dense id of the recording thread
+    std::int32_t rank;        ///< MPI rank (0 without MPI)
+};
+
+inline std::uint64_t nowNs() noexcept
+{
+    return std::uint64_t(std::chrono::duration_cast<std::chrono::nanoseconds>(
+                             std::chrono::steady_clock::now().time_since_epoch())
+                             .count());
+}
+
+/// Turns recording on or off for every thread (off: ScopedSpan costs one relaxed load).
+void setEnabled(bool on) noexcept;
+bool enabled() noexcept;
+void setRank(int rank) noexcept;
+
+/// Appends a finished span to the calling thread's buffer (no lock).
+void record(const char* stage, std::uint64_t startNs, std::uint64_t endNs, std::int64_t item = -1,
+            std::uint64_t bytes = 0);
+
+/// Every span recorded since the last clear(), all threads. Call only when quiescent.
+std::vector<Span> collect();
+void clear();
+
+/// Records [construction, destruction) as one span of `stage`.
+class ScopedSpan {
+public:
+    explicit ScopedSpan(const char* stage, std::int64_t item = -1, std::uint64_t bytes = 0) noexcept
+        : m_stage(stage), m_item(item), m_bytes(bytes), m_start(enabled() ? nowNs() : 0)
+    {
+    }
+    ~ScopedSpan()
+    {
+        if (m_start != 0) record(m_stage, m_start, nowNs(), m_item, m_bytes);
+    }
+    void setBytes(std::uint64_t bytes) noexcept { m_bytes = bytes; }
+    ScopedSpan(const ScopedSpan&) = delete;
+    ScopedSpan& operator=(const ScopedSpan&) = delete;
+
+private:
+    const char* m_stage;
+    std::int64_t m_item;
+    std::uint64_t m_bytes;
+    std::uint64_t m_start;
+};
+
+/// Per-stage totals over a set of spans.
+struct StageSummary {
+    std::string stage;
+    std::uint64_t count = 0;
+    double totalMs = 0;  ///< sum of span durations (busy time, all threads)
+    double meanMs = 0;
+    double p50Ms = 0;
+    double p95Ms = 0;
+    std::uint64_t bytes = 0;
+};
+/// Stages in order of first appearance.
+std::vector<StageSummary> summarize(const std::vector<Span>& spans);
+
+} // namespace vx::pipeline::trace

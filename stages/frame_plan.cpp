@@ -1,0 +1,104 @@
+#include "stages/frame_plan.hpp"
+
+#include <algorithm>
+#include <cmath>
+
+#include "pipeline/error.hpp"
+
+namespace vx::stages {
+
+Bounds VolumeGeometry::bounds() const
+{
+    Bounds b;
+    for (int a = 0; a < 3; ++a) {
+        b.lo[a] = origin[std::size_t(a)];
+        b.hi[a] = origin[std::size_t(a)] + double(dims[std::size_t(a)] - 1) * spacing[std::size_t(a)];
+    }
+    return b;
+}
+
+hd::VolumeFrame<double> VolumeGeometry::frame() const
+{
+    hd::VolumeFrame<double> f;
+    for (int a = 0; a < 3; ++a) {
+        f.origin[a] = origin[std::size_t(a)];
+        f.invSpacing[a] = 1.0 / spacing[std::size_t(a)];
+        f.extent[a] = double(dims[std::size_t(a)] - 1);
+    }
+    return f;
+}
+
+double VolumeGeometry::minSpacing() const { return std::min({spacing[0], spacing[1], spacing[2]}); }
+
+FramePlan planFrame(const VolumeGeometry& volume, int brickSize, const Camera& camera)
+{
+    if (brickSize < 1) throw InputError("--brick must be at least 1");
+    FramePlan plan;
+    for (int a = 0; a < 3; ++a) {
+        const std::int64_t cells = volume.dims[std::size_t(a)] - 1;
+        plan.grid[std::size_t(a)] = std::max<std::int64_t>(1, (cells + brickSize - 1) / brickSize);
+    }
+    plan.bricksTotal = plan.grid[0] * plan.grid[1] * plan.grid[2];
+    const int W = camera.width(), H = camera.height();
+    for (std::int64_t bz = 0; bz < plan.grid[2]; ++bz)
+        for (std::int64_t by = 0; by < plan.grid[1]; ++by)
+            for (std::int64_t bx = 0; bx < plan.grid[0]; ++bx) {
+                BrickTask t;
+                t.id = (bz * plan.grid[1] + by) * plan.grid[0] + bx;
+                const std::int64_t b[3] = {bx, by, bz};
+                hd::Vec3d center{};
+                hd::Vec3d corner[2];
+                for (int a = 0; a < 3; ++a) {
+                    const std::size_t ua = std::size_t(a);
+                    const std::int64_t last = volume.dims[ua] - 1;
+                    t.lo[ua] = std::min(b[a] * brickSize, last);
+                    t.hi[ua] = std::min((b[a] + 1) * brickSize, last);
+                    if (b[a] == plan.grid[ua] - 1) {
+                        t.hi[ua] = last;
+                        t.closedHi |= 1 << a;
+                    }
+                    t.dataLo[ua] = t.lo[ua];
+                    t.dataCount[ua] = t.hi[ua] - t.lo[ua] + 1;
+                    corner[0][a] = volume.origin[ua] + double(t.lo[ua]) * volume.spacing[ua];
+                    corner[1][a] = volume.origin[ua] + double(t.hi[ua]) * volume.spacing[ua];
+                    center[a] = 0.5 * (corner[0][a] + corner[1][a]);
+                }
+                // Footprint: bounding rectangle of the projected corners; the whole image when
+                // a corner is behind the eye (camera inside or beside the brick).
+                double minX = 1e300, minY = 1e300, maxX = -1e300, maxY = -1e300;
+                bool whole = false;
+                for (int c = 0; c < 8 && !whole; ++c) {
+                    const hd::Vec3d p{corner[c & 1].x, corner[(c >> 1) & 1].y, corner[(c >> 2) & 1].z};
+                    double px, py;
+                    if (!camera.project(p, px, py)) {
+                        whole = true;
+                        break;
+                    }
+                    minX = std::min(minX, px);
+                    maxX = std::max(maxX, px);
+                    minY = std::min(minY, py);
+                    maxY = std::max(maxY, py);
+                }
+                if (whole) {
+                    t.px0 = 0, t.py0 = 0, t.px1 = W, t.py1 = H;
+                } else {
+                    // A pixel's ray passes its center (column + 0.5); one pixel of slack on
+                    // each side keeps rays that graze the silhouette.
+                    auto lo = [](double v, int n) { return int(std::clamp(std::floor(v - 0.5) - 1.0, 0.0, double(n))); };
+                    auto hi = [](double v, int n) { return int(std::clamp(std::ceil(v - 0.5) + 2.0, 0.0, double(n))); };
+                    t.px0 = lo(minX, W), t.px1 = hi(maxX, W);
+                    t.py0 = lo(minY, H), t.py1 = hi(maxY, H);
+                }
+                if (t.px1 <= t.px0 || t.py1 <= t.py0) {
+                    ++plan.bricksOutsideView;
+                    continue;
+                }
+                t.depth = camera.depthOf(center);
+                plan.bricks.push_back(t);
+            }
+    std::stable_sort(plan.bricks.begin(), plan.bricks.end(),
+                     [](const BrickTask& a, const BrickTask& b) { return a.depth < b.depth; });
+    return plan;
+}
+
+} // namespace vx::stages

@@ -1,0 +1,56 @@
+/// @file stages/frame_plan.hpp
+/// @brief Planning one frame: the brick grid, each brick's owned box, apron and screen
+///        footprint, culling of bricks outside the view, and a front-to-back order.
+///        Host compilers only.
+#pragma once
+
+#include <cstdint>
+#include <vector>
+
+#include "gpu/hd/raycast.hpp"
+#include "stages/camera.hpp"
+#include "storage/volume.hpp"
+
+namespace vx::stages {
+
+/// Geometry of the volume as the renderer sees it (after --spacing/--origin overrides).
+struct VolumeGeometry {
+    storage::Index3 dims;
+    storage::Vec3d spacing;
+    storage::Vec3d origin;
+
+    Bounds bounds() const;
+    hd::VolumeFrame<double> frame() const;
+    double minSpacing() const;
+};
+
+struct BrickTask {
+    std::int64_t id = -1;          ///< linear index in the brick grid (x fastest)
+    storage::Index3 lo{}, hi{};    ///< owned voxel-index box [lo, hi) (closed on far faces)
+    int closedHi = 0;              ///< bit a: hi[a] is the volume's far face
+    storage::Index3 dataLo{}, dataCount{}; ///< voxels to load: the box plus its apron
+    int px0 = 0, py0 = 0, px1 = 0, py1 = 0; ///< screen footprint, half-open pixel rectangle
+    double depth = 0;              ///< view depth of the brick center (front-to-back order)
+
+    std::int64_t footprintPixels() const { return std::int64_t(px1 - px0) * (py1 - py0); }
+    template <class T>
+    hd::BrickBox<T> box() const
+    {
+        return {{T(lo[0]), T(lo[1]), T(lo[2])}, {T(hi[0]), T(hi[1]), T(hi[2])}, closedHi};
+    }
+};
+
+struct FramePlan {
+    std::vector<BrickTask> bricks; ///< visible bricks, front to back
+    std::int64_t bricksTotal = 0;
+    std::int64_t bricksOutsideView = 0;
+    storage::Index3 grid{};        ///< bricks per axis
+};
+
+/// Splits the volume into bricks of brickSize voxel cells per edge (the last one per axis
+/// smaller), with a one-voxel apron on the high side so that trilinear interpolation of
+/// every owned sample reads only the brick's own data.
+/// @throw vx::InputError for brickSize < 1.
+FramePlan planFrame(const VolumeGeometry& volume, int brickSize, const Camera& camera);
+
+} // namespace vx::stages

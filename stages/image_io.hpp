@@ -1,0 +1,41 @@
+/// @file stages/image_io.hpp
+/// @brief Images out (and in, for tests and `compare`): PNG and NumPy .npy. Host compilers only.
+#pragma once
+
+#include <array>
+#include <cstdint>
+#include <string>
+#include <vector>
+
+namespace vx::stages {
+
+/// Premultiplied RGBA, float32, row 0 is the top row, x fastest: pixel (x, y) at
+/// rgba[4 * (y * width + x) + c].
+struct ImageRGBA {
+    int width = 0;
+    int height = 0;
+    std::vector<float> rgba;
+
+    ImageRGBA() = default;
+    ImageRGBA(int w, int h) : width(w), height(h), rgba(std::size_t(w) * std::size_t(h) * 4, 0.0f) {}
+};
+
+enum class ImageFormat { PNG, NPY };
+
+/// By extension: ".png" or ".npy" (case-insensitive).
+/// @throw vx::InputError for any other extension, naming the path.
+ImageFormat imageFormatFor(const std::string& path);
+
+/// Writes atomically: a temporary file in the same folder, renamed into place when complete,
+/// so a failure leaves no file at path.
+/// PNG: 8-bit RGB, color = rgb + (1 - a) * background, rounded and clamped.
+/// NPY: float32 array of shape (height, width, 4), premultiplied RGBA before the background.
+/// @throw vx::InputError if the folder is missing or unwritable, vx::Error on write failure.
+void writeImage(const std::string& path, const ImageRGBA& image, std::array<float, 3> background);
+
+/// Reads a float32 (height, width, 4) .npy written by writeImage (or NumPy, C order,
+/// little-endian '<f4').
+/// @throw vx::InputError naming the file when it is missing or of another shape/dtype.
+ImageRGBA readNpyImage(const std::string& path);
+
+} // namespace vx::stages

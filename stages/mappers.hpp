@@ -1,0 +1,268 @@
+/// @file stages/mappers.hpp
+/// @brief The rendering parts plugged into pipeline::MapReduce: the brick source (read +
+///        assemble), the DVR and MIP mappers (CPU backend) and their reducers. Host compilers.
+///
+/// DVR and MIP are two Mapper/Reducer pairs over the same source; pipeline/ is unchanged
+/// between them.
+#pragma once
+
+#include <algorithm>
+#include <array>
+#include <atomic>
+#include <cmath>
+#include <limits>
+#include <span>
+#include <vector>
+
+#include <tbb/blocked_range2d.h>
+#include <tbb/parallel_for.h>
+
+#include "gpu/hd/fragment.hpp"
+#include "gpu/hd/raycast.hpp"
+#include "pipeline/mapreduce.hpp"
+#include "pipeline/trace.hpp"
+#include "stages/frame_plan.hpp"
+#include "stages/transfer_table.hpp"
+#include "storage/volume.hpp"
+
+namespace vx::stages {
+
+/// One brick's voxels (owned box plus apron) as float32, x fastest, and their finite range.
+struct BrickSlot {
+    std::vector<float> voxels;
+    float lo = 0, hi = 0;
+    bool anyFinite = false;
+};
+
+/// Chunk source: yields the frame plan's bricks in order, loads each into a slot.
+class BrickSource {
+public:
+    using Item = BrickTask;
+    using Slot = BrickSlot;
+
+    BrickSource(const storage::VolumeSource& volume, const std::vector<BrickTask>& bricks)
+        : m_volume(volume), m_bricks(bricks)
+    {
+    }
+    bool next(Item& item)
+    {
+        if (m_next == m_bricks.size()) return false;
+        item = m_bricks[m_next++];
+        return true;
+    }
+    void load(const Item& t, Slot& slot)
+    {
+        const std::size_t n = std::size_t(t.dataCount[0] * t.dataCount[1] * t.dataCount[2]);
+        pipeline::trace::ScopedSpan span("read", t.id, n * sizeof(float));
+        slot.voxels.resize(n);
+        m_volume.read(t.dataLo, t.dataCount, slot.voxels);
+        float lo = std::numeric_limits<float>::infinity(), hi = -lo;
+        for (float v : slot.voxels)
+            if (std::isfinite(v)) {
+                lo = std::min(lo, v);
+                hi = std::max(hi, v);
+            }
+        slot.anyFinite = lo <= hi;
+        slot.lo = lo;
+        slot.hi = hi;
+        m_bytesRead.fetch_add(n * sizeof(float), std::memory_order_relaxed);
+    }
+    std::size_t bytesRead() const noexcept { return m_bytesRead.load(); }
+
+private:
+    const storage::VolumeSource& m_volume;
+    const std::vector<BrickTask>& m_bricks;
+    std::size_t m_next = 0;
+    std::atomic<std::size_t> m_bytesRead{0};
+};
+
+/// Per-frame constants every mapper task reads.
+struct FrameContext {
+    hd::RayGen<float> rays;
+    hd::VolumeFrame<float> volume;
+    hd::SegmentGrid<float> grid;
+    hd::TfTable tf;
+    const TransferTable* table = nullptr;
+    float invUnit = 1;     ///< 1 / opacity unit (world)
+    float stopT = 0;       ///< transmittance at which a ray stops (1 - ert)
+    int width = 0, height = 0;
+};
+
+struct MapperCounters {
+    std::atomic<std::int64_t> samples{0};
+    std::atomic<std::int64_t> bricksCast{0};
+    std::atomic<std::int64_t> bricksEmpty{0};
+};
+
+inline hd::BrickView brickView(const BrickTask& t, const BrickSlot& s)
+{
+    return {s.voxels.data(), int(t.dataCount[0]), int(t.dataCount[1]), int(t.dataCount[2]),
+            {float(t.dataLo[0]), float(t.dataLo[1]), float(t.dataLo[2])}};
+}
+
+/// Emission-absorption ray casting of one brick into one fragment per covered pixel.
+///
+/// Early termination: a ray stops inside a brick once its transmittance falls to 1 - ert,
+/// and records that segment index for its pixel; bricks whose first owned segment lies
+/// behind a recorded index skip that pixel. Everything skipped sits behind a fragment of
+/// opacity >= ert, so the error it causes is below 1 - ert (exact when ert = 1).
+class DvrMapper {
+public:
+    using Value = hd::DvrFragment;
+
+    DvrMapper(const FrameContext& ctx, MapperCounters& counters)
+        : m_ctx(ctx), m_counters(counters), m_opaque(std::size_t(ctx.width) * std::size_t(ctx.height))
+    {
+        for (auto& o : m_opaque) o.store(std::numeric_limits<std::uint32_t>::max(), std::memory_order_relaxed);
+    }
+
+    std::size_t maxValues(const BrickTask& t) const { return std::size_t(t.footprintPixels()); }
+
+    void map(const BrickTask& t, const BrickSlot& slot, pipeline::Emitter<Value>& out)
+    {
+        if (!slot.anyFinite || m_ctx.table->maxAlpha(slot.lo, slot.hi) <= 0) {
+            m_counters.bricksEmpty.fetch_add(1, std::memory_order_relaxed);
+            return;
+        }
+        m_counters.bricksCast.fetch_add(1, std::memory_order_relaxed);
+        const hd::BrickView view = brickView(t, slot);
+        const hd::BrickBox<float> box = t.box<float>();
+        const FrameContext& c = m_ctx;
+        tbb::parallel_for(tbb::blocked_range2d<int>(t.py0, t.py1, 8, t.px0, t.px1, 32), [&](const tbb::blocked_range2d<int>& r) {
+            std::array<Value, 256> local;
+            std::size_t count = 0;
+            std::int64_t samples = 0;
+            for (int y = r.rows().begin(); y != r.rows().end(); ++y)
+                for (int x = r.cols().begin(); x != r.cols().end(); ++x) {
+                    hd::Vec3f o, d;
+                    c.rays.ray(x, y, o, d);
+                    hd::RaySetup<float> ray;
+                    if (!hd::setupRay(o, d, c.volume, ray)) continue;
+                    const int n = c.grid.count(ray.length);
+                    const auto mid = [&](int i) { return 0.5f * (c.grid.start(i) + c.grid.end(i, n, ray.length)); };
+                    int a, b;
+                    if (!hd::ownedRange(box, ray, c.grid, n, mid, a, b)) continue;
+                    const std::uint32_t key = std::uint32_t(y) * std::uint32_t(c.width) + std::uint32_t(x);
+                    std::atomic<std::uint32_t>& opaque = m_opaque[key];
+                    if (std::uint32_t(a) > opaque.load(std::memory_order_relaxed)) continue;
+                    float acc[4] = {0, 0, 0, 1};
+                    const int stop = hd::marchDvr(ray, c.grid, n, a, b, view, c.tf, c.invUnit, c.stopT, acc);
+                    samples += (stop >= 0 ? stop : b) - a + 1;
+                    if (stop >= 0) {
+                        std::uint32_t prev = opaque.load(std::memory_order_relaxed);
+                        while (std::uint32_t(stop) < prev &&
+                               !opaque.compare_exchange_weak(prev, std::uint32_t(stop), std::memory_order_relaxed)) {}
+                    }
+                    if (!(acc[3] < 1.0f)) continue; // nothing absorbed: no fragment
+                    local[count++] = Value{key, std::uint32_t(a), acc[0], acc[1], acc[2], 1.0f - acc[3]};
+                    if (count == local.size()) {
+                        out.emit(std::span<const Value>(local.data(), count));
+                        count = 0;
+                    }
+                }
+            out.emit(std::span<const Value>(local.data(), count));
+            m_counters.samples.fetch_add(samples, std::memory_order_relaxed);
+        });
+    }
+
+private:
+    const FrameContext& m_ctx;
+    MapperCounters& m_counters;
+    std::vector<std::atomic<std::uint32_t>> m_opaque;
+};
+
+/// Premultiplied RGBA of one pixel.
+struct PixelRgba {
+    float r = 0, g = 0, b = 0, a = 0;
+};
+
+/// Front-to-back "over" of a pixel's fragments, ordered by their first segment index.
+struct OverReducer {
+    using Result = PixelRgba;
+    static constexpr bool kOrdered = true;
+    bool before(const hd::DvrFragment& x, const hd::DvrFragment& y) const noexcept { return x.seq < y.seq; }
+    Result identity() const noexcept { return {}; }
+    void reduce(pipeline::Key, std::span<hd::DvrFragment> fs, Result& out) const noexcept
+    {
+        float r = 0, g = 0, b = 0, t = 1;
+        for (const hd::DvrFragment& f : fs) {
+            r += t * f.r;
+            g += t * f.g;
+            b += t * f.b;
+            t *= 1.0f - f.a;
+        }
+        out = {r, g, b, 1.0f - t};
+    }
+};
+
+/// Maximum intensity projection: the largest sample of each brick's part of the ray.
+class MipMapper {
+public:
+    using Value = hd::MipFragment;
+
+    MipMapper(const FrameContext& ctx, MapperCounters& counters) : m_ctx(ctx), m_counters(counters) {}
+
+    std::size_t maxValues(const BrickTask& t) const { return std::size_t(t.footprintPixels()); }
+
+    void map(const BrickTask& t, const BrickSlot& slot, pipeline::Emitter<Value>& out)
+    {
+        if (!slot.anyFinite) {
+            m_counters.bricksEmpty.fetch_add(1, std::memory_order_relaxed);
+            return;
+        }
+        m_counters.bricksCast.fetch_add(1, std::memory_order_relaxed);
+        const hd::BrickView view = brickView(t, slot);
+        const hd::BrickBox<float> box = t.box<float>();
+        const FrameContext& c = m_ctx;
+        tbb::parallel_for(tbb::blocked_range2d<int>(t.py0, t.py1, 8, t.px0, t.px1, 32), [&](const tbb::blocked_range2d<int>& r) {
+            std::array<Value, 256> local;
+            std::size_t count = 0;
+            std::int64_t samples = 0;
+            for (int y = r.rows().begin(); y != r.rows().end(); ++y)
+                for (int x = r.cols().begin(); x != r.cols().end(); ++x) {
+                    hd::Vec3f o, d;
+                    c.rays.ray(x, y, o, d);
+                    hd::RaySetup<float> ray;
+                    if (!hd::setupRay(o, d, c.volume, ray)) continue;
+                    // Points: the segment boundaries 0, first, first + dt, ..., and the exit L.
+                    const int n = c.grid.count(ray.length);
+                    const auto point = [&](int i) { return i >= n ? ray.length : c.grid.start(i); };
+                    int a, b;
+                    if (!hd::ownedRange(box, ray, c.grid, n + 1, point, a, b)) continue;
+                    float best = 0;
+                    samples += b - a + 1;
+                    if (!hd::marchMip(ray, a, b, view, point, best)) continue;
+                    const std::uint32_t key = std::uint32_t(y) * std::uint32_t(c.width) + std::uint32_t(x);
+                    local[count++] = Value{key, best};
+                    if (count == local.size()) {
+                        out.emit(std::span<const Value>(local.data(), count));
+                        count = 0;
+                    }
+                }
+            out.emit(std::span<const Value>(local.data(), count));
+            m_counters.samples.fetch_add(samples, std::memory_order_relaxed);
+        });
+    }
+
+private:
+    const FrameContext& m_ctx;
+    MapperCounters& m_counters;
+};
+
+struct PixelMax {
+    float value = 0;
+    std::uint32_t hit = 0;
+};
+
+struct MaxReducer {
+    using Result = PixelMax;
+    Result identity() const noexcept { return {}; }
+    void reduce(pipeline::Key, std::span<hd::MipFragment> fs, Result& out) const noexcept
+    {
+        float best = fs.front().value;
+        for (const hd::MipFragment& f : fs) best = std::max(best, f.value);
+        out = {best, 1};
+    }
+};
+
+} // namespace vx::stages

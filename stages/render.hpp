@@ -1,0 +1,63 @@
+/// @file stages/render.hpp
+/// @brief One frame: plan -> read -> map -> partition -> sort -> reduce -> stitch, through
+///        pipeline::MapReduce. Host compilers only.
+#pragma once
+
+#include <cstdint>
+#include <optional>
+#include <string>
+#include <utility>
+#include <vector>
+
+#include "pipeline/mapreduce_stats.hpp"
+#include "pipeline/partition.hpp"
+#include "pipeline/trace.hpp"
+#include "pipeline/transport.hpp"
+#include "stages/camera.hpp"
+#include "stages/image_io.hpp"
+#include "stages/transfer_function.hpp"
+#include "storage/volume.hpp"
+
+namespace vx::stages {
+
+enum class RenderMode { Dvr, Mip };
+
+struct RenderOptions {
+    RenderMode mode = RenderMode::Dvr;
+    CameraOptions camera;
+    TransferFunction transferFunction;                  ///< empty: the built-in "cool-warm"
+    std::optional<std::pair<double, double>> tfRange;   ///< default: the data's value range
+    double step = 0.5;                                  ///< in units of the smallest spacing
+    std::optional<double> opacityUnit;                  ///< world units; default smallest spacing
+    double ert = 0.998;                                 ///< early-termination opacity; 1 disables
+    int brickSize = 64;                                 ///< voxel cells per brick edge
+    std::size_t slots = 0;                              ///< bricks in flight; 0: 2 per thread + 2
+    std::optional<storage::Vec3d> spacing, origin;      ///< override the file's
+    pipeline::KeyPartition::Kind partition = pipeline::KeyPartition::Kind::RoundRobin;
+};
+
+struct RenderStats {
+    std::int64_t bricksTotal = 0;
+    std::int64_t bricksCast = 0;
+    std::int64_t bricksEmpty = 0;       ///< read, then found transparent under the TF
+    std::int64_t bricksOutsideView = 0; ///< never read
+    std::int64_t samples = 0;
+    std::int64_t fragments = 0;
+    std::uint64_t bytesRead = 0;
+    std::pair<double, double> valueRange{0, 0}; ///< what the TF was mapped over
+    double wallMs = 0;
+    pipeline::MapReduceStats mapReduce;
+    std::vector<pipeline::trace::StageSummary> stages;
+};
+
+struct RenderResult {
+    ImageRGBA image; ///< complete on rank 0, empty elsewhere
+    RenderStats stats;
+};
+
+/// Validates the options against the volume (one-line InputError for bad values), then
+/// renders one frame. Every rank calls it; the image is gathered to rank 0.
+RenderResult render(const storage::VolumeSource& volume, const RenderOptions& options,
+                    pipeline::Transport& transport);
+
+} // namespace vx::stages

@@ -1,0 +1,13 @@
+add_library(vx_storage STATIC
+  dtype.cpp
+  hdf5_util.cpp
+  volume_hdf5.cpp
+  volume_raw.cpp
+  volume_open.cpp
+  value_range.cpp
+  synthetic.cpp
+)
+target_include_directories(vx_storage PUBLIC ${PROJECT_SOURCE_DIR})
+target_link_libraries(vx_storage
+  PUBLIC vx_pipeline TBB::tbb
+  PRIVATE hdf5::hdf5 nlohmann_json::nlohmann_json vx_warnings vx_flags)

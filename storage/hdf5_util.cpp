@@ -1,0 +1,438 @@
+#include "storage/hdf5_util.hpp"
+
+#include <iostream>
+
+#include "pipeline/error.hpp"
+
+namespace vx::storage::h5 {
+
+namespace {
+
+/// Throws vx::Error when an HDF5 call returned a negative value (herr_t, htri_t, hid_t, ...).
+/// Must run with the Lock held, right after the call, so the error stack is still its own.
+template <class T>
+T check(T result, const char* call, std::string_view context)
+{
+    if (result < 0) {
+        std::string message(context);
+        message += ": ";
+        message += call;
+        message += " failed";
+        const std::string stack = errorStackMessage();
+        if (!stack.empty()) {
+            message += ": ";
+            message += stack;
+        }
+        throw Error(message);
+    }
+    return result;
+}
+
+Id checkId(hid_t id, const char* call, std::string_view context)
+{
+    return Id(check(id, call, context));
+}
+
+herr_t collectError(unsigned /*n*/, const H5E_error2_t* err, void* data)
+{
+    auto* entries = static_cast<std::vector<std::string>*>(data);
+    std::string entry = err->func_name ? err->func_name : "?";
+    entry += "(): ";
+    entry += err->desc ? err->desc : "";
+    entries->push_back(std::move(entry));
+    return 0;
+}
+
+} // namespace
+
+std::recursive_mutex& storageMutex()
+{
+    static std::recursive_mutex mutex;
+    return mutex;
+}
+
+Lock::Lock() : m_guard(storageMutex())
+{
+    // Thread-safe HDF5 keeps the automatic error handler per thread: switch it off once on each
+    // thread that calls in, so failures surface only as our exceptions. The return value is not
+    // checked: if this fails, the only effect is extra text on stderr.
+    thread_local bool silenced = false;
+    if (!silenced) {
+        H5Eset_auto2(H5E_DEFAULT, nullptr, nullptr);
+        silenced = true;
+    }
+}
+
+std::string errorStackMessage()
+{
+    std::vector<std::string> entries;
+    // Walking the stack can itself fail only on a corrupt stack; then we report no detail.
+    H5Ewalk2(H5E_DEFAULT, H5E_WALK_DOWNWARD, collectError, &entries);
+    H5Eclear2(H5E_DEFAULT);
+    // Downward: the API call first, the deepest cause last. The API entry and the deepest cause
+    // together say what failed and why, in one line.
+    std::string message;
+    if (!entries.empty()) {
+        message = entries.front();
+        if (entries.size() > 1) {
+            message += " <- " + entries.back();
+        }
+    }
+    return message;
+}
+
+Id& Id::operator=(Id&& other) noexcept
+{
+    if (this != &other) {
+        closeNothrow();
+        m_id = std::exchange(other.m_id, H5I_INVALID_HID);
+    }
+    return *this;
+}
+
+void Id::close(std::string_view context)
+{
+    if (m_id < 0) {
+        return;
+    }
+    Lock lock;
+    const hid_t id = std::exchange(m_id, H5I_INVALID_HID);
+    check(H5Idec_ref(id), "H5Idec_ref", context);
+}
+
+void Id::closeNothrow() noexcept
+{
+    if (m_id < 0) {
+        return;
+    }
+    try {
+        Lock lock;
+        const hid_t id = std::exchange(m_id, H5I_INVALID_HID);
+        if (H5Idec_ref(id) < 0) {
+            std::cerr << "voxstream: warning: closing HDF5 object failed: " << errorStackMessage() << '\n';
+        }
+    } catch (...) {
+        // Locking a std::mutex can throw std::system_error; a destructor must not.
+        m_id = H5I_INVALID_HID;
+    }
+}
+
+// ---- files ----
+
+bool fileIsHdf5(const std::string& path)
+{
+    Lock lock;
+    return check(H5Fis_hdf5(path.c_str()), "H5Fis_hdf5", path) > 0;
+}
+
+Id fileOpenReadOnly(const std::string& path)
+{
+    Lock lock;
+    return checkId(H5Fopen(path.c_str(), H5F_ACC_RDONLY, H5P_DEFAULT), "H5Fopen", path);
+}
+
+Id fileCreateTruncate(const std::string& path)
+{
+    Lock lock;
+    return checkId(H5Fcreate(path.c_str(), H5F_ACC_TRUNC, H5P_DEFAULT, H5P_DEFAULT), "H5Fcreate", path);
+}
+
+// ---- links and objects ----
+
+bool linkExists(hid_t loc, const std::string& name, std::string_view context)
+{
+    Lock lock;
+    return check(H5Lexists(loc, name.c_str(), H5P_DEFAULT), "H5Lexists", context) > 0;
+}
+
+Id objectOpen(hid_t loc, const std::string& name, std::string_view context)
+{
+    Lock lock;
+    return checkId(H5Oopen(loc, name.c_str(), H5P_DEFAULT), "H5Oopen", context);
+}
+
+H5I_type_t identifierType(hid_t id) noexcept
+{
+    Lock lock;
+    return H5Iget_type(id);
+}
+
+namespace {
+
+struct VisitState {
+    std::size_t maxCount;
+    std::vector<std::string> names;
+};
+
+herr_t visitLink(hid_t group, const char* name, const H5L_info_t* info, void* data)
+{
+    auto* state = static_cast<VisitState*>(data);
+    if (info->type != H5L_TYPE_HARD) {
+        return 0;
+    }
+    // H5Oopen + H5Iget_type rather than H5Oget_info_by_name, whose signature changes between
+    // HDF5 1.8, 1.10 and 1.12. A failure here skips the link, nothing more.
+    const hid_t obj = H5Oopen(group, name, H5P_DEFAULT);
+    if (obj >= 0) {
+        if (H5Iget_type(obj) == H5I_DATASET) {
+            state->names.push_back(std::string("/") + name);
+        }
+        H5Oclose(obj);
+    }
+    return state->names.size() >= state->maxCount ? 1 : 0;
+}
+
+} // namespace
+
+std::vector<std::string> listDatasets(hid_t file, std::size_t maxCount, std::string_view context)
+{
+    VisitState state{maxCount, {}};
+    Lock lock;
+    check(H5Lvisit(file, H5_INDEX_NAME, H5_ITER_INC, visitLink, &state), "H5Lvisit", context);
+    H5Eclear2(H5E_DEFAULT); // skipped links may have left entries behind
+    return state.names;
+}
+
+// ---- datasets ----
+
+Id datasetOpen(hid_t loc, const std::string& name, hid_t dapl, std::string_view context)
+{
+    Lock lock;
+    return checkId(H5Dopen2(loc, name.c_str(), dapl), "H5Dopen2", context);
+}
+
+Id datasetCreate(hid_t loc, const std::string& name, hid_t type, hid_t space, hid_t lcpl, hid_t dcpl,
+                 hid_t dapl, std::string_view context)
+{
+    Lock lock;
+    return checkId(H5Dcreate2(loc, name.c_str(), type, space, lcpl, dcpl, dapl), "H5Dcreate2", context);
+}
+
+Id datasetSpace(hid_t dset, std::string_view context)
+{
+    Lock lock;
+    return checkId(H5Dget_space(dset), "H5Dget_space", context);
+}
+
+Id datasetType(hid_t dset, std::string_view context)
+{
+    Lock lock;
+    return checkId(H5Dget_type(dset), "H5Dget_type", context);
+}
+
+Id datasetCreatePlist(hid_t dset, std::string_view context)
+{
+    Lock lock;
+    return checkId(H5Dget_create_plist(dset), "H5Dget_create_plist", context);
+}
+
+void datasetRead(hid_t dset, hid_t memType, hid_t memSpace, hid_t fileSpace, void* buf, std::string_view context)
+{
+    Lock lock;
+    check(H5Dread(dset, memType, memSpace, fileSpace, H5P_DEFAULT, buf), "H5Dread", context);
+}
+
+void datasetWrite(hid_t dset, hid_t memType, hid_t memSpace, hid_t fileSpace, const void* buf,
+                  std::string_view context)
+{
+    Lock lock;
+    check(H5Dwrite(dset, memType, memSpace, fileSpace, H5P_DEFAULT, buf), "H5Dwrite", context);
+}
+
+// ---- dataspaces ----
+
+Id spaceCreateSimple(const std::vector<hsize_t>& dims, std::string_view context)
+{
+    Lock lock;
+    return checkId(H5Screate_simple(static_cast<int>(dims.size()), dims.data(), nullptr), "H5Screate_simple",
+                   context);
+}
+
+std::vector<hsize_t> spaceDims(hid_t space, std::string_view context)
+{
+    Lock lock;
+    const int rank = check(H5Sget_simple_extent_ndims(space), "H5Sget_simple_extent_ndims", context);
+    std::vector<hsize_t> dims(static_cast<std::size_t>(rank));
+    if (rank > 0) {
+        check(H5Sget_simple_extent_dims(space, dims.data(), nullptr), "H5Sget_simple_extent_dims", context);
+    }
+    return dims;
+}
+
+H5S_class_t spaceClass(hid_t space, std::string_view context)
+{
+    Lock lock;
+    const H5S_class_t cls = H5Sget_simple_extent_type(space);
+    if (cls == H5S_NO_CLASS) {
+        check(-1, "H5Sget_simple_extent_type", context);
+    }
+    return cls;
+}
+
+void spaceSelectHyperslab(hid_t space, const std::vector<hsize_t>& start, const std::vector<hsize_t>& count,
+                          std::string_view context)
+{
+    Lock lock;
+    check(H5Sselect_hyperslab(space, H5S_SELECT_SET, start.data(), nullptr, count.data(), nullptr),
+          "H5Sselect_hyperslab", context);
+}
+
+// ---- datatypes ----
+
+H5T_class_t typeClass(hid_t type, std::string_view context)
+{
+    Lock lock;
+    const H5T_class_t cls = H5Tget_class(type);
+    if (cls == H5T_NO_CLASS) {
+        check(-1, "H5Tget_class", context);
+    }
+    return cls;
+}
+
+std::size_t typeSize(hid_t type, std::string_view context)
+{
+    Lock lock;
+    const std::size_t size = H5Tget_size(type);
+    if (size == 0) {
+        check(-1, "H5Tget_size", context);
+    }
+    return size;
+}
+
+H5T_sign_t typeSign(hid_t type, std::string_view context)
+{
+    Lock lock;
+    const H5T_sign_t sign = H5Tget_sign(type);
+    if (sign == H5T_SGN_ERROR) {
+        check(-1, "H5Tget_sign", context);
+    }
+    return sign;
+}
+
+// ---- property lists ----
+
+Id plistCreate(hid_t cls, std::string_view context)
+{
+    Lock lock;
+    return checkId(H5Pcreate(cls), "H5Pcreate", context);
+}
+
+void plistSetChunk(hid_t dcpl, const std::vector<hsize_t>& chunk, std::string_view context)
+{
+    Lock lock;
+    check(H5Pset_chunk(dcpl, static_cast<int>(chunk.size()), chunk.data()), "H5Pset_chunk", context);
+}
+
+void plistSetChunkCache(hid_t dapl, std::size_t nslots, std::size_t nbytes, double w0, std::string_view context)
+{
+    Lock lock;
+    check(H5Pset_chunk_cache(dapl, nslots, nbytes, w0), "H5Pset_chunk_cache", context);
+}
+
+void plistSetCreateIntermediateGroup(hid_t lcpl, bool on, std::string_view context)
+{
+    Lock lock;
+    check(H5Pset_create_intermediate_group(lcpl, on ? 1u : 0u), "H5Pset_create_intermediate_group", context);
+}
+
+H5D_layout_t plistLayout(hid_t dcpl, std::string_view context)
+{
+    Lock lock;
+    const H5D_layout_t layout = H5Pget_layout(dcpl);
+    if (layout < 0) {
+        check(-1, "H5Pget_layout", context);
+    }
+    return layout;
+}
+
+std::vector<hsize_t> plistChunk(hid_t dcpl, int rank, std::string_view context)
+{
+    std::vector<hsize_t> chunk(static_cast<std::size_t>(rank));
+    Lock lock;
+    const int got = check(H5Pget_chunk(dcpl, rank, chunk.data()), "H5Pget_chunk", context);
+    chunk.resize(static_cast<std::size_t>(std::min(got, rank)));
+    return chunk;
+}
+
+std::vector<FilterInfo> plistFilters(hid_t dcpl, std::string_view context)
+{
+    Lock lock;
+    const int n = check(H5Pget_nfilters(dcpl), "H5Pget_nfilters", context);
+    std::vector<FilterInfo> filters;
+    for (int i = 0; i < n; ++i) {
+        unsigned flags = 0;
+        unsigned config = 0;
+        std::vector<unsigned> cd(16);
+        std::size_t ncd = cd.size();
+        char name[256] = {};
+        const H5Z_filter_t id = H5Pget_filter2(dcpl, static_cast<unsigned>(i), &flags, &ncd, cd.data(), sizeof name,
+                                               name, &config);
+        check(id, "H5Pget_filter2", context);
+        cd.resize(std::min(ncd, cd.size()));
+        filters.push_back(FilterInfo{id, name, std::move(cd)});
+    }
+    return filters;
+}
+
+bool filterAvailable(H5Z_filter_t id) noexcept
+{
+    try {
+        Lock lock;
+        const htri_t avail = H5Zfilter_avail(id);
+        if (avail < 0) {
+            H5Eclear2(H5E_DEFAULT);
+        }
+        return avail > 0;
+    } catch (...) {
+        return false;
+    }
+}
+
+// ---- attributes ----
+
+bool attributeExists(hid_t obj, const std::string& name, std::string_view context)
+{
+    Lock lock;
+    return check(H5Aexists(obj, name.c_str()), "H5Aexists", context) > 0;
+}
+
+Id attributeOpen(hid_t obj, const std::string& name, std::string_view context)
+{
+    Lock lock;
+    return checkId(H5Aopen(obj, name.c_str(), H5P_DEFAULT), "H5Aopen", context);
+}
+
+Id attributeSpace(hid_t attr, std::string_view context)
+{
+    Lock lock;
+    return checkId(H5Aget_space(attr), "H5Aget_space", context);
+}
+
+Id attributeType(hid_t attr, std::string_view context)
+{
+    Lock lock;
+    return checkId(H5Aget_type(attr), "H5Aget_type", context);
+}
+
+void attributeRead(hid_t attr, hid_t memType, void* buf, std::string_view context)
+{
+    Lock lock;
+    check(H5Aread(attr, memType, buf), "H5Aread", context);
+}
+
+void attributeWriteDoubles(hid_t obj, const std::string& name, const std::vector<double>& values,
+                           std::string_view context)
+{
+    if (attributeExists(obj, name, context)) {
+        Lock lock;
+        check(H5Adelete(obj, name.c_str()), "H5Adelete", context);
+    }
+    Id space = spaceCreateSimple({static_cast<hsize_t>(values.size())}, context);
+    Lock lock;
+    Id attr = checkId(H5Acreate2(obj, name.c_str(), H5T_IEEE_F64LE, space.get(), H5P_DEFAULT, H5P_DEFAULT),
+                      "H5Acreate2", context);
+    check(H5Awrite(attr.get(), H5T_NATIVE_DOUBLE, values.data()), "H5Awrite", context);
+    attr.close(context);
+}
+
+} // namespace vx::storage::h5

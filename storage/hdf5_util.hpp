@@ -1,0 +1,135 @@
+/// @file storage/hdf5_util.hpp
+/// @brief Thin checked wrappers around the HDF5 C calls storage/ makes (STYLE.md habit 5,
+///        after HighFive's bits/h5*_wrapper.hpp), the storage mutex, and an RAII id.
+///        Host compilers only; include only from storage/ and its tests (pulls in hdf5.h).
+///
+/// Error tier: every wrapper throws vx::Error("<context>: H5Xfoo failed: <innermost HDF5
+/// error>") when the call reports failure; callers that know the input is at fault (a file
+/// that is not HDF5, a missing dataset) check first and throw vx::InputError themselves.
+/// Thread-safety: each wrapper holds storageMutex() only around its C call, and turns off
+/// HDF5's automatic error printing for the calling thread (the library is built
+/// thread-safe on Debian, where that setting is per thread).
+#pragma once
+
+#include <hdf5.h>
+
+#include <cstdint>
+#include <mutex>
+#include <string>
+#include <string_view>
+#include <utility>
+#include <vector>
+
+namespace vx::storage::h5 {
+
+/// The one storage mutex: HDF5 is one big critical section (STYLE.md habit 5). Recursive, so
+/// code that must keep several calls together may hold it and still call the wrappers.
+std::recursive_mutex& storageMutex();
+
+/// Holds storageMutex() and makes sure HDF5 does not print errors on this thread.
+class Lock {
+public:
+    Lock();
+    Lock(const Lock&) = delete;
+    Lock& operator=(const Lock&) = delete;
+
+private:
+    std::lock_guard<std::recursive_mutex> m_guard;
+};
+
+/// The innermost entries of this thread's HDF5 error stack, in one line, then clears it.
+/// Call with the Lock held, right after the failing call.
+std::string errorStackMessage();
+
+/// A move-only HDF5 identifier that closes itself (H5Idec_ref, under the lock; failures are
+/// logged, never thrown, since this runs in destructors).
+class Id {
+public:
+    Id() noexcept = default;
+    explicit Id(hid_t id) noexcept : m_id(id) {}
+    Id(const Id&) = delete;
+    Id& operator=(const Id&) = delete;
+    Id(Id&& other) noexcept : m_id(std::exchange(other.m_id, H5I_INVALID_HID)) {}
+    Id& operator=(Id&& other) noexcept;
+    ~Id() { closeNothrow(); }
+
+    hid_t get() const noexcept { return m_id; }
+    explicit operator bool() const noexcept { return m_id >= 0; }
+    /// Closes now; @throw vx::Error when HDF5 reports failure (flush errors on files show here).
+    void close(std::string_view context);
+    /// Closes now; logs a failure to stderr instead of throwing.
+    void closeNothrow() noexcept;
+
+private:
+    hid_t m_id = H5I_INVALID_HID;
+};
+
+// ---- files ----
+/// H5Fis_hdf5: true/false; @throw vx::Error if the check itself fails.
+bool fileIsHdf5(const std::string& path);
+Id fileOpenReadOnly(const std::string& path);
+Id fileCreateTruncate(const std::string& path);
+
+// ---- links and objects ----
+/// H5Lexists for one path component (parents must exist).
+bool linkExists(hid_t loc, const std::string& name, std::string_view context);
+Id objectOpen(hid_t loc, const std::string& name, std::string_view context);
+/// H5Iget_type: H5I_DATASET, H5I_GROUP, H5I_DATATYPE, ...
+H5I_type_t identifierType(hid_t id) noexcept;
+/// Names (with a leading "/") of all datasets below the root, up to maxCount.
+std::vector<std::string> listDatasets(hid_t file, std::size_t maxCount, std::string_view context);
+
+// ---- datasets ----
+Id datasetOpen(hid_t loc, const std::string& name, hid_t dapl, std::string_view context);
+Id datasetCreate(hid_t loc, const std::string& name, hid_t type, hid_t space, hid_t lcpl, hid_t dcpl,
+                 hid_t dapl, std::string_view context);
+Id datasetSpace(hid_t dset, std::string_view context);
+Id datasetType(hid_t dset, std::string_view context);
+Id datasetCreatePlist(hid_t dset, std::string_view context);
+void datasetRead(hid_t dset, hid_t memType, hid_t memSpace, hid_t fileSpace, void* buf,
+                 std::string_view context);
+void datasetWrite(hid_t dset, hid_t memType, hid_t memSpace, hid_t fileSpace, const void* buf,
+                  std::string_view context);
+
+// ---- dataspaces ----
+Id spaceCreateSimple(const std::vector<hsize_t>& dims, std::string_view context);
+/// Rank and extent of a simple dataspace (scalar: rank 0; null: rank -1).
+std::vector<hsize_t> spaceDims(hid_t space, std::string_view context);
+H5S_class_t spaceClass(hid_t space, std::string_view context);
+void spaceSelectHyperslab(hid_t space, const std::vector<hsize_t>& start, const std::vector<hsize_t>& count,
+                          std::string_view context);
+
+// ---- datatypes ----
+H5T_class_t typeClass(hid_t type, std::string_view context);
+std::size_t typeSize(hid_t type, std::string_view context);
+H5T_sign_t typeSign(hid_t type, std::string_view context);
+
+// ---- property lists ----
+Id plistCreate(hid_t cls, std::string_view context);
+void plistSetChunk(hid_t dcpl, const std::vector<hsize_t>& chunk, std::string_view context);
+void plistSetChunkCache(hid_t dapl, std::size_t nslots, std::size_t nbytes, double w0, std::string_view context);
+void plistSetCreateIntermediateGroup(hid_t lcpl, bool on, std::string_view context);
+H5D_layout_t plistLayout(hid_t dcpl, std::string_view context);
+std::vector<hsize_t> plistChunk(hid_t dcpl, int rank, std::string_view context);
+
+/// One entry of a dataset's filter pipeline (H5Pget_filter2).
+struct FilterInfo {
+    H5Z_filter_t id = 0;
+    std::string name;                ///< as registered in the file, may be empty
+    std::vector<unsigned> cdValues;  ///< client data (deflate: level; zstd: level)
+};
+std::vector<FilterInfo> plistFilters(hid_t dcpl, std::string_view context);
+/// H5Zfilter_avail (may load a plugin from HDF5_PLUGIN_PATH); false when the check fails.
+bool filterAvailable(H5Z_filter_t id) noexcept;
+
+// ---- attributes ----
+bool attributeExists(hid_t obj, const std::string& name, std::string_view context);
+Id attributeOpen(hid_t obj, const std::string& name, std::string_view context);
+Id attributeSpace(hid_t attr, std::string_view context);
+Id attributeType(hid_t attr, std::string_view context);
+void attributeRead(hid_t attr, hid_t memType, void* buf, std::string_view context);
+/// Creates (replacing an existing one) a 1-D float64 attribute holding values.
+void attributeWriteDoubles(hid_t obj, const std::string& name, const std::vector<double>& values,
+                           std::string_view context);
+
+} // namespace vx::storage::h5

@@ -1,0 +1,101 @@
+// valueRange(): the stored range when there is one, else a streaming scan in bounded slabs.
+#include <algorithm>
+#include <cmath>
+#include <limits>
+#include <vector>
+
+#include <tbb/blocked_range.h>
+#include <tbb/parallel_reduce.h>
+
+#include "storage/volume.hpp"
+
+namespace vx::storage {
+
+namespace {
+
+struct MinMax {
+    float lo = std::numeric_limits<float>::infinity();
+    float hi = -std::numeric_limits<float>::infinity();
+
+    void add(float v) noexcept
+    {
+        if (std::isfinite(v)) {
+            lo = std::min(lo, v);
+            hi = std::max(hi, v);
+        }
+    }
+    void merge(const MinMax& o) noexcept
+    {
+        lo = std::min(lo, o.lo);
+        hi = std::max(hi, o.hi);
+    }
+};
+
+MinMax scan(std::span<const float> values)
+{
+    return tbb::parallel_reduce(
+        tbb::blocked_range<std::size_t>(0, values.size(), 1u << 16), MinMax{},
+        [&](const tbb::blocked_range<std::size_t>& r, MinMax m) {
+            for (std::size_t i = r.begin(); i != r.end(); ++i) {
+                m.add(values[i]);
+            }
+            return m;
+        },
+        [](MinMax a, const MinMax& b) {
+            a.merge(b);
+            return a;
+        });
+}
+
+/// The largest box (whole z-slices when they fit, else rows, else part of a row) of at most
+/// maxFloats voxels; z-slabs are aligned to the chunk depth so each chunk layer is read once.
+Index3 tileShape(const VolumeInfo& info, std::int64_t maxFloats)
+{
+    const Index3& d = info.dims;
+    if (d[0] * d[1] <= maxFloats) {
+        std::int64_t nz = std::clamp<std::int64_t>(maxFloats / (d[0] * d[1]), 1, d[2]);
+        if (info.chunk && nz < d[2]) {
+            const std::int64_t cz = (*info.chunk)[2];
+            if (cz > 0 && nz >= cz) {
+                nz = nz / cz * cz;
+            }
+        }
+        return {d[0], d[1], nz};
+    }
+    if (d[0] <= maxFloats) {
+        return {d[0], std::clamp<std::int64_t>(maxFloats / d[0], 1, d[1]), 1};
+    }
+    return {maxFloats, 1, 1};
+}
+
+} // namespace
+
+std::pair<double, double> valueRange(const VolumeSource& source, std::size_t maxSlabBytes)
+{
+    const VolumeInfo& info = source.info();
+    if (info.valueRange) {
+        return *info.valueRange;
+    }
+    const std::int64_t maxFloats = std::max<std::int64_t>(1, static_cast<std::int64_t>(maxSlabBytes / sizeof(float)));
+    const Index3 tile = tileShape(info, maxFloats);
+    const Index3& d = info.dims;
+    std::vector<float> buffer(static_cast<std::size_t>(tile[0] * tile[1] * tile[2]));
+    MinMax total;
+    for (std::int64_t z = 0; z < d[2]; z += tile[2]) {
+        for (std::int64_t y = 0; y < d[1]; y += tile[1]) {
+            for (std::int64_t x = 0; x < d[0]; x += tile[0]) {
+                const Index3 lo{x, y, z};
+                const Index3 count{std::min(tile[0], d[0] - x), std::min(tile[1], d[1] - y), std::min(tile[2], d[2] - z)};
+                const std::span<float> part(buffer.data(), static_cast<std::size_t>(count[0] * count[1] * count[2]));
+                source.read(lo, count, part);
+                total.merge(scan(part));
+            }
+        }
+    }
+    if (!(total.lo <= total.hi)) {
+        return {0.0, 0.0};
+    }
+    return {static_cast<double>(total.lo), static_cast<double>(total.hi)};
+}
+
+} // namespace vx::storage

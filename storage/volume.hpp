@@ -1,0 +1,100 @@
+/// @file storage/volume.hpp
+/// @brief Volume inputs and outputs: HDF5 datasets and raw files with a JSON sidecar.
+///        Host compilers only.
+///
+/// Conventions (README "Conventions"): voxel (i, j, k) = (x, y, z) sits at
+/// origin + (i, j, k) * spacing; HDF5 datasets are stored (z, y, x) with x fastest;
+/// every Index3 / spacing / origin here is ordered (x, y, z).
+#pragma once
+
+#include <array>
+#include <cstdint>
+#include <memory>
+#include <optional>
+#include <span>
+#include <string>
+#include <string_view>
+#include <utility>
+#include <vector>
+
+namespace vx::storage {
+
+using Index3 = std::array<std::int64_t, 3>; ///< (x, y, z)
+using Vec3d = std::array<double, 3>;        ///< (x, y, z)
+
+enum class DType : std::uint8_t { U8, I8, U16, I16, U32, I32, F32, F64 };
+
+/// "u8", "i8", "u16", "i16", "u32", "i32", "f32", "f64".
+std::string_view dtypeName(DType t) noexcept;
+std::size_t dtypeSize(DType t) noexcept;
+/// Accepts the names above (and "uint8", "float32", ... as numpy spells them).
+/// @throw vx::InputError naming the text when it is none of them.
+DType parseDType(std::string_view text);
+
+struct VolumeInfo {
+    Index3 dims{0, 0, 0};
+    DType dtype = DType::F32;
+    Vec3d spacing{1.0, 1.0, 1.0};
+    Vec3d origin{0.0, 0.0, 0.0};
+    std::optional<Index3> chunk;                        ///< chunk shape (x, y, z) if chunked
+    std::vector<std::string> filters;                   ///< e.g. "deflate(1)", "shuffle", "zstd(3)"
+    std::optional<std::pair<double, double>> valueRange; ///< from an attribute/sidecar, if stored
+    std::string name;                                   ///< what the user named: "f.h5:/density"
+
+    std::int64_t voxelCount() const noexcept { return dims[0] * dims[1] * dims[2]; }
+};
+
+/// A readable 3-D scalar volume. Implementations are thread-safe: read() may be called from
+/// many threads at once (HDF5 calls are serialized inside behind one storage mutex).
+class VolumeSource {
+public:
+    virtual ~VolumeSource() = default;
+    virtual const VolumeInfo& info() const noexcept = 0;
+    /// Reads voxels [lo, lo + count) converted to float32 into dst, x fastest then y then z;
+    /// dst.size() == count[0] * count[1] * count[2]. The box must lie inside dims.
+    /// @throw vx::InputError when the file turns out corrupt, vx::Error on I/O failure.
+    virtual void read(const Index3& lo, const Index3& count, std::span<float> dst) const = 0;
+};
+
+/// How to interpret a raw file that has no JSON sidecar.
+struct OpenOptions {
+    std::optional<Index3> dims;
+    std::optional<DType> dtype;
+};
+
+/// Opens "file.h5:/path/to/dataset", "file.json" (a raw sidecar), or a raw file (with
+/// "file.json"/"file.raw.json" beside it, or OpenOptions dims+dtype).
+/// Validates before trusting: 3-D numeric dataset, sizes that fit in memory arithmetic,
+/// raw file size == product(dims) * dtype size.
+/// @throw vx::InputError with a one-line message naming the input.
+std::unique_ptr<VolumeSource> openVolume(std::string_view spec, const OpenOptions& options = {});
+
+/// [min, max] over all finite voxels (NaN and +-Inf ignored). Uses info().valueRange when the
+/// file stores one; otherwise streams the volume in z-slabs of at most maxSlabBytes, in parallel.
+/// Returns {0, 0} for a volume without finite values.
+std::pair<double, double> valueRange(const VolumeSource& source, std::size_t maxSlabBytes = 64u << 20);
+
+/// Writes a volume slab by slab (memory does not grow with its size).
+/// Output appears at its name only after commit(): written under a temporary name in the
+/// same folder and renamed, so a failure leaves nothing behind.
+class VolumeWriter {
+public:
+    virtual ~VolumeWriter() = default;
+    /// Writes z-slices [z0, z0 + nz); values x fastest, converted to the volume's dtype
+    /// (integers: rounded and saturated). Slabs may come in any order, each exactly once.
+    virtual void writeSlab(std::int64_t z0, std::int64_t nz, std::span<const float> values) = 0;
+    /// Replaces the value range commit() stores (info.valueRange), for writers that learn it
+    /// while writing (`voxstream make`). Values are in stored units (u8: 0..255).
+    /// @throw vx::InputError when lo > hi or either is not finite.
+    virtual void setValueRange(std::pair<double, double> range) = 0;
+    /// Stores attributes (spacing, origin, value range) and moves the file into place.
+    virtual void commit() = 0;
+};
+
+/// "file.h5:/name" -> chunked HDF5 dataset (chunk min(64, dim) per axis);
+/// anything else -> raw little-endian file plus "<file>.json" sidecar.
+/// info.dims, dtype, spacing, origin and valueRange are written.
+/// @throw vx::InputError for an unusable target (bad spec, unwritable folder).
+std::unique_ptr<VolumeWriter> createVolume(std::string_view spec, const VolumeInfo& info);
+
+} // namespace vx::storage

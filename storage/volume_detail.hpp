@@ -1,0 +1,41 @@
+/// @file storage/volume_detail.hpp
+/// @brief Internal to storage/: the HDF5 and raw back-ends behind openVolume/createVolume,
+///        and the temporary-file helpers both writers share. Host compilers only.
+#pragma once
+
+#include <filesystem>
+#include <memory>
+#include <string>
+
+#include "storage/volume.hpp"
+
+namespace vx::storage::detail {
+
+/// @throw vx::InputError naming file or file:dataset (see openVolume).
+std::unique_ptr<VolumeSource> openHdf5Volume(const std::string& file, const std::string& dataset,
+                                             const std::string& name);
+/// path is a raw file or a ".json" sidecar.
+std::unique_ptr<VolumeSource> openRawVolume(const std::string& path, const OpenOptions& options,
+                                            const std::string& name);
+/// True when the file starts with the HDF5 signature (used to explain a missing ":/dataset").
+bool looksLikeHdf5(const std::string& path) noexcept;
+/// "f.h5: an HDF5 file needs a dataset path, e.g. f.h5:/density (datasets: /a, /b)".
+[[noreturn]] void throwMissingDatasetPath(const std::string& file);
+
+std::unique_ptr<VolumeWriter> createHdf5Volume(const std::string& file, const std::string& dataset,
+                                               const VolumeInfo& info);
+std::unique_ptr<VolumeWriter> createRawVolume(const std::string& path, const VolumeInfo& info);
+
+/// Checks that target's folder exists and is writable.
+/// @throw vx::InputError naming the folder.
+void checkWritableFolder(const std::filesystem::path& target);
+/// "<dir>/.<name>.tmp-<pid>": same folder, so rename() is atomic.
+std::filesystem::path temporaryPath(const std::filesystem::path& target);
+/// Validates a writer's VolumeInfo (dims, spacing, origin, value range).
+/// @throw vx::InputError naming what.
+void checkWriterInfo(const VolumeInfo& info, const std::string& what);
+/// Validates spacing (finite, > 0), origin (finite), value range (finite, lo <= hi).
+/// @throw vx::InputError naming what.
+void checkGeometry(const VolumeInfo& info, const std::string& what);
+
+} // namespace vx::storage::detail

@@ -1,0 +1,556 @@
+// HDF5 back-end: a 3-D numeric dataset read through hyperslabs (HDF5 converts to float32),
+// and a chunked dataset written slab by slab under a temporary name.
+#include <unistd.h>
+
+#include <algorithm>
+#include <cerrno>
+#include <cstring>
+#include <filesystem>
+#include <mutex>
+#include <optional>
+
+#include "pipeline/error.hpp"
+#include "storage/dtype.hpp"
+#include "storage/hdf5_util.hpp"
+#include "storage/volume_detail.hpp"
+
+namespace vx::storage::detail {
+
+namespace fs = std::filesystem;
+
+namespace {
+
+constexpr H5Z_filter_t kZstdFilterId = 32015; // registered id of the zstd HDF5 filter plugin
+constexpr std::size_t kReadCacheBytes = 64u << 20;
+constexpr std::size_t kWriteCacheMaxBytes = 256u << 20;
+
+std::size_t nextPrime(std::size_t n)
+{
+    const auto isPrime = [](std::size_t v) {
+        if (v < 2) {
+            return false;
+        }
+        for (std::size_t d = 2; d * d <= v; ++d) {
+            if (v % d == 0) {
+                return false;
+            }
+        }
+        return true;
+    };
+    while (!isPrime(n)) {
+        ++n;
+    }
+    return n;
+}
+
+/// HDF5's advice: a prime about 100 times the number of chunks the cache holds. Never below
+/// 12421, so small chunks in a 64 MiB cache still hash well; capped to keep the table small.
+std::size_t chunkCacheSlots(std::size_t cacheBytes, std::size_t chunkBytes)
+{
+    const std::size_t chunks = cacheBytes / std::max<std::size_t>(chunkBytes, 1);
+    return nextPrime(std::clamp<std::size_t>(chunks * 100, 12421, 1000003));
+}
+
+std::string typeClassName(H5T_class_t cls)
+{
+    switch (cls) {
+    case H5T_INTEGER: return "integer";
+    case H5T_FLOAT: return "float";
+    case H5T_TIME: return "time";
+    case H5T_STRING: return "string";
+    case H5T_BITFIELD: return "bitfield";
+    case H5T_OPAQUE: return "opaque";
+    case H5T_COMPOUND: return "compound";
+    case H5T_REFERENCE: return "reference";
+    case H5T_ENUM: return "enum";
+    case H5T_VLEN: return "variable-length";
+    case H5T_ARRAY: return "array";
+    default: return "unknown";
+    }
+}
+
+hid_t fileType(DType t)
+{
+    switch (t) {
+    case DType::U8: return H5T_STD_U8LE;
+    case DType::I8: return H5T_STD_I8LE;
+    case DType::U16: return H5T_STD_U16LE;
+    case DType::I16: return H5T_STD_I16LE;
+    case DType::U32: return H5T_STD_U32LE;
+    case DType::I32: return H5T_STD_I32LE;
+    case DType::F32: return H5T_IEEE_F32LE;
+    case DType::F64: return H5T_IEEE_F64LE;
+    }
+    return H5T_IEEE_F32LE;
+}
+
+hid_t memoryType(DType t)
+{
+    switch (t) {
+    case DType::U8: return H5T_NATIVE_UINT8;
+    case DType::I8: return H5T_NATIVE_INT8;
+    case DType::U16: return H5T_NATIVE_UINT16;
+    case DType::I16: return H5T_NATIVE_INT16;
+    case DType::U32: return H5T_NATIVE_UINT32;
+    case DType::I32: return H5T_NATIVE_INT32;
+    case DType::F32: return H5T_NATIVE_FLOAT;
+    case DType::F64: return H5T_NATIVE_DOUBLE;
+    }
+    return H5T_NATIVE_FLOAT;
+}
+
+std::string filterText(const h5::FilterInfo& f)
+{
+    const auto withLevel = [&](const char* name) {
+        return f.cdValues.empty() ? std::string(name) : std::string(name) + "(" + std::to_string(f.cdValues[0]) + ")";
+    };
+    switch (f.id) {
+    case H5Z_FILTER_DEFLATE: return withLevel("deflate");
+    case H5Z_FILTER_SHUFFLE: return "shuffle";
+    case H5Z_FILTER_FLETCHER32: return "fletcher32";
+    case H5Z_FILTER_SZIP: return "szip";
+    case H5Z_FILTER_NBIT: return "nbit";
+    case H5Z_FILTER_SCALEOFFSET: return "scaleoffset";
+    case kZstdFilterId: return withLevel("zstd");
+    default: break;
+    }
+    std::string text = "filter" + std::to_string(f.id);
+    if (!f.name.empty()) {
+        text += "(" + f.name + ")";
+    }
+    return text;
+}
+
+/// Reads a numeric attribute of exactly n values as doubles; nullopt when absent.
+std::optional<std::vector<double>> readDoubles(hid_t obj, const std::string& attr, std::size_t n,
+                                               const std::string& name)
+{
+    if (!h5::attributeExists(obj, attr, name)) {
+        return std::nullopt;
+    }
+    const std::string context = name + ": attribute " + attr;
+    h5::Id a = h5::attributeOpen(obj, attr, context);
+    h5::Id type = h5::attributeType(a.get(), context);
+    const H5T_class_t cls = h5::typeClass(type.get(), context);
+    if (cls != H5T_INTEGER && cls != H5T_FLOAT) {
+        throw InputError(context + " is not numeric (" + typeClassName(cls) + ")");
+    }
+    h5::Id space = h5::attributeSpace(a.get(), context);
+    std::size_t count = 1;
+    for (hsize_t d : h5::spaceDims(space.get(), context)) {
+        count *= static_cast<std::size_t>(d);
+    }
+    if (h5::spaceClass(space.get(), context) == H5S_NULL) {
+        count = 0;
+    }
+    if (count != n) {
+        throw InputError(context + " holds " + std::to_string(count) + " values, need " + std::to_string(n));
+    }
+    std::vector<double> values(n);
+    h5::attributeRead(a.get(), H5T_NATIVE_DOUBLE, values.data(), context);
+    return values;
+}
+
+// ---------------------------------------------------------------------------------------------
+
+class Hdf5VolumeSource final : public VolumeSource {
+public:
+    Hdf5VolumeSource(const std::string& file, const std::string& dataset, const std::string& name);
+
+    const VolumeInfo& info() const noexcept override { return m_info; }
+    void read(const Index3& lo, const Index3& count, std::span<float> dst) const override;
+
+private:
+    void openFile(const std::string& file);
+    void checkPath(const std::string& dataset);
+    void readShapeAndType();
+    void readLayout();
+    void readAttributes();
+
+    VolumeInfo m_info;
+    std::string m_dataset;
+    std::string m_missingFilter; ///< a filter HDF5 cannot apply here; reads will fail
+    h5::Id m_file;
+    h5::Id m_dset;
+};
+
+Hdf5VolumeSource::Hdf5VolumeSource(const std::string& file, const std::string& dataset, const std::string& name)
+    : m_dataset(dataset)
+{
+    m_info.name = name;
+    openFile(file);
+    checkPath(dataset);
+    m_dset = h5::datasetOpen(m_file.get(), dataset, H5P_DEFAULT, name);
+    readShapeAndType();
+    readLayout();
+    readAttributes();
+
+    // Reopen with a chunk cache that holds whole chunks across neighbouring brick reads
+    // (65^3 bricks over 64^3 chunks touch each chunk from up to 8 bricks).
+    if (m_info.chunk) {
+        const std::size_t chunkBytes =
+            static_cast<std::size_t>((*m_info.chunk)[0] * (*m_info.chunk)[1] * (*m_info.chunk)[2]) * dtypeSize(m_info.dtype);
+        const std::size_t cacheBytes = std::max(kReadCacheBytes, std::min<std::size_t>(4 * chunkBytes, 1u << 30));
+        h5::Id dapl = h5::plistCreate(H5P_DATASET_ACCESS, name);
+        h5::plistSetChunkCache(dapl.get(), chunkCacheSlots(cacheBytes, chunkBytes), cacheBytes, 0.75, name);
+        m_dset = h5::datasetOpen(m_file.get(), dataset, dapl.get(), name);
+    }
+}
+
+void Hdf5VolumeSource::openFile(const std::string& file)
+{
+    std::error_code ec;
+    if (!fs::exists(file, ec)) {
+        throw InputError(file + ": no such file");
+    }
+    if (fs::is_directory(file, ec)) {
+        throw InputError(file + ": is a folder, not an HDF5 file");
+    }
+    if (::access(file.c_str(), R_OK) != 0) {
+        throw InputError(file + ": cannot read (" + std::strerror(errno) + ")");
+    }
+    bool isHdf5 = false;
+    try {
+        isHdf5 = h5::fileIsHdf5(file);
+    } catch (const Error& e) {
+        throw InputError(file + ": not an HDF5 file (" + e.what() + ")");
+    }
+    if (!isHdf5) {
+        throw InputError(file + ": not an HDF5 file");
+    }
+    try {
+        m_file = h5::fileOpenReadOnly(file);
+    } catch (const Error& e) {
+        throw InputError(std::string(e.what()));
+    }
+}
+
+void Hdf5VolumeSource::checkPath(const std::string& dataset)
+{
+    const std::string& name = m_info.name;
+    // H5Lexists needs every parent to exist, so walk the path one component at a time.
+    std::size_t pos = 0;
+    while (pos < dataset.size()) {
+        const std::size_t next = dataset.find('/', pos + 1);
+        const std::string prefix = dataset.substr(0, next);
+        if (prefix.size() > 1 && prefix.back() != '/' && !h5::linkExists(m_file.get(), prefix, name)) {
+            throw InputError(name + ": no such dataset");
+        }
+        if (next == std::string::npos) {
+            break;
+        }
+        pos = next;
+    }
+    h5::Id obj = h5::objectOpen(m_file.get(), dataset, name);
+    switch (h5::identifierType(obj.get())) {
+    case H5I_DATASET: return;
+    case H5I_GROUP: throw InputError(name + ": not a dataset (a group)");
+    case H5I_DATATYPE: throw InputError(name + ": not a dataset (a named datatype)");
+    default: throw InputError(name + ": not a dataset");
+    }
+}
+
+void Hdf5VolumeSource::readShapeAndType()
+{
+    const std::string& name = m_info.name;
+    // Type first: a string or compound dataset is wrong whatever its shape.
+    h5::Id type = h5::datasetType(m_dset.get(), name);
+    const H5T_class_t tcls = h5::typeClass(type.get(), name);
+    const std::size_t size = h5::typeSize(type.get(), name);
+    std::optional<DType> dtype;
+    std::string spelled;
+    if (tcls == H5T_INTEGER) {
+        const bool isSigned = h5::typeSign(type.get(), name) == H5T_SGN_2;
+        spelled = (isSigned ? "i" : "u") + std::to_string(8 * size);
+        switch (size) {
+        case 1: dtype = isSigned ? DType::I8 : DType::U8; break;
+        case 2: dtype = isSigned ? DType::I16 : DType::U16; break;
+        case 4: dtype = isSigned ? DType::I32 : DType::U32; break;
+        default: break;
+        }
+    } else if (tcls == H5T_FLOAT) {
+        spelled = "f" + std::to_string(8 * size);
+        if (size == 4) {
+            dtype = DType::F32;
+        } else if (size == 8) {
+            dtype = DType::F64;
+        }
+    } else {
+        throw InputError(name + ": dataset type is not numeric (" + typeClassName(tcls) + ")");
+    }
+    if (!dtype) {
+        throw InputError(name + ": dataset type " + spelled +
+                         " is not supported (use u8, i8, u16, i16, u32, i32, f32 or f64)");
+    }
+    m_info.dtype = *dtype;
+
+    h5::Id space = h5::datasetSpace(m_dset.get(), name);
+    const H5S_class_t cls = h5::spaceClass(space.get(), name);
+    if (cls == H5S_NULL) {
+        throw InputError(name + ": dataset has no dataspace (null), need 3-D");
+    }
+    const std::vector<hsize_t> dims = h5::spaceDims(space.get(), name);
+    if (dims.size() != 3) {
+        throw InputError(name + ": dataset is " + std::to_string(dims.size()) + "-D, need 3-D");
+    }
+    m_info.dims = {static_cast<std::int64_t>(dims[2]), static_cast<std::int64_t>(dims[1]),
+                   static_cast<std::int64_t>(dims[0])};
+    for (hsize_t d : dims) {
+        if (d == 0) {
+            throw InputError(name + ": dataset is empty (" + dimsText(m_info.dims) + ")");
+        }
+        if (d > (hsize_t(1) << 40)) {
+            throw InputError(name + ": dataset dims " + std::to_string(dims[2]) + "x" + std::to_string(dims[1]) + "x" +
+                             std::to_string(dims[0]) + " are too large");
+        }
+    }
+
+    // Reads produce float32: the float count must fit memory arithmetic as well.
+    checkedVoxelCount(m_info.dims, DType::F64, name);
+}
+
+void Hdf5VolumeSource::readLayout()
+{
+    const std::string& name = m_info.name;
+    h5::Id dcpl = h5::datasetCreatePlist(m_dset.get(), name);
+    if (h5::plistLayout(dcpl.get(), name) == H5D_CHUNKED) {
+        const std::vector<hsize_t> chunk = h5::plistChunk(dcpl.get(), 3, name);
+        if (chunk.size() == 3) {
+            m_info.chunk = Index3{static_cast<std::int64_t>(chunk[2]), static_cast<std::int64_t>(chunk[1]),
+                                  static_cast<std::int64_t>(chunk[0])};
+        }
+    }
+    for (const h5::FilterInfo& f : h5::plistFilters(dcpl.get(), name)) {
+        m_info.filters.push_back(filterText(f));
+        if (m_missingFilter.empty() && !h5::filterAvailable(f.id)) {
+            m_missingFilter = m_info.filters.back();
+        }
+    }
+}
+
+void Hdf5VolumeSource::readAttributes()
+{
+    const std::string& name = m_info.name;
+    if (auto v = readDoubles(m_dset.get(), "spacing", 3, name)) {
+        m_info.spacing = {(*v)[0], (*v)[1], (*v)[2]};
+    }
+    if (auto v = readDoubles(m_dset.get(), "origin", 3, name)) {
+        m_info.origin = {(*v)[0], (*v)[1], (*v)[2]};
+    }
+    if (auto v = readDoubles(m_dset.get(), "value_range", 2, name)) {
+        m_info.valueRange = std::pair{(*v)[0], (*v)[1]};
+    }
+    checkGeometry(m_info, name);
+}
+
+void Hdf5VolumeSource::read(const Index3& lo, const Index3& count, std::span<float> dst) const
+{
+    for (int a = 0; a < 3; ++a) {
+        VX_CHECK(lo[a] >= 0 && count[a] >= 0 && lo[a] + count[a] <= m_info.dims[a]);
+    }
+    VX_CHECK(dst.size() == static_cast<std::size_t>(count[0] * count[1] * count[2]));
+    if (dst.empty()) {
+        return;
+    }
+    const std::string& name = m_info.name;
+    const std::vector<hsize_t> start{static_cast<hsize_t>(lo[2]), static_cast<hsize_t>(lo[1]), static_cast<hsize_t>(lo[0])};
+    const std::vector<hsize_t> extent{static_cast<hsize_t>(count[2]), static_cast<hsize_t>(count[1]),
+                                      static_cast<hsize_t>(count[0])};
+    try {
+        // A fresh file dataspace per call: selections are state, and read() runs on many threads.
+        h5::Id fileSpace = h5::datasetSpace(m_dset.get(), name);
+        h5::spaceSelectHyperslab(fileSpace.get(), start, extent, name);
+        h5::Id memSpace = h5::spaceCreateSimple(extent, name);
+        h5::datasetRead(m_dset.get(), H5T_NATIVE_FLOAT, memSpace.get(), fileSpace.get(), dst.data(), name);
+    } catch (const Error& e) {
+        if (!m_missingFilter.empty()) {
+            throw InputError(name + ": cannot decode: HDF5 has no " + m_missingFilter +
+                             " filter (set HDF5_PLUGIN_PATH to the plugin folder)");
+        }
+        throw;
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+
+class Hdf5VolumeWriter final : public VolumeWriter {
+public:
+    Hdf5VolumeWriter(const std::string& file, const std::string& dataset, const VolumeInfo& info);
+    ~Hdf5VolumeWriter() override;
+
+    void writeSlab(std::int64_t z0, std::int64_t nz, std::span<const float> values) override;
+    void setValueRange(std::pair<double, double> range) override;
+    void commit() override;
+
+private:
+    VolumeInfo m_info;
+    std::string m_name;
+    fs::path m_target;
+    fs::path m_temp;
+    h5::Id m_file;
+    h5::Id m_dset;
+    std::mutex m_mutex; ///< guards m_written and m_committed
+    std::vector<std::uint8_t> m_written;
+    std::int64_t m_writtenCount = 0;
+    bool m_committed = false;
+};
+
+Hdf5VolumeWriter::Hdf5VolumeWriter(const std::string& file, const std::string& dataset, const VolumeInfo& info)
+    : m_info(info), m_name(file + ":" + dataset), m_target(file), m_temp(temporaryPath(file))
+{
+    checkWritableFolder(m_target);
+    m_file = h5::fileCreateTruncate(m_temp.string());
+    try {
+        const Index3& d = m_info.dims;
+        const std::vector<hsize_t> dims{static_cast<hsize_t>(d[2]), static_cast<hsize_t>(d[1]), static_cast<hsize_t>(d[0])};
+        std::vector<hsize_t> chunk(3);
+        for (std::size_t a = 0; a < 3; ++a) {
+            chunk[a] = std::min<hsize_t>(64, dims[a]);
+        }
+        m_info.chunk = Index3{static_cast<std::int64_t>(chunk[2]), static_cast<std::int64_t>(chunk[1]),
+                              static_cast<std::int64_t>(chunk[0])};
+        m_info.filters.clear();
+
+        h5::Id space = h5::spaceCreateSimple(dims, m_name);
+        h5::Id lcpl = h5::plistCreate(H5P_LINK_CREATE, m_name);
+        h5::plistSetCreateIntermediateGroup(lcpl.get(), true, m_name);
+        h5::Id dcpl = h5::plistCreate(H5P_DATASET_CREATE, m_name);
+        h5::plistSetChunk(dcpl.get(), chunk, m_name);
+        // Slabs rarely align with chunk layers: a cache holding one whole layer of chunks keeps
+        // partly written chunks in memory until complete (w0 = 1 evicts complete ones first).
+        const std::size_t chunkBytes = static_cast<std::size_t>(chunk[0] * chunk[1] * chunk[2]) * dtypeSize(m_info.dtype);
+        const std::size_t layerChunks = static_cast<std::size_t>(((dims[1] + chunk[1] - 1) / chunk[1]) *
+                                                                 ((dims[2] + chunk[2] - 1) / chunk[2]));
+        const std::size_t cacheBytes =
+            std::clamp<std::size_t>((layerChunks + 1) * chunkBytes, 1u << 20, std::max(kWriteCacheMaxBytes, chunkBytes));
+        h5::Id dapl = h5::plistCreate(H5P_DATASET_ACCESS, m_name);
+        h5::plistSetChunkCache(dapl.get(), chunkCacheSlots(cacheBytes, chunkBytes), cacheBytes, 1.0, m_name);
+        m_dset = h5::datasetCreate(m_file.get(), dataset, fileType(m_info.dtype), space.get(), lcpl.get(), dcpl.get(),
+                                   dapl.get(), m_name);
+        m_written.assign(static_cast<std::size_t>(d[2]), 0);
+    } catch (...) {
+        m_dset.closeNothrow();
+        m_file.closeNothrow();
+        std::error_code ec;
+        fs::remove(m_temp, ec);
+        throw;
+    }
+}
+
+Hdf5VolumeWriter::~Hdf5VolumeWriter()
+{
+    m_dset.closeNothrow();
+    m_file.closeNothrow();
+    if (!m_committed) {
+        std::error_code ec;
+        fs::remove(m_temp, ec); // best effort: nothing else to do about a failure here
+    }
+}
+
+void Hdf5VolumeWriter::writeSlab(std::int64_t z0, std::int64_t nz, std::span<const float> values)
+{
+    const Index3& d = m_info.dims;
+    VX_CHECK(z0 >= 0 && nz >= 0 && z0 + nz <= d[2]);
+    VX_CHECK(values.size() == static_cast<std::size_t>(nz * d[1] * d[0]));
+    {
+        std::lock_guard lock(m_mutex);
+        VX_CHECK(!m_committed);
+    }
+    if (nz == 0) {
+        return;
+    }
+    const std::vector<hsize_t> start{static_cast<hsize_t>(z0), 0, 0};
+    const std::vector<hsize_t> count{static_cast<hsize_t>(nz), static_cast<hsize_t>(d[1]), static_cast<hsize_t>(d[0])};
+    // Convert outside the storage lock: only the H5Dwrite itself is serialized.
+    std::vector<std::byte> converted;
+    const void* data = values.data();
+    hid_t memType = H5T_NATIVE_FLOAT;
+    if (m_info.dtype != DType::F32) {
+        converted.resize(values.size() * dtypeSize(m_info.dtype));
+        convertFromFloat(m_info.dtype, values, converted);
+        data = converted.data();
+        memType = memoryType(m_info.dtype);
+    }
+    h5::Id fileSpace = h5::datasetSpace(m_dset.get(), m_name);
+    h5::spaceSelectHyperslab(fileSpace.get(), start, count, m_name);
+    h5::Id memSpace = h5::spaceCreateSimple(count, m_name);
+    h5::datasetWrite(m_dset.get(), memType, memSpace.get(), fileSpace.get(), data, m_name);
+
+    std::lock_guard lock(m_mutex);
+    for (std::int64_t z = z0; z < z0 + nz; ++z) {
+        std::uint8_t& w = m_written[static_cast<std::size_t>(z)];
+        m_writtenCount += w == 0 ? 1 : 0;
+        w = 1;
+    }
+}
+
+void Hdf5VolumeWriter::setValueRange(std::pair<double, double> range)
+{
+    VolumeInfo probe;
+    probe.valueRange = range;
+    checkGeometry(probe, m_name);
+    std::lock_guard lock(m_mutex);
+    m_info.valueRange = range;
+}
+
+void Hdf5VolumeWriter::commit()
+{
+    std::lock_guard lock(m_mutex);
+    VX_CHECK(!m_committed);
+    if (m_writtenCount != m_info.dims[2]) {
+        throw Error(m_name + ": commit after writing " + std::to_string(m_writtenCount) + " of " +
+                    std::to_string(m_info.dims[2]) + " z-slices");
+    }
+    const Vec3d& s = m_info.spacing;
+    const Vec3d& o = m_info.origin;
+    h5::attributeWriteDoubles(m_dset.get(), "spacing", {s[0], s[1], s[2]}, m_name);
+    h5::attributeWriteDoubles(m_dset.get(), "origin", {o[0], o[1], o[2]}, m_name);
+    if (m_info.valueRange) {
+        h5::attributeWriteDoubles(m_dset.get(), "value_range", {m_info.valueRange->first, m_info.valueRange->second},
+                                  m_name);
+    }
+    m_dset.close(m_name);
+    m_file.close(m_name); // flushes: write errors surface here, before the rename
+    std::error_code ec;
+    fs::rename(m_temp, m_target, ec);
+    if (ec) {
+        throw Error(m_name + ": cannot move " + m_temp.string() + " into place: " + ec.message());
+    }
+    m_committed = true;
+}
+
+} // namespace
+
+std::unique_ptr<VolumeSource> openHdf5Volume(const std::string& file, const std::string& dataset,
+                                             const std::string& name)
+{
+    return std::make_unique<Hdf5VolumeSource>(file, dataset, name);
+}
+
+std::unique_ptr<VolumeWriter> createHdf5Volume(const std::string& file, const std::string& dataset,
+                                               const VolumeInfo& info)
+{
+    return std::make_unique<Hdf5VolumeWriter>(file, dataset, info);
+}
+
+void throwMissingDatasetPath(const std::string& file)
+{
+    std::string message = file + ": an HDF5 file needs a dataset path, e.g. " + file + ":/density";
+    std::vector<std::string> names;
+    try {
+        h5::Id f = h5::fileOpenReadOnly(file);
+        names = h5::listDatasets(f.get(), 8, file);
+    } catch (const Error&) {
+        // Listing is a courtesy; the message stands without it.
+    }
+    if (!names.empty()) {
+        message += " (datasets:";
+        for (const std::string& n : names) {
+            message += " " + file + ":" + n;
+        }
+        message += names.size() >= 8 ? " ...)" : ")";
+    }
+    throw InputError(message);
+}
+
+} // namespace vx::storage::detail

@@ -1,0 +1,145 @@
+// openVolume / createVolume: choose the back-end from the spec, plus the checks and
+// temporary-file naming both writers share.
+#include <unistd.h>
+
+#include <cerrno>
+#include <cmath>
+#include <cstring>
+#include <fstream>
+
+#include "pipeline/error.hpp"
+#include "storage/dtype.hpp"
+#include "storage/volume.hpp"
+#include "storage/volume_detail.hpp"
+#include "storage/volume_spec.hpp"
+
+namespace vx::storage {
+
+namespace fs = std::filesystem;
+
+VolumeSpec splitVolumeSpec(std::string_view spec)
+{
+    const std::size_t colon = spec.find(":/");
+    if (colon == std::string_view::npos) {
+        return VolumeSpec{std::string(spec), {}};
+    }
+    return VolumeSpec{std::string(spec.substr(0, colon)), std::string(spec.substr(colon + 1))};
+}
+
+std::unique_ptr<VolumeSource> openVolume(std::string_view spec, const OpenOptions& options)
+{
+    const std::string name(spec);
+    const VolumeSpec parts = splitVolumeSpec(spec);
+    if (parts.file.empty()) {
+        throw InputError("'" + name + "': no file name before ':/'");
+    }
+    if (parts.isHdf5()) {
+        if (options.dims || options.dtype) {
+            throw InputError(name + ": dims and dtype options apply to raw files only");
+        }
+        return detail::openHdf5Volume(parts.file, parts.dataset, name);
+    }
+    if (detail::looksLikeHdf5(parts.file)) {
+        detail::throwMissingDatasetPath(parts.file);
+    }
+    return detail::openRawVolume(parts.file, options, name);
+}
+
+std::unique_ptr<VolumeWriter> createVolume(std::string_view spec, const VolumeInfo& info)
+{
+    const std::string name(spec);
+    const VolumeSpec parts = splitVolumeSpec(spec);
+    if (parts.file.empty()) {
+        throw InputError("'" + name + "': no file name before ':/'");
+    }
+    detail::checkWriterInfo(info, name);
+    if (parts.isHdf5()) {
+        if (parts.dataset == "/" || parts.dataset.back() == '/') {
+            throw InputError(name + ": name a dataset after ':/', e.g. " + parts.file + ":/density");
+        }
+        return detail::createHdf5Volume(parts.file, parts.dataset, info);
+    }
+    // A raw file named like HDF5 is almost always a forgotten ":/dataset".
+    std::string ext = fs::path(parts.file).extension().string();
+    for (char& c : ext) {
+        c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
+    }
+    if (ext == ".h5" || ext == ".hdf5" || ext == ".hdf" || ext == ".he5") {
+        throw InputError(name + ": name the dataset to write, e.g. " + parts.file + ":/density");
+    }
+    return detail::createRawVolume(parts.file, info);
+}
+
+namespace detail {
+
+bool looksLikeHdf5(const std::string& path) noexcept
+{
+    // The signature sits at offset 0 unless a user block precedes it (then at 512, 1024, ...);
+    // offset 0 covers every file the tools write and h5py's default.
+    static constexpr unsigned char kSignature[8] = {0x89, 'H', 'D', 'F', '\r', '\n', 0x1a, '\n'};
+    std::ifstream in(path, std::ios::binary);
+    unsigned char head[8] = {};
+    if (!in.read(reinterpret_cast<char*>(head), sizeof head)) {
+        return false;
+    }
+    return std::memcmp(head, kSignature, sizeof head) == 0;
+}
+
+void checkWritableFolder(const fs::path& target)
+{
+    fs::path folder = target.parent_path();
+    if (folder.empty()) {
+        folder = ".";
+    }
+    std::error_code ec;
+    const fs::file_status status = fs::status(folder, ec);
+    if (ec || !fs::exists(status)) {
+        throw InputError(folder.string() + ": no such folder");
+    }
+    if (!fs::is_directory(status)) {
+        throw InputError(folder.string() + ": not a folder");
+    }
+    if (::access(folder.c_str(), W_OK | X_OK) != 0) {
+        throw InputError(folder.string() + ": folder is not writable (" + std::strerror(errno) + ")");
+    }
+    if (fs::is_directory(target, ec)) {
+        throw InputError(target.string() + ": is a folder");
+    }
+}
+
+fs::path temporaryPath(const fs::path& target)
+{
+    return target.parent_path() / ("." + target.filename().string() + ".tmp-" + std::to_string(::getpid()));
+}
+
+void checkGeometry(const VolumeInfo& info, const std::string& what)
+{
+    for (double s : info.spacing) {
+        if (!std::isfinite(s) || !(s > 0)) {
+            throw InputError(what + ": spacing " + std::to_string(info.spacing[0]) + "," +
+                             std::to_string(info.spacing[1]) + "," + std::to_string(info.spacing[2]) +
+                             " must be finite and > 0");
+        }
+    }
+    for (double o : info.origin) {
+        if (!std::isfinite(o)) {
+            throw InputError(what + ": origin must be finite");
+        }
+    }
+    if (info.valueRange) {
+        const auto [lo, hi] = *info.valueRange;
+        if (!std::isfinite(lo) || !std::isfinite(hi) || lo > hi) {
+            throw InputError(what + ": value_range [" + std::to_string(lo) + ", " + std::to_string(hi) +
+                             "] must be finite with lo <= hi");
+        }
+    }
+}
+
+void checkWriterInfo(const VolumeInfo& info, const std::string& what)
+{
+    checkedVoxelCount(info.dims, info.dtype, what);
+    checkGeometry(info, what);
+}
+
+} // namespace detail
+} // namespace vx::storage

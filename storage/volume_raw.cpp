@@ -1,0 +1,534 @@
+// Raw back-end: a headerless little-endian file, x fastest, described by a JSON sidecar
+// ({"format": "voxstream-raw", "version": 1, ...}) or by OpenOptions.
+#include <fcntl.h>
+#include <sys/stat.h>
+#include <unistd.h>
+
+#include <algorithm>
+#include <cerrno>
+#include <cmath>
+#include <cstring>
+#include <filesystem>
+#include <fstream>
+#include <mutex>
+#include <optional>
+#include <sstream>
+
+#include <nlohmann/json.hpp>
+
+#include "pipeline/error.hpp"
+#include "storage/dtype.hpp"
+#include "storage/volume_detail.hpp"
+
+namespace vx::storage::detail {
+
+namespace fs = std::filesystem;
+
+namespace {
+
+constexpr int kSidecarVersion = 1;
+constexpr std::size_t kReadBlockBytes = 8u << 20; ///< largest single pread into the staging buffer
+
+std::string errnoText()
+{
+    return std::strerror(errno);
+}
+
+/// A move-only POSIX file descriptor.
+class Fd {
+public:
+    Fd() noexcept = default;
+    explicit Fd(int fd) noexcept : m_fd(fd) {}
+    Fd(const Fd&) = delete;
+    Fd& operator=(const Fd&) = delete;
+    Fd(Fd&& other) noexcept : m_fd(std::exchange(other.m_fd, -1)) {}
+    Fd& operator=(Fd&& other) noexcept
+    {
+        if (this != &other) {
+            closeNothrow();
+            m_fd = std::exchange(other.m_fd, -1);
+        }
+        return *this;
+    }
+    ~Fd() { closeNothrow(); }
+
+    int get() const noexcept { return m_fd; }
+    /// @throw vx::Error when close reports a failure (a delayed write error on NFS, say).
+    void close(const std::string& what)
+    {
+        if (m_fd >= 0 && ::close(std::exchange(m_fd, -1)) != 0) {
+            throw Error(what + ": close failed: " + errnoText());
+        }
+    }
+    void closeNothrow() noexcept
+    {
+        if (m_fd >= 0) {
+            ::close(std::exchange(m_fd, -1)); // nothrow twin: nothing useful to do on failure
+        }
+    }
+
+private:
+    int m_fd = -1;
+};
+
+/// Reads exactly n bytes at offset; @throw vx::InputError on a short file, vx::Error on I/O errors.
+void preadAll(int fd, void* dst, std::size_t n, std::int64_t offset, const std::string& what)
+{
+    auto* p = static_cast<char*>(dst);
+    while (n > 0) {
+        const ssize_t got = ::pread(fd, p, n, static_cast<off_t>(offset));
+        if (got < 0) {
+            if (errno == EINTR) {
+                continue;
+            }
+            throw Error(what + ": read failed at byte " + std::to_string(offset) + ": " + errnoText());
+        }
+        if (got == 0) {
+            throw InputError(what + ": file ends early at byte " + std::to_string(offset) + " (truncated?)");
+        }
+        p += got;
+        n -= static_cast<std::size_t>(got);
+        offset += got;
+    }
+}
+
+void pwriteAll(int fd, const void* src, std::size_t n, std::int64_t offset, const std::string& what)
+{
+    const auto* p = static_cast<const char*>(src);
+    while (n > 0) {
+        const ssize_t put = ::pwrite(fd, p, n, static_cast<off_t>(offset));
+        if (put < 0) {
+            if (errno == EINTR) {
+                continue;
+            }
+            throw Error(what + ": write failed at byte " + std::to_string(offset) + ": " + errnoText());
+        }
+        p += put;
+        n -= static_cast<std::size_t>(put);
+        offset += put;
+    }
+}
+
+std::string oneLine(std::string text)
+{
+    std::replace(text.begin(), text.end(), '\n', ' ');
+    return text;
+}
+
+// ---- sidecar ----
+
+struct Sidecar {
+    fs::path path; ///< the sidecar itself
+    fs::path rawFile;
+    std::optional<Index3> dims;
+    std::optional<DType> dtype;
+    Vec3d spacing{1.0, 1.0, 1.0};
+    Vec3d origin{0.0, 0.0, 0.0};
+    std::optional<std::pair<double, double>> valueRange;
+};
+
+template <std::size_t N>
+std::array<double, N> numbers(const nlohmann::json& j, const char* key, const std::string& what)
+{
+    const nlohmann::json& v = j.at(key);
+    if (!v.is_array() || v.size() != N) {
+        throw InputError(what + ": \"" + key + "\" must be an array of " + std::to_string(N) + " numbers");
+    }
+    std::array<double, N> out{};
+    for (std::size_t i = 0; i < N; ++i) {
+        if (!v[i].is_number()) {
+            throw InputError(what + ": \"" + key + "\" must be an array of " + std::to_string(N) + " numbers");
+        }
+        out[i] = v[i].get<double>();
+    }
+    return out;
+}
+
+Sidecar readSidecar(const fs::path& path)
+{
+    const std::string what = path.string();
+    std::ifstream in(path, std::ios::binary);
+    if (!in) {
+        throw InputError(what + ": cannot read (" + errnoText() + ")");
+    }
+    nlohmann::json j;
+    try {
+        j = nlohmann::json::parse(in);
+    } catch (const nlohmann::json::exception& e) {
+        throw InputError(what + ": malformed JSON: " + oneLine(e.what()));
+    }
+    try {
+        if (!j.is_object()) {
+            throw InputError(what + ": sidecar must be a JSON object");
+        }
+        if (j.value("format", std::string()) != "voxstream-raw") {
+            throw InputError(what + ": not a voxstream raw sidecar (\"format\" must be \"voxstream-raw\")");
+        }
+        const int version = j.value("version", 0);
+        if (version != kSidecarVersion) {
+            throw InputError(what + ": sidecar version " + std::to_string(version) + " is not supported (need " +
+                             std::to_string(kSidecarVersion) + ")");
+        }
+        Sidecar s;
+        s.path = path;
+        const std::string file = j.at("file").get<std::string>();
+        if (file.empty()) {
+            throw InputError(what + ": \"file\" is empty");
+        }
+        s.rawFile = fs::path(file).is_absolute() ? fs::path(file) : path.parent_path() / file;
+        if (j.contains("dims")) {
+            const nlohmann::json& d = j.at("dims");
+            if (!d.is_array() || d.size() != 3 || !d[0].is_number_integer() || !d[1].is_number_integer() ||
+                !d[2].is_number_integer()) {
+                throw InputError(what + ": \"dims\" must be an array of 3 integers");
+            }
+            s.dims = Index3{d[0].get<std::int64_t>(), d[1].get<std::int64_t>(), d[2].get<std::int64_t>()};
+        }
+        if (j.contains("dtype")) {
+            try {
+                s.dtype = parseDType(j.at("dtype").get<std::string>());
+            } catch (const InputError& e) {
+                throw InputError(what + ": " + e.what());
+            }
+        }
+        const std::string order = j.value("byte_order", std::string("little"));
+        if (order != "little") {
+            throw InputError(what + ": byte_order \"" + order + "\" is not supported (need \"little\")");
+        }
+        if (j.contains("spacing")) {
+            const auto v = numbers<3>(j, "spacing", what);
+            s.spacing = {v[0], v[1], v[2]};
+        }
+        if (j.contains("origin")) {
+            const auto v = numbers<3>(j, "origin", what);
+            s.origin = {v[0], v[1], v[2]};
+        }
+        if (j.contains("value_range") && !j.at("value_range").is_null()) {
+            const auto v = numbers<2>(j, "value_range", what);
+            s.valueRange = std::pair{v[0], v[1]};
+        }
+        return s;
+    } catch (const nlohmann::json::exception& e) {
+        throw InputError(what + ": bad sidecar: " + oneLine(e.what()));
+    }
+}
+
+/// The sidecar describing raw file `path`: "<path>.json", then "<stem>.json" — each only if it
+/// names this raw file.
+std::optional<Sidecar> findSidecar(const fs::path& path)
+{
+    std::error_code ec;
+    fs::path candidates[2] = {fs::path(path.string() + ".json"), path};
+    candidates[1].replace_extension(".json");
+    for (const fs::path& c : candidates) {
+        if (c == path || !fs::is_regular_file(c, ec)) {
+            continue;
+        }
+        Sidecar s = readSidecar(c);
+        if (fs::weakly_canonical(s.rawFile, ec) == fs::weakly_canonical(path, ec)) {
+            return s;
+        }
+    }
+    return std::nullopt;
+}
+
+std::string lowerExtension(const fs::path& p)
+{
+    std::string ext = p.extension().string();
+    for (char& c : ext) {
+        c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
+    }
+    return ext;
+}
+
+// ---------------------------------------------------------------------------------------------
+
+class RawVolumeSource final : public VolumeSource {
+public:
+    RawVolumeSource(const std::string& spec, const OpenOptions& options, const std::string& name);
+
+    const VolumeInfo& info() const noexcept override { return m_info; }
+    void read(const Index3& lo, const Index3& count, std::span<float> dst) const override;
+
+private:
+    VolumeInfo m_info;
+    std::string m_rawName; ///< the raw file's path, for messages
+    Fd m_fd;
+};
+
+RawVolumeSource::RawVolumeSource(const std::string& spec, const OpenOptions& options, const std::string& name)
+{
+    m_info.name = name;
+    const fs::path path(spec);
+    std::error_code ec;
+    if (!fs::exists(path, ec)) {
+        throw InputError(spec + ": no such file");
+    }
+    if (fs::is_directory(path, ec)) {
+        throw InputError(spec + ": is a folder, not a volume");
+    }
+
+    std::optional<Sidecar> sidecar;
+    fs::path rawPath = path;
+    if (lowerExtension(path) == ".json") {
+        sidecar = readSidecar(path);
+        rawPath = sidecar->rawFile;
+    } else {
+        sidecar = findSidecar(path);
+    }
+    m_rawName = rawPath.string();
+
+    std::optional<Index3> dims = options.dims ? options.dims : (sidecar ? sidecar->dims : std::nullopt);
+    std::optional<DType> dtype = options.dtype ? options.dtype : (sidecar ? sidecar->dtype : std::nullopt);
+    if (!dims || !dtype) {
+        throw InputError(spec + ": raw volume needs dims and dtype: give them as options or in a sidecar " +
+                         path.string() + ".json");
+    }
+    m_info.dims = *dims;
+    m_info.dtype = *dtype;
+    if (sidecar) {
+        m_info.spacing = sidecar->spacing;
+        m_info.origin = sidecar->origin;
+        // A stored range describes the sidecar's dtype; a different dtype makes it meaningless.
+        if (!options.dtype || options.dtype == sidecar->dtype) {
+            m_info.valueRange = sidecar->valueRange;
+        }
+    }
+    const std::int64_t count = checkedVoxelCount(m_info.dims, m_info.dtype, m_rawName);
+    checkedVoxelCount(m_info.dims, DType::F64, m_rawName); // reads produce floats: keep room
+    checkGeometry(m_info, sidecar ? sidecar->path.string() : m_rawName);
+
+    m_fd = Fd(::open(rawPath.c_str(), O_RDONLY | O_CLOEXEC));
+    if (m_fd.get() < 0) {
+        if (errno == ENOENT) {
+            throw InputError(m_rawName + ": no such file");
+        }
+        throw InputError(m_rawName + ": cannot open (" + errnoText() + ")");
+    }
+    struct stat st {};
+    if (::fstat(m_fd.get(), &st) != 0) {
+        throw Error(m_rawName + ": stat failed: " + errnoText());
+    }
+    if (!S_ISREG(st.st_mode)) {
+        throw InputError(m_rawName + ": not a regular file");
+    }
+    const std::int64_t expected = count * static_cast<std::int64_t>(dtypeSize(m_info.dtype));
+    if (static_cast<std::int64_t>(st.st_size) != expected) {
+        throw InputError(m_rawName + ": size " + std::to_string(st.st_size) + " bytes, expected " +
+                         std::to_string(expected) + " for " + dimsText(m_info.dims) + " " +
+                         std::string(dtypeName(m_info.dtype)));
+    }
+}
+
+void RawVolumeSource::read(const Index3& lo, const Index3& count, std::span<float> dst) const
+{
+    for (int a = 0; a < 3; ++a) {
+        VX_CHECK(lo[a] >= 0 && count[a] >= 0 && lo[a] + count[a] <= m_info.dims[a]);
+    }
+    VX_CHECK(dst.size() == static_cast<std::size_t>(count[0] * count[1] * count[2]));
+    if (dst.empty()) {
+        return;
+    }
+    const Index3& d = m_info.dims;
+    const std::size_t esize = dtypeSize(m_info.dtype);
+    const bool direct = m_info.dtype == DType::F32; // little-endian f32: read straight into dst
+    // Whole rows make each y-range of a z-slice one contiguous run; read runs of up to
+    // kReadBlockBytes at once.
+    const bool fullRows = lo[0] == 0 && count[0] == d[0];
+    const std::int64_t rowsPerRun =
+        fullRows ? std::max<std::int64_t>(1, static_cast<std::int64_t>(kReadBlockBytes / (esize * d[0]))) : 1;
+    std::vector<std::byte> staging;
+    float* out = dst.data();
+    for (std::int64_t z = lo[2]; z < lo[2] + count[2]; ++z) {
+        for (std::int64_t y = lo[1]; y < lo[1] + count[1];) {
+            const std::int64_t rows = std::min(rowsPerRun, lo[1] + count[1] - y);
+            const std::size_t n = static_cast<std::size_t>(rows * count[0]);
+            const std::int64_t offset = ((z * d[1] + y) * d[0] + lo[0]) * static_cast<std::int64_t>(esize);
+            if (direct) {
+                preadAll(m_fd.get(), out, n * esize, offset, m_rawName);
+            } else {
+                staging.resize(n * esize);
+                preadAll(m_fd.get(), staging.data(), staging.size(), offset, m_rawName);
+                convertToFloat(m_info.dtype, staging, std::span<float>(out, n));
+            }
+            out += n;
+            y += rows;
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+
+class RawVolumeWriter final : public VolumeWriter {
+public:
+    RawVolumeWriter(const std::string& path, const VolumeInfo& info);
+    ~RawVolumeWriter() override;
+
+    void writeSlab(std::int64_t z0, std::int64_t nz, std::span<const float> values) override;
+    void setValueRange(std::pair<double, double> range) override;
+    void commit() override;
+
+private:
+    VolumeInfo m_info;
+    fs::path m_raw;
+    fs::path m_sidecar;
+    fs::path m_rawTemp;
+    fs::path m_sidecarTemp;
+    Fd m_fd;
+    std::mutex m_mutex; ///< guards m_written, m_writtenCount, m_committed, m_info.valueRange
+    std::vector<std::uint8_t> m_written;
+    std::int64_t m_writtenCount = 0;
+    bool m_committed = false;
+};
+
+RawVolumeWriter::RawVolumeWriter(const std::string& path, const VolumeInfo& info) : m_info(info)
+{
+    // "x.json" names the sidecar (raw data in "x.raw"); anything else names the raw file.
+    if (lowerExtension(path) == ".json") {
+        m_sidecar = path;
+        m_raw = fs::path(path).replace_extension(".raw");
+    } else {
+        m_raw = path;
+        m_sidecar = path + ".json";
+    }
+    checkWritableFolder(m_raw);
+    m_rawTemp = temporaryPath(m_raw);
+    m_sidecarTemp = temporaryPath(m_sidecar);
+    m_info.chunk.reset();
+    m_info.filters.clear();
+
+    m_fd = Fd(::open(m_rawTemp.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0666));
+    if (m_fd.get() < 0) {
+        throw InputError(m_rawTemp.string() + ": cannot create (" + errnoText() + ")");
+    }
+    const std::int64_t bytes = m_info.voxelCount() * static_cast<std::int64_t>(dtypeSize(m_info.dtype));
+    // Size the file up front so slabs may arrive in any order (unwritten parts read as 0).
+    if (::ftruncate(m_fd.get(), static_cast<off_t>(bytes)) != 0) {
+        const std::string why = errnoText();
+        m_fd.closeNothrow();
+        std::error_code ec;
+        fs::remove(m_rawTemp, ec);
+        throw Error(m_rawTemp.string() + ": cannot size to " + std::to_string(bytes) + " bytes: " + why);
+    }
+    m_written.assign(static_cast<std::size_t>(m_info.dims[2]), 0);
+}
+
+RawVolumeWriter::~RawVolumeWriter()
+{
+    m_fd.closeNothrow();
+    if (!m_committed) {
+        std::error_code ec; // best effort: nothing else to do about a failure here
+        fs::remove(m_rawTemp, ec);
+        fs::remove(m_sidecarTemp, ec);
+    }
+}
+
+void RawVolumeWriter::writeSlab(std::int64_t z0, std::int64_t nz, std::span<const float> values)
+{
+    const Index3& d = m_info.dims;
+    VX_CHECK(z0 >= 0 && nz >= 0 && z0 + nz <= d[2]);
+    VX_CHECK(values.size() == static_cast<std::size_t>(nz * d[1] * d[0]));
+    {
+        std::lock_guard lock(m_mutex);
+        VX_CHECK(!m_committed);
+    }
+    const std::size_t esize = dtypeSize(m_info.dtype);
+    const std::int64_t offset = z0 * d[1] * d[0] * static_cast<std::int64_t>(esize);
+    if (m_info.dtype == DType::F32) {
+        pwriteAll(m_fd.get(), values.data(), values.size_bytes(), offset, m_rawTemp.string());
+    } else {
+        // Convert in blocks so a large slab does not double its memory.
+        constexpr std::size_t kBlock = 1u << 20;
+        std::vector<std::byte> buffer;
+        for (std::size_t i = 0; i < values.size(); i += kBlock) {
+            const std::size_t n = std::min(kBlock, values.size() - i);
+            buffer.resize(n * esize);
+            convertFromFloat(m_info.dtype, values.subspan(i, n), buffer);
+            pwriteAll(m_fd.get(), buffer.data(), buffer.size(), offset + static_cast<std::int64_t>(i * esize),
+                      m_rawTemp.string());
+        }
+    }
+    std::lock_guard lock(m_mutex);
+    for (std::int64_t z = z0; z < z0 + nz; ++z) {
+        std::uint8_t& w = m_written[static_cast<std::size_t>(z)];
+        m_writtenCount += w == 0 ? 1 : 0;
+        w = 1;
+    }
+}
+
+void RawVolumeWriter::setValueRange(std::pair<double, double> range)
+{
+    VolumeInfo probe;
+    probe.valueRange = range;
+    checkGeometry(probe, m_raw.string());
+    std::lock_guard lock(m_mutex);
+    m_info.valueRange = range;
+}
+
+void RawVolumeWriter::commit()
+{
+    std::lock_guard lock(m_mutex);
+    VX_CHECK(!m_committed);
+    if (m_writtenCount != m_info.dims[2]) {
+        throw Error(m_raw.string() + ": commit after writing " + std::to_string(m_writtenCount) + " of " +
+                    std::to_string(m_info.dims[2]) + " z-slices");
+    }
+    // Data durable and in place first; the sidecar last, so a sidecar never describes a
+    // missing or partial raw file.
+    if (::fsync(m_fd.get()) != 0) {
+        throw Error(m_rawTemp.string() + ": fsync failed: " + errnoText());
+    }
+    m_fd.close(m_rawTemp.string());
+    std::error_code ec;
+    fs::rename(m_rawTemp, m_raw, ec);
+    if (ec) {
+        throw Error(m_raw.string() + ": cannot move " + m_rawTemp.string() + " into place: " + ec.message());
+    }
+
+    nlohmann::ordered_json j;
+    j["format"] = "voxstream-raw";
+    j["version"] = kSidecarVersion;
+    j["file"] = m_raw.filename().string();
+    j["dims"] = {m_info.dims[0], m_info.dims[1], m_info.dims[2]};
+    j["dtype"] = std::string(dtypeName(m_info.dtype));
+    j["byte_order"] = "little";
+    j["spacing"] = {m_info.spacing[0], m_info.spacing[1], m_info.spacing[2]};
+    j["origin"] = {m_info.origin[0], m_info.origin[1], m_info.origin[2]};
+    if (m_info.valueRange) {
+        j["value_range"] = {m_info.valueRange->first, m_info.valueRange->second};
+    }
+    {
+        std::ofstream out(m_sidecarTemp, std::ios::binary | std::ios::trunc);
+        // One key per line, arrays inline: easy to read and to diff.
+        out << "{\n";
+        std::size_t n = 0;
+        for (const auto& [key, value] : j.items()) {
+            out << "  " << nlohmann::json(key).dump() << ": " << value.dump() << (++n < j.size() ? ",\n" : "\n");
+        }
+        out << "}\n";
+        out.flush();
+        if (!out) {
+            throw Error(m_sidecarTemp.string() + ": write failed");
+        }
+    }
+    fs::rename(m_sidecarTemp, m_sidecar, ec);
+    if (ec) {
+        throw Error(m_sidecar.string() + ": cannot move " + m_sidecarTemp.string() + " into place: " + ec.message());
+    }
+    m_committed = true;
+}
+
+} // namespace
+
+std::unique_ptr<VolumeSource> openRawVolume(const std::string& path, const OpenOptions& options,
+                                            const std::string& name)
+{
+    return std::make_unique<RawVolumeSource>(path, options, name);
+}
+
+std::unique_ptr<VolumeWriter> createRawVolume(const std::string& path, const VolumeInfo& info)
+{
+    return std::make_unique<RawVolumeWriter>(path, info);
+}
+
+} // namespace vx::storage::detail

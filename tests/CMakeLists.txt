@@ -1,0 +1,16 @@
+# One doctest executable per area (STYLE.md habit 13); integration tests drive the binary.
+function(vx_add_doctest name)
+  cmake_parse_arguments(ARG "" "" "SOURCES;LIBS;LABELS" ${ARGN})
+  add_executable(${name} ${PROJECT_SOURCE_DIR}/tests/doctest_main.cpp ${ARG_SOURCES})
+  target_link_libraries(${name} PRIVATE doctest::doctest ${ARG_LIBS} vx_warnings vx_flags)
+  target_compile_definitions(${name} PRIVATE VX_TEST_DATA_DIR="${CMAKE_CURRENT_BINARY_DIR}")
+  add_test(NAME ${name} COMMAND ${name})
+  if(ARG_LABELS)
+    set_tests_properties(${name} PROPERTIES LABELS "${ARG_LABELS}")
+  endif()
+endfunction()
+
+add_subdirectory(pipeline)
+add_subdirectory(storage)
+add_subdirectory(stages)
+add_subdirectory(cli)

@@ -1,0 +1,193 @@
+#!/usr/bin/python3
+"""Integration tests: drive the voxstream binary on generated volumes.
+
+usage: test_cli.py VOXSTREAM_BINARY SCRATCH_DIR
+"""
+import json
+import os
+import shutil
+import subprocess
+import sys
+import unittest
+
+import numpy as np
+
+BIN = None
+SCRATCH = None
+
+
+def run(*args, check=True):
+    p = subprocess.run([BIN, *map(str, args)], capture_output=True, text=True, timeout=300)
+    if check and p.returncode != 0:
+        raise AssertionError(f"voxstream {' '.join(map(str, args))} failed ({p.returncode}):\n{p.stderr}")
+    return p
+
+
+def path(name):
+    return os.path.join(SCRATCH, name)
+
+
+class Make(unittest.TestCase):
+    def test_every_kind_to_hdf5_and_raw(self):
+        import h5py
+        for kind in ["marschner-lobb", "sphere", "box", "shells", "supernova", "plume"]:
+            h5 = path(f"{kind}.h5")
+            run("make", kind, "-o", f"{h5}:/density", "--dims", "17,13,9")
+            with h5py.File(h5, "r") as f:
+                d = f["density"][...]
+                self.assertEqual(d.shape, (9, 13, 17))  # (z, y, x)
+                self.assertEqual(d.dtype, np.float32)
+                self.assertGreaterEqual(d.min(), 0.0)
+                self.assertLessEqual(d.max(), 1.0)
+            raw = path(f"{kind}.raw")
+            run("make", kind, "-o", raw, "--dims", "17,13,9", "--dtype", "u8")
+            with open(raw + ".json") as f:
+                side = json.load(f)
+            self.assertEqual(side["dims"], [17, 13, 9])
+            self.assertEqual(os.path.getsize(raw), 17 * 13 * 9)
+
+    def test_info_reports_dims_and_dtype(self):
+        h5 = path("info.h5")
+        run("make", "sphere", "-o", f"{h5}:/v", "--dims", "10,11,12", "--dtype", "u16")
+        out = run("info", f"{h5}:/v").stdout
+        self.assertIn("10", out)
+        self.assertIn("u16", out)
+
+
+class Render(unittest.TestCase):
+    @classmethod
+    def setUpClass(cls):
+        cls.h5 = path("ml.h5")
+        run("make", "marschner-lobb", "-o", f"{cls.h5}:/density", "--dims", "41,41,41")
+
+    def test_png_and_npy_outputs(self):
+        png, npy = path("ml.png"), path("ml.npy")
+        run("render", f"{self.h5}:/density", "-o", png, "--width", 64, "--height", 48)
+        with open(png, "rb") as f:
+            self.assertEqual(f.read(8), b"\x89PNG\r\n\x1a\n")
+        run("render", f"{self.h5}:/density", "-o", npy, "--width", 64, "--height", 48)
+        img = np.load(npy)
+        self.assertEqual(img.shape, (48, 64, 4))
+        self.assertEqual(img.dtype, np.float32)
+        self.assertGreater(img[..., 3].max(), 0.5)
+        # premultiplied: color never exceeds alpha
+        self.assertTrue(np.all(img[..., :3] <= img[..., 3:4] + 1e-6))
+
+    def test_row_zero_is_the_top_and_hdf5_is_zyx(self):
+        # A volume bright only where y is large shows up in the top rows (view-up +y), read
+        # the same from raw (x fastest) and from HDF5 (z, y, x) as h5py writes it.
+        import h5py
+        vol = np.zeros((8, 16, 12), np.float32)  # (z, y, x)
+        vol[:, 8:, :] = 1.0
+        raw = path("top.raw")
+        vol.tofile(raw)
+        h5 = path("top.h5")
+        with h5py.File(h5, "w") as f:
+            f["v"] = vol
+        images = []
+        for src in ([raw, "--dims", "12,16,8", "--dtype", "f32"], [f"{h5}:/v"]):
+            out = path("top.npy")
+            run("render", *src, "-o", out, "--width", 40, "--height", 40, "--tf", "grayscale", "--ortho")
+            img = np.load(out)
+            images.append(img)
+            alpha = img[..., 3]
+            self.assertGreater(alpha[:20].sum(), 10 * alpha[20:].sum() + 1e-3)
+        np.testing.assert_array_equal(images[0], images[1])
+
+    def test_stats_json(self):
+        stats = path("stats.json")
+        run("render", f"{self.h5}:/density", "-o", path("s.png"), "--width", 32, "--height", 32,
+            "--brick", 16, "--stats", stats)
+        with open(stats) as f:
+            s = json.load(f)
+        self.assertEqual(s["bricks"]["total"], 27)
+        self.assertGreater(s["samples"], 0)
+        self.assertGreater(s["fragments"], 0)
+        stages = {st["stage"] for st in s["stages"]}
+        for name in ("read", "map", "partition", "sort", "reduce", "stitch"):
+            self.assertIn(name, stages)
+
+    def test_verbose_prints_stage_times(self):
+        p = run("render", f"{self.h5}:/density", "-o", path("v.png"), "--width", 32, "--height", 32, "-v")
+        self.assertIn("map", p.stderr)
+        self.assertIn("reduce", p.stderr)
+
+    def test_mip_and_tf_presets(self):
+        preset = path("preset.json")
+        with open(preset, "w") as f:
+            json.dump([{"Name": "t", "ColorSpace": "RGB", "RGBPoints": [0, 0, 0, 1, 1, 1, 0, 0],
+                        "Points": [0, 0, 0.5, 0, 1, 1, 0.5, 0]}], f)
+        for args in (["--mode", "mip"], ["--tf", preset], ["--tf", "viridis", "--tf-range", "0.2,0.8"]):
+            out = path("m.npy")
+            run("render", f"{self.h5}:/density", "-o", out, "--width", 32, "--height", 32, *args)
+            self.assertGreater(np.load(out)[..., 3].max(), 0)
+
+    def test_help_for_every_subcommand(self):
+        for sub in ("make", "render", "info"):
+            p = run(sub, "--help")
+            self.assertIn("Usage", p.stdout)
+
+
+class BadInput(unittest.TestCase):
+    @classmethod
+    def setUpClass(cls):
+        import h5py
+        cls.h5 = path("bad.h5")
+        with h5py.File(cls.h5, "w") as f:
+            f["vol"] = np.ones((4, 4, 4), np.float32)
+            f["flat"] = np.ones((4, 4), np.float32)
+            f["names"] = np.array([b"a", b"b"], dtype="S1")
+        cls.badtf = path("bad_tf.json")
+        with open(cls.badtf, "w") as f:
+            f.write('{"RGBPoints": [0, 0, 0')
+
+    def expect_error(self, *args, mention):
+        out = path("never.png")
+        if os.path.exists(out):
+            os.remove(out)
+        p = run("render", *args, "-o", out, check=False)
+        self.assertNotEqual(p.returncode, 0, p.stderr)
+        lines = [l for l in p.stderr.splitlines() if l.strip()]
+        self.assertEqual(len(lines), 1, p.stderr)
+        self.assertIn(mention, lines[0])
+        self.assertFalse(os.path.exists(out))
+        leftovers = [n for n in os.listdir(SCRATCH) if n.startswith(".never")]
+        self.assertEqual(leftovers, [])
+
+    def test_missing_file(self):
+        self.expect_error(path("nope.h5") + ":/vol", mention="nope.h5")
+
+    def test_missing_dataset(self):
+        self.expect_error(f"{self.h5}:/missing", mention="missing")
+
+    def test_two_dimensional_dataset(self):
+        self.expect_error(f"{self.h5}:/flat", mention="flat")
+
+    def test_non_numeric_dataset(self):
+        self.expect_error(f"{self.h5}:/names", mention="names")
+
+    def test_malformed_tf_json(self):
+        self.expect_error(f"{self.h5}:/vol", "--tf", self.badtf, mention="bad_tf.json")
+
+    def test_zero_width(self):
+        self.expect_error(f"{self.h5}:/vol", "--width", 0, mention="width")
+
+    def test_zero_and_negative_step(self):
+        self.expect_error(f"{self.h5}:/vol", "--step", 0, mention="step")
+        self.expect_error(f"{self.h5}:/vol", "--step", -1, mention="step")
+
+    def test_unknown_output_extension(self):
+        p = run("render", f"{self.h5}:/vol", "-o", path("x.tiff"), check=False)
+        self.assertEqual(p.returncode, 2)
+        self.assertFalse(os.path.exists(path("x.tiff")))
+
+    def test_bad_input_exits_with_status_2(self):
+        p = run("render", path("nope.h5") + ":/vol", "-o", path("y.png"), check=False)
+        self.assertEqual(p.returncode, 2)
+
+
+if __name__ == "__main__":
+    BIN, SCRATCH = sys.argv[1], sys.argv[2]
+    shutil.rmtree(SCRATCH, ignore_errors=True)
+    os.makedirs(SCRATCH)
+    unittest.main(argv=[sys.argv[0], "-v"])

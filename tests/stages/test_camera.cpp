@@ -1,0 +1,80 @@
+#include <doctest/doctest.h>
+
+#include <cmath>
+#include <initializer_list>
+
+#include "stages/camera.hpp"
+
+using namespace vx;
+
+namespace {
+const stages::Bounds kCube{{0, 0, 0}, {10, 20, 30}};
+}
+
+TEST_CASE("the default camera is ParaView's: down -z at the center, fitting the bounding sphere")
+{
+    //! Same camera as ParaView's reset, so images line up with what users know.
+    const stages::Camera cam(kCube, {});
+    const double r = 0.5 * std::sqrt(100.0 + 400.0 + 900.0);
+    const double d = r / std::sin(15.0 * M_PI / 180.0);
+    CHECK(cam.focalPoint().x == doctest::Approx(5));
+    CHECK(cam.position().x == doctest::Approx(5));
+    CHECK(cam.position().y == doctest::Approx(10));
+    CHECK(cam.position().z == doctest::Approx(15 + d));
+    CHECK(cam.direction().z == doctest::Approx(-1));
+    CHECK(cam.viewUp().y == doctest::Approx(1));
+}
+
+TEST_CASE("azimuth turns about the view-up and elevation about the right axis")
+{
+    //! Positive azimuth moves the camera toward +x; elevation 90 looks straight down with view-up -z.
+    stages::CameraOptions o;
+    o.azimuth = 90;
+    const stages::Camera a(kCube, o);
+    CHECK(a.direction().x == doctest::Approx(-1));
+    CHECK(a.position().x > 5);
+    o.azimuth = 0;
+    o.elevation = 90;
+    const stages::Camera e(kCube, o);
+    CHECK(e.direction().y == doctest::Approx(-1));
+    CHECK(e.viewUp().z == doctest::Approx(-1));
+}
+
+TEST_CASE("projecting a point on a pixel's ray lands on that pixel's center")
+{
+    //! Footprints come from project(); rays from rayGen(); the two must agree.
+    for (bool parallel : {false, true}) {
+        stages::CameraOptions o;
+        o.width = 40;
+        o.height = 30;
+        o.azimuth = 25;
+        o.elevation = -10;
+        o.zoom = 1.7;
+        o.parallel = parallel;
+        const stages::Camera cam(kCube, o);
+        const auto g = cam.rayGen<double>();
+        for (int py : {0, 7, 29})
+            for (int px : {0, 13, 39}) {
+                hd::Vec3d org, dir;
+                g.ray(px, py, org, dir);
+                const hd::Vec3d p = org + dir * 37.0;
+                double x, y;
+                REQUIRE(cam.project(p, x, y));
+                CHECK(x == doctest::Approx(px + 0.5));
+                CHECK(y == doctest::Approx(py + 0.5));
+            }
+    }
+}
+
+TEST_CASE("zoom narrows the view")
+{
+    //! --zoom 2 halves the view angle (perspective) or the parallel scale.
+    stages::CameraOptions o;
+    const stages::Camera c1(kCube, o);
+    o.zoom = 2;
+    const stages::Camera c2(kCube, o);
+    double x1, y1, x2, y2;
+    c1.project({10, 20, 15}, x1, y1);
+    c2.project({10, 20, 15}, x2, y2);
+    CHECK(std::abs(x2 - 256) > std::abs(x1 - 256) * 1.9);
+}

@@ -1,0 +1,203 @@
+#include <doctest/doctest.h>
+
+#include <algorithm>
+#include <cmath>
+#include <vector>
+
+#include "memory_volume.hpp"
+#include "pipeline/transport.hpp"
+#include "stages/render.hpp"
+
+using namespace vx;
+
+namespace {
+
+stages::TransferFunction constantTf(double r, double g, double b, double a)
+{
+    stages::TransferFunction tf;
+    tf.name = "constant";
+    tf.colors = {{0, r, g, b}, {1, r, g, b}};
+    tf.opacity = {{0, a}, {1, a}};
+    return tf;
+}
+
+stages::TransferFunction grayRamp()
+{
+    stages::TransferFunction tf;
+    tf.name = "gray";
+    tf.colors = {{0, 0, 0, 0}, {1, 1, 1, 1}};
+    tf.opacity = {{0, 0}, {1, 1}};
+    return tf;
+}
+
+stages::ImageRGBA renderWith(const storage::VolumeSource& v, const stages::RenderOptions& o)
+{
+    pipeline::LocalTransport t;
+    return stages::render(v, o, t).image;
+}
+
+double maxAbsDiff(const stages::ImageRGBA& a, const stages::ImageRGBA& b)
+{
+    REQUIRE(a.rgba.size() == b.rgba.size());
+    double m = 0;
+    for (std::size_t i = 0; i < a.rgba.size(); ++i) m = std::max(m, double(std::abs(a.rgba[i] - b.rgba[i])));
+    return m;
+}
+
+} // namespace
+
+TEST_CASE("a homogeneous medium composites exactly for any step")
+{
+    //! Partial end segments weighted by their true length make 1 - (1 - a)^(L / unit) exact.
+    const storage::Index3 dims{20, 16, 12};
+    const storage::Vec3d spacing{1.0, 1.0, 1.5};
+    const auto volume = test::MemoryVolume::constant(dims, 0.5f, spacing);
+    const double a = 0.05, unit = 1.0;
+    const double L = double(dims[2] - 1) * spacing[2];
+    const double expected = 1.0 - std::pow(1.0 - a, L / unit);
+    for (double step : {0.1, 0.37, 1.0, 2.5})
+        for (int brick : {4, 64}) {
+            CAPTURE(step);
+            CAPTURE(brick);
+            stages::RenderOptions o;
+            o.camera.width = 48;
+            o.camera.height = 40;
+            o.camera.parallel = true;
+            o.transferFunction = constantTf(0.2, 0.4, 0.6, a);
+            o.tfRange = std::make_pair(0.0, 1.0);
+            o.opacityUnit = unit;
+            o.step = step;
+            o.ert = 1.0;
+            o.brickSize = brick;
+            const auto img = renderWith(volume, o);
+            // Coverage from the same camera, in double: rays through the x/y extent hit.
+            const stages::Camera cam({{0, 0, 0}, {19, 15, 16.5}}, o.camera);
+            const auto g = cam.rayGen<double>();
+            int covered = 0;
+            for (int y = 0; y < o.camera.height; ++y)
+                for (int x = 0; x < o.camera.width; ++x) {
+                    hd::Vec3d org, dir;
+                    g.ray(x, y, org, dir);
+                    const float* p = &img.rgba[std::size_t(4 * (y * o.camera.width + x))];
+                    const double mx = std::min(org.x, 19.0 - org.x), my = std::min(org.y, 15.0 - org.y);
+                    if (std::abs(mx) < 1e-3 || std::abs(my) < 1e-3) continue; // on the silhouette
+                    if (mx > 0 && my > 0) {
+                        ++covered;
+                        CHECK(std::abs(p[3] - expected) < 1e-5);
+                        CHECK(std::abs(p[0] - 0.2 * expected) < 1e-5);
+                        CHECK(std::abs(p[1] - 0.4 * expected) < 1e-5);
+                        CHECK(std::abs(p[2] - 0.6 * expected) < 1e-5);
+                    } else {
+                        CHECK(p[0] == 0.0f);
+                        CHECK(p[1] == 0.0f);
+                        CHECK(p[2] == 0.0f);
+                        CHECK(p[3] == 0.0f);
+                    }
+                }
+            CHECK(covered > 300);
+        }
+}
+
+TEST_CASE("brick size does not change the image")
+{
+    //! Global sample grid + half-open ownership: bricks of 16, 32, 64 and one brick agree within 1e-5.
+    const auto volume = test::MemoryVolume::synthetic(storage::SyntheticKind::MarschnerLobb, {97, 97, 97});
+    for (auto mode : {stages::RenderMode::Dvr, stages::RenderMode::Mip}) {
+        stages::RenderOptions o;
+        o.mode = mode;
+        o.camera.width = 96;
+        o.camera.height = 96;
+        o.camera.azimuth = 31;
+        o.camera.elevation = 23;
+        o.ert = 1.0;
+        o.transferFunction = grayRamp();
+        o.opacityUnit = 4.0;
+        o.brickSize = 4096;
+        const auto reference = renderWith(volume, o);
+        double coverage = 0;
+        for (std::size_t i = 3; i < reference.rgba.size(); i += 4) coverage += reference.rgba[i] > 0;
+        CHECK(coverage > 2000);
+        for (int brick : {16, 32, 64}) {
+            CAPTURE(brick);
+            o.brickSize = brick;
+            CHECK(maxAbsDiff(renderWith(volume, o), reference) <= 1e-5);
+        }
+    }
+}
+
+TEST_CASE("MIP of a constant volume is that constant on every covered pixel")
+{
+    //! MIP maps the maximum through the transfer function; gray over [0, 1] shows the value itself.
+    const auto volume = test::MemoryVolume::constant({9, 9, 9}, 0.7f);
+    stages::RenderOptions o;
+    o.mode = stages::RenderMode::Mip;
+    o.camera.width = o.camera.height = 31;
+    o.camera.azimuth = 20;
+    o.transferFunction = grayRamp();
+    o.tfRange = std::make_pair(0.0, 1.0);
+    const auto img = renderWith(volume, o);
+    int covered = 0;
+    for (std::size_t i = 0; i < img.rgba.size(); i += 4) {
+        if (img.rgba[i + 3] == 0) continue;
+        ++covered;
+        CHECK(std::abs(img.rgba[i] - 0.7f) < 1e-5);
+        CHECK(img.rgba[i + 3] == 1.0f);
+    }
+    CHECK(covered > 100);
+}
+
+TEST_CASE("MIP finds a single bright voxel on an axis-aligned ray through it")
+{
+    //! MIP samples the segment boundaries, so a voxel a whole number of steps from the entry face is hit exactly.
+    for (double step : {0.5, 1.0}) {
+        auto volume = test::MemoryVolume::constant({9, 9, 9}, 0.0f);
+        volume.at(4, 4, 4) = 0.9f;
+        stages::RenderOptions o;
+        o.mode = stages::RenderMode::Mip;
+        o.camera.width = o.camera.height = 9;
+        o.camera.parallel = true;
+        o.transferFunction = grayRamp();
+        o.tfRange = std::make_pair(0.0, 1.0);
+        o.step = step;
+        o.brickSize = 3;
+        const auto img = renderWith(volume, o);
+        const float* center = &img.rgba[std::size_t(4 * (4 * 9 + 4))];
+        CHECK(std::abs(center[0] - 0.9f) < 1e-5);
+    }
+}
+
+TEST_CASE("early ray termination costs less than 1 - ert in every channel")
+{
+    //! --ert may only stop work whose contribution is provably below the threshold.
+    const auto volume = test::MemoryVolume::synthetic(storage::SyntheticKind::MarschnerLobb, {65, 65, 65});
+    stages::RenderOptions o;
+    o.camera.width = o.camera.height = 64;
+    o.camera.azimuth = 40;
+    o.camera.elevation = 15;
+    o.brickSize = 16;
+    o.ert = 1.0;
+    const auto exact = renderWith(volume, o);
+    for (double ert : {0.9, 0.998}) {
+        o.ert = ert;
+        CHECK(maxAbsDiff(renderWith(volume, o), exact) < 1.0 - ert);
+    }
+}
+
+TEST_CASE("bad render options are rejected with a one-line input error")
+{
+    //! Zero sizes, non-positive steps and inverted ranges never reach the pipeline.
+    const auto volume = test::MemoryVolume::constant({4, 4, 4}, 1.0f);
+    auto bad = [&](auto&& edit) {
+        stages::RenderOptions o;
+        edit(o);
+        pipeline::LocalTransport t;
+        CHECK_THROWS_AS(stages::render(volume, o, t), InputError);
+    };
+    bad([](stages::RenderOptions& o) { o.camera.width = 0; });
+    bad([](stages::RenderOptions& o) { o.step = 0; });
+    bad([](stages::RenderOptions& o) { o.step = -1; });
+    bad([](stages::RenderOptions& o) { o.ert = 0; });
+    bad([](stages::RenderOptions& o) { o.brickSize = 0; });
+    bad([](stages::RenderOptions& o) { o.tfRange = std::make_pair(1.0, 0.0); });
+    bad([](stages::RenderOptions& o) { o.spacing = storage::Vec3d{1, 0, 1}; });
+}

@@ -1,0 +1,9 @@
+add_executable(voxstream
+  voxstream.cpp
+  cmd_make.cpp
+  cmd_info.cpp
+  cmd_render.cpp
+)
+target_link_libraries(voxstream PRIVATE vx_stages vx_storage vx_pipeline CLI11::CLI11
+  nlohmann_json::nlohmann_json vx_warnings vx_flags)
+target_compile_definitions(voxstream PRIVATE VOXSTREAM_VERSION="${PROJECT_VERSION}")

@@ -1,0 +1,162 @@
+// `voxstream info INPUT`: what a volume is (shape, type, geometry, layout, value range).
+#include <array>
+#include <charconv>
+#include <cstdint>
+#include <iostream>
+#include <memory>
+#include <string>
+#include <utility>
+#include <vector>
+
+#include <nlohmann/json.hpp>
+
+#include "pipeline/error.hpp"
+#include "storage/dtype.hpp"
+#include "storage/volume.hpp"
+#include "storage/volume_spec.hpp"
+#include "tools/cli.hpp"
+
+namespace vx::cli {
+
+namespace {
+
+using namespace vx::storage;
+
+struct InfoOptions {
+    std::string input;
+    std::string dims;
+    std::string dtype;
+    bool json = false;
+};
+
+/// main() may hand us the root app (we add "info") or the "info" subcommand itself.
+CLI::App* subcommandOf(CLI::App& app, const char* name, const char* description)
+{
+    return app.get_name() == name ? &app : app.add_subcommand(name, description);
+}
+
+/// Shortest text that reads back as the same double; as a float when it is one (values read
+/// from f32 volumes print as 0.99999994, not 0.9999999403953552).
+std::string number(double v)
+{
+    char buf[32];
+    const auto f = static_cast<float>(v);
+    const auto [end, ec] = static_cast<double>(f) == v ? std::to_chars(buf, buf + sizeof buf, f)
+                                                       : std::to_chars(buf, buf + sizeof buf, v);
+    return ec == std::errc() ? std::string(buf, end) : std::to_string(v);
+}
+
+std::string triple(const std::array<double, 3>& v)
+{
+    return number(v[0]) + " " + number(v[1]) + " " + number(v[2]);
+}
+
+std::string humanBytes(std::int64_t bytes)
+{
+    static constexpr const char* kUnits[] = {"KiB", "MiB", "GiB", "TiB", "PiB", "EiB"};
+    double v = static_cast<double>(bytes);
+    int unit = -1;
+    while (v >= 1024.0 && unit < 5) {
+        v /= 1024.0;
+        ++unit;
+    }
+    if (unit < 0) {
+        return std::to_string(bytes) + " B";
+    }
+    char buf[32];
+    std::snprintf(buf, sizeof buf, "%.1f %s", v, kUnits[unit]);
+    return buf;
+}
+
+int runInfo(const InfoOptions& o)
+{
+    OpenOptions options;
+    if (!o.dims.empty()) {
+        options.dims = parseIndex3(o.dims, "--dims");
+    }
+    if (!o.dtype.empty()) {
+        try {
+            options.dtype = parseDType(o.dtype);
+        } catch (const InputError& e) {
+            throw InputError(std::string("--dtype: ") + e.what());
+        }
+    }
+    const std::unique_ptr<VolumeSource> source = openVolume(o.input, options);
+    const VolumeInfo& info = source->info();
+
+    const std::string format = splitVolumeSpec(o.input).isHdf5() ? "hdf5" : "raw";
+    const std::int64_t bytes = info.voxelCount() * static_cast<std::int64_t>(dtypeSize(info.dtype));
+    Vec3d upper{};
+    for (int a = 0; a < 3; ++a) {
+        upper[a] = info.origin[a] + static_cast<double>(info.dims[a] - 1) * info.spacing[a];
+    }
+    const bool stored = info.valueRange.has_value();
+    const std::pair<double, double> range = valueRange(*source);
+
+    if (o.json) {
+        nlohmann::ordered_json j;
+        j["input"] = o.input;
+        j["format"] = format;
+        j["dims"] = {info.dims[0], info.dims[1], info.dims[2]};
+        j["voxels"] = info.voxelCount();
+        j["dtype"] = std::string(dtypeName(info.dtype));
+        j["bytes"] = bytes;
+        j["spacing"] = {info.spacing[0], info.spacing[1], info.spacing[2]};
+        j["origin"] = {info.origin[0], info.origin[1], info.origin[2]};
+        j["bounds"] = {{"min", {info.origin[0], info.origin[1], info.origin[2]}}, {"max", {upper[0], upper[1], upper[2]}}};
+        if (info.chunk) {
+            j["chunking"] = {(*info.chunk)[0], (*info.chunk)[1], (*info.chunk)[2]};
+        } else {
+            j["chunking"] = nullptr; // contiguous
+        }
+        j["filters"] = info.filters;
+        j["value_range"] = {range.first, range.second};
+        j["value_range_source"] = stored ? "stored" : "scanned";
+        std::cout << j.dump() << '\n';
+        return 0;
+    }
+
+    std::string filters;
+    for (const std::string& f : info.filters) {
+        filters += (filters.empty() ? "" : ", ") + f;
+    }
+    const std::vector<std::pair<std::string, std::string>> rows = {
+        {"input", o.input},
+        {"format", format},
+        {"dims", std::to_string(info.dims[0]) + " " + std::to_string(info.dims[1]) + " " + std::to_string(info.dims[2]) +
+                     " (" + std::to_string(info.voxelCount()) + " voxels)"},
+        {"dtype", std::string(dtypeName(info.dtype))},
+        {"bytes", std::to_string(bytes) + " (" + humanBytes(bytes) + ")"},
+        {"spacing", triple(info.spacing)},
+        {"origin", triple(info.origin)},
+        {"bounds", triple(info.origin) + " .. " + triple(upper)},
+        {"chunking", info.chunk ? std::to_string((*info.chunk)[0]) + " " + std::to_string((*info.chunk)[1]) + " " +
+                                      std::to_string((*info.chunk)[2])
+                                : std::string("contiguous")},
+        {"filters", filters.empty() ? std::string("none") : filters},
+        {"value range", number(range.first) + " .. " + number(range.second) + (stored ? " (stored)" : " (scanned)")},
+    };
+    std::size_t width = 0;
+    for (const auto& [key, value] : rows) {
+        width = std::max(width, key.size());
+    }
+    for (const auto& [key, value] : rows) {
+        std::cout << key << ':' << std::string(width - key.size() + 1, ' ') << value << '\n';
+    }
+    return 0;
+}
+
+} // namespace
+
+Runner addInfo(CLI::App& app)
+{
+    auto o = std::make_shared<InfoOptions>();
+    CLI::App* sub = subcommandOf(app, "info", "Describe a volume: shape, type, geometry, layout, value range");
+    sub->add_option("input", o->input, "file.h5:/dataset, a raw file, or its .json sidecar")->required();
+    sub->add_option("--dims", o->dims, "raw file without sidecar: size X,Y,Z");
+    sub->add_option("--dtype", o->dtype, "raw file without sidecar: u8, i8, u16, i16, u32, i32, f32 or f64");
+    sub->add_flag("--json", o->json, "print one JSON object instead of aligned lines");
+    return [o] { return runInfo(*o); };
+}
+
+} // namespace vx::cli

@@ -1,0 +1,140 @@
+// `voxstream make KIND -o OUT --dims X,Y,Z`: write a synthetic volume slab by slab.
+#include <algorithm>
+#include <chrono>
+#include <cstdint>
+#include <iostream>
+#include <limits>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include <tbb/blocked_range.h>
+#include <tbb/parallel_reduce.h>
+
+#include "pipeline/error.hpp"
+#include "storage/dtype.hpp"
+#include "storage/synthetic.hpp"
+#include "storage/volume.hpp"
+#include "tools/cli.hpp"
+
+namespace vx::cli {
+
+namespace {
+
+using namespace vx::storage;
+
+/// About this many bytes of float32 per generated slab: memory stays flat as dims grow
+/// (one z-slice is the floor, for slices larger than this).
+constexpr std::int64_t kSlabBytes = 32ll << 20;
+
+struct MakeOptions {
+    std::string kind;
+    std::string output;
+    std::string dims;
+    std::string dtype = "f32";
+    std::string spacing = "1,1,1";
+    std::string origin = "0,0,0";
+    std::uint64_t seed = 1;
+    bool verbose = false;
+};
+
+/// main() may hand us the root app (we add "make") or the "make" subcommand itself.
+CLI::App* subcommandOf(CLI::App& app, const char* name, const char* description)
+{
+    return app.get_name() == name ? &app : app.add_subcommand(name, description);
+}
+
+struct Range {
+    float lo = std::numeric_limits<float>::infinity();
+    float hi = -std::numeric_limits<float>::infinity();
+};
+
+/// Scales values by `scale` in place and returns their min/max, in parallel.
+Range scaleAndMeasure(std::span<float> values, float scale)
+{
+    return tbb::parallel_reduce(
+        tbb::blocked_range<std::size_t>(0, values.size(), 1u << 16), Range{},
+        [&](const tbb::blocked_range<std::size_t>& r, Range m) {
+            for (std::size_t i = r.begin(); i != r.end(); ++i) {
+                const float v = values[i] * scale;
+                values[i] = v;
+                m.lo = std::min(m.lo, v);
+                m.hi = std::max(m.hi, v);
+            }
+            return m;
+        },
+        [](Range a, const Range& b) {
+            return Range{std::min(a.lo, b.lo), std::max(a.hi, b.hi)};
+        });
+}
+
+int runMake(const MakeOptions& o)
+{
+    const auto start = std::chrono::steady_clock::now();
+    const SyntheticKind kind = parseSyntheticKind(o.kind);
+    const Index3 dims = parseIndex3(o.dims, "--dims");
+    DType dtype{};
+    try {
+        dtype = parseDType(o.dtype);
+    } catch (const InputError& e) {
+        throw InputError(std::string("--dtype: ") + e.what());
+    }
+    if (dtype != DType::U8 && dtype != DType::U16 && dtype != DType::F32) {
+        throw InputError("--dtype: make writes u8, u16 or f32, not " + o.dtype);
+    }
+    checkedVoxelCount(dims, dtype, o.output);
+
+    VolumeInfo info;
+    info.dims = dims;
+    info.dtype = dtype;
+    info.spacing = parseVec3(o.spacing, "--spacing", true);
+    info.origin = parseVec3(o.origin, "--origin", false);
+    info.name = o.output;
+    std::unique_ptr<VolumeWriter> writer = createVolume(o.output, info);
+
+    // Synthetic values lie in [0, 1]; integers get the type's full range.
+    const float scale = static_cast<float>(dtypeMax(dtype));
+    const std::int64_t slice = dims[0] * dims[1];
+    const std::int64_t slabZ =
+        std::clamp<std::int64_t>(kSlabBytes / (slice * static_cast<std::int64_t>(sizeof(float))), 1, dims[2]);
+    std::vector<float> slab(static_cast<std::size_t>(slabZ * slice));
+    Range range;
+    for (std::int64_t z0 = 0; z0 < dims[2]; z0 += slabZ) {
+        const std::int64_t nz = std::min(slabZ, dims[2] - z0);
+        const std::span<float> part(slab.data(), static_cast<std::size_t>(nz * slice));
+        generateSlab(kind, dims, o.seed, z0, nz, part);
+        const Range r = scaleAndMeasure(part, scale);
+        range.lo = std::min(range.lo, r.lo);
+        range.hi = std::max(range.hi, r.hi);
+        writer->writeSlab(z0, nz, part);
+    }
+    // Quantization is monotone, so the stored min/max are the quantized float min/max.
+    writer->setValueRange({quantize(dtype, range.lo), quantize(dtype, range.hi)});
+    writer->commit();
+
+    if (o.verbose) {
+        const double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+        std::cout << "make: wrote " << o.output << " (" << syntheticKindName(kind) << ", " << dimsText(dims) << " "
+                  << dtypeName(dtype) << ") in " << seconds << " s\n";
+    }
+    return 0;
+}
+
+} // namespace
+
+Runner addMake(CLI::App& app)
+{
+    auto o = std::make_shared<MakeOptions>();
+    CLI::App* sub = subcommandOf(app, "make", "Write a synthetic volume (HDF5 or raw + JSON sidecar)");
+    sub->add_option("kind", o->kind, "marschner-lobb, sphere, box, shells, supernova or plume")->required();
+    sub->add_option("-o,--output", o->output, "file.h5:/dataset, or a raw file (sidecar <file>.json)")->required();
+    sub->add_option("--dims", o->dims, "volume size X,Y,Z in voxels")->required();
+    sub->add_option("--dtype", o->dtype, "u8, u16 or f32 (integers use their full range)")->capture_default_str();
+    sub->add_option("--seed", o->seed, "noise seed (supernova, plume)")->capture_default_str();
+    sub->add_option("--spacing", o->spacing, "voxel spacing X,Y,Z")->capture_default_str();
+    sub->add_option("--origin", o->origin, "world position of voxel (0,0,0) as X,Y,Z")->capture_default_str();
+    sub->add_flag("-v,--verbose", o->verbose, "print what was written and how long it took");
+    return [o] { return runMake(*o); };
+}
+
+} // namespace vx::cli

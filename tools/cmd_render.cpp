@@ -1,0 +1,190 @@
+// voxstream render INPUT -o IMAGE [options]
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <iomanip>
+#include <iostream>
+#include <memory>
+#include <optional>
+
+#include <nlohmann/json.hpp>
+#include <tbb/global_control.h>
+
+#include "pipeline/error.hpp"
+#include "pipeline/transport.hpp"
+#include "stages/image_io.hpp"
+#include "stages/render.hpp"
+#include "stages/transfer_function.hpp"
+#include "storage/volume.hpp"
+#include "tools/cli.hpp"
+#include "tools/cli_util.hpp"
+
+namespace vx::cli {
+namespace {
+
+namespace fs = std::filesystem;
+
+struct RenderArgs {
+    std::string input, output;
+    std::string dims, dtype, spacing, origin;
+    int width = 512, height = 512;
+    double azimuth = 0, elevation = 0, zoom = 1;
+    bool ortho = false;
+    std::string tf = "cool-warm", tfRange;
+    double opacityUnit = 0;
+    double step = 0.5;
+    std::string mode = "dvr";
+    double ert = 0.998;
+    int brick = 64;
+    std::string background = "0,0,0";
+    int threads = 0;
+    std::size_t slots = 0;
+    std::string statsPath;
+    bool verbose = false;
+};
+
+nlohmann::json statsJson(const RenderArgs& a, const stages::RenderStats& s)
+{
+    nlohmann::json stagesJson = nlohmann::json::array();
+    for (const auto& st : s.stages)
+        stagesJson.push_back({{"stage", st.stage}, {"count", st.count}, {"total_ms", st.totalMs}, {"mean_ms", st.meanMs},
+                              {"p50_ms", st.p50Ms}, {"p95_ms", st.p95Ms}, {"bytes", st.bytes}});
+    const auto& m = s.mapReduce;
+    return {{"input", a.input},
+            {"output", a.output},
+            {"width", a.width},
+            {"height", a.height},
+            {"mode", a.mode},
+            {"step", a.step},
+            {"brick", a.brick},
+            {"value_range", {s.valueRange.first, s.valueRange.second}},
+            {"bricks", {{"total", s.bricksTotal}, {"cast", s.bricksCast}, {"empty", s.bricksEmpty},
+                        {"outside_view", s.bricksOutsideView}, {"read", m.items}}},
+            {"samples", s.samples},
+            {"fragments", s.fragments},
+            {"bytes_read", s.bytesRead},
+            {"wall_ms", s.wallMs},
+            {"mapreduce", {{"map_phase_ms", m.mapPhaseMs}, {"exchange_ms", m.exchangeMs}, {"sort_ms", m.sortMs},
+                           {"reduce_ms", m.reduceMs}, {"values_emitted", m.valuesEmitted}, {"values_kept", m.valuesKept},
+                           {"values_sent", m.valuesSent}, {"values_received", m.valuesReceived},
+                           {"bytes_sent", m.bytesSent}, {"peak_slots", m.peakSlots}}},
+            {"stages", stagesJson}};
+}
+
+void printSummary(const RenderArgs& a, const stages::RenderStats& s)
+{
+    std::fprintf(stderr, "%s: %dx%d %s, %.1f ms\n", a.output.c_str(), a.width, a.height, a.mode.c_str(), s.wallMs);
+    std::fprintf(stderr, "bricks: %lld total, %lld cast, %lld empty, %lld outside the view; %.1f MB read\n",
+                 (long long)s.bricksTotal, (long long)s.bricksCast, (long long)s.bricksEmpty,
+                 (long long)s.bricksOutsideView, double(s.bytesRead) * 1e-6);
+    std::fprintf(stderr, "samples: %lld (%.1f M/s), fragments: %lld\n", (long long)s.samples,
+                 s.wallMs > 0 ? double(s.samples) / s.wallMs * 1e-3 : 0.0, (long long)s.fragments);
+    std::fprintf(stderr, "%-10s %8s %10s %10s %10s\n", "stage", "count", "total ms", "mean ms", "p95 ms");
+    for (const auto& st : s.stages)
+        std::fprintf(stderr, "%-10s %8llu %10.2f %10.3f %10.3f\n", st.stage.c_str(), (unsigned long long)st.count,
+                     st.totalMs, st.meanMs, st.p95Ms);
+}
+
+/// Fails before any work if the output cannot be written: wrong extension, missing folder,
+/// or the input itself.
+void checkOutput(const std::string& output, const std::string& input)
+{
+    stages::imageFormatFor(output);
+    const fs::path out(output);
+    const fs::path dir = out.has_parent_path() ? out.parent_path() : fs::path(".");
+    std::error_code ec;
+    if (!fs::is_directory(dir, ec)) throw InputError(output + ": folder " + dir.string() + " does not exist");
+    const std::string inputFile = input.substr(0, input.find(":/"));
+    if (fs::exists(out, ec) && fs::equivalent(out, fs::path(inputFile), ec))
+        throw InputError(output + ": refusing to overwrite the input");
+}
+
+int runRender(const RenderArgs& a)
+{
+    checkOutput(a.output, a.input);
+    std::unique_ptr<tbb::global_control> threads;
+    if (a.threads > 0)
+        threads = std::make_unique<tbb::global_control>(tbb::global_control::max_allowed_parallelism, std::size_t(a.threads));
+
+    storage::OpenOptions open;
+    if (!a.dims.empty()) open.dims = parseInts<3>(a.dims, "--dims");
+    if (!a.dtype.empty()) open.dtype = storage::parseDType(a.dtype);
+
+    stages::RenderOptions o;
+    if (a.mode == "dvr") o.mode = stages::RenderMode::Dvr;
+    else if (a.mode == "mip") o.mode = stages::RenderMode::Mip;
+    else throw InputError("--mode must be dvr or mip, got '" + a.mode + "'");
+    o.camera.width = a.width;
+    o.camera.height = a.height;
+    o.camera.azimuth = a.azimuth;
+    o.camera.elevation = a.elevation;
+    o.camera.zoom = a.zoom;
+    o.camera.parallel = a.ortho;
+    o.transferFunction = stages::loadTransferFunction(a.tf);
+    if (!a.tfRange.empty()) {
+        const auto r = parseDoubles<2>(a.tfRange, "--tf-range");
+        o.tfRange = std::make_pair(r[0], r[1]);
+    }
+    if (a.opacityUnit != 0) o.opacityUnit = a.opacityUnit;
+    o.step = a.step;
+    o.ert = a.ert;
+    o.brickSize = a.brick;
+    o.slots = a.slots;
+    if (!a.spacing.empty()) o.spacing = parseDoubles<3>(a.spacing, "--spacing");
+    if (!a.origin.empty()) o.origin = parseDoubles<3>(a.origin, "--origin");
+    const auto bg = parseDoubles<3>(a.background, "--background");
+
+    const auto volume = storage::openVolume(a.input, open);
+    pipeline::LocalTransport transport;
+    const stages::RenderResult result = stages::render(*volume, o, transport);
+    if (transport.rank() == 0) {
+        stages::writeImage(a.output, result.image, {float(bg[0]), float(bg[1]), float(bg[2])});
+        if (!a.statsPath.empty()) {
+            const std::string tmp = a.statsPath + ".tmp";
+            std::ofstream f(tmp);
+            f << std::setw(2) << statsJson(a, result.stats) << "\n";
+            f.close();
+            if (!f) throw Error(a.statsPath + ": cannot write");
+            fs::rename(tmp, a.statsPath);
+        }
+        if (a.verbose) printSummary(a, result.stats);
+    }
+    return 0;
+}
+
+} // namespace
+
+Runner addRender(CLI::App& app)
+{
+    auto args = std::make_shared<RenderArgs>();
+    CLI::App* cmd = app.add_subcommand("render", "Ray cast a volume into an image (.png or .npy)");
+    cmd->add_option("input", args->input, "file.h5:/dataset, a raw file (with its .json sidecar or --dims/--dtype), or a sidecar .json")
+        ->required();
+    cmd->add_option("-o,--output", args->output, "image to write: .png (8-bit over --background) or .npy (float32 HxWx4, premultiplied)")
+        ->required();
+    cmd->add_option("--dims", args->dims, "raw input: X,Y,Z voxels");
+    cmd->add_option("--dtype", args->dtype, "raw input: u8, i8, u16, i16, u32, i32, f32, f64");
+    cmd->add_option("--spacing", args->spacing, "X,Y,Z voxel spacing (overrides the file's)");
+    cmd->add_option("--origin", args->origin, "X,Y,Z world position of voxel (0,0,0) (overrides the file's)");
+    cmd->add_option("--width", args->width, "image width in pixels")->capture_default_str();
+    cmd->add_option("--height", args->height, "image height in pixels")->capture_default_str();
+    cmd->add_option("--azimuth", args->azimuth, "degrees about the view-up, as ParaView's camera")->capture_default_str();
+    cmd->add_option("--elevation", args->elevation, "degrees about the camera's right axis, as ParaView's camera")->capture_default_str();
+    cmd->add_option("--zoom", args->zoom, "zoom factor (> 1 magnifies)")->capture_default_str();
+    cmd->add_flag("--ortho", args->ortho, "parallel projection (parallel scale = bounding-sphere radius)");
+    cmd->add_option("--tf", args->tf, "transfer function: grayscale, viridis, cool-warm, ... or a ParaView preset .json")->capture_default_str();
+    cmd->add_option("--tf-range", args->tfRange, "LO,HI data values the transfer function spans (default: the data's range)");
+    cmd->add_option("--opacity-unit", args->opacityUnit, "distance over which the TF opacity applies (default: smallest spacing)");
+    cmd->add_option("--step", args->step, "sample step in units of the smallest spacing")->capture_default_str();
+    cmd->add_option("--mode", args->mode, "dvr (emission-absorption) or mip (maximum intensity)")->capture_default_str();
+    cmd->add_option("--ert", args->ert, "early ray termination opacity; 1 disables it")->capture_default_str();
+    cmd->add_option("--brick", args->brick, "voxels per brick edge")->capture_default_str();
+    cmd->add_option("--background", args->background, "R,G,B in [0,1] under the PNG")->capture_default_str();
+    cmd->add_option("--threads", args->threads, "worker threads (default: all cores)");
+    cmd->add_option("--slots", args->slots, "bricks in flight (default: 2 per thread + 2)");
+    cmd->add_option("--stats", args->statsPath, "write render statistics as JSON");
+    cmd->add_flag("-v,--verbose", args->verbose, "print a per-stage summary on stderr");
+    return [args] { return runRender(*args); };
+}
+
+} // namespace vx::cli
