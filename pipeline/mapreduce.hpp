@@ -139,23 +139,24 @@ public:
         if (config.batchBytes < sizeof(Value)) throw Error("mapreduce: batch smaller than one value");
     }
 
-    /// Runs one MapReduce over everything source.next() yields. Reusable: slots and their
-    /// buffers persist across runs (frames), so steady-state runs allocate little.
+    /// Runs one MapReduce over everything source.next() yields. Reusable: slots, batches and
+    /// result arrays persist across runs (frames), so steady-state runs allocate little.
+    /// The returned output stays valid until the next run().
     /// @throw whatever a user part throws (the graph is cancelled first), vx::Error.
-    MapReduceOutput<Result> run(Source& source, Mapper& mapper, const Reducer& reducer)
+    const MapReduceOutput<Result>& run(Source& source, Mapper& mapper, const Reducer& reducer)
     {
         const int me = m_transport.rank();
         m_store.reset(m_partition.ownedCount(me));
         m_slots.resetPeak();
-        MapReduceOutput<Result> out;
+        MapReduceOutput<Result>& out = m_output;
+        out.stats = {};
         std::atomic<std::size_t> items{0}, emitted{0}, kept{0}, sent{0};
 
         m_transport.beginExchange([this](int, std::span<const std::byte> bytes) {
             VX_CHECK(bytes.size() % sizeof(Value) == 0);
             trace::ScopedSpan span("receive", -1, bytes.size());
-            std::vector<Value> values(bytes.size() / sizeof(Value));
-            std::memcpy(static_cast<void*>(values.data()), bytes.data(), bytes.size());
-            m_store.ingest(std::move(values), m_partition, m_transport.rank());
+            const std::span<const Value> values(reinterpret_cast<const Value*>(bytes.data()), bytes.size() / sizeof(Value));
+            m_store.ingest(values, m_partition, m_transport.rank());
             m_received.fetch_add(bytes.size() / sizeof(Value), std::memory_order_relaxed);
         });
         m_received = 0;
@@ -223,7 +224,7 @@ public:
         }
         const std::uint64_t t2 = trace::nowNs();
 
-        out.results.assign(m_partition.ownedCount(me), reducer.identity());
+        out.results.assign(m_partition.ownedCount(me), reducer.identity()); // reuses capacity
         sortAndReduce(reducer, out.results, out.stats);
 
         MapReduceStats& s = out.stats;
@@ -250,25 +251,41 @@ private:
     };
 
     /// Values received for reduction here: batches as they arrived, with per-key counts
-    /// taken on arrival so the counting sort needs no second counting pass.
+    /// taken on arrival so the counting sort needs no second counting pass. Batch vectors are
+    /// recycled across runs (fresh large allocations cost a page fault per 4 KiB).
     class Store {
     public:
         void reset(std::uint32_t ownedKeys)
         {
+            for (auto& b : m_batches) {
+                b.clear();
+                m_free.push_back(std::move(b));
+            }
             m_batches.clear();
-            m_counts = std::vector<std::atomic<std::uint32_t>>(ownedKeys);
+            if (m_counts.size() != ownedKeys) m_counts = std::vector<std::atomic<std::uint32_t>>(ownedKeys);
+            else
+                for (auto& c : m_counts) c.store(0, std::memory_order_relaxed);
         }
-        void ingest(std::vector<Value>&& values, const KeyPartition& partition, int me)
+        void ingest(std::span<const Value> values, const KeyPartition& partition, int me)
         {
             if (values.empty()) return;
-            trace::ScopedSpan span("sort", -1, values.size() * sizeof(Value));
+            trace::ScopedSpan span("sort", -1, values.size_bytes());
             for (const Value& v : values) {
                 const Key key = v.key;
                 VX_CHECK(key < partition.numKeys() && partition.owner(key) == me);
                 m_counts[partition.localIndex(key)].fetch_add(1, std::memory_order_relaxed);
             }
+            std::vector<Value> batch;
+            {
+                std::lock_guard lock(m_mutex);
+                if (!m_free.empty()) {
+                    batch = std::move(m_free.back());
+                    m_free.pop_back();
+                }
+            }
+            batch.assign(values.begin(), values.end());
             std::lock_guard lock(m_mutex);
-            m_batches.push_back(std::move(values));
+            m_batches.push_back(std::move(batch));
         }
         std::vector<std::vector<Value>>& batches() noexcept { return m_batches; }
         std::vector<std::atomic<std::uint32_t>>& counts() noexcept { return m_counts; }
@@ -276,6 +293,7 @@ private:
     private:
         std::mutex m_mutex;
         std::vector<std::vector<Value>> m_batches;
+        std::vector<std::vector<Value>> m_free;
         std::vector<std::atomic<std::uint32_t>> m_counts;
     };
 
@@ -286,7 +304,7 @@ private:
         const int me = m_transport.rank();
         if (m_transport.size() == 1) {
             kept.fetch_add(values.size(), std::memory_order_relaxed);
-            m_store.ingest(std::vector<Value>(values.begin(), values.end()), m_partition, me);
+            m_store.ingest(values, m_partition, me);
             return;
         }
         const std::size_t perBatch = std::max<std::size_t>(1, m_config.batchBytes / sizeof(Value));
@@ -315,7 +333,7 @@ private:
         }
         for (int dest = 0; dest < m_transport.size(); ++dest) flush(dest);
         kept.fetch_add(local.size(), std::memory_order_relaxed);
-        m_store.ingest(std::move(local), m_partition, me);
+        m_store.ingest(local, m_partition, me);
     }
 
     void sortAndReduce(const Reducer& reducer, std::vector<Result>& results, MapReduceStats& stats)
@@ -326,18 +344,20 @@ private:
         const std::size_t keys = counts.size();
         const std::uint64_t t0 = trace::nowNs();
         // Counting sort: offsets from the arrival counts, then a parallel scatter.
-        std::vector<std::uint64_t> offsets(keys + 1, 0);
+        std::vector<std::uint64_t>& offsets = m_offsets;
+        offsets.assign(keys + 1, 0);
         for (std::size_t k = 0; k < keys; ++k) offsets[k + 1] = offsets[k] + counts[k].load(std::memory_order_relaxed);
-        std::vector<Value> sorted(offsets[keys]);
+        std::vector<Value>& sorted = m_sorted;
+        sorted.resize(offsets[keys]);
         {
             trace::ScopedSpan span("sort", -1, sorted.size() * sizeof(Value));
-            std::vector<std::atomic<std::uint64_t>> cursor(keys);
+            if (m_cursor.size() != keys) m_cursor = std::vector<std::atomic<std::uint64_t>>(keys);
+            std::vector<std::atomic<std::uint64_t>>& cursor = m_cursor;
             for (std::size_t k = 0; k < keys; ++k) cursor[k].store(offsets[k], std::memory_order_relaxed);
             tbb::parallel_for(std::size_t(0), batches.size(), [&](std::size_t b) {
                 for (const Value& v : batches[b])
                     sorted[cursor[m_partition.localIndex(v.key)].fetch_add(1, std::memory_order_relaxed)] = v;
             });
-            batches.clear();
         }
         const std::uint64_t t1 = trace::nowNs();
         {
@@ -373,6 +393,10 @@ private:
     TokenPool<SlotBox> m_slots;
     Store m_store;
     std::atomic<std::size_t> m_received{0};
+    MapReduceOutput<Result> m_output;
+    std::vector<Value> m_sorted;
+    std::vector<std::uint64_t> m_offsets;
+    std::vector<std::atomic<std::uint64_t>> m_cursor;
     std::atomic<std::size_t> m_sentBytes{0};
     std::atomic<std::size_t> m_sentBatches{0};
 

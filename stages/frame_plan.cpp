@@ -94,6 +94,19 @@ FramePlan planFrame(const VolumeGeometry& volume, int brickSize, const Camera& c
                     continue;
                 }
                 t.depth = camera.depthOf(center);
+                // Ray parameter t is the distance from the eye (perspective) or from the eye
+                // plane (parallel); either way it is bounded below over the box by:
+                if (camera.parallel()) {
+                    double nearest = 1e300;
+                    for (int c = 0; c < 8; ++c)
+                        nearest = std::min(nearest, camera.depthOf({corner[c & 1].x, corner[(c >> 1) & 1].y, corner[(c >> 2) & 1].z}));
+                    t.nearT = nearest;
+                } else {
+                    const hd::Vec3d& eye = camera.position();
+                    hd::Vec3d closest;
+                    for (int a = 0; a < 3; ++a) closest[a] = std::clamp(eye[a], corner[0][a], corner[1][a]);
+                    t.nearT = hd::length(closest - eye);
+                }
                 plan.bricks.push_back(t);
             }
     std::stable_sort(plan.bricks.begin(), plan.bricks.end(),

@@ -31,6 +31,7 @@ struct BrickTask {
     storage::Index3 dataLo{}, dataCount{}; ///< voxels to load: the box plus its apron
     int px0 = 0, py0 = 0, px1 = 0, py1 = 0; ///< screen footprint, half-open pixel rectangle
     double depth = 0;              ///< view depth of the brick center (front-to-back order)
+    double nearT = 0;              ///< no ray reaches the brick's box before this distance
 
     std::int64_t footprintPixels() const { return std::int64_t(px1 - px0) * (py1 - py0); }
     template <class T>

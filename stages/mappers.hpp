@@ -28,9 +28,20 @@
 namespace vx::stages {
 
 /// One brick's voxels (owned box plus apron) as float32, x fastest, and their finite range.
+/// base points either into `voxels` (a copy assembled from the file) or straight into a
+/// resident volume, with that array's strides.
 struct BrickSlot {
     std::vector<float> voxels;
+    const float* base = nullptr;
+    long strideY = 0, strideZ = 0;
     float lo = 0, hi = 0;
+    bool anyFinite = false;
+};
+
+/// Finite value range of each brick, kept across frames (bricks do not change).
+struct BrickRange {
+    float lo = 0, hi = 0;
+    bool known = false;
     bool anyFinite = false;
 };
 
@@ -40,8 +51,9 @@ public:
     using Item = BrickTask;
     using Slot = BrickSlot;
 
-    BrickSource(const storage::VolumeSource& volume, const std::vector<BrickTask>& bricks)
-        : m_volume(volume), m_bricks(bricks)
+    BrickSource(const storage::VolumeSource& volume, const std::vector<BrickTask>& bricks,
+                std::vector<BrickRange>& ranges)
+        : m_volume(volume), m_bricks(bricks), m_ranges(ranges)
     {
     }
     bool next(Item& item)
@@ -52,33 +64,54 @@ public:
     }
     void load(const Item& t, Slot& slot)
     {
-        const std::size_t n = std::size_t(t.dataCount[0] * t.dataCount[1] * t.dataCount[2]);
-        pipeline::trace::ScopedSpan span("read", t.id, n * sizeof(float));
-        slot.voxels.resize(n);
-        m_volume.read(t.dataLo, t.dataCount, slot.voxels);
-        float lo = std::numeric_limits<float>::infinity(), hi = -lo;
-        for (float v : slot.voxels)
-            if (std::isfinite(v)) {
-                lo = std::min(lo, v);
-                hi = std::max(hi, v);
-            }
-        slot.anyFinite = lo <= hi;
-        slot.lo = lo;
-        slot.hi = hi;
-        m_bytesRead.fetch_add(n * sizeof(float), std::memory_order_relaxed);
+        const storage::Index3& c = t.dataCount;
+        const std::size_t n = std::size_t(c[0] * c[1] * c[2]);
+        if (const float* resident = m_volume.residentData()) {
+            pipeline::trace::ScopedSpan span("assemble", t.id, 0);
+            const storage::Index3& d = m_volume.info().dims;
+            slot.strideY = long(d[0]);
+            slot.strideZ = long(d[0] * d[1]);
+            slot.base = resident + t.dataLo[2] * slot.strideZ + t.dataLo[1] * slot.strideY + t.dataLo[0];
+        } else {
+            pipeline::trace::ScopedSpan span("read", t.id, n * sizeof(float));
+            slot.voxels.resize(n);
+            m_volume.read(t.dataLo, t.dataCount, slot.voxels);
+            slot.base = slot.voxels.data();
+            slot.strideY = long(c[0]);
+            slot.strideZ = long(c[0] * c[1]);
+            m_bytesRead.fetch_add(n * sizeof(float), std::memory_order_relaxed);
+        }
+        BrickRange& r = m_ranges[std::size_t(t.id)];
+        if (!r.known) {
+            float lo = std::numeric_limits<float>::infinity(), hi = -lo;
+            for (std::int64_t z = 0; z < c[2]; ++z)
+                for (std::int64_t y = 0; y < c[1]; ++y) {
+                    const float* row = slot.base + z * slot.strideZ + y * slot.strideY;
+                    for (std::int64_t x = 0; x < c[0]; ++x)
+                        if (std::isfinite(row[x])) {
+                            lo = std::min(lo, row[x]);
+                            hi = std::max(hi, row[x]);
+                        }
+                }
+            r = {lo, hi, true, lo <= hi};
+        }
+        slot.anyFinite = r.anyFinite;
+        slot.lo = r.lo;
+        slot.hi = r.hi;
     }
     std::size_t bytesRead() const noexcept { return m_bytesRead.load(); }
 
 private:
     const storage::VolumeSource& m_volume;
     const std::vector<BrickTask>& m_bricks;
+    std::vector<BrickRange>& m_ranges;
     std::size_t m_next = 0;
     std::atomic<std::size_t> m_bytesRead{0};
 };
 
 /// Per-frame constants every mapper task reads.
 struct FrameContext {
-    hd::RayGen<float> rays;
+    const hd::RaySetup<float>* rays = nullptr; ///< per pixel (y * width + x); length 0: misses
     hd::VolumeFrame<float> volume;
     hd::SegmentGrid<float> grid;
     hd::TfTable tf;
@@ -96,7 +129,7 @@ struct MapperCounters {
 
 inline hd::BrickView brickView(const BrickTask& t, const BrickSlot& s)
 {
-    return {s.voxels.data(), int(t.dataCount[0]), int(t.dataCount[1]), int(t.dataCount[2]),
+    return {s.base, int(t.dataCount[0]), int(t.dataCount[1]), int(t.dataCount[2]), s.strideY, s.strideZ,
             {float(t.dataLo[0]), float(t.dataLo[1]), float(t.dataLo[2])}};
 }
 
@@ -111,9 +144,9 @@ public:
     using Value = hd::DvrFragment;
 
     DvrMapper(const FrameContext& ctx, MapperCounters& counters)
-        : m_ctx(ctx), m_counters(counters), m_opaque(std::size_t(ctx.width) * std::size_t(ctx.height))
+        : m_ctx(ctx), m_counters(counters), m_opaqueU(std::size_t(ctx.width) * std::size_t(ctx.height))
     {
-        for (auto& o : m_opaque) o.store(std::numeric_limits<std::uint32_t>::max(), std::memory_order_relaxed);
+        for (auto& o : m_opaqueU) o.store(std::numeric_limits<float>::infinity(), std::memory_order_relaxed);
     }
 
     std::size_t maxValues(const BrickTask& t) const { return std::size_t(t.footprintPixels()); }
@@ -128,30 +161,32 @@ public:
         const hd::BrickView view = brickView(t, slot);
         const hd::BrickBox<float> box = t.box<float>();
         const FrameContext& c = m_ctx;
+        // Half a step of margin keeps the cheap depth test conservative under rounding.
+        const float nearT = float(t.nearT) - 0.5f * c.grid.dt;
         tbb::parallel_for(tbb::blocked_range2d<int>(t.py0, t.py1, 8, t.px0, t.px1, 32), [&](const tbb::blocked_range2d<int>& r) {
             std::array<Value, 256> local;
             std::size_t count = 0;
             std::int64_t samples = 0;
             for (int y = r.rows().begin(); y != r.rows().end(); ++y)
                 for (int x = r.cols().begin(); x != r.cols().end(); ++x) {
-                    hd::Vec3f o, d;
-                    c.rays.ray(x, y, o, d);
-                    hd::RaySetup<float> ray;
-                    if (!hd::setupRay(o, d, c.volume, ray)) continue;
+                    const std::uint32_t key = std::uint32_t(y) * std::uint32_t(c.width) + std::uint32_t(x);
+                    const hd::RaySetup<float>& ray = c.rays[key];
+                    if (!(ray.length > 0)) continue;
+                    std::atomic<float>& opaque = m_opaqueU[key];
+                    const float stopU = opaque.load(std::memory_order_relaxed);
+                    if (ray.tEnter + stopU < nearT) continue; // the whole brick is behind an opaque fragment
                     const int n = c.grid.count(ray.length);
                     const auto mid = [&](int i) { return 0.5f * (c.grid.start(i) + c.grid.end(i, n, ray.length)); };
                     int a, b;
                     if (!hd::ownedRange(box, ray, c.grid, n, mid, a, b)) continue;
-                    const std::uint32_t key = std::uint32_t(y) * std::uint32_t(c.width) + std::uint32_t(x);
-                    std::atomic<std::uint32_t>& opaque = m_opaque[key];
-                    if (std::uint32_t(a) > opaque.load(std::memory_order_relaxed)) continue;
+                    if (stopU < mid(a)) continue; // starts behind a fragment that reached ert
                     float acc[4] = {0, 0, 0, 1};
                     const int stop = hd::marchDvr(ray, c.grid, n, a, b, view, c.tf, c.invUnit, c.stopT, acc);
                     samples += (stop >= 0 ? stop : b) - a + 1;
                     if (stop >= 0) {
-                        std::uint32_t prev = opaque.load(std::memory_order_relaxed);
-                        while (std::uint32_t(stop) < prev &&
-                               !opaque.compare_exchange_weak(prev, std::uint32_t(stop), std::memory_order_relaxed)) {}
+                        const float u = mid(stop);
+                        float prev = opaque.load(std::memory_order_relaxed);
+                        while (u < prev && !opaque.compare_exchange_weak(prev, u, std::memory_order_relaxed)) {}
                     }
                     if (!(acc[3] < 1.0f)) continue; // nothing absorbed: no fragment
                     local[count++] = Value{key, std::uint32_t(a), acc[0], acc[1], acc[2], 1.0f - acc[3]};
@@ -168,7 +203,8 @@ public:
 private:
     const FrameContext& m_ctx;
     MapperCounters& m_counters;
-    std::vector<std::atomic<std::uint32_t>> m_opaque;
+    /// Per pixel: offset u of the sample where some fragment reached ert (+inf: none yet).
+    std::vector<std::atomic<float>> m_opaqueU;
 };
 
 /// Premultiplied RGBA of one pixel.
@@ -220,10 +256,9 @@ public:
             std::int64_t samples = 0;
             for (int y = r.rows().begin(); y != r.rows().end(); ++y)
                 for (int x = r.cols().begin(); x != r.cols().end(); ++x) {
-                    hd::Vec3f o, d;
-                    c.rays.ray(x, y, o, d);
-                    hd::RaySetup<float> ray;
-                    if (!hd::setupRay(o, d, c.volume, ray)) continue;
+                    const std::uint32_t key = std::uint32_t(y) * std::uint32_t(c.width) + std::uint32_t(x);
+                    const hd::RaySetup<float>& ray = c.rays[key];
+                    if (!(ray.length > 0)) continue;
                     // Points: the segment boundaries 0, first, first + dt, ..., and the exit L.
                     const int n = c.grid.count(ray.length);
                     const auto point = [&](int i) { return i >= n ? ray.length : c.grid.start(i); };
@@ -232,7 +267,6 @@ public:
                     float best = 0;
                     samples += b - a + 1;
                     if (!hd::marchMip(ray, a, b, view, point, best)) continue;
-                    const std::uint32_t key = std::uint32_t(y) * std::uint32_t(c.width) + std::uint32_t(x);
                     local[count++] = Value{key, best};
                     if (count == local.size()) {
                         out.emit(std::span<const Value>(local.data(), count));

@@ -30,11 +30,15 @@ VolumeGeometry geometryOf(const storage::VolumeInfo& info, const RenderOptions& 
     return g;
 }
 
-void validate(const RenderOptions& o, const VolumeGeometry& g, double dt)
+void validateCamera(const CameraOptions& c)
 {
-    const CameraOptions& c = o.camera;
     if (c.width < 1 || c.height < 1) throw InputError("--width and --height must be at least 1");
     if (c.width > 32768 || c.height > 32768) throw InputError("--width and --height must be at most 32768");
+}
+
+void validate(const RenderOptions& o, const VolumeGeometry& g, double dt)
+{
+    validateCamera(o.camera);
     if (!(o.step > 0) || !std::isfinite(o.step)) throw InputError("--step must be a positive number");
     if (!(o.ert > 0 && o.ert <= 1)) throw InputError("--ert must be in (0, 1]");
     if (o.opacityUnit && (!(*o.opacityUnit > 0) || !std::isfinite(*o.opacityUnit)))
@@ -48,108 +52,161 @@ void validate(const RenderOptions& o, const VolumeGeometry& g, double dt)
     if (diagonal / dt > 1e9) throw InputError("--step is too small for this volume (over 1e9 samples per ray)");
 }
 
-template <class Mapper, class Reducer, class Stitch>
-pipeline::MapReduceStats runFrame(const pipeline::MapReduceConfig& cfg, const pipeline::KeyPartition& partition,
-                                  pipeline::Transport& transport, BrickSource& source, Mapper& mapper,
-                                  const Reducer& reducer, Stitch&& stitch)
-{
-    pipeline::MapReduce<BrickSource, Mapper, Reducer> mr(cfg, partition, transport);
-    auto out = mr.run(source, mapper, reducer);
-    {
-        trace::ScopedSpan span("stitch");
-        const auto parts = transport.gather(std::as_bytes(std::span(out.results)));
-        for (std::size_t rank = 0; rank < parts.size(); ++rank) {
-            const auto* results = reinterpret_cast<const typename Reducer::Result*>(parts[rank].data());
-            const std::size_t n = parts[rank].size() / sizeof(typename Reducer::Result);
-            VX_CHECK(n == partition.ownedCount(int(rank)));
-            tbb::parallel_for(std::size_t(0), n, [&](std::size_t i) {
-                stitch(partition.keyAt(int(rank), std::uint32_t(i)), results[i]);
-            });
-        }
-    }
-    return out.stats;
-}
-
 } // namespace
 
-RenderResult render(const storage::VolumeSource& volume, const RenderOptions& o, pipeline::Transport& transport)
+struct Renderer::State {
+    using DvrJob = pipeline::MapReduce<BrickSource, DvrMapper, OverReducer>;
+    using MipJob = pipeline::MapReduce<BrickSource, MipMapper, MaxReducer>;
+
+    const storage::VolumeSource& volume;
+    RenderOptions options;
+    pipeline::Transport& transport;
+    VolumeGeometry geometry;
+    double dt = 0, unit = 1;
+    std::pair<double, double> range;
+    std::unique_ptr<TransferTable> table;
+    std::vector<BrickRange> brickRanges;
+    std::unique_ptr<pipeline::KeyPartition> partition;
+    std::unique_ptr<DvrJob> dvr;
+    std::unique_ptr<MipJob> mip;
+    std::vector<hd::RaySetup<float>> rays; ///< per pixel, recomputed each frame
+
+    State(const storage::VolumeSource& v, const RenderOptions& o, pipeline::Transport& t)
+        : volume(v), options(o), transport(t), geometry(geometryOf(v.info(), o))
+    {
+        dt = o.step * geometry.minSpacing();
+        validate(o, geometry, dt);
+        unit = o.opacityUnit.value_or(geometry.minSpacing());
+        if (o.tfRange) {
+            range = *o.tfRange;
+        } else {
+            range = storage::valueRange(v);
+            // A constant volume has no span to map: center the value in a unit-wide range.
+            if (!(range.second > range.first)) range = {range.first - 0.5, range.first + 0.5};
+        }
+        const TransferFunction tf = o.transferFunction.colors.empty() ? loadTransferFunction("cool-warm") : o.transferFunction;
+        table = std::make_unique<TransferTable>(tf, range.first, range.second, dt / unit);
+    }
+
+    pipeline::MapReduceConfig config() const
+    {
+        pipeline::MapReduceConfig cfg;
+        const std::size_t threads = std::size_t(std::max(1, tbb::info::default_concurrency()));
+        cfg.slots = options.slots ? options.slots : 2 * threads + 2;
+        cfg.loadConcurrency = 2; // HDF5 reads serialize inside; raw reads and conversion overlap
+        return cfg;
+    }
+
+    template <class Job, class Mapper, class Reducer, class Stitch>
+    pipeline::MapReduceStats runFrame(std::unique_ptr<Job>& job, BrickSource& source, Mapper& mapper,
+                                      const Reducer& reducer, Stitch&& stitch)
+    {
+        if (!job) job = std::make_unique<Job>(config(), *partition, transport);
+        const auto& out = job->run(source, mapper, reducer);
+        trace::ScopedSpan span("stitch");
+        const auto stitchAll = [&](int rank, const typename Reducer::Result* results, std::size_t n) {
+            tbb::parallel_for(tbb::blocked_range<std::size_t>(0, n, 4096), [&](const tbb::blocked_range<std::size_t>& r) {
+                for (std::size_t i = r.begin(); i != r.end(); ++i) stitch(partition->keyAt(rank, std::uint32_t(i)), results[i]);
+            });
+        };
+        if (transport.size() == 1) { // the only rank owns every pixel: no gather, no copy
+            stitchAll(0, out.results.data(), out.results.size());
+            return out.stats;
+        }
+        const auto parts = transport.gather(std::as_bytes(std::span(out.results)));
+        for (std::size_t rank = 0; rank < parts.size(); ++rank) {
+            const std::size_t n = parts[rank].size() / sizeof(typename Reducer::Result);
+            VX_CHECK(n == partition->ownedCount(int(rank)));
+            std::vector<typename Reducer::Result> results(n);
+            std::memcpy(static_cast<void*>(results.data()), parts[rank].data(), parts[rank].size());
+            stitchAll(int(rank), results.data(), n);
+        }
+        return out.stats;
+    }
+};
+
+Renderer::Renderer(const storage::VolumeSource& volume, const RenderOptions& options, pipeline::Transport& transport)
+    : m(std::make_unique<State>(volume, options, transport))
 {
+}
+
+Renderer::~Renderer() = default;
+
+RenderResult Renderer::render(const CameraOptions& cameraOptions)
+{
+    validateCamera(cameraOptions);
     const std::uint64_t t0 = trace::nowNs();
     const bool tracing = trace::enabled();
     if (!tracing) trace::setEnabled(true);
     trace::clear();
 
-    const storage::VolumeInfo& info = volume.info();
-    const VolumeGeometry geometry = geometryOf(info, o);
-    const double dt = o.step * geometry.minSpacing();
-    validate(o, geometry, dt);
-    const double unit = o.opacityUnit.value_or(geometry.minSpacing());
-
     RenderResult result;
     RenderStats& stats = result.stats;
+    stats.valueRange = m->range;
 
-    std::pair<double, double> range;
-    if (o.tfRange) {
-        range = *o.tfRange;
-    } else {
-        trace::ScopedSpan span("range");
-        range = storage::valueRange(volume);
-        // A constant volume has no span to map: center the value in a unit-wide range.
-        if (!(range.second > range.first)) range = {range.first - 0.5, range.first + 0.5};
-    }
-    stats.valueRange = range;
-    const TransferFunction tf = o.transferFunction.colors.empty() ? loadTransferFunction("cool-warm") : o.transferFunction;
-    const TransferTable table(tf, range.first, range.second, dt / unit);
-
-    const Camera camera(geometry.bounds(), o.camera);
+    const Camera camera(m->geometry.bounds(), cameraOptions);
     FramePlan plan;
     {
         trace::ScopedSpan span("plan");
-        plan = planFrame(geometry, o.brickSize, camera);
+        plan = planFrame(m->geometry, m->options.brickSize, camera);
     }
     stats.bricksTotal = plan.bricksTotal;
     stats.bricksOutsideView = plan.bricksOutsideView;
+    if (m->brickRanges.size() != std::size_t(plan.bricksTotal)) m->brickRanges.assign(std::size_t(plan.bricksTotal), {});
+
+    const int W = cameraOptions.width, H = cameraOptions.height;
+    if (!m->partition || m->partition->numKeys() != std::uint64_t(W) * std::uint64_t(H)) {
+        m->dvr.reset();
+        m->mip.reset();
+        m->partition = std::make_unique<pipeline::KeyPartition>(std::uint32_t(W), std::uint32_t(H), m->transport.size(),
+                                                                m->options.partition);
+    }
 
     FrameContext ctx;
-    ctx.rays = camera.rayGen<float>();
-    const hd::VolumeFrame<double> vf = geometry.frame();
+    const hd::VolumeFrame<double> vf = m->geometry.frame();
     ctx.volume = {hd::Vec3f::from(vf.origin), hd::Vec3f::from(vf.invSpacing), hd::Vec3f::from(vf.extent)};
-    ctx.grid = {float(dt), float(dt)};
-    ctx.tf = table.view();
-    ctx.table = &table;
-    ctx.invUnit = float(1.0 / unit);
-    ctx.stopT = float(1.0 - o.ert);
-    ctx.width = o.camera.width;
-    ctx.height = o.camera.height;
+    {
+        // Every brick a ray crosses needs the same entry point and length: compute them once.
+        trace::ScopedSpan span("rays");
+        m->rays.resize(std::size_t(W) * std::size_t(H));
+        const hd::RayGen<float> gen = camera.rayGen<float>();
+        tbb::parallel_for(0, H, [&](int y) {
+            for (int x = 0; x < W; ++x) {
+                hd::Vec3f o, d;
+                gen.ray(x, y, o, d);
+                hd::setupRay(o, d, ctx.volume, m->rays[std::size_t(y) * std::size_t(W) + std::size_t(x)]);
+            }
+        });
+        ctx.rays = m->rays.data();
+    }
+    ctx.grid = {float(m->dt), float(m->dt)};
+    ctx.tf = m->table->view();
+    ctx.table = m->table.get();
+    ctx.invUnit = float(1.0 / m->unit);
+    ctx.stopT = float(1.0 - m->options.ert);
+    ctx.width = W;
+    ctx.height = H;
 
-    const pipeline::KeyPartition partition(std::uint32_t(ctx.width), std::uint32_t(ctx.height), transport.size(), o.partition);
-    pipeline::MapReduceConfig cfg;
-    const std::size_t threads = std::size_t(std::max(1, tbb::info::default_concurrency()));
-    cfg.slots = o.slots ? o.slots : 2 * threads + 2;
-    cfg.loadConcurrency = 2; // HDF5 reads serialize inside; raw reads and conversion overlap
-
-    BrickSource source(volume, plan.bricks);
+    BrickSource source(m->volume, plan.bricks, m->brickRanges);
     MapperCounters counters;
-    const bool root = transport.rank() == 0;
-    if (root) result.image = ImageRGBA(ctx.width, ctx.height);
+    if (m->transport.rank() == 0) result.image = ImageRGBA(W, H);
     float* pixels = result.image.rgba.data();
+    const TransferTable& table = *m->table;
 
-    if (o.mode == RenderMode::Dvr) {
+    if (m->options.mode == RenderMode::Dvr) {
         DvrMapper mapper(ctx, counters);
-        stats.mapReduce = runFrame(cfg, partition, transport, source, mapper, OverReducer{},
-                                   [&](pipeline::Key key, const PixelRgba& p) {
-                                       float* px = pixels + std::size_t(key) * 4;
-                                       px[0] = p.r, px[1] = p.g, px[2] = p.b, px[3] = p.a;
-                                   });
+        stats.mapReduce = m->runFrame(m->dvr, source, mapper, OverReducer{}, [&](pipeline::Key key, const PixelRgba& p) {
+            float* px = pixels + std::size_t(key) * 4;
+            px[0] = p.r, px[1] = p.g, px[2] = p.b, px[3] = p.a;
+        });
     } else {
         MipMapper mapper(ctx, counters);
-        stats.mapReduce = runFrame(cfg, partition, transport, source, mapper, MaxReducer{},
-                                   [&](pipeline::Key key, const PixelMax& p) {
-                                       if (!p.hit) return;
-                                       const auto rgb = table.color(p.value);
-                                       float* px = pixels + std::size_t(key) * 4;
-                                       px[0] = rgb[0], px[1] = rgb[1], px[2] = rgb[2], px[3] = 1.0f;
-                                   });
+        stats.mapReduce = m->runFrame(m->mip, source, mapper, MaxReducer{}, [&](pipeline::Key key, const PixelMax& p) {
+            if (!p.hit) return;
+            const auto rgb = table.color(p.value);
+            float* px = pixels + std::size_t(key) * 4;
+            px[0] = rgb[0], px[1] = rgb[1], px[2] = rgb[2], px[3] = 1.0f;
+        });
     }
     stats.bricksCast = counters.bricksCast.load();
     stats.bricksEmpty = counters.bricksEmpty.load();
@@ -160,6 +217,12 @@ RenderResult render(const storage::VolumeSource& volume, const RenderOptions& o,
     stats.stages = trace::summarize(trace::collect());
     if (!tracing) trace::setEnabled(false);
     return result;
+}
+
+RenderResult render(const storage::VolumeSource& volume, const RenderOptions& options, pipeline::Transport& transport)
+{
+    Renderer renderer(volume, options, transport);
+    return renderer.render(options.camera);
 }
 
 } // namespace vx::stages

@@ -4,6 +4,7 @@
 #pragma once
 
 #include <cstdint>
+#include <memory>
 #include <optional>
 #include <string>
 #include <utility>
@@ -55,8 +56,26 @@ struct RenderResult {
     RenderStats stats;
 };
 
-/// Validates the options against the volume (one-line InputError for bad values), then
-/// renders one frame. Every rank calls it; the image is gathered to rank 0.
+/// Renders frames of one volume with fixed options and any cameras. What does not change
+/// between frames is set up once: the value range, the transfer-function table, per-brick
+/// value ranges, the MapReduce slots and their buffers.
+class Renderer {
+public:
+    /// Validates the options against the volume (one-line InputError for bad values).
+    Renderer(const storage::VolumeSource& volume, const RenderOptions& options, pipeline::Transport& transport);
+    ~Renderer();
+    Renderer(const Renderer&) = delete;
+    Renderer& operator=(const Renderer&) = delete;
+
+    /// One frame. Every rank calls it; the image is gathered to rank 0.
+    RenderResult render(const CameraOptions& camera);
+
+private:
+    struct State;
+    std::unique_ptr<State> m;
+};
+
+/// One frame with options.camera (a Renderer used once).
 RenderResult render(const storage::VolumeSource& volume, const RenderOptions& options,
                     pipeline::Transport& transport);
 

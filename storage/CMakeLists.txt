@@ -6,6 +6,7 @@ add_library(vx_storage STATIC
   volume_open.cpp
   value_range.cpp
   synthetic.cpp
+  resident.cpp
 )
 target_include_directories(vx_storage PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(vx_storage

@@ -18,14 +18,22 @@ static_assert(std::endian::native == std::endian::little, "storage/ assumes a li
 std::string_view dtypeName(DType t) noexcept
 {
     switch (t) {
-    case DType::U8: return "u8";
-    case DType::I8: return "i8";
-    case DType::U16: return "u16";
-    case DType::I16: return "i16";
-    case DType::U32: return "u32";
-    case DType::I32: return "i32";
-    case DType::F32: return "f32";
-    case DType::F64: return "f64";
+    case DType::U8:
+        return "u8";
+    case DType::I8:
+        return "i8";
+    case DType::U16:
+        return "u16";
+    case DType::I16:
+        return "i16";
+    case DType::U32:
+        return "u32";
+    case DType::I32:
+        return "i32";
+    case DType::F32:
+        return "f32";
+    case DType::F64:
+        return "f64";
     }
     return "?";
 }
@@ -34,13 +42,17 @@ std::size_t dtypeSize(DType t) noexcept
 {
     switch (t) {
     case DType::U8:
-    case DType::I8: return 1;
+    case DType::I8:
+        return 1;
     case DType::U16:
-    case DType::I16: return 2;
+    case DType::I16:
+        return 2;
     case DType::U32:
     case DType::I32:
-    case DType::F32: return 4;
-    case DType::F64: return 8;
+    case DType::F32:
+        return 4;
+    case DType::F64:
+        return 8;
     }
     return 0;
 }
@@ -53,8 +65,8 @@ DType parseDType(std::string_view text)
         DType type;
     };
     static constexpr Name kNames[] = {
-        {"u8", "uint8", DType::U8},     {"i8", "int8", DType::I8},       {"u16", "uint16", DType::U16},
-        {"i16", "int16", DType::I16},   {"u32", "uint32", DType::U32},   {"i32", "int32", DType::I32},
+        {"u8", "uint8", DType::U8},     {"i8", "int8", DType::I8},      {"u16", "uint16", DType::U16},
+        {"i16", "int16", DType::I16},   {"u32", "uint32", DType::U32},  {"i32", "int32", DType::I32},
         {"f32", "float32", DType::F32}, {"f64", "float64", DType::F64},
     };
     for (const Name& n : kNames) {
@@ -67,8 +79,7 @@ DType parseDType(std::string_view text)
 
 namespace {
 
-template <class T>
-void toFloat(const std::byte* src, float* dst, std::size_t n)
+template <class T> void toFloat(const std::byte* src, float* dst, std::size_t n)
 {
     if constexpr (std::is_same_v<T, float>) {
         std::memcpy(dst, src, n * sizeof(float));
@@ -81,8 +92,7 @@ void toFloat(const std::byte* src, float* dst, std::size_t n)
     }
 }
 
-template <class T>
-T saturate(double v) noexcept
+template <class T> T saturate(double v) noexcept
 {
     if constexpr (std::is_floating_point_v<T>) {
         return static_cast<T>(v);
@@ -103,8 +113,7 @@ T saturate(double v) noexcept
     }
 }
 
-template <class T>
-void fromFloat(const float* src, std::byte* dst, std::size_t n)
+template <class T> void fromFloat(const float* src, std::byte* dst, std::size_t n)
 {
     if constexpr (std::is_same_v<T, float>) {
         std::memcpy(dst, src, n * sizeof(float));
@@ -116,18 +125,25 @@ void fromFloat(const float* src, std::byte* dst, std::size_t n)
     }
 }
 
-template <class F>
-decltype(auto) dispatch(DType t, F&& f)
+template <class F> decltype(auto) dispatch(DType t, F&& f)
 {
     switch (t) {
-    case DType::U8: return f(std::uint8_t{});
-    case DType::I8: return f(std::int8_t{});
-    case DType::U16: return f(std::uint16_t{});
-    case DType::I16: return f(std::int16_t{});
-    case DType::U32: return f(std::uint32_t{});
-    case DType::I32: return f(std::int32_t{});
-    case DType::F32: return f(float{});
-    case DType::F64: return f(double{});
+    case DType::U8:
+        return f(std::uint8_t{});
+    case DType::I8:
+        return f(std::int8_t{});
+    case DType::U16:
+        return f(std::uint16_t{});
+    case DType::I16:
+        return f(std::int16_t{});
+    case DType::U32:
+        return f(std::uint32_t{});
+    case DType::I32:
+        return f(std::int32_t{});
+    case DType::F32:
+        return f(float{});
+    case DType::F64:
+        return f(double{});
     }
     return f(float{});
 }

@@ -10,8 +10,7 @@ namespace {
 
 /// Throws vx::Error when an HDF5 call returned a negative value (herr_t, htri_t, hid_t, ...).
 /// Must run with the Lock held, right after the call, so the error stack is still its own.
-template <class T>
-T check(T result, const char* call, std::string_view context)
+template <class T> T check(T result, const char* call, std::string_view context)
 {
     if (result < 0) {
         std::string message(context);
@@ -201,8 +200,8 @@ Id datasetOpen(hid_t loc, const std::string& name, hid_t dapl, std::string_view 
     return checkId(H5Dopen2(loc, name.c_str(), dapl), "H5Dopen2", context);
 }
 
-Id datasetCreate(hid_t loc, const std::string& name, hid_t type, hid_t space, hid_t lcpl, hid_t dcpl,
-                 hid_t dapl, std::string_view context)
+Id datasetCreate(hid_t loc, const std::string& name, hid_t type, hid_t space, hid_t lcpl, hid_t dcpl, hid_t dapl,
+                 std::string_view context)
 {
     Lock lock;
     return checkId(H5Dcreate2(loc, name.c_str(), type, space, lcpl, dcpl, dapl), "H5Dcreate2", context);
@@ -232,8 +231,7 @@ void datasetRead(hid_t dset, hid_t memType, hid_t memSpace, hid_t fileSpace, voi
     check(H5Dread(dset, memType, memSpace, fileSpace, H5P_DEFAULT, buf), "H5Dread", context);
 }
 
-void datasetWrite(hid_t dset, hid_t memType, hid_t memSpace, hid_t fileSpace, const void* buf,
-                  std::string_view context)
+void datasetWrite(hid_t dset, hid_t memType, hid_t memSpace, hid_t fileSpace, const void* buf, std::string_view context)
 {
     Lock lock;
     check(H5Dwrite(dset, memType, memSpace, fileSpace, H5P_DEFAULT, buf), "H5Dwrite", context);
@@ -244,8 +242,7 @@ void datasetWrite(hid_t dset, hid_t memType, hid_t memSpace, hid_t fileSpace, co
 Id spaceCreateSimple(const std::vector<hsize_t>& dims, std::string_view context)
 {
     Lock lock;
-    return checkId(H5Screate_simple(static_cast<int>(dims.size()), dims.data(), nullptr), "H5Screate_simple",
-                   context);
+    return checkId(H5Screate_simple(static_cast<int>(dims.size()), dims.data(), nullptr), "H5Screate_simple", context);
 }
 
 std::vector<hsize_t> spaceDims(hid_t space, std::string_view context)
@@ -365,8 +362,8 @@ std::vector<FilterInfo> plistFilters(hid_t dcpl, std::string_view context)
         std::vector<unsigned> cd(16);
         std::size_t ncd = cd.size();
         char name[256] = {};
-        const H5Z_filter_t id = H5Pget_filter2(dcpl, static_cast<unsigned>(i), &flags, &ncd, cd.data(), sizeof name,
-                                               name, &config);
+        const H5Z_filter_t id =
+            H5Pget_filter2(dcpl, static_cast<unsigned>(i), &flags, &ncd, cd.data(), sizeof name, name, &config);
         check(id, "H5Pget_filter2", context);
         cd.resize(std::min(ncd, cd.size()));
         filters.push_back(FilterInfo{id, name, std::move(cd)});

@@ -81,13 +81,12 @@ std::vector<std::string> listDatasets(hid_t file, std::size_t maxCount, std::str
 
 // ---- datasets ----
 Id datasetOpen(hid_t loc, const std::string& name, hid_t dapl, std::string_view context);
-Id datasetCreate(hid_t loc, const std::string& name, hid_t type, hid_t space, hid_t lcpl, hid_t dcpl,
-                 hid_t dapl, std::string_view context);
+Id datasetCreate(hid_t loc, const std::string& name, hid_t type, hid_t space, hid_t lcpl, hid_t dcpl, hid_t dapl,
+                 std::string_view context);
 Id datasetSpace(hid_t dset, std::string_view context);
 Id datasetType(hid_t dset, std::string_view context);
 Id datasetCreatePlist(hid_t dset, std::string_view context);
-void datasetRead(hid_t dset, hid_t memType, hid_t memSpace, hid_t fileSpace, void* buf,
-                 std::string_view context);
+void datasetRead(hid_t dset, hid_t memType, hid_t memSpace, hid_t fileSpace, void* buf, std::string_view context);
 void datasetWrite(hid_t dset, hid_t memType, hid_t memSpace, hid_t fileSpace, const void* buf,
                   std::string_view context);
 
@@ -115,8 +114,8 @@ std::vector<hsize_t> plistChunk(hid_t dcpl, int rank, std::string_view context);
 /// One entry of a dataset's filter pipeline (H5Pget_filter2).
 struct FilterInfo {
     H5Z_filter_t id = 0;
-    std::string name;                ///< as registered in the file, may be empty
-    std::vector<unsigned> cdValues;  ///< client data (deflate: level; zstd: level)
+    std::string name;               ///< as registered in the file, may be empty
+    std::vector<unsigned> cdValues; ///< client data (deflate: level; zstd: level)
 };
 std::vector<FilterInfo> plistFilters(hid_t dcpl, std::string_view context);
 /// H5Zfilter_avail (may load a plugin from HDF5_PLUGIN_PATH); false when the check fails.

@@ -23,9 +23,12 @@ struct KindName {
     std::string_view name;
 };
 constexpr KindName kKindNames[] = {
-    {SyntheticKind::MarschnerLobb, "marschner-lobb"}, {SyntheticKind::Sphere, "sphere"},
-    {SyntheticKind::Box, "box"},                      {SyntheticKind::Shells, "shells"},
-    {SyntheticKind::Supernova, "supernova"},          {SyntheticKind::Plume, "plume"},
+    {SyntheticKind::MarschnerLobb, "marschner-lobb"},
+    {SyntheticKind::Sphere, "sphere"},
+    {SyntheticKind::Box, "box"},
+    {SyntheticKind::Shells, "shells"},
+    {SyntheticKind::Supernova, "supernova"},
+    {SyntheticKind::Plume, "plume"},
 };
 
 // ---- deterministic noise: a hash of (key, lattice point), no global state ----
@@ -49,18 +52,30 @@ constexpr std::uint64_t kPrimeZ = 0x165667B19E3779F9ull;
 inline double gradientDot(std::uint64_t h, double x, double y, double z) noexcept
 {
     switch ((h >> 40) % 12) {
-    case 0: return x + y;
-    case 1: return -x + y;
-    case 2: return x - y;
-    case 3: return -x - y;
-    case 4: return x + z;
-    case 5: return -x + z;
-    case 6: return x - z;
-    case 7: return -x - z;
-    case 8: return y + z;
-    case 9: return -y + z;
-    case 10: return y - z;
-    default: return -y - z;
+    case 0:
+        return x + y;
+    case 1:
+        return -x + y;
+    case 2:
+        return x - y;
+    case 3:
+        return -x - y;
+    case 4:
+        return x + z;
+    case 5:
+        return -x + z;
+    case 6:
+        return x - z;
+    case 7:
+        return -x - z;
+    case 8:
+        return y + z;
+    case 9:
+        return -y + z;
+    case 10:
+        return y - z;
+    default:
+        return -y - z;
     }
 }
 
@@ -227,14 +242,14 @@ double plume(double x, double y, double z, const PlumeSlice& s, std::uint64_t ke
 }
 
 /// Fills [z0, z0 + nz) with f(px, py, pz, kLocal), parallel over (z, y) rows.
-template <class F>
-void fill(const Index3& dims, std::int64_t z0, std::int64_t nz, std::span<float> out, const F& f)
+template <class F> void fill(const Index3& dims, std::int64_t z0, std::int64_t nz, std::span<float> out, const F& f)
 {
     const auto axis = [](std::int64_t n, std::int64_t first, std::int64_t count) {
         std::vector<double> p(static_cast<std::size_t>(count));
         for (std::int64_t i = 0; i < count; ++i) {
             const std::int64_t g = first + i;
-            p[static_cast<std::size_t>(i)] = n == 1 ? 0.0 : 2.0 * static_cast<double>(g) / static_cast<double>(n - 1) - 1.0;
+            p[static_cast<std::size_t>(i)] =
+                n == 1 ? 0.0 : 2.0 * static_cast<double>(g) / static_cast<double>(n - 1) - 1.0;
         }
         return p;
     };
@@ -311,8 +326,7 @@ void generateSlab(SyntheticKind kind, const Index3& dims, std::uint64_t seed, st
         std::vector<PlumeSlice> slices(static_cast<std::size_t>(nz));
         for (std::int64_t k = 0; k < nz; ++k) {
             const std::int64_t g = z0 + k;
-            const double z =
-                dims[2] == 1 ? 0.0 : 2.0 * static_cast<double>(g) / static_cast<double>(dims[2] - 1) - 1.0;
+            const double z = dims[2] == 1 ? 0.0 : 2.0 * static_cast<double>(g) / static_cast<double>(dims[2] - 1) - 1.0;
             slices[static_cast<std::size_t>(k)] = plumeSlice(z, key);
         }
         fill(dims, z0, nz, out, [&slices, key](double x, double y, double z, std::int64_t k) {

@@ -85,7 +85,8 @@ std::pair<double, double> valueRange(const VolumeSource& source, std::size_t max
         for (std::int64_t y = 0; y < d[1]; y += tile[1]) {
             for (std::int64_t x = 0; x < d[0]; x += tile[0]) {
                 const Index3 lo{x, y, z};
-                const Index3 count{std::min(tile[0], d[0] - x), std::min(tile[1], d[1] - y), std::min(tile[2], d[2] - z)};
+                const Index3 count{std::min(tile[0], d[0] - x), std::min(tile[1], d[1] - y),
+                                   std::min(tile[2], d[2] - z)};
                 const std::span<float> part(buffer.data(), static_cast<std::size_t>(count[0] * count[1] * count[2]));
                 source.read(lo, count, part);
                 total.merge(scan(part));

@@ -4,6 +4,7 @@
 
 #include <algorithm>
 #include <cerrno>
+#include <cstdio>
 #include <cstring>
 #include <filesystem>
 #include <mutex>
@@ -54,32 +55,52 @@ std::size_t chunkCacheSlots(std::size_t cacheBytes, std::size_t chunkBytes)
 std::string typeClassName(H5T_class_t cls)
 {
     switch (cls) {
-    case H5T_INTEGER: return "integer";
-    case H5T_FLOAT: return "float";
-    case H5T_TIME: return "time";
-    case H5T_STRING: return "string";
-    case H5T_BITFIELD: return "bitfield";
-    case H5T_OPAQUE: return "opaque";
-    case H5T_COMPOUND: return "compound";
-    case H5T_REFERENCE: return "reference";
-    case H5T_ENUM: return "enum";
-    case H5T_VLEN: return "variable-length";
-    case H5T_ARRAY: return "array";
-    default: return "unknown";
+    case H5T_INTEGER:
+        return "integer";
+    case H5T_FLOAT:
+        return "float";
+    case H5T_TIME:
+        return "time";
+    case H5T_STRING:
+        return "string";
+    case H5T_BITFIELD:
+        return "bitfield";
+    case H5T_OPAQUE:
+        return "opaque";
+    case H5T_COMPOUND:
+        return "compound";
+    case H5T_REFERENCE:
+        return "reference";
+    case H5T_ENUM:
+        return "enum";
+    case H5T_VLEN:
+        return "variable-length";
+    case H5T_ARRAY:
+        return "array";
+    default:
+        return "unknown";
     }
 }
 
 hid_t fileType(DType t)
 {
     switch (t) {
-    case DType::U8: return H5T_STD_U8LE;
-    case DType::I8: return H5T_STD_I8LE;
-    case DType::U16: return H5T_STD_U16LE;
-    case DType::I16: return H5T_STD_I16LE;
-    case DType::U32: return H5T_STD_U32LE;
-    case DType::I32: return H5T_STD_I32LE;
-    case DType::F32: return H5T_IEEE_F32LE;
-    case DType::F64: return H5T_IEEE_F64LE;
+    case DType::U8:
+        return H5T_STD_U8LE;
+    case DType::I8:
+        return H5T_STD_I8LE;
+    case DType::U16:
+        return H5T_STD_U16LE;
+    case DType::I16:
+        return H5T_STD_I16LE;
+    case DType::U32:
+        return H5T_STD_U32LE;
+    case DType::I32:
+        return H5T_STD_I32LE;
+    case DType::F32:
+        return H5T_IEEE_F32LE;
+    case DType::F64:
+        return H5T_IEEE_F64LE;
     }
     return H5T_IEEE_F32LE;
 }
@@ -87,16 +108,33 @@ hid_t fileType(DType t)
 hid_t memoryType(DType t)
 {
     switch (t) {
-    case DType::U8: return H5T_NATIVE_UINT8;
-    case DType::I8: return H5T_NATIVE_INT8;
-    case DType::U16: return H5T_NATIVE_UINT16;
-    case DType::I16: return H5T_NATIVE_INT16;
-    case DType::U32: return H5T_NATIVE_UINT32;
-    case DType::I32: return H5T_NATIVE_INT32;
-    case DType::F32: return H5T_NATIVE_FLOAT;
-    case DType::F64: return H5T_NATIVE_DOUBLE;
+    case DType::U8:
+        return H5T_NATIVE_UINT8;
+    case DType::I8:
+        return H5T_NATIVE_INT8;
+    case DType::U16:
+        return H5T_NATIVE_UINT16;
+    case DType::I16:
+        return H5T_NATIVE_INT16;
+    case DType::U32:
+        return H5T_NATIVE_UINT32;
+    case DType::I32:
+        return H5T_NATIVE_INT32;
+    case DType::F32:
+        return H5T_NATIVE_FLOAT;
+    case DType::F64:
+        return H5T_NATIVE_DOUBLE;
     }
     return H5T_NATIVE_FLOAT;
+}
+
+/// "i64", "f16": how a type we do not support is named in messages. (snprintf rather than
+/// "i" + std::to_string(): GCC 12 at -O3 warns falsely, -Wrestrict, on the latter here.)
+std::string typeName(char kind, std::size_t bytes)
+{
+    char buf[24];
+    std::snprintf(buf, sizeof buf, "%c%zu", kind, 8 * bytes);
+    return buf;
 }
 
 std::string filterText(const h5::FilterInfo& f)
@@ -105,16 +143,25 @@ std::string filterText(const h5::FilterInfo& f)
         return f.cdValues.empty() ? std::string(name) : std::string(name) + "(" + std::to_string(f.cdValues[0]) + ")";
     };
     switch (f.id) {
-    case H5Z_FILTER_DEFLATE: return withLevel("deflate");
-    case H5Z_FILTER_SHUFFLE: return "shuffle";
-    case H5Z_FILTER_FLETCHER32: return "fletcher32";
-    case H5Z_FILTER_SZIP: return "szip";
-    case H5Z_FILTER_NBIT: return "nbit";
-    case H5Z_FILTER_SCALEOFFSET: return "scaleoffset";
-    case kZstdFilterId: return withLevel("zstd");
-    default: break;
+    case H5Z_FILTER_DEFLATE:
+        return withLevel("deflate");
+    case H5Z_FILTER_SHUFFLE:
+        return "shuffle";
+    case H5Z_FILTER_FLETCHER32:
+        return "fletcher32";
+    case H5Z_FILTER_SZIP:
+        return "szip";
+    case H5Z_FILTER_NBIT:
+        return "nbit";
+    case H5Z_FILTER_SCALEOFFSET:
+        return "scaleoffset";
+    case kZstdFilterId:
+        return withLevel("zstd");
+    default:
+        break;
     }
-    std::string text = "filter" + std::to_string(f.id);
+    std::string text = "filter";
+    text += std::to_string(f.id);
     if (!f.name.empty()) {
         text += "(" + f.name + ")";
     }
@@ -189,7 +236,8 @@ Hdf5VolumeSource::Hdf5VolumeSource(const std::string& file, const std::string& d
     // (65^3 bricks over 64^3 chunks touch each chunk from up to 8 bricks).
     if (m_info.chunk) {
         const std::size_t chunkBytes =
-            static_cast<std::size_t>((*m_info.chunk)[0] * (*m_info.chunk)[1] * (*m_info.chunk)[2]) * dtypeSize(m_info.dtype);
+            static_cast<std::size_t>((*m_info.chunk)[0] * (*m_info.chunk)[1] * (*m_info.chunk)[2]) *
+            dtypeSize(m_info.dtype);
         const std::size_t cacheBytes = std::max(kReadCacheBytes, std::min<std::size_t>(4 * chunkBytes, 1u << 30));
         h5::Id dapl = h5::plistCreate(H5P_DATASET_ACCESS, name);
         h5::plistSetChunkCache(dapl.get(), chunkCacheSlots(cacheBytes, chunkBytes), cacheBytes, 0.75, name);
@@ -243,10 +291,14 @@ void Hdf5VolumeSource::checkPath(const std::string& dataset)
     }
     h5::Id obj = h5::objectOpen(m_file.get(), dataset, name);
     switch (h5::identifierType(obj.get())) {
-    case H5I_DATASET: return;
-    case H5I_GROUP: throw InputError(name + ": not a dataset (a group)");
-    case H5I_DATATYPE: throw InputError(name + ": not a dataset (a named datatype)");
-    default: throw InputError(name + ": not a dataset");
+    case H5I_DATASET:
+        return;
+    case H5I_GROUP:
+        throw InputError(name + ": not a dataset (a group)");
+    case H5I_DATATYPE:
+        throw InputError(name + ": not a dataset (a named datatype)");
+    default:
+        throw InputError(name + ": not a dataset");
     }
 }
 
@@ -261,15 +313,22 @@ void Hdf5VolumeSource::readShapeAndType()
     std::string spelled;
     if (tcls == H5T_INTEGER) {
         const bool isSigned = h5::typeSign(type.get(), name) == H5T_SGN_2;
-        spelled = (isSigned ? "i" : "u") + std::to_string(8 * size);
+        spelled = typeName(isSigned ? 'i' : 'u', size);
         switch (size) {
-        case 1: dtype = isSigned ? DType::I8 : DType::U8; break;
-        case 2: dtype = isSigned ? DType::I16 : DType::U16; break;
-        case 4: dtype = isSigned ? DType::I32 : DType::U32; break;
-        default: break;
+        case 1:
+            dtype = isSigned ? DType::I8 : DType::U8;
+            break;
+        case 2:
+            dtype = isSigned ? DType::I16 : DType::U16;
+            break;
+        case 4:
+            dtype = isSigned ? DType::I32 : DType::U32;
+            break;
+        default:
+            break;
         }
     } else if (tcls == H5T_FLOAT) {
-        spelled = "f" + std::to_string(8 * size);
+        spelled = typeName('f', size);
         if (size == 4) {
             dtype = DType::F32;
         } else if (size == 8) {
@@ -305,7 +364,8 @@ void Hdf5VolumeSource::readShapeAndType()
         }
     }
 
-    // Reads produce float32: the float count must fit memory arithmetic as well.
+    // Callers size float buffers from dims: keep their byte arithmetic (with room to spare,
+    // hence 8 bytes a voxel) inside int64.
     checkedVoxelCount(m_info.dims, DType::F64, name);
 }
 
@@ -353,7 +413,8 @@ void Hdf5VolumeSource::read(const Index3& lo, const Index3& count, std::span<flo
         return;
     }
     const std::string& name = m_info.name;
-    const std::vector<hsize_t> start{static_cast<hsize_t>(lo[2]), static_cast<hsize_t>(lo[1]), static_cast<hsize_t>(lo[0])};
+    const std::vector<hsize_t> start{static_cast<hsize_t>(lo[2]), static_cast<hsize_t>(lo[1]),
+                                     static_cast<hsize_t>(lo[0])};
     const std::vector<hsize_t> extent{static_cast<hsize_t>(count[2]), static_cast<hsize_t>(count[1]),
                                       static_cast<hsize_t>(count[0])};
     try {
@@ -402,7 +463,8 @@ Hdf5VolumeWriter::Hdf5VolumeWriter(const std::string& file, const std::string& d
     m_file = h5::fileCreateTruncate(m_temp.string());
     try {
         const Index3& d = m_info.dims;
-        const std::vector<hsize_t> dims{static_cast<hsize_t>(d[2]), static_cast<hsize_t>(d[1]), static_cast<hsize_t>(d[0])};
+        const std::vector<hsize_t> dims{static_cast<hsize_t>(d[2]), static_cast<hsize_t>(d[1]),
+                                        static_cast<hsize_t>(d[0])};
         std::vector<hsize_t> chunk(3);
         for (std::size_t a = 0; a < 3; ++a) {
             chunk[a] = std::min<hsize_t>(64, dims[a]);
@@ -418,11 +480,12 @@ Hdf5VolumeWriter::Hdf5VolumeWriter(const std::string& file, const std::string& d
         h5::plistSetChunk(dcpl.get(), chunk, m_name);
         // Slabs rarely align with chunk layers: a cache holding one whole layer of chunks keeps
         // partly written chunks in memory until complete (w0 = 1 evicts complete ones first).
-        const std::size_t chunkBytes = static_cast<std::size_t>(chunk[0] * chunk[1] * chunk[2]) * dtypeSize(m_info.dtype);
-        const std::size_t layerChunks = static_cast<std::size_t>(((dims[1] + chunk[1] - 1) / chunk[1]) *
-                                                                 ((dims[2] + chunk[2] - 1) / chunk[2]));
-        const std::size_t cacheBytes =
-            std::clamp<std::size_t>((layerChunks + 1) * chunkBytes, 1u << 20, std::max(kWriteCacheMaxBytes, chunkBytes));
+        const std::size_t chunkBytes =
+            static_cast<std::size_t>(chunk[0] * chunk[1] * chunk[2]) * dtypeSize(m_info.dtype);
+        const std::size_t layerChunks =
+            static_cast<std::size_t>(((dims[1] + chunk[1] - 1) / chunk[1]) * ((dims[2] + chunk[2] - 1) / chunk[2]));
+        const std::size_t cacheBytes = std::clamp<std::size_t>((layerChunks + 1) * chunkBytes, 1u << 20,
+                                                               std::max(kWriteCacheMaxBytes, chunkBytes));
         h5::Id dapl = h5::plistCreate(H5P_DATASET_ACCESS, m_name);
         h5::plistSetChunkCache(dapl.get(), chunkCacheSlots(cacheBytes, chunkBytes), cacheBytes, 1.0, m_name);
         m_dset = h5::datasetCreate(m_file.get(), dataset, fileType(m_info.dtype), space.get(), lcpl.get(), dcpl.get(),
@@ -535,20 +598,27 @@ std::unique_ptr<VolumeWriter> createHdf5Volume(const std::string& file, const st
 
 void throwMissingDatasetPath(const std::string& file)
 {
+    constexpr std::size_t kShown = 6;
     std::string message = file + ": an HDF5 file needs a dataset path, e.g. " + file + ":/density";
-    std::vector<std::string> names;
+    std::vector<std::string> volumes; // the 3-D datasets, which are what the user can open
     try {
         h5::Id f = h5::fileOpenReadOnly(file);
-        names = h5::listDatasets(f.get(), 8, file);
+        for (const std::string& n : h5::listDatasets(f.get(), 256, file)) {
+            h5::Id d = h5::datasetOpen(f.get(), n, H5P_DEFAULT, file);
+            h5::Id space = h5::datasetSpace(d.get(), file);
+            if (h5::spaceDims(space.get(), file).size() == 3) {
+                volumes.push_back(n);
+            }
+        }
     } catch (const Error&) {
         // Listing is a courtesy; the message stands without it.
     }
-    if (!names.empty()) {
-        message += " (datasets:";
-        for (const std::string& n : names) {
-            message += " " + file + ":" + n;
+    if (!volumes.empty()) {
+        message += " (3-D datasets:";
+        for (std::size_t i = 0; i < std::min(kShown, volumes.size()); ++i) {
+            message += " " + file + ":" + volumes[i];
         }
-        message += names.size() >= 8 ? " ...)" : ")";
+        message += volumes.size() > kShown ? " ...)" : ")";
     }
     throw InputError(message);
 }

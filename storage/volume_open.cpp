@@ -2,7 +2,9 @@
 // temporary-file naming both writers share.
 #include <unistd.h>
 
+#include <cctype>
 #include <cerrno>
+#include <charconv>
 #include <cmath>
 #include <cstring>
 #include <fstream>
@@ -109,28 +111,52 @@ void checkWritableFolder(const fs::path& target)
 
 fs::path temporaryPath(const fs::path& target)
 {
-    return target.parent_path() / ("." + target.filename().string() + ".tmp-" + std::to_string(::getpid()));
+    // Appended piecewise: GCC 12 at -O3 warns falsely (-Wrestrict) on "." + std::string&&.
+    std::string name = ".";
+    name += target.filename().string();
+    name += ".tmp-";
+    name += std::to_string(::getpid());
+    return target.parent_path() / name;
 }
+
+namespace {
+
+std::string shortest(double v)
+{
+    char buf[32];
+    const auto [end, ec] = std::to_chars(buf, buf + sizeof buf, v);
+    return ec == std::errc() ? std::string(buf, end) : std::to_string(v);
+}
+
+std::string listText(std::initializer_list<double> values)
+{
+    std::string text = "[";
+    for (double v : values) {
+        text += (text.size() > 1 ? ", " : "") + shortest(v);
+    }
+    return text + "]";
+}
+
+} // namespace
 
 void checkGeometry(const VolumeInfo& info, const std::string& what)
 {
-    for (double s : info.spacing) {
-        if (!std::isfinite(s) || !(s > 0)) {
-            throw InputError(what + ": spacing " + std::to_string(info.spacing[0]) + "," +
-                             std::to_string(info.spacing[1]) + "," + std::to_string(info.spacing[2]) +
-                             " must be finite and > 0");
+    const Vec3d& s = info.spacing;
+    const Vec3d& o = info.origin;
+    for (double v : s) {
+        if (!std::isfinite(v) || !(v > 0)) {
+            throw InputError(what + ": spacing " + listText({s[0], s[1], s[2]}) + " must be finite and > 0");
         }
     }
-    for (double o : info.origin) {
-        if (!std::isfinite(o)) {
-            throw InputError(what + ": origin must be finite");
+    for (double v : o) {
+        if (!std::isfinite(v)) {
+            throw InputError(what + ": origin " + listText({o[0], o[1], o[2]}) + " must be finite");
         }
     }
     if (info.valueRange) {
         const auto [lo, hi] = *info.valueRange;
         if (!std::isfinite(lo) || !std::isfinite(hi) || lo > hi) {
-            throw InputError(what + ": value_range [" + std::to_string(lo) + ", " + std::to_string(hi) +
-                             "] must be finite with lo <= hi");
+            throw InputError(what + ": value_range " + listText({lo, hi}) + " must be finite with lo <= hi");
         }
     }
 }

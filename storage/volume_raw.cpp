@@ -294,8 +294,10 @@ RawVolumeSource::RawVolumeSource(const std::string& spec, const OpenOptions& opt
             m_info.valueRange = sidecar->valueRange;
         }
     }
-    const std::int64_t count = checkedVoxelCount(m_info.dims, m_info.dtype, m_rawName);
-    checkedVoxelCount(m_info.dims, DType::F64, m_rawName); // reads produce floats: keep room
+    // Name where the dims came from: the sidecar, unless the options gave them.
+    const std::string dimsFrom = sidecar && !options.dims ? sidecar->path.string() : m_rawName;
+    const std::int64_t count = checkedVoxelCount(m_info.dims, m_info.dtype, dimsFrom);
+    checkedVoxelCount(m_info.dims, DType::F64, dimsFrom); // float buffers sized from dims must fit too
     checkGeometry(m_info, sidecar ? sidecar->path.string() : m_rawName);
 
     m_fd = Fd(::open(rawPath.c_str(), O_RDONLY | O_CLOEXEC));
@@ -331,28 +333,64 @@ void RawVolumeSource::read(const Index3& lo, const Index3& count, std::span<floa
     }
     const Index3& d = m_info.dims;
     const std::size_t esize = dtypeSize(m_info.dtype);
+    const auto bytesAt = [&](std::int64_t x, std::int64_t y, std::int64_t z) {
+        return ((z * d[1] + y) * d[0] + x) * static_cast<std::int64_t>(esize);
+    };
     const bool direct = m_info.dtype == DType::F32; // little-endian f32: read straight into dst
-    // Whole rows make each y-range of a z-slice one contiguous run; read runs of up to
-    // kReadBlockBytes at once.
-    const bool fullRows = lo[0] == 0 && count[0] == d[0];
-    const std::int64_t rowsPerRun =
-        fullRows ? std::max<std::int64_t>(1, static_cast<std::int64_t>(kReadBlockBytes / (esize * d[0]))) : 1;
     std::vector<std::byte> staging;
     float* out = dst.data();
-    for (std::int64_t z = lo[2]; z < lo[2] + count[2]; ++z) {
-        for (std::int64_t y = lo[1]; y < lo[1] + count[1];) {
-            const std::int64_t rows = std::min(rowsPerRun, lo[1] + count[1] - y);
-            const std::size_t n = static_cast<std::size_t>(rows * count[0]);
-            const std::int64_t offset = ((z * d[1] + y) * d[0] + lo[0]) * static_cast<std::int64_t>(esize);
-            if (direct) {
-                preadAll(m_fd.get(), out, n * esize, offset, m_rawName);
-            } else {
-                staging.resize(n * esize);
-                preadAll(m_fd.get(), staging.data(), staging.size(), offset, m_rawName);
-                convertToFloat(m_info.dtype, staging, std::span<float>(out, n));
+
+    // Whole rows: each y-range of a z-slice is one contiguous run; read runs of up to
+    // kReadBlockBytes at once.
+    if (lo[0] == 0 && count[0] == d[0]) {
+        const std::int64_t rowsPerRun =
+            std::max<std::int64_t>(1, static_cast<std::int64_t>(kReadBlockBytes / (esize * d[0])));
+        for (std::int64_t z = lo[2]; z < lo[2] + count[2]; ++z) {
+            for (std::int64_t y = lo[1]; y < lo[1] + count[1];) {
+                const std::int64_t rows = std::min(rowsPerRun, lo[1] + count[1] - y);
+                const std::size_t n = static_cast<std::size_t>(rows * count[0]);
+                if (direct) {
+                    preadAll(m_fd.get(), out, n * esize, bytesAt(0, y, z), m_rawName);
+                } else {
+                    staging.resize(n * esize);
+                    preadAll(m_fd.get(), staging.data(), staging.size(), bytesAt(0, y, z), m_rawName);
+                    convertToFloat(m_info.dtype, staging, std::span<float>(out, n));
+                }
+                out += n;
+                y += rows;
             }
-            out += n;
-            y += rows;
+        }
+        return;
+    }
+
+    // Part rows (a brick): one pread per z-slice spanning all its rows, when that reads at most
+    // 8x the bytes needed — a syscall per 65-voxel row costs far more than the extra copy —
+    // else one pread per row.
+    const std::int64_t spanElems = (count[1] - 1) * d[0] + count[0];
+    const bool spanRead =
+        spanElems <= 8 * count[0] * count[1] && static_cast<std::size_t>(spanElems) * esize <= kReadBlockBytes;
+    const std::size_t rowBytes = static_cast<std::size_t>(count[0]) * esize;
+    for (std::int64_t z = lo[2]; z < lo[2] + count[2]; ++z) {
+        if (spanRead) {
+            staging.resize(static_cast<std::size_t>(spanElems) * esize);
+            preadAll(m_fd.get(), staging.data(), staging.size(), bytesAt(lo[0], lo[1], z), m_rawName);
+            for (std::int64_t j = 0; j < count[1]; ++j) {
+                const std::span<const std::byte> row(staging.data() + static_cast<std::size_t>(j * d[0]) * esize,
+                                                     rowBytes);
+                convertToFloat(m_info.dtype, row, std::span<float>(out, static_cast<std::size_t>(count[0])));
+                out += count[0];
+            }
+            continue;
+        }
+        for (std::int64_t y = lo[1]; y < lo[1] + count[1]; ++y) {
+            if (direct) {
+                preadAll(m_fd.get(), out, rowBytes, bytesAt(lo[0], y, z), m_rawName);
+            } else {
+                staging.resize(rowBytes);
+                preadAll(m_fd.get(), staging.data(), rowBytes, bytesAt(lo[0], y, z), m_rawName);
+                convertToFloat(m_info.dtype, staging, std::span<float>(out, static_cast<std::size_t>(count[0])));
+            }
+            out += count[0];
         }
     }
 }

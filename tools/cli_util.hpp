@@ -7,6 +7,7 @@
 #include <cerrno>
 #include <cmath>
 #include <cstdint>
+#include <cctype>
 #include <cstdlib>
 #include <string>
 #include <vector>
@@ -64,6 +65,29 @@ std::array<std::int64_t, N> parseInts(const std::string& text, const std::string
         out[i] = v;
     }
     return out;
+}
+
+/// "1073741824", "512M", "1.5G", "64KiB": bytes (K/M/G/T are powers of 1024).
+inline std::uint64_t parseBytes(const std::string& text, const std::string& option)
+{
+    char* end = nullptr;
+    errno = 0;
+    const double v = std::strtod(text.c_str(), &end);
+    if (text.empty() || end == text.c_str() || errno == ERANGE || !(v >= 0) || !std::isfinite(v))
+        throw InputError(option + ": '" + text + "' is not a size");
+    std::string unit(end);
+    for (char& c : unit) c = char(std::toupper(static_cast<unsigned char>(c)));
+    if (unit.size() > 1 && unit.back() == 'B') unit.pop_back();
+    if (unit.size() > 1 && unit.back() == 'I') unit.pop_back();
+    double scale = 1;
+    if (unit == "K") scale = 1024.0;
+    else if (unit == "M") scale = 1024.0 * 1024;
+    else if (unit == "G") scale = 1024.0 * 1024 * 1024;
+    else if (unit == "T") scale = 1024.0 * 1024 * 1024 * 1024;
+    else if (!unit.empty()) throw InputError(option + ": unknown unit in '" + text + "' (use K, M, G or T)");
+    const double bytes = v * scale;
+    if (bytes > 1.8e19) throw InputError(option + ": '" + text + "' is too large");
+    return std::uint64_t(bytes);
 }
 
 } // namespace vx::cli

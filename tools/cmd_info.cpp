@@ -41,8 +41,8 @@ std::string number(double v)
 {
     char buf[32];
     const auto f = static_cast<float>(v);
-    const auto [end, ec] = static_cast<double>(f) == v ? std::to_chars(buf, buf + sizeof buf, f)
-                                                       : std::to_chars(buf, buf + sizeof buf, v);
+    const auto [end, ec] =
+        static_cast<double>(f) == v ? std::to_chars(buf, buf + sizeof buf, f) : std::to_chars(buf, buf + sizeof buf, v);
     return ec == std::errc() ? std::string(buf, end) : std::to_string(v);
 }
 
@@ -103,7 +103,8 @@ int runInfo(const InfoOptions& o)
         j["bytes"] = bytes;
         j["spacing"] = {info.spacing[0], info.spacing[1], info.spacing[2]};
         j["origin"] = {info.origin[0], info.origin[1], info.origin[2]};
-        j["bounds"] = {{"min", {info.origin[0], info.origin[1], info.origin[2]}}, {"max", {upper[0], upper[1], upper[2]}}};
+        j["bounds"] = {{"min", {info.origin[0], info.origin[1], info.origin[2]}},
+                       {"max", {upper[0], upper[1], upper[2]}}};
         if (info.chunk) {
             j["chunking"] = {(*info.chunk)[0], (*info.chunk)[1], (*info.chunk)[2]};
         } else {
@@ -123,8 +124,8 @@ int runInfo(const InfoOptions& o)
     const std::vector<std::pair<std::string, std::string>> rows = {
         {"input", o.input},
         {"format", format},
-        {"dims", std::to_string(info.dims[0]) + " " + std::to_string(info.dims[1]) + " " + std::to_string(info.dims[2]) +
-                     " (" + std::to_string(info.voxelCount()) + " voxels)"},
+        {"dims", std::to_string(info.dims[0]) + " " + std::to_string(info.dims[1]) + " " +
+                     std::to_string(info.dims[2]) + " (" + std::to_string(info.voxelCount()) + " voxels)"},
         {"dtype", std::string(dtypeName(info.dtype))},
         {"bytes", std::to_string(bytes) + " (" + humanBytes(bytes) + ")"},
         {"spacing", triple(info.spacing)},

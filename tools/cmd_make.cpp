@@ -26,6 +26,8 @@ using namespace vx::storage;
 /// About this many bytes of float32 per generated slab: memory stays flat as dims grow
 /// (one z-slice is the floor, for slices larger than this).
 constexpr std::int64_t kSlabBytes = 32ll << 20;
+/// writeSlab takes whole z-slices, so one slice of floats is the smallest buffer: 1 GiB.
+constexpr std::int64_t kMaxSliceVoxels = std::int64_t(1) << 28;
 
 struct MakeOptions {
     std::string kind;
@@ -83,6 +85,10 @@ int runMake(const MakeOptions& o)
         throw InputError("--dtype: make writes u8, u16 or f32, not " + o.dtype);
     }
     checkedVoxelCount(dims, dtype, o.output);
+    if (dims[0] * dims[1] > kMaxSliceVoxels) {
+        throw InputError("--dims: a z-slice of " + std::to_string(dims[0]) + "x" + std::to_string(dims[1]) +
+                         " voxels is too large (at most 2^28 voxels per slice)");
+    }
 
     VolumeInfo info;
     info.dims = dims;

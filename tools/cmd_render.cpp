@@ -4,6 +4,8 @@
 #include <fstream>
 #include <iomanip>
 #include <iostream>
+#include <algorithm>
+#include <vector>
 #include <memory>
 #include <optional>
 
@@ -41,9 +43,19 @@ struct RenderArgs {
     std::size_t slots = 0;
     std::string statsPath;
     bool verbose = false;
+    int frames = 1;
+    std::string memory = "1G";
 };
 
-nlohmann::json statsJson(const RenderArgs& a, const stages::RenderStats& s)
+double median(std::vector<double> v)
+{
+    if (v.empty()) return 0;
+    std::sort(v.begin(), v.end());
+    const std::size_t n = v.size();
+    return n % 2 ? v[n / 2] : 0.5 * (v[n / 2 - 1] + v[n / 2]);
+}
+
+nlohmann::json statsJson(const RenderArgs& a, const stages::RenderStats& s, const std::vector<double>& frameMs, bool resident)
 {
     nlohmann::json stagesJson = nlohmann::json::array();
     for (const auto& st : s.stages)
@@ -68,6 +80,10 @@ nlohmann::json statsJson(const RenderArgs& a, const stages::RenderStats& s)
                            {"reduce_ms", m.reduceMs}, {"values_emitted", m.valuesEmitted}, {"values_kept", m.valuesKept},
                            {"values_sent", m.valuesSent}, {"values_received", m.valuesReceived},
                            {"bytes_sent", m.bytesSent}, {"peak_slots", m.peakSlots}}},
+            {"frames", frameMs.size()},
+            {"frame_ms", frameMs},
+            {"median_frame_ms", median(frameMs)},
+            {"resident", resident},
             {"stages", stagesJson}};
 }
 
@@ -134,20 +150,34 @@ int runRender(const RenderArgs& a)
     if (!a.origin.empty()) o.origin = parseDoubles<3>(a.origin, "--origin");
     const auto bg = parseDoubles<3>(a.background, "--background");
 
-    const auto volume = storage::openVolume(a.input, open);
+    if (a.frames < 1 || a.frames > 100000) throw InputError("--frames must be in [1, 100000]");
+    const std::uint64_t memory = parseBytes(a.memory, "--memory");
+    std::unique_ptr<storage::VolumeSource> volume = storage::openVolume(a.input, open);
+    // Hold the volume in memory when it fits half the budget: frames then read no file.
+    const bool resident = std::uint64_t(volume->info().voxelCount()) * sizeof(float) <= memory / 2;
+    if (resident) volume = storage::loadResident(*volume);
     pipeline::LocalTransport transport;
-    const stages::RenderResult result = stages::render(*volume, o, transport);
+    stages::Renderer renderer(*volume, o, transport);
+    stages::RenderResult result;
+    std::vector<double> frameMs;
+    for (int f = 0; f < a.frames; ++f) {
+        result = renderer.render(o.camera);
+        frameMs.push_back(result.stats.wallMs);
+    }
     if (transport.rank() == 0) {
         stages::writeImage(a.output, result.image, {float(bg[0]), float(bg[1]), float(bg[2])});
         if (!a.statsPath.empty()) {
             const std::string tmp = a.statsPath + ".tmp";
             std::ofstream f(tmp);
-            f << std::setw(2) << statsJson(a, result.stats) << "\n";
+            f << std::setw(2) << statsJson(a, result.stats, frameMs, resident) << "\n";
             f.close();
             if (!f) throw Error(a.statsPath + ": cannot write");
             fs::rename(tmp, a.statsPath);
         }
-        if (a.verbose) printSummary(a, result.stats);
+        if (a.verbose) {
+            printSummary(a, result.stats);
+            if (a.frames > 1) std::fprintf(stderr, "frames: %d, median %.2f ms\n", a.frames, median(frameMs));
+        }
     }
     return 0;
 }
@@ -183,6 +213,8 @@ Runner addRender(CLI::App& app)
     cmd->add_option("--threads", args->threads, "worker threads (default: all cores)");
     cmd->add_option("--slots", args->slots, "bricks in flight (default: 2 per thread + 2)");
     cmd->add_option("--stats", args->statsPath, "write render statistics as JSON");
+    cmd->add_option("--frames", args->frames, "render the frame N times (timing; the last image is written)")->capture_default_str();
+    cmd->add_option("--memory", args->memory, "memory budget; the volume is held in memory when it fits half of it")->capture_default_str();
     cmd->add_flag("-v,--verbose", args->verbose, "print a per-stage summary on stderr");
     return [args] { return runRender(*args); };
 }

@@ -64,10 +64,12 @@ struct VolumeFrame {
 /// What every brick needs to know about one ray, computed identically for all bricks.
 template <class T>
 struct RaySetup {
-    Vec3<T> enter; ///< voxel-index position of the volume entry point
-    Vec3<T> dir;   ///< voxel-index displacement per world unit along the ray
+    Vec3<T> enter;  ///< voxel-index position of the volume entry point
+    Vec3<T> dir;    ///< voxel-index displacement per world unit along the ray
+    Vec3<T> invDir; ///< 1 / dir per axis (unused where dir is 0)
     Vec3<T> extent;
-    T length;      ///< world length inside the volume
+    T tEnter;       ///< world distance from the ray origin to the entry point
+    T length;       ///< world length inside the volume (0: the ray misses)
 
     /// Sample position u world units past the entry, clamped into the volume so that
     /// rounding never pushes a sample out of every brick.
@@ -86,13 +88,16 @@ VX_HD_INLINE bool setupRay(const Vec3<T>& o, const Vec3<T>& d, const VolumeFrame
     const Vec3<T> ov = mul(o - vf.origin, vf.invSpacing);
     const Vec3<T> dv = mul(d, vf.invSpacing);
     T t0 = T(0), t1 = T(1e30);
+    r.length = T(0);
     for (int a = 0; a < 3; ++a) {
         const T oa = ov[a], da = dv[a], ea = vf.extent[a];
         if (da == T(0)) {
             if (oa < T(0) || oa > ea) return false;
+            r.invDir[a] = T(0);
             continue;
         }
         const T inv = T(1) / da;
+        r.invDir[a] = inv;
         T ta = (T(0) - oa) * inv, tb = (ea - oa) * inv;
         if (ta > tb) {
             const T s = ta;
@@ -106,6 +111,7 @@ VX_HD_INLINE bool setupRay(const Vec3<T>& o, const Vec3<T>& d, const VolumeFrame
     r.enter = ov + dv * t0;
     r.dir = dv;
     r.extent = vf.extent;
+    r.tEnter = t0;
     r.length = t1 - t0;
     return true;
 }
@@ -167,7 +173,7 @@ VX_HD_INLINE bool ownedRange(const BrickBox<T>& box, const RaySetup<T>& r, const
             if (v < lo || v > hi) return false;
             continue;
         }
-        const T inv = T(1) / r.dir[a];
+        const T inv = r.invDir[a];
         T ta = (lo - r.enter[a]) * inv, tb = (hi - r.enter[a]) * inv;
         if (ta > tb) {
             const T s = ta;
@@ -191,24 +197,29 @@ VX_HD_INLINE bool ownedRange(const BrickBox<T>& box, const RaySetup<T>& r, const
     return true;
 }
 
-/// Trilinear interpolation in a dense brick of float voxels (x fastest) whose voxel (0,0,0)
-/// sits at index-space position lo. p must lie in [lo, lo + dims - 1].
+/// Trilinear interpolation in a brick of float voxels (x fastest) whose voxel (0,0,0) sits at
+/// index-space position lo. The brick may be a window into a larger array (strides), and an
+/// axis of one voxel has stride 0, so the same arithmetic serves every shape. p must lie in
+/// [lo, lo + dims - 1].
 struct BrickView {
     const float* data;
     int nx, ny, nz;
+    long strideY, strideZ; ///< elements between rows / slices
     Vec3f lo;
 
     template <class T>
     VX_HD_INLINE T operator()(const Vec3<T>& p) const
     {
         const T x = p.x - T(lo.x), y = p.y - T(lo.y), z = p.z - T(lo.z);
+        // Highest base index with a neighbour: n - 2 (0 for a single-voxel axis).
+        const int mx = nx > 1 ? nx - 2 : 0, my = ny > 1 ? ny - 2 : 0, mz = nz > 1 ? nz - 2 : 0;
         int ix = int(std::floor(x)), iy = int(std::floor(y)), iz = int(std::floor(z));
-        ix = ix < 0 ? 0 : (ix > nx - 2 ? (nx > 1 ? nx - 2 : 0) : ix);
-        iy = iy < 0 ? 0 : (iy > ny - 2 ? (ny > 1 ? ny - 2 : 0) : iy);
-        iz = iz < 0 ? 0 : (iz > nz - 2 ? (nz > 1 ? nz - 2 : 0) : iz);
-        const T fx = nx > 1 ? x - T(ix) : T(0), fy = ny > 1 ? y - T(iy) : T(0), fz = nz > 1 ? z - T(iz) : T(0);
-        const long sx = nx > 1 ? 1 : 0, sy = ny > 1 ? long(nx) : 0, sz = nz > 1 ? long(nx) * ny : 0;
-        const float* c = data + (long(iz) * ny + iy) * long(nx) + ix;
+        ix = ix < 0 ? 0 : (ix > mx ? mx : ix);
+        iy = iy < 0 ? 0 : (iy > my ? my : iy);
+        iz = iz < 0 ? 0 : (iz > mz ? mz : iz);
+        const T fx = x - T(ix), fy = y - T(iy), fz = z - T(iz);
+        const long sx = nx > 1 ? 1 : 0, sy = ny > 1 ? strideY : 0, sz = nz > 1 ? strideZ : 0;
+        const float* c = data + long(iz) * strideZ + long(iy) * strideY + ix;
         const T c00 = T(c[0]) + (T(c[sx]) - T(c[0])) * fx;
         const T c10 = T(c[sy]) + (T(c[sy + sx]) - T(c[sy])) * fx;
         const T c01 = T(c[sz]) + (T(c[sz + sx]) - T(c[sz])) * fx;
@@ -243,40 +254,82 @@ struct TfTable {
         aStep = T(e[3]) + (T(e[7]) - T(e[3])) * w;
         aUnit = T(alphaUnit[i]) + (T(alphaUnit[i + 1]) - T(alphaUnit[i])) * w;
     }
+
+    /// Color and full-step opacity only (interior segments).
+    template <class T>
+    VX_HD_INLINE void classifyStep(T v, T rgba[4]) const
+    {
+        T f = (v - T(lo)) * T(scale);
+        f = clampv(f, T(0), T(size - 1));
+        int i = int(f);
+        if (i > size - 2) i = size - 2;
+        const T w = f - T(i);
+        const float* e = rgbaStep + 4 * i;
+        for (int c = 0; c < 4; ++c) rgba[c] = T(e[c]) + (T(e[c + 4]) - T(e[c])) * w;
+    }
 };
 
 /// Front-to-back emission-absorption over the owned segments [a, b] of one ray.
 /// out = premultiplied rgb and transmittance T; stops once T <= stopT (early termination;
 /// stopT = 1 - ert). Returns the segment index where it stopped, or -1 if it did not.
+///
+/// The two end segments of the ray (partial lengths, opacity from pow) are peeled off the
+/// loop; interior segments are exactly dt long, sampled at first + (i - 1/2) dt, and lie
+/// between two owned samples, hence inside the brick: no clamping, no branches on i.
 template <class T, class Sampler, class Classifier>
-VX_HD_INLINE int marchDvr(const RaySetup<T>& r, const SegmentGrid<T>& g, int n, int a, int b, const Sampler& sample,
-                          const Classifier& tf, T invUnit, T stopT, T out[4])
+VX_HD_INLINE int marchDvr(const RaySetup<T>& ray, const SegmentGrid<T>& grid, int n, int a, int b,
+                          const Sampler& sampler, const Classifier& classifier, T invUnit, T stopT, T out[4])
 {
+    // Local copies: the accumulators stay in registers and no store can alias the inputs.
+    const RaySetup<T> r = ray;
+    const SegmentGrid<T> g = grid;
+    const Sampler sample = sampler;
+    const Classifier tf = classifier;
     T cr = out[0], cg = out[1], cb = out[2], tr = out[3];
     int stopped = -1;
-    for (int i = a; i <= b; ++i) {
-        const T u0 = g.start(i), u1 = g.end(i, n, r.length);
+    int i = a;
+    // The end segments (partial lengths): opacity from the true length.
+    const auto endAlpha = [&](int k, T rgb[3]) -> T {
+        const T u0 = g.start(k), u1 = g.end(k, n, r.length);
         const T v = sample(r.at(T(0.5) * (u0 + u1)));
-        if (!(v == v)) continue; // NaN: transparent
-        T rgb[3], aStep, aUnit;
+        if (!(v == v)) return T(0); // NaN: transparent
+        T aStep, aUnit;
         tf.classify(v, rgb, aStep, aUnit);
-        T alpha = aStep;
-        const T len = u1 - u0;
-        if (i == 0 || i == n - 1) {
-            // Partial segments at the ray's ends: weight by the true length.
-            alpha = aUnit >= T(1) ? T(1) : T(1) - std::pow(T(1) - aUnit, len * invUnit);
-        }
-        if (alpha > T(0)) {
-            const T w = tr * alpha;
-            cr += w * rgb[0];
-            cg += w * rgb[1];
-            cb += w * rgb[2];
-            tr -= w;
-            if (tr <= stopT) {
-                stopped = i;
-                break;
-            }
-        }
+        return aUnit >= T(1) ? T(1) : T(1) - std::pow(T(1) - aUnit, (u1 - u0) * invUnit);
+    };
+    if (i == 0 && i <= b) {
+        T rgb[3];
+        const T w = tr * endAlpha(0, rgb);
+        cr += w * rgb[0];
+        cg += w * rgb[1];
+        cb += w * rgb[2];
+        tr -= w;
+        if (tr <= stopT) stopped = 0;
+        ++i;
+    }
+    const int interiorEnd = b < n - 1 ? b : n - 2;
+    for (; stopped < 0 && i <= interiorEnd; ++i) {
+        const T u = g.first + (T(i) - T(0.5)) * g.dt;
+        const Vec3<T> p{r.enter.x + r.dir.x * u, r.enter.y + r.dir.y * u, r.enter.z + r.dir.z * u};
+        const T v = sample(p);
+        if (!(v == v)) continue;
+        T c[4];
+        tf.classifyStep(v, c);
+        const T w = tr * c[3];
+        cr += w * c[0];
+        cg += w * c[1];
+        cb += w * c[2];
+        tr -= w;
+        if (tr <= stopT) stopped = i;
+    }
+    if (stopped < 0 && i <= b && i == n - 1 && i > 0) {
+        T rgb[3];
+        const T w = tr * endAlpha(i, rgb);
+        cr += w * rgb[0];
+        cg += w * rgb[1];
+        cb += w * rgb[2];
+        tr -= w;
+        if (tr <= stopT) stopped = i;
     }
     out[0] = cr;
     out[1] = cg;

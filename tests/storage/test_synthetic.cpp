@@ -56,8 +56,8 @@ TEST_CASE("Marschner-Lobb voxels equal the closed formula")
         CAPTURE(ijk[0]);
         CAPTURE(ijk[1]);
         CAPTURE(ijk[2]);
-        const double expected = marschnerLobbReference(coordinate(ijk[0], d[0]), coordinate(ijk[1], d[1]),
-                                                       coordinate(ijk[2], d[2]));
+        const double expected =
+            marschnerLobbReference(coordinate(ijk[0], d[0]), coordinate(ijk[1], d[1]), coordinate(ijk[2], d[2]));
         const float got = v[static_cast<std::size_t>((ijk[2] * d[1] + ijk[1]) * d[0] + ijk[0])];
         CHECK(got == doctest::Approx(expected).epsilon(1e-6));
     }
@@ -75,8 +75,9 @@ TEST_CASE("Generated volumes do not depend on how they are split into slabs")
             // Back to front, to show order does not matter either.
             for (std::int64_t z0 = (d[2] - 1) / slab * slab; z0 >= 0; z0 -= slab) {
                 const std::int64_t nz = std::min(slab, d[2] - z0);
-                generateSlab(kind, d, 7, z0, nz,
-                             std::span<float>(pieces.data() + z0 * d[0] * d[1], static_cast<std::size_t>(nz * d[0] * d[1])));
+                generateSlab(
+                    kind, d, 7, z0, nz,
+                    std::span<float>(pieces.data() + z0 * d[0] * d[1], static_cast<std::size_t>(nz * d[0] * d[1])));
             }
             CAPTURE(slab);
             CHECK(bitwiseEqual(pieces, whole));
@@ -110,7 +111,7 @@ TEST_CASE("The supernova leaves at least 30% of its voxels empty")
     // Yet it has a dense shell and core, not only noise.
     CHECK(*std::max_element(v.begin(), v.end()) > 0.6f);
     CHECK(v[static_cast<std::size_t>((32 * 64 + 32) * 64 + 32)] > 0.5f); // the core, at the center
-    CHECK(v[0] == 0.0f);                                                // a corner, outside
+    CHECK(v[0] == 0.0f);                                                 // a corner, outside
 }
 
 TEST_CASE("The plume rises along z and leaves most of a 1:1:4 volume empty")

@@ -37,9 +37,12 @@ fs::path scratch(const std::string& name)
 float pattern(DType t, std::int64_t i, std::int64_t j, std::int64_t k)
 {
     switch (t) {
-    case DType::U8: return static_cast<float>((i + 3 * j + 7 * k) % 256);
-    case DType::U16: return static_cast<float>((i * 13 + j * 101 + k * 1009) % 65536);
-    default: return static_cast<float>(std::sin(0.1 * i) + 0.01 * j - 0.5 * k + 0.125);
+    case DType::U8:
+        return static_cast<float>((i + 3 * j + 7 * k) % 256);
+    case DType::U16:
+        return static_cast<float>((i * 13 + j * 101 + k * 1009) % 65536);
+    default:
+        return static_cast<float>(std::sin(0.1 * i) + 0.01 * j - 0.5 * k + 0.125);
     }
 }
 
@@ -64,7 +67,8 @@ void writeInPieces(const std::string& spec, const VolumeInfo& info, const std::v
     const std::int64_t nz = info.dims[2];
     const std::int64_t z1 = std::max<std::int64_t>(1, nz / 3);
     const auto write = [&](std::int64_t z0, std::int64_t n) {
-        writer->writeSlab(z0, n, std::span<const float>(values.data() + z0 * slice, static_cast<std::size_t>(n * slice)));
+        writer->writeSlab(z0, n,
+                          std::span<const float>(values.data() + z0 * slice, static_cast<std::size_t>(n * slice)));
     };
     write(z1, nz - z1);
     write(0, 1);
@@ -81,8 +85,7 @@ std::vector<float> readAll(const VolumeSource& source)
 }
 
 /// Checks that f() throws vx::InputError whose message contains every one of parts.
-template <class F>
-void checkInputError(F&& f, std::initializer_list<std::string> parts)
+template <class F> void checkInputError(F&& f, std::initializer_list<std::string> parts)
 {
     bool thrown = false;
     try {
@@ -218,6 +221,7 @@ TEST_CASE("Reading a sub-box returns the matching region of the whole volume")
     };
     const Box boxes[] = {
         {{13, 5, 3}, {70, 20, 17}}, // interior, crosses the x chunk boundary at 64
+        {{50, 3, 1}, {2, 30, 2}},   // narrow: raw reads row by row instead of spanning rows
         {{0, 0, 0}, {1, 1, 1}},     // one voxel
         {{99, 36, 24}, {1, 1, 1}},  // the last voxel
         {{0, 2, 4}, {100, 30, 5}},  // whole rows: raw reads runs of rows
@@ -446,8 +450,9 @@ TEST_CASE("Raw volumes open through a sidecar beside them, the sidecar itself, o
     options.dtype = DType::U16;
     CHECK(readAll(*openVolume((dir / "vol.raw").string(), options)) == expected);
 
-    writeText(dir / "vol.json", R"({"format": "voxstream-raw", "version": 1, "file": "vol.raw", "dims": [3, 2, 2],
-                                    "dtype": "u16", "byte_order": "little", "spacing": [1, 2, 3], "origin": [0, 0, 0]})");
+    writeText(dir / "vol.json", R"({"format": "voxstream-raw", "version": 1, "file": "vol.raw",
+                                    "dims": [3, 2, 2], "dtype": "u16", "byte_order": "little",
+                                    "spacing": [1, 2, 3], "origin": [0, 0, 0]})");
     const auto viaStem = openVolume((dir / "vol.raw").string());
     CHECK(viaStem->info().spacing == Vec3d{1, 2, 3});
     CHECK(readAll(*viaStem) == expected);
@@ -482,7 +487,8 @@ TEST_CASE("valueRange ignores NaN and infinities and scans in bounded slabs")
         writeInPieces(spec, info, values);
         const auto source = openVolume(spec);
         // 64 MiB (one slab), 5 slices, 3 rows, 10 voxels of a row.
-        for (std::size_t bytes : {std::size_t(64) << 20, std::size_t(33 * 17 * 5 * 4), std::size_t(33 * 3 * 4), std::size_t(40)}) {
+        for (std::size_t bytes :
+             {std::size_t(64) << 20, std::size_t(33 * 17 * 5 * 4), std::size_t(33 * 3 * 4), std::size_t(40)}) {
             CAPTURE(bytes);
             CHECK(valueRange(*source, bytes) == std::pair{-60.0, 50.0});
         }
@@ -559,10 +565,10 @@ TEST_CASE("Bad raw inputs throw an InputError that names the input")
     checkInputError([&] { openVolume((dir / "zero.json").string()); }, {"zero.json", "spacing"});
     writeText(dir / "dims.json", R"({"format": "voxstream-raw", "version": 1, "file": "vol.raw", "dims": [123, 0, 1],
                                      "dtype": "u8"})");
-    checkInputError([&] { openVolume((dir / "dims.json").string()); }, {"vol.raw", ">= 1"});
+    checkInputError([&] { openVolume((dir / "dims.json").string()); }, {"dims.json", ">= 1"});
     writeText(dir / "huge.json", R"({"format": "voxstream-raw", "version": 1, "file": "vol.raw",
                                      "dims": [4000000000, 4000000000, 4000000000], "dtype": "u8"})");
-    checkInputError([&] { openVolume((dir / "huge.json").string()); }, {"vol.raw", "too large"});
+    checkInputError([&] { openVolume((dir / "huge.json").string()); }, {"huge.json", "too large"});
     writeText(dir / "type.json", R"({"format": "voxstream-raw", "version": 1, "file": "vol.raw", "dims": [123, 1, 1],
                                      "dtype": "c64"})");
     checkInputError([&] { openVolume((dir / "type.json").string()); }, {"type.json", "c64"});
