@@ -109,6 +109,10 @@ private:
     std::atomic<std::size_t> m_bytesRead{0};
 };
 
+/// DvrFragment::seq bit: the ray reached ert inside this fragment (segment indices stay
+/// below 2^31: render() bounds the samples per ray).
+inline constexpr std::uint32_t kTerminated = 0x80000000u;
+
 /// Per-frame constants every mapper task reads.
 struct FrameContext {
     const hd::RaySetup<float>* rays = nullptr; ///< per pixel (y * width + x); length 0: misses
@@ -135,10 +139,13 @@ inline hd::BrickView brickView(const BrickTask& t, const BrickSlot& s)
 
 /// Emission-absorption ray casting of one brick into one fragment per covered pixel.
 ///
-/// Early termination: a ray stops inside a brick once its transmittance falls to 1 - ert,
-/// and records that segment index for its pixel; bricks whose first owned segment lies
-/// behind a recorded index skip that pixel. Everything skipped sits behind a fragment of
-/// opacity >= ert, so the error it causes is below 1 - ert (exact when ert = 1).
+/// Early termination: a ray stops inside a brick once the brick's own transmittance falls to
+/// 1 - ert; the fragment is flagged (kTerminated) and its pixel remembers where. The reducer
+/// composites a pixel front to back only up to its first flagged fragment, so everything
+/// behind it is dropped whether or not it was cast: the image does not depend on timing.
+/// Bricks behind a remembered termination skip that pixel, which is then pure saving.
+/// What is dropped lies behind a fragment of opacity >= ert: the error is below 1 - ert
+/// (none at ert = 1).
 class DvrMapper {
 public:
     using Value = hd::DvrFragment;
@@ -189,7 +196,8 @@ public:
                         while (u < prev && !opaque.compare_exchange_weak(prev, u, std::memory_order_relaxed)) {}
                     }
                     if (!(acc[3] < 1.0f)) continue; // nothing absorbed: no fragment
-                    local[count++] = Value{key, std::uint32_t(a), acc[0], acc[1], acc[2], 1.0f - acc[3]};
+                    const std::uint32_t seq = std::uint32_t(a) | (stop >= 0 ? kTerminated : 0u);
+                    local[count++] = Value{key, seq, acc[0], acc[1], acc[2], 1.0f - acc[3]};
                     if (count == local.size()) {
                         out.emit(std::span<const Value>(local.data(), count));
                         count = 0;
@@ -212,11 +220,15 @@ struct PixelRgba {
     float r = 0, g = 0, b = 0, a = 0;
 };
 
-/// Front-to-back "over" of a pixel's fragments, ordered by their first segment index.
+/// Front-to-back "over" of a pixel's fragments, ordered by their first segment index, up to
+/// and including the first fragment in which the ray terminated.
 struct OverReducer {
     using Result = PixelRgba;
     static constexpr bool kOrdered = true;
-    bool before(const hd::DvrFragment& x, const hd::DvrFragment& y) const noexcept { return x.seq < y.seq; }
+    bool before(const hd::DvrFragment& x, const hd::DvrFragment& y) const noexcept
+    {
+        return (x.seq & ~kTerminated) < (y.seq & ~kTerminated);
+    }
     Result identity() const noexcept { return {}; }
     void reduce(pipeline::Key, std::span<hd::DvrFragment> fs, Result& out) const noexcept
     {
@@ -226,6 +238,7 @@ struct OverReducer {
             g += t * f.g;
             b += t * f.b;
             t *= 1.0f - f.a;
+            if (f.seq & kTerminated) break;
         }
         out = {r, g, b, 1.0f - t};
     }

@@ -49,7 +49,7 @@ void validate(const RenderOptions& o, const VolumeGeometry& g, double dt)
     // Segment indices are 32-bit: bound the samples on the longest ray (the diagonal).
     const Bounds b = g.bounds();
     const double diagonal = hd::length(b.hi - b.lo);
-    if (diagonal / dt > 1e9) throw InputError("--step is too small for this volume (over 1e9 samples per ray)");
+    if (diagonal / dt > 1e9) // also keeps DvrFragment::seq below 2^31 throw InputError("--step is too small for this volume (over 1e9 samples per ray)");
 }
 
 } // namespace

@@ -97,7 +97,7 @@ class Render(unittest.TestCase):
     def test_stats_json(self):
         stats = path("stats.json")
         run("render", f"{self.h5}:/density", "-o", path("s.png"), "--width", 32, "--height", 32,
-            "--brick", 16, "--stats", stats)
+            "--brick", 16, "--memory", 0, "--stats", stats)
         with open(stats) as f:
             s = json.load(f)
         self.assertEqual(s["bricks"]["total"], 27)
@@ -106,6 +106,15 @@ class Render(unittest.TestCase):
         stages = {st["stage"] for st in s["stages"]}
         for name in ("read", "map", "partition", "sort", "reduce", "stitch"):
             self.assertIn(name, stages)
+
+    def test_resident_and_streamed_frames_are_identical(self):
+        # --memory decides whether the volume is held in memory; the image must not change.
+        a, b = path("res.npy"), path("str.npy")
+        run("render", f"{self.h5}:/density", "-o", a, "--width", 48, "--height", 40, "--brick", 8,
+            "--azimuth", 33, "--frames", 2)
+        run("render", f"{self.h5}:/density", "-o", b, "--width", 48, "--height", 40, "--brick", 8,
+            "--azimuth", 33, "--memory", 0)
+        np.testing.assert_array_equal(np.load(a), np.load(b))
 
     def test_verbose_prints_stage_times(self):
         p = run("render", f"{self.h5}:/density", "-o", path("v.png"), "--width", 32, "--height", 32, "-v")

@@ -201,3 +201,16 @@ TEST_CASE("bad render options are rejected with a one-line input error")
     bad([](stages::RenderOptions& o) { o.tfRange = std::make_pair(1.0, 0.0); });
     bad([](stages::RenderOptions& o) { o.spacing = storage::Vec3d{1, 0, 1}; });
 }
+
+TEST_CASE("early termination does not make the image depend on timing")
+{
+    //! Fragments behind a terminated one are dropped by the reducer, cast or not: repeated frames are identical.
+    const auto volume = test::MemoryVolume::synthetic(storage::SyntheticKind::MarschnerLobb, {65, 65, 65});
+    stages::RenderOptions o;
+    o.camera.width = o.camera.height = 80;
+    o.camera.azimuth = 10;
+    o.brickSize = 8;
+    o.slots = 16;
+    const auto first = renderWith(volume, o);
+    for (int i = 0; i < 3; ++i) CHECK(maxAbsDiff(renderWith(volume, o), first) == 0.0);
+}
