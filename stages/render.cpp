@@ -46,10 +46,12 @@ void validate(const RenderOptions& o, const VolumeGeometry& g, double dt)
     if (o.brickSize < 1 || o.brickSize > 4096) throw InputError("--brick must be in [1, 4096]");
     if (o.tfRange && !(o.tfRange->first < o.tfRange->second && std::isfinite(o.tfRange->first) && std::isfinite(o.tfRange->second)))
         throw InputError("--tf-range needs LO < HI, both finite");
-    // Segment indices are 32-bit: bound the samples on the longest ray (the diagonal).
+    // Segment indices are 32-bit and DvrFragment::seq keeps its top bit for a flag: bound the
+    // samples on the longest ray (the diagonal).
     const Bounds b = g.bounds();
     const double diagonal = hd::length(b.hi - b.lo);
-    if (diagonal / dt > 1e9) // also keeps DvrFragment::seq below 2^31 throw InputError("--step is too small for this volume (over 1e9 samples per ray)");
+    if (diagonal / dt > 1e9)
+        throw InputError("--step is too small for this volume (over 1e9 samples per ray)");
 }
 
 } // namespace
