@@ -17,6 +17,7 @@
 #include "stages/image_io.hpp"
 #include "stages/render.hpp"
 #include "stages/transfer_function.hpp"
+#include "storage/dtype.hpp"
 #include "storage/volume.hpp"
 #include "tools/cli.hpp"
 #include "tools/cli_util.hpp"
@@ -123,7 +124,7 @@ int runRender(const RenderArgs& a)
         threads = std::make_unique<tbb::global_control>(tbb::global_control::max_allowed_parallelism, std::size_t(a.threads));
 
     storage::OpenOptions open;
-    if (!a.dims.empty()) open.dims = parseInts<3>(a.dims, "--dims");
+    if (!a.dims.empty()) open.dims = storage::parseIndex3(a.dims, "--dims");
     if (!a.dtype.empty()) open.dtype = storage::parseDType(a.dtype);
 
     stages::RenderOptions o;
@@ -146,9 +147,9 @@ int runRender(const RenderArgs& a)
     o.ert = a.ert;
     o.brickSize = a.brick;
     o.slots = a.slots;
-    if (!a.spacing.empty()) o.spacing = parseDoubles<3>(a.spacing, "--spacing");
-    if (!a.origin.empty()) o.origin = parseDoubles<3>(a.origin, "--origin");
-    const auto bg = parseDoubles<3>(a.background, "--background");
+    if (!a.spacing.empty()) o.spacing = storage::parseVec3(a.spacing, "--spacing", true);
+    if (!a.origin.empty()) o.origin = storage::parseVec3(a.origin, "--origin", false);
+    const auto bg = storage::parseVec3(a.background, "--background", false);
 
     if (a.frames < 1 || a.frames > 100000) throw InputError("--frames must be in [1, 100000]");
     const std::uint64_t memory = parseBytes(a.memory, "--memory");
