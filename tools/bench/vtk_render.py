@@ -184,6 +184,9 @@ def render(spec, width=512, height=512, step=0.5, frames=5, threads=None, azimut
         "lock_sample_distance_to_input_spacing": mapper.GetLockSampleDistanceToInputSpacing(),
         "scalar_opacity_unit_distance": prop.GetScalarOpacityUnitDistance(),
         "shade": prop.GetShade(),
+        # Hard-coded in vtkFixedPointVolumeRayCastHelper.h (rays stop when the 15-bit remaining opacity < 0xff);
+        # not settable, so VTK terminates a little earlier than voxstream's --ert 0.998.
+        "early_termination_opacity": 1 - 0xFF / 32768,
         "interpolation": prop.GetInterpolationTypeAsString(),
         "color_space": {vtk.VTK_CTF_RGB: "RGB", vtk.VTK_CTF_HSV: "HSV", vtk.VTK_CTF_LAB: "Lab",
                         vtk.VTK_CTF_DIVERGING: "Diverging"}.get(ctf.GetColorSpace(), ctf.GetColorSpace()),

@@ -1,0 +1,44 @@
+/// @file storage/codec.hpp
+/// @brief Chunk codecs: the HDF5 filters the fast read path decodes itself (zstd 32015,
+///        deflate 1, shuffle 2) and the encoders `voxstream brick` writes with. Thread-safe,
+///        no HDF5 calls (they run in parallel tasks outside the storage mutex). Host only.
+#pragma once
+
+#include <cstddef>
+#include <cstdint>
+#include <span>
+#include <string>
+#include <vector>
+
+namespace vx::storage {
+
+/// HDF5 filter ids (the registered ones).
+inline constexpr unsigned kFilterDeflate = 1;
+inline constexpr unsigned kFilterShuffle = 2;
+inline constexpr unsigned kFilterZstd = 32015;
+
+/// One filter of a dataset's pipeline, in the order HDF5 applies it when writing.
+struct FilterStep {
+    unsigned id = 0;
+    std::vector<unsigned> params; ///< cd_values
+};
+
+/// True when decodeChunk handles every filter in the pipeline (else: HDF5 hyperslab reads).
+bool canDecode(std::span<const FilterStep> pipeline) noexcept;
+
+/// Undoes the pipeline on one raw chunk as H5Dread_chunk returns it. filterMask is the
+/// chunk's mask (bit i set: filter i was skipped for this chunk). elementSize is the dtype
+/// size (shuffle's unit). The result must be exactly expectedBytes.
+/// @throw vx::InputError "corrupt chunk: ..." for bytes that do not decode to that size.
+void decodeChunk(std::span<const std::byte> raw, std::span<const FilterStep> pipeline, std::uint32_t filterMask,
+                 std::size_t elementSize, std::size_t expectedBytes, std::vector<std::byte>& out);
+
+/// Byte shuffle (HDF5 filter 2 layout): all first bytes of the elements, then all second
+/// bytes, ...; a tail shorter than one element is copied as is.
+void shuffleBytes(std::span<const std::byte> in, std::size_t elementSize, std::span<std::byte> out);
+void unshuffleBytes(std::span<const std::byte> in, std::size_t elementSize, std::span<std::byte> out);
+
+/// zstd frame of `in` at `level` (1..22); appended to out after clearing it.
+void zstdCompress(std::span<const std::byte> in, int level, std::vector<std::byte>& out);
+
+} // namespace vx::storage
