@@ -40,6 +40,8 @@ public:
     int width() const noexcept { return m_width; }
     int height() const noexcept { return m_height; }
     bool parallel() const noexcept { return m_parallel; }
+    /// Size of one pixel: at unit distance (perspective) or in world units (parallel).
+    double pixelSize() const noexcept { return m_pixel; }
 
     template <class T>
     hd::RayGen<T> rayGen() const

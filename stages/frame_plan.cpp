@@ -59,6 +59,7 @@ FramePlan planFrame(const VolumeGeometry& volume, int brickSize, const Camera& c
                     }
                     t.dataLo[ua] = t.lo[ua];
                     t.dataCount[ua] = t.hi[ua] - t.lo[ua] + 1;
+                    t.levelDims[ua] = volume.dims[ua];
                     corner[0][a] = volume.origin[ua] + double(t.lo[ua]) * volume.spacing[ua];
                     corner[1][a] = volume.origin[ua] + double(t.hi[ua]) * volume.spacing[ua];
                     center[a] = 0.5 * (corner[0][a] + corner[1][a]);

@@ -28,7 +28,9 @@ struct BrickTask {
     std::int64_t id = -1;          ///< linear index in the brick grid (x fastest)
     storage::Index3 lo{}, hi{};    ///< owned voxel-index box [lo, hi) (closed on far faces)
     int closedHi = 0;              ///< bit a: hi[a] is the volume's far face
-    storage::Index3 dataLo{}, dataCount{}; ///< voxels to load: the box plus its apron
+    storage::Index3 dataLo{}, dataCount{}; ///< voxels to load (of `level`): the box plus its apron
+    int level = 0;                 ///< level of detail the brick is sampled at (0: full resolution)
+    storage::Index3 levelDims{};   ///< dims of that level
     int px0 = 0, py0 = 0, px1 = 0, py1 = 0; ///< screen footprint, half-open pixel rectangle
     double depth = 0;              ///< view depth of the brick center (front-to-back order)
     double nearT = 0;              ///< no ray reaches the brick's box before this distance

@@ -27,6 +27,19 @@
 
 namespace vx::stages {
 
+/// Macrocell edge in voxel cells for empty-space skipping inside a brick.
+inline constexpr int kMacroCell = 8;
+
+/// Finite value ranges of each brick and of its macrocells, kept across frames (bricks do
+/// not change, the transfer function may).
+struct BrickRange {
+    float lo = 0, hi = 0;
+    bool known = false;
+    bool anyFinite = false;
+    int mx = 0, my = 0, mz = 0;       ///< macrocells per axis
+    std::vector<float> macroLoHi;     ///< per macrocell (x fastest): lo, hi (+inf, -inf if no finite voxel)
+};
+
 /// One brick's voxels (owned box plus apron) as float32, x fastest, and their finite range.
 /// base points either into `voxels` (a copy assembled from the file) or straight into a
 /// resident volume, with that array's strides.
@@ -36,13 +49,7 @@ struct BrickSlot {
     long strideY = 0, strideZ = 0;
     float lo = 0, hi = 0;
     bool anyFinite = false;
-};
-
-/// Finite value range of each brick, kept across frames (bricks do not change).
-struct BrickRange {
-    float lo = 0, hi = 0;
-    bool known = false;
-    bool anyFinite = false;
+    const BrickRange* range = nullptr; ///< the brick's cached ranges (macrocells included)
 };
 
 /// Chunk source: yields the frame plan's bricks in order, loads each into a slot.
@@ -51,9 +58,11 @@ public:
     using Item = BrickTask;
     using Slot = BrickSlot;
 
-    BrickSource(const storage::VolumeSource& volume, const std::vector<BrickTask>& bricks,
-                std::vector<BrickRange>& ranges)
-        : m_volume(volume), m_bricks(bricks), m_ranges(ranges)
+    /// levels[k] is level k of detail (levels[0] the full-resolution volume); ranges[k] caches
+    /// the value ranges of level k's bricks.
+    BrickSource(std::vector<const storage::VolumeSource*> levels, const std::vector<BrickTask>& bricks,
+                std::vector<std::vector<BrickRange>>& ranges)
+        : m_levels(std::move(levels)), m_bricks(bricks), m_ranges(ranges)
     {
     }
     bool next(Item& item)
@@ -66,45 +75,85 @@ public:
     {
         const storage::Index3& c = t.dataCount;
         const std::size_t n = std::size_t(c[0] * c[1] * c[2]);
-        if (const float* resident = m_volume.residentData()) {
+        const storage::VolumeSource& volume = *m_levels[std::size_t(t.level)];
+        if (const float* resident = volume.residentData()) {
             pipeline::trace::ScopedSpan span("assemble", t.id, 0);
-            const storage::Index3& d = m_volume.info().dims;
+            const storage::Index3& d = volume.info().dims;
             slot.strideY = long(d[0]);
             slot.strideZ = long(d[0] * d[1]);
             slot.base = resident + t.dataLo[2] * slot.strideZ + t.dataLo[1] * slot.strideY + t.dataLo[0];
         } else {
             pipeline::trace::ScopedSpan span("read", t.id, n * sizeof(float));
             slot.voxels.resize(n);
-            m_volume.read(t.dataLo, t.dataCount, slot.voxels);
+            volume.read(t.dataLo, t.dataCount, slot.voxels);
             slot.base = slot.voxels.data();
             slot.strideY = long(c[0]);
             slot.strideZ = long(c[0] * c[1]);
             m_bytesRead.fetch_add(n * sizeof(float), std::memory_order_relaxed);
         }
-        BrickRange& r = m_ranges[std::size_t(t.id)];
-        if (!r.known) {
-            float lo = std::numeric_limits<float>::infinity(), hi = -lo;
-            for (std::int64_t z = 0; z < c[2]; ++z)
-                for (std::int64_t y = 0; y < c[1]; ++y) {
-                    const float* row = slot.base + z * slot.strideZ + y * slot.strideY;
-                    for (std::int64_t x = 0; x < c[0]; ++x)
-                        if (std::isfinite(row[x])) {
-                            lo = std::min(lo, row[x]);
-                            hi = std::max(hi, row[x]);
-                        }
-                }
-            r = {lo, hi, true, lo <= hi};
-        }
+        BrickRange& r = m_ranges[std::size_t(t.level)][std::size_t(t.id)];
+        if (!r.known) measure(slot, c, r);
         slot.anyFinite = r.anyFinite;
         slot.lo = r.lo;
         slot.hi = r.hi;
+        slot.range = &r;
     }
     std::size_t bytesRead() const noexcept { return m_bytesRead.load(); }
 
 private:
-    const storage::VolumeSource& m_volume;
+    /// Finite min/max of every macrocell (its voxels [m * M, (m + 1) * M], boundaries
+    /// included, as trilinear samples inside it read them) and of the whole brick.
+    static void measure(const BrickSlot& slot, const storage::Index3& c, BrickRange& r)
+    {
+        const auto cells = [](std::int64_t n) { return int(std::max<std::int64_t>(1, (n - 1 + kMacroCell - 1) / kMacroCell)); };
+        r.mx = cells(c[0]), r.my = cells(c[1]), r.mz = cells(c[2]);
+        const float inf = std::numeric_limits<float>::infinity();
+        r.macroLoHi.assign(std::size_t(r.mx) * std::size_t(r.my) * std::size_t(r.mz) * 2, 0.0f);
+        for (std::size_t i = 0; i < r.macroLoHi.size(); i += 2) r.macroLoHi[i] = inf, r.macroLoHi[i + 1] = -inf;
+        // Per voxel row: fold each voxel into every macrocell whose closed range holds it
+        // (a voxel on a macrocell boundary belongs to both neighbours).
+        const auto owners = [](std::int64_t v, int n, int& first, int& last) {
+            last = std::min(int(v / kMacroCell), n - 1);
+            first = (v % kMacroCell == 0 && v > 0) ? std::min(int(v / kMacroCell) - 1, n - 1) : last;
+        };
+        for (std::int64_t z = 0; z < c[2]; ++z) {
+            int z0, z1;
+            owners(z, r.mz, z0, z1);
+            for (std::int64_t y = 0; y < c[1]; ++y) {
+                int y0, y1;
+                owners(y, r.my, y0, y1);
+                const float* row = slot.base + z * slot.strideZ + y * slot.strideY;
+                for (int mxi = 0; mxi < r.mx; ++mxi) {
+                    const std::int64_t x0 = std::int64_t(mxi) * kMacroCell, x1 = std::min<std::int64_t>(x0 + kMacroCell, c[0] - 1);
+                    float lo = inf, hi = -inf;
+                    for (std::int64_t x = x0; x <= x1; ++x)
+                        if (std::isfinite(row[x])) {
+                            lo = std::min(lo, row[x]);
+                            hi = std::max(hi, row[x]);
+                        }
+                    for (int mz = z0; mz <= z1; ++mz)
+                        for (int my = y0; my <= y1; ++my) {
+                            float* m = &r.macroLoHi[2 * ((std::size_t(mz) * std::size_t(r.my) + std::size_t(my)) * std::size_t(r.mx) + std::size_t(mxi))];
+                            m[0] = std::min(m[0], lo);
+                            m[1] = std::max(m[1], hi);
+                        }
+                }
+            }
+        }
+        float lo = inf, hi = -inf;
+        for (std::size_t i = 0; i < r.macroLoHi.size(); i += 2) {
+            lo = std::min(lo, r.macroLoHi[i]);
+            hi = std::max(hi, r.macroLoHi[i + 1]);
+        }
+        r.lo = lo;
+        r.hi = hi;
+        r.anyFinite = lo <= hi;
+        r.known = true;
+    }
+
+    std::vector<const storage::VolumeSource*> m_levels;
     const std::vector<BrickTask>& m_bricks;
-    std::vector<BrickRange>& m_ranges;
+    std::vector<std::vector<BrickRange>>& m_ranges;
     std::size_t m_next = 0;
     std::atomic<std::size_t> m_bytesRead{0};
 };
@@ -123,6 +172,7 @@ struct FrameContext {
     float invUnit = 1;     ///< 1 / opacity unit (world)
     float stopT = 0;       ///< transmittance at which a ray stops (1 - ert)
     int width = 0, height = 0;
+    bool skipEmpty = true;
 };
 
 struct MapperCounters {
@@ -130,6 +180,15 @@ struct MapperCounters {
     std::atomic<std::int64_t> bricksCast{0};
     std::atomic<std::int64_t> bricksEmpty{0};
 };
+
+/// Level-0 index -> level-k data space (see hd::ScaledView).
+inline void levelTransform(int level, hd::Vec3f& scale, hd::Vec3f& offset)
+{
+    const float f = std::ldexp(1.0f, -level);
+    scale = {f, f, f};
+    const float o = -0.5f * (1.0f - f);
+    offset = {o, o, o};
+}
 
 inline hd::BrickView brickView(const BrickTask& t, const BrickSlot& s)
 {
@@ -160,12 +219,39 @@ public:
 
     void map(const BrickTask& t, const BrickSlot& slot, pipeline::Emitter<Value>& out)
     {
-        if (!slot.anyFinite || m_ctx.table->maxAlpha(slot.lo, slot.hi) <= 0) {
+        if (!slot.anyFinite || (m_ctx.skipEmpty && !m_ctx.table->anyAlpha(slot.lo, slot.hi))) {
             m_counters.bricksEmpty.fetch_add(1, std::memory_order_relaxed);
             return;
         }
         m_counters.bricksCast.fetch_add(1, std::memory_order_relaxed);
         const hd::BrickView view = brickView(t, slot);
+        // This frame's transfer function decides which macrocells are empty.
+        const BrickRange& range = *slot.range;
+        std::vector<unsigned char> empty(range.macroLoHi.size() / 2);
+        std::size_t emptyCount = 0;
+        for (std::size_t i = 0; i < empty.size(); ++i) {
+            const float lo = range.macroLoHi[2 * i], hi = range.macroLoHi[2 * i + 1];
+            empty[i] = !(lo <= hi) || !m_ctx.table->anyAlpha(lo, hi);
+            emptyCount += empty[i];
+        }
+        hd::MacroCells cells{emptyCount && m_ctx.skipEmpty ? empty.data() : nullptr, range.mx, range.my, range.mz, kMacroCell,
+                             view.lo};
+        if (t.level == 0) {
+            cast(t, view, cells, out);
+            return;
+        }
+        hd::ScaledView scaled{view, {}, {}, {}};
+        levelTransform(t.level, scaled.scale, scaled.offset);
+        scaled.extent = {float(t.levelDims[0] - 1), float(t.levelDims[1] - 1), float(t.levelDims[2] - 1)};
+        cells.scale = scaled.scale;
+        cells.offset = scaled.offset;
+        cast(t, scaled, cells, out);
+    }
+
+private:
+    template <class Sampler>
+    void cast(const BrickTask& t, const Sampler& view, const hd::MacroCells& cells, pipeline::Emitter<Value>& out)
+    {
         const hd::BrickBox<float> box = t.box<float>();
         const FrameContext& c = m_ctx;
         // Half a step of margin keeps the cheap depth test conservative under rounding.
@@ -173,7 +259,7 @@ public:
         tbb::parallel_for(tbb::blocked_range2d<int>(t.py0, t.py1, 8, t.px0, t.px1, 32), [&](const tbb::blocked_range2d<int>& r) {
             std::array<Value, 256> local;
             std::size_t count = 0;
-            std::int64_t samples = 0;
+            long samples = 0;
             for (int y = r.rows().begin(); y != r.rows().end(); ++y)
                 for (int x = r.cols().begin(); x != r.cols().end(); ++x) {
                     const std::uint32_t key = std::uint32_t(y) * std::uint32_t(c.width) + std::uint32_t(x);
@@ -188,8 +274,7 @@ public:
                     if (!hd::ownedRange(box, ray, c.grid, n, mid, a, b)) continue;
                     if (stopU < mid(a)) continue; // starts behind a fragment that reached ert
                     float acc[4] = {0, 0, 0, 1};
-                    const int stop = hd::marchDvr(ray, c.grid, n, a, b, view, c.tf, c.invUnit, c.stopT, acc);
-                    samples += (stop >= 0 ? stop : b) - a + 1;
+                    const int stop = hd::marchDvr(ray, c.grid, n, a, b, view, c.tf, c.invUnit, c.stopT, acc, samples, &cells);
                     if (stop >= 0) {
                         const float u = mid(stop);
                         float prev = opaque.load(std::memory_order_relaxed);
@@ -208,7 +293,6 @@ public:
         });
     }
 
-private:
     const FrameContext& m_ctx;
     MapperCounters& m_counters;
     /// Per pixel: offset u of the sample where some fragment reached ert (+inf: none yet).
@@ -261,6 +345,20 @@ public:
         }
         m_counters.bricksCast.fetch_add(1, std::memory_order_relaxed);
         const hd::BrickView view = brickView(t, slot);
+        if (t.level == 0) {
+            cast(t, view, out);
+            return;
+        }
+        hd::ScaledView scaled{view, {}, {}, {}};
+        levelTransform(t.level, scaled.scale, scaled.offset);
+        scaled.extent = {float(t.levelDims[0] - 1), float(t.levelDims[1] - 1), float(t.levelDims[2] - 1)};
+        cast(t, scaled, out);
+    }
+
+private:
+    template <class Sampler>
+    void cast(const BrickTask& t, const Sampler& view, pipeline::Emitter<Value>& out)
+    {
         const hd::BrickBox<float> box = t.box<float>();
         const FrameContext& c = m_ctx;
         tbb::parallel_for(tbb::blocked_range2d<int>(t.py0, t.py1, 8, t.px0, t.px1, 32), [&](const tbb::blocked_range2d<int>& r) {
@@ -291,7 +389,6 @@ public:
         });
     }
 
-private:
     const FrameContext& m_ctx;
     MapperCounters& m_counters;
 };

@@ -67,7 +67,8 @@ struct Renderer::State {
     double dt = 0, unit = 1;
     std::pair<double, double> range;
     std::unique_ptr<TransferTable> table;
-    std::vector<BrickRange> brickRanges;
+    std::vector<std::vector<BrickRange>> brickRanges; ///< [level][brick]
+    std::vector<const storage::VolumeSource*> levels;  ///< level of detail k
     std::unique_ptr<pipeline::KeyPartition> partition;
     std::unique_ptr<DvrJob> dvr;
     std::unique_ptr<MipJob> mip;
@@ -88,6 +89,73 @@ struct Renderer::State {
         }
         const TransferFunction tf = o.transferFunction.colors.empty() ? loadTransferFunction("cool-warm") : o.transferFunction;
         table = std::make_unique<TransferTable>(tf, range.first, range.second, dt / unit);
+        levels.push_back(&v);
+        if (o.store)
+            for (std::size_t k = 1; k < o.store->levels.size(); ++k) levels.push_back(o.store->levels[k].get());
+        if (o.lod >= int(levels.size()))
+            throw InputError("--lod " + std::to_string(o.lod) + ": the input has levels 0.." + std::to_string(levels.size() - 1));
+        if (!(o.lodPixels > 0) || !std::isfinite(o.lodPixels)) throw InputError("--lod-pixels must be a positive number");
+    }
+
+    /// Level of detail for each brick, its data box at that level, and skipping by the
+    /// store's statistics (bricks whose values map to zero opacity are never read).
+    void assignLevels(FramePlan& plan, const Camera& camera, RenderStats& stats) const
+    {
+        const storage::OpenedStore* store = options.store;
+        const bool statsUsable = store && options.brickSize == store->chunk && options.skipEmpty;
+        const double s0 = geometry.minSpacing();
+        std::vector<BrickTask> kept;
+        kept.reserve(plan.bricks.size());
+        for (BrickTask t : plan.bricks) {
+            int k = 0;
+            if (options.lod >= 0) {
+                k = options.lod;
+            } else if (levels.size() > 1) {
+                const double pixel = camera.parallel() ? camera.pixelSize() : std::max(t.nearT, 0.0) * camera.pixelSize();
+                while (k + 1 < int(levels.size()) && std::ldexp(s0, k + 1) <= options.lodPixels * pixel) ++k;
+            }
+            if (k > 0) {
+                const storage::Index3& n = levels[std::size_t(k)]->info().dims;
+                const double f = std::ldexp(1.0, -k), off = -0.5 * (1.0 - f);
+                for (std::size_t a = 0; a < 3; ++a) {
+                    const std::int64_t d0 = std::max<std::int64_t>(0, std::int64_t(std::floor(double(t.lo[a]) * f + off)));
+                    const std::int64_t d1 = std::min<std::int64_t>(n[a] - 1, std::int64_t(std::ceil(double(t.hi[a]) * f + off)) + 1);
+                    t.dataLo[a] = std::min(d0, n[a] - 1);
+                    t.dataCount[a] = std::max<std::int64_t>(1, d1 - t.dataLo[a] + 1);
+                    t.levelDims[a] = n[a];
+                }
+            }
+            t.level = k;
+            if (statsUsable && isEmptyByStats(t)) {
+                ++stats.bricksSkippedByStats;
+                continue;
+            }
+            kept.push_back(t);
+        }
+        plan.bricks = std::move(kept);
+    }
+
+    bool isEmptyByStats(const BrickTask& t) const
+    {
+        const storage::OpenedStore& store = *options.store;
+        const std::vector<float>& st = store.stats[std::size_t(t.level)];
+        const storage::Index3& grid = store.chunkGrid[std::size_t(t.level)];
+        const std::int64_t C = store.chunk;
+        std::int64_t c0[3], c1[3];
+        for (std::size_t a = 0; a < 3; ++a) {
+            const std::int64_t d0 = t.dataLo[a], d1 = t.dataLo[a] + t.dataCount[a] - 1;
+            // A chunk's range includes its high-side apron, so the last voxel may come from it.
+            c0[a] = std::min(d0 / C, grid[a] - 1);
+            c1[a] = std::min(std::max(d0, d1 - 1) / C, grid[a] - 1);
+        }
+        for (std::int64_t z = c0[2]; z <= c1[2]; ++z)
+            for (std::int64_t y = c0[1]; y <= c1[1]; ++y)
+                for (std::int64_t x = c0[0]; x <= c1[0]; ++x) {
+                    const std::size_t i = std::size_t((z * grid[1] + y) * grid[0] + x) * 2;
+                    if (st[i] <= st[i + 1] && (options.mode == RenderMode::Mip || table->anyAlpha(st[i], st[i + 1])))
+                        return false;
+                }
+        return true;
     }
 
     pipeline::MapReduceConfig config() const
@@ -154,7 +222,14 @@ RenderResult Renderer::render(const CameraOptions& cameraOptions)
     }
     stats.bricksTotal = plan.bricksTotal;
     stats.bricksOutsideView = plan.bricksOutsideView;
-    if (m->brickRanges.size() != std::size_t(plan.bricksTotal)) m->brickRanges.assign(std::size_t(plan.bricksTotal), {});
+    m->assignLevels(plan, camera, stats);
+    if (m->brickRanges.size() != m->levels.size() || m->brickRanges[0].size() != std::size_t(plan.bricksTotal))
+        m->brickRanges.assign(m->levels.size(), std::vector<BrickRange>(std::size_t(plan.bricksTotal)));
+    stats.bricksPerLevel.assign(m->levels.size(), 0);
+    for (const BrickTask& t : plan.bricks) ++stats.bricksPerLevel[std::size_t(t.level)];
+    stats.bricksRead = std::int64_t(plan.bricks.size());
+    std::vector<storage::VolumeSource::IoCounters> ioBefore;
+    for (const auto* level : m->levels) ioBefore.push_back(level->ioCounters());
 
     const int W = cameraOptions.width, H = cameraOptions.height;
     if (!m->partition || m->partition->numKeys() != std::uint64_t(W) * std::uint64_t(H)) {
@@ -188,8 +263,9 @@ RenderResult Renderer::render(const CameraOptions& cameraOptions)
     ctx.stopT = float(1.0 - m->options.ert);
     ctx.width = W;
     ctx.height = H;
+    ctx.skipEmpty = m->options.skipEmpty;
 
-    BrickSource source(m->volume, plan.bricks, m->brickRanges);
+    BrickSource source(m->levels, plan.bricks, m->brickRanges);
     MapperCounters counters;
     if (m->transport.rank() == 0) result.image = ImageRGBA(W, H);
     float* pixels = result.image.rgba.data();
@@ -211,7 +287,14 @@ RenderResult Renderer::render(const CameraOptions& cameraOptions)
         });
     }
     stats.bricksCast = counters.bricksCast.load();
-    stats.bricksEmpty = counters.bricksEmpty.load();
+    stats.bricksEmpty = counters.bricksEmpty.load() + stats.bricksSkippedByStats;
+    for (std::size_t k = 0; k < m->levels.size(); ++k) {
+        const auto now = m->levels[k]->ioCounters();
+        stats.io.bytesRead += now.bytesRead - ioBefore[k].bytesRead;
+        stats.io.bytesDecoded += now.bytesDecoded - ioBefore[k].bytesDecoded;
+        stats.io.cacheHits += now.cacheHits - ioBefore[k].cacheHits;
+        stats.io.cacheMisses += now.cacheMisses - ioBefore[k].cacheMisses;
+    }
     stats.samples = counters.samples.load();
     stats.fragments = std::int64_t(stats.mapReduce.valuesEmitted);
     stats.bytesRead = source.bytesRead();

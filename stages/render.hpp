@@ -17,6 +17,7 @@
 #include "stages/camera.hpp"
 #include "stages/image_io.hpp"
 #include "stages/transfer_function.hpp"
+#include "storage/store_reader.hpp"
 #include "storage/volume.hpp"
 
 namespace vx::stages {
@@ -35,6 +36,12 @@ struct RenderOptions {
     std::size_t slots = 0;                              ///< bricks in flight; 0: 2 per thread + 2
     std::optional<storage::Vec3d> spacing, origin;      ///< override the file's
     pipeline::KeyPartition::Kind partition = pipeline::KeyPartition::Kind::RoundRobin;
+    bool skipEmpty = true; ///< skip bricks and macrocells that map to zero opacity (changes no pixel)
+    /// A brick store being rendered (its levels of detail and per-chunk statistics); the
+    /// volume given to the Renderer is then its level 0 (or a resident copy of it).
+    const storage::OpenedStore* store = nullptr;
+    int lod = -1;          ///< level of detail: -1 auto (per brick), K >= 0 forces level K
+    double lodPixels = 1;  ///< auto: the coarsest level whose voxels cover at most this many pixels
 };
 
 struct RenderStats {
@@ -42,6 +49,10 @@ struct RenderStats {
     std::int64_t bricksCast = 0;
     std::int64_t bricksEmpty = 0;       ///< read, then found transparent under the TF
     std::int64_t bricksOutsideView = 0; ///< never read
+    std::int64_t bricksRead = 0;        ///< loaded from the source (or viewed in place)
+    std::int64_t bricksSkippedByStats = 0; ///< empty by the store's statistics: never read
+    std::vector<std::int64_t> bricksPerLevel; ///< bricks loaded at each level of detail
+    storage::VolumeSource::IoCounters io;     ///< of the source(s), this frame
     std::int64_t samples = 0;
     std::int64_t fragments = 0;
     std::uint64_t bytesRead = 0;

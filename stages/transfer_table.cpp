@@ -24,15 +24,9 @@ TransferTable::TransferTable(const TransferFunction& tf, double lo, double hi, d
         e[3] = float(aStep);
         m_alphaUnit[std::size_t(i)] = float(a);
     }
-}
-
-double TransferTable::maxAlpha(double vlo, double vhi) const noexcept
-{
-    const auto index = [&](double v) { return std::clamp((v - m_lo) * m_scale, 0.0, double(m_size - 1)); };
-    const int i0 = int(std::floor(index(vlo))), i1 = int(std::ceil(index(vhi)));
-    float best = 0;
-    for (int i = i0; i <= i1; ++i) best = std::max(best, m_alphaUnit[std::size_t(i)]);
-    return best;
+    m_nonzeroPrefix.assign(std::size_t(size) + 1, 0);
+    for (int i = 0; i < size; ++i)
+        m_nonzeroPrefix[std::size_t(i) + 1] = m_nonzeroPrefix[std::size_t(i)] + (m_alphaUnit[std::size_t(i)] > 0 ? 1 : 0);
 }
 
 std::array<float, 3> TransferTable::color(double v) const noexcept

@@ -4,6 +4,7 @@
 #pragma once
 
 #include <array>
+#include <cmath>
 #include <vector>
 
 #include "gpu/hd/raycast.hpp"
@@ -23,13 +24,25 @@ public:
     }
     double lo() const noexcept { return m_lo; }
     double hi() const noexcept { return m_hi; }
-    /// An upper bound of the opacity over data values in [vlo, vhi]: 0 means a brick with
-    /// this value range contributes nothing (empty-space skipping may drop it).
-    double maxAlpha(double vlo, double vhi) const noexcept;
+    /// True when some table entry touching [vlo, vhi] has opacity > 0. O(1): used per
+    /// macrocell per frame. False means samples with values in the range add exactly nothing.
+    bool anyAlpha(double vlo, double vhi) const noexcept
+    {
+        const int i0 = index(vlo, false), i1 = index(vhi, true);
+        return m_nonzeroPrefix[std::size_t(i1) + 1] > m_nonzeroPrefix[std::size_t(i0)];
+    }
     /// Table color at data value v (MIP pixels).
     std::array<float, 3> color(double v) const noexcept;
 
 private:
+    int index(double v, bool up) const noexcept
+    {
+        const double f = (v - m_lo) * m_scale;
+        const double c = f < 0 ? 0 : (f > m_size - 1 ? m_size - 1 : f);
+        return int(up ? std::ceil(c) : std::floor(c));
+    }
+
+    std::vector<int> m_nonzeroPrefix; ///< [i]: entries with opacity > 0 among the first i
     std::vector<float> m_rgbaStep;
     std::vector<float> m_alphaUnit;
     int m_size;

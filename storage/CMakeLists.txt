@@ -4,11 +4,20 @@ add_library(vx_storage STATIC
   volume_hdf5.cpp
   volume_raw.cpp
   volume_open.cpp
+  volume_nrrd.cpp
+  volume_npy.cpp
   value_range.cpp
   synthetic.cpp
   resident.cpp
+  codec.cpp
+  brick_writer.cpp
+  xdmf.cpp
+  progress.cpp
 )
 target_include_directories(vx_storage PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(vx_storage
   PUBLIC vx_pipeline TBB::tbb
   PRIVATE hdf5::hdf5 nlohmann_json::nlohmann_json vx_warnings vx_flags)
+target_link_libraries(vx_storage PRIVATE zstd::libzstd_shared ZLIB::ZLIB)
+
+add_subdirectory(h5zstd)

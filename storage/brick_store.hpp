@@ -23,6 +23,7 @@
 #include <string>
 #include <vector>
 
+#include "pipeline/error.hpp"
 #include "storage/volume.hpp"
 
 namespace vx::storage {
@@ -66,5 +67,21 @@ BrickStoreReport writeBrickStore(const VolumeSource& input, const std::string& o
 
 /// True when the HDF5 file at path has the store's root attributes (cheap; no throw).
 bool isBrickStore(const std::string& path) noexcept;
+
+/// What writeBrickStore throws when SIGINT or SIGTERM arrived while it wrote: the temporary
+/// is already removed and nothing is at the target. Callers usually exit 128 + signal().
+class BrickStoreInterrupted : public Error {
+public:
+    explicit BrickStoreInterrupted(int signal);
+    int signal() const noexcept { return m_signal; }
+
+private:
+    int m_signal;
+};
+
+/// The chunk-cache capacity to give a chunked input (VolumeSource::setCacheCapacity, before
+/// the first read) so that writeBrickStore stays inside options.memoryBytes: it counts this
+/// much of the budget as the input's when info.chunk is set, and 0 otherwise.
+std::uint64_t brickInputCacheBytes(const VolumeInfo& info, const BrickStoreOptions& options) noexcept;
 
 } // namespace vx::storage

@@ -28,17 +28,23 @@ bool canDecode(std::span<const FilterStep> pipeline) noexcept;
 
 /// Undoes the pipeline on one raw chunk as H5Dread_chunk returns it. filterMask is the
 /// chunk's mask (bit i set: filter i was skipped for this chunk). elementSize is the dtype
-/// size (shuffle's unit). The result must be exactly expectedBytes.
+/// size (shuffle's unit; a shuffle step with cd_values[0], which HDF5 stores, uses that
+/// instead, as HDF5 does). The result must be exactly expectedBytes. raw must not overlap
+/// out. Uses per-thread zstd/zlib contexts and scratch buffers: call from any thread.
 /// @throw vx::InputError "corrupt chunk: ..." for bytes that do not decode to that size.
+/// @throw vx::Error when zstd/zlib cannot get memory; VX_CHECK when !canDecode(pipeline).
 void decodeChunk(std::span<const std::byte> raw, std::span<const FilterStep> pipeline, std::uint32_t filterMask,
                  std::size_t elementSize, std::size_t expectedBytes, std::vector<std::byte>& out);
 
 /// Byte shuffle (HDF5 filter 2 layout): all first bytes of the elements, then all second
-/// bytes, ...; a tail shorter than one element is copied as is.
+/// bytes, ...; a tail shorter than one element is copied as is. Element sizes 0 and 1 copy.
+/// in and out have the same size and do not overlap (VX_CHECK).
 void shuffleBytes(std::span<const std::byte> in, std::size_t elementSize, std::span<std::byte> out);
 void unshuffleBytes(std::span<const std::byte> in, std::size_t elementSize, std::span<std::byte> out);
 
-/// zstd frame of `in` at `level` (1..22); appended to out after clearing it.
+/// zstd frame of `in` at `level` (1..22); appended to out after clearing it. The frame
+/// records its content size and carries no checksum (as the plugin and h5py write).
+/// @throw vx::InputError for a level out of range.
 void zstdCompress(std::span<const std::byte> in, int level, std::vector<std::byte>& out);
 
 } // namespace vx::storage

@@ -237,6 +237,22 @@ void datasetWrite(hid_t dset, hid_t memType, hid_t memSpace, hid_t fileSpace, co
     check(H5Dwrite(dset, memType, memSpace, fileSpace, H5P_DEFAULT, buf), "H5Dwrite", context);
 }
 
+bool datasetReadChunk(hid_t dset, const std::vector<hsize_t>& offset, std::vector<std::byte>& raw,
+                      std::uint32_t& filterMask, std::string_view context)
+{
+    Lock lock;
+    unsigned mask = 0;
+    haddr_t address = HADDR_UNDEF;
+    hsize_t size = 0;
+    check(H5Dget_chunk_info_by_coord(dset, offset.data(), &mask, &address, &size), "H5Dget_chunk_info_by_coord", context);
+    if (address == HADDR_UNDEF || size == 0) return false;
+    raw.resize(static_cast<std::size_t>(size));
+    std::uint32_t filters = 0;
+    check(H5Dread_chunk(dset, H5P_DEFAULT, offset.data(), &filters, raw.data()), "H5Dread_chunk", context);
+    filterMask = filters;
+    return true;
+}
+
 // ---- dataspaces ----
 
 Id spaceCreateSimple(const std::vector<hsize_t>& dims, std::string_view context)
@@ -304,6 +320,14 @@ H5T_sign_t typeSign(hid_t type, std::string_view context)
         check(-1, "H5Tget_sign", context);
     }
     return sign;
+}
+
+H5T_order_t typeOrder(hid_t type, std::string_view context)
+{
+    Lock lock;
+    const H5T_order_t order = H5Tget_order(type);
+    if (order == H5T_ORDER_ERROR) check(-1, "H5Tget_order", context);
+    return order;
 }
 
 // ---- property lists ----

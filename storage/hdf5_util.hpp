@@ -90,6 +90,12 @@ void datasetRead(hid_t dset, hid_t memType, hid_t memSpace, hid_t fileSpace, voi
 void datasetWrite(hid_t dset, hid_t memType, hid_t memSpace, hid_t fileSpace, const void* buf,
                   std::string_view context);
 
+/// Raw bytes of the chunk whose first element is at offset (dataset order, z y x) as stored:
+/// still compressed, with the chunk's filter mask (H5Dget_chunk_info_by_coord +
+/// H5Dread_chunk under one lock). Returns false for a chunk never written (all fill value).
+bool datasetReadChunk(hid_t dset, const std::vector<hsize_t>& offset, std::vector<std::byte>& raw,
+                      std::uint32_t& filterMask, std::string_view context);
+
 // ---- dataspaces ----
 Id spaceCreateSimple(const std::vector<hsize_t>& dims, std::string_view context);
 /// Rank and extent of a simple dataspace (scalar: rank 0; null: rank -1).
@@ -102,6 +108,8 @@ void spaceSelectHyperslab(hid_t space, const std::vector<hsize_t>& start, const 
 H5T_class_t typeClass(hid_t type, std::string_view context);
 std::size_t typeSize(hid_t type, std::string_view context);
 H5T_sign_t typeSign(hid_t type, std::string_view context);
+/// H5Tget_order: H5T_ORDER_LE, H5T_ORDER_BE, H5T_ORDER_NONE (one-byte types).
+H5T_order_t typeOrder(hid_t type, std::string_view context);
 
 // ---- property lists ----
 Id plistCreate(hid_t cls, std::string_view context);

@@ -40,6 +40,7 @@ struct VolumeInfo {
     std::vector<std::string> filters;                   ///< e.g. "deflate(1)", "shuffle", "zstd(3)"
     std::optional<std::pair<double, double>> valueRange; ///< from an attribute/sidecar, if stored
     std::string name;                                   ///< what the user named: "f.h5:/density"
+    std::string readPath;                               ///< how read() gets voxels, for info/notes
 
     std::int64_t voxelCount() const noexcept { return dims[0] * dims[1] * dims[2]; }
 };
@@ -57,6 +58,18 @@ public:
     /// The whole volume as float32, x fastest, when it is held in memory (ResidentVolume);
     /// nullptr otherwise. Bricks of a resident volume are viewed in place, not copied.
     virtual const float* residentData() const noexcept { return nullptr; }
+
+    /// What read() has done so far (all threads).
+    struct IoCounters {
+        std::uint64_t bytesRead = 0;    ///< from the file, as stored (compressed)
+        std::uint64_t bytesDecoded = 0; ///< after decoding, in the stored dtype
+        std::uint64_t cacheHits = 0;    ///< chunks found decoded in the chunk cache
+        std::uint64_t cacheMisses = 0;
+    };
+    virtual IoCounters ioCounters() const { return {}; }
+    /// Bytes the source may keep in its chunk cache (sources without one have nothing to
+    /// bound). Call before the first read().
+    virtual void setCacheCapacity(std::size_t bytes) { (void)bytes; }
 };
 
 /// Reads a whole volume into memory as float32 (z-slabs, parallel conversion), so that

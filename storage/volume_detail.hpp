@@ -1,10 +1,12 @@
 /// @file storage/volume_detail.hpp
-/// @brief Internal to storage/: the HDF5 and raw back-ends behind openVolume/createVolume,
+/// @brief Internal to storage/: the HDF5, raw, NRRD and .npy back-ends behind openVolume/createVolume,
 ///        and the temporary-file helpers both writers share. Host compilers only.
 #pragma once
 
+#include <cstddef>
 #include <filesystem>
 #include <memory>
+#include <span>
 #include <string>
 
 #include "storage/volume.hpp"
@@ -17,6 +19,14 @@ std::unique_ptr<VolumeSource> openHdf5Volume(const std::string& file, const std:
 /// path is a raw file or a ".json" sidecar.
 std::unique_ptr<VolumeSource> openRawVolume(const std::string& path, const OpenOptions& options,
                                             const std::string& name);
+/// path is a NRRD file: attached header (.nrrd) or detached (.nhdr naming its data file);
+/// raw or gzip encoding. @throw vx::InputError naming the header or data file.
+std::unique_ptr<VolumeSource> openNrrdVolume(const std::string& path, const std::string& name);
+/// path is a NumPy .npy file holding a C-order 3-D array of shape (z, y, x), memory-mapped.
+/// @throw vx::InputError naming the file.
+std::unique_ptr<VolumeSource> openNpyVolume(const std::string& path, const std::string& name);
+/// Reverses the byte order of each elemSize-byte value in data (big-endian files -> host order).
+void byteSwapInPlace(std::span<std::byte> data, std::size_t elemSize) noexcept;
 /// True when the file starts with the HDF5 signature (used to explain a missing ":/dataset").
 bool looksLikeHdf5(const std::string& path) noexcept;
 /// "f.h5: an HDF5 file needs a dataset path, e.g. f.h5:/density (datasets: /a, /b)".

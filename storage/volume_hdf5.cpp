@@ -7,10 +7,16 @@
 #include <cstdio>
 #include <cstring>
 #include <filesystem>
+#include <atomic>
+#include <memory>
 #include <mutex>
 #include <optional>
 
+#include <tbb/parallel_for.h>
+
 #include "pipeline/error.hpp"
+#include "storage/chunk_cache.hpp"
+#include "storage/codec.hpp"
 #include "storage/dtype.hpp"
 #include "storage/hdf5_util.hpp"
 #include "storage/volume_detail.hpp"
@@ -206,8 +212,15 @@ public:
 
     const VolumeInfo& info() const noexcept override { return m_info; }
     void read(const Index3& lo, const Index3& count, std::span<float> dst) const override;
+    IoCounters ioCounters() const override;
+    void setCacheCapacity(std::size_t bytes) override { m_cacheBytes = bytes; }
 
 private:
+    /// The fast path: raw chunks under the storage mutex, decoded in parallel outside it,
+    /// through the chunk cache.
+    void readChunked(const Index3& lo, const Index3& count, std::span<float> dst) const;
+    ChunkCache::Ptr decodedChunk(const Index3& chunkIndex) const;
+
     void openFile(const std::string& file);
     void checkPath(const std::string& dataset);
     void readShapeAndType();
@@ -219,6 +232,13 @@ private:
     std::string m_missingFilter; ///< a filter HDF5 cannot apply here; reads will fail
     h5::Id m_file;
     h5::Id m_dset;
+    std::vector<FilterStep> m_pipeline;
+    bool m_fastPath = false;
+    bool m_nativeOrder = true; ///< stored little-endian (or one byte): chunk bytes convert as they are
+    std::size_t m_cacheBytes = std::size_t(256) << 20;
+    mutable std::once_flag m_cacheOnce;
+    mutable std::unique_ptr<ChunkCache> m_cache;
+    mutable std::atomic<std::uint64_t> m_bytesRead{0}, m_bytesDecoded{0};
 };
 
 Hdf5VolumeSource::Hdf5VolumeSource(const std::string& file, const std::string& dataset, const std::string& name)
@@ -342,6 +362,8 @@ void Hdf5VolumeSource::readShapeAndType()
                          " is not supported (use u8, i8, u16, i16, u32, i32, f32 or f64)");
     }
     m_info.dtype = *dtype;
+    const H5T_order_t order = h5::typeOrder(type.get(), name);
+    m_nativeOrder = order == H5T_ORDER_LE || order == H5T_ORDER_NONE;
 
     h5::Id space = h5::datasetSpace(m_dset.get(), name);
     const H5S_class_t cls = h5::spaceClass(space.get(), name);
@@ -382,9 +404,19 @@ void Hdf5VolumeSource::readLayout()
     }
     for (const h5::FilterInfo& f : h5::plistFilters(dcpl.get(), name)) {
         m_info.filters.push_back(filterText(f));
+        m_pipeline.push_back(FilterStep{unsigned(f.id), f.cdValues});
         if (m_missingFilter.empty() && !h5::filterAvailable(f.id)) {
             m_missingFilter = m_info.filters.back();
         }
+    }
+    // Big-endian chunks would need swapping after decoding: HDF5 converts those itself.
+    m_fastPath = m_info.chunk.has_value() && canDecode(m_pipeline) && m_nativeOrder;
+    if (m_fastPath) {
+        m_info.readPath = "chunks decoded by voxstream";
+    } else if (m_info.chunk) {
+        m_info.readPath = "HDF5 hyperslabs (a filter voxstream does not decode: slower)";
+    } else {
+        m_info.readPath = "HDF5 hyperslabs (contiguous)";
     }
 }
 
@@ -412,7 +444,12 @@ void Hdf5VolumeSource::read(const Index3& lo, const Index3& count, std::span<flo
     if (dst.empty()) {
         return;
     }
+    if (m_fastPath) {
+        readChunked(lo, count, dst);
+        return;
+    }
     const std::string& name = m_info.name;
+    m_bytesRead.fetch_add(dst.size() * dtypeSize(m_info.dtype), std::memory_order_relaxed);
     const std::vector<hsize_t> start{static_cast<hsize_t>(lo[2]), static_cast<hsize_t>(lo[1]),
                                      static_cast<hsize_t>(lo[0])};
     const std::vector<hsize_t> extent{static_cast<hsize_t>(count[2]), static_cast<hsize_t>(count[1]),
@@ -430,6 +467,88 @@ void Hdf5VolumeSource::read(const Index3& lo, const Index3& count, std::span<flo
         }
         throw;
     }
+}
+
+// ---------------------------------------------------------------------------------------------
+
+VolumeSource::IoCounters Hdf5VolumeSource::ioCounters() const
+{
+    IoCounters c;
+    c.bytesRead = m_bytesRead.load();
+    c.bytesDecoded = m_bytesDecoded.load();
+    if (m_cache) {
+        const ChunkCache::Counters k = m_cache->counters();
+        c.cacheHits = k.hits;
+        c.cacheMisses = k.misses;
+    }
+    return c;
+}
+
+ChunkCache::Ptr Hdf5VolumeSource::decodedChunk(const Index3& ci) const
+{
+    const Index3& C = *m_info.chunk;
+    const Index3 n{(m_info.dims[0] + C[0] - 1) / C[0], (m_info.dims[1] + C[1] - 1) / C[1], 0};
+    const std::uint64_t key = std::uint64_t((ci[2] * n[1] + ci[1]) * n[0] + ci[0]);
+    return m_cache->get(key, [&]() -> ChunkCache::Ptr {
+        const std::size_t elem = dtypeSize(m_info.dtype);
+        const std::size_t bytes = std::size_t(C[0] * C[1] * C[2]) * elem;
+        std::vector<std::byte> raw;
+        std::uint32_t mask = 0;
+        const std::vector<hsize_t> offset{hsize_t(ci[2] * C[2]), hsize_t(ci[1] * C[1]), hsize_t(ci[0] * C[0])};
+        auto decoded = std::make_shared<ChunkCache::Bytes>();
+        if (!h5::datasetReadChunk(m_dset.get(), offset, raw, mask, m_info.name)) {
+            decoded->assign(bytes, std::byte{0}); // never written: the fill value
+            return decoded;
+        }
+        m_bytesRead.fetch_add(raw.size(), std::memory_order_relaxed);
+        try {
+            if (m_pipeline.empty()) {
+                if (raw.size() != bytes) throw InputError("corrupt chunk: " + std::to_string(raw.size()) + " bytes, expected " + std::to_string(bytes));
+                *decoded = std::move(raw);
+            } else {
+                decodeChunk(raw, m_pipeline, mask, elem, bytes, *decoded);
+            }
+        } catch (const InputError& e) {
+            throw InputError(m_info.name + ": chunk at (" + std::to_string(ci[0] * C[0]) + ", " + std::to_string(ci[1] * C[1]) +
+                             ", " + std::to_string(ci[2] * C[2]) + "): " + e.what());
+        }
+        m_bytesDecoded.fetch_add(bytes, std::memory_order_relaxed);
+        return decoded;
+    });
+}
+
+void Hdf5VolumeSource::readChunked(const Index3& lo, const Index3& count, std::span<float> dst) const
+{
+    std::call_once(m_cacheOnce, [&] { m_cache = std::make_unique<ChunkCache>(m_cacheBytes); });
+    const Index3& C = *m_info.chunk;
+    Index3 c0, c1;
+    for (int a = 0; a < 3; ++a) {
+        c0[a] = lo[a] / C[a];
+        c1[a] = (lo[a] + count[a] - 1) / C[a];
+    }
+    std::vector<Index3> chunks;
+    for (std::int64_t z = c0[2]; z <= c1[2]; ++z)
+        for (std::int64_t y = c0[1]; y <= c1[1]; ++y)
+            for (std::int64_t x = c0[0]; x <= c1[0]; ++x) chunks.push_back({x, y, z});
+    const std::size_t elem = dtypeSize(m_info.dtype);
+    // Each chunk fills a disjoint part of dst, so decode and copy run in parallel.
+    tbb::parallel_for(std::size_t(0), chunks.size(), [&](std::size_t i) {
+        const Index3& ci = chunks[i];
+        const ChunkCache::Ptr chunk = decodedChunk(ci);
+        Index3 from, to; // overlap of the chunk and the box, absolute voxel indices
+        for (int a = 0; a < 3; ++a) {
+            from[a] = std::max(lo[a], ci[a] * C[a]);
+            to[a] = std::min(lo[a] + count[a], (ci[a] + 1) * C[a]);
+        }
+        const std::int64_t width = to[0] - from[0];
+        for (std::int64_t z = from[2]; z < to[2]; ++z)
+            for (std::int64_t y = from[1]; y < to[1]; ++y) {
+                const std::int64_t src = ((z - ci[2] * C[2]) * C[1] + (y - ci[1] * C[1])) * C[0] + (from[0] - ci[0] * C[0]);
+                const std::int64_t out = ((z - lo[2]) * count[1] + (y - lo[1])) * count[0] + (from[0] - lo[0]);
+                convertToFloat(m_info.dtype, std::span<const std::byte>(chunk->data() + src * std::int64_t(elem), std::size_t(width) * elem),
+                               dst.subspan(std::size_t(out), std::size_t(width)));
+            }
+    });
 }
 
 // ---------------------------------------------------------------------------------------------

@@ -28,6 +28,20 @@ VolumeSpec splitVolumeSpec(std::string_view spec)
     return VolumeSpec{std::string(spec.substr(0, colon)), std::string(spec.substr(colon + 1))};
 }
 
+namespace {
+
+/// ".nrrd" for "dir/Head.NRRD".
+std::string lowerExtension(const std::string& file)
+{
+    std::string ext = fs::path(file).extension().string();
+    for (char& c : ext) {
+        c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
+    }
+    return ext;
+}
+
+} // namespace
+
 std::unique_ptr<VolumeSource> openVolume(std::string_view spec, const OpenOptions& options)
 {
     const std::string name(spec);
@@ -40,6 +54,14 @@ std::unique_ptr<VolumeSource> openVolume(std::string_view spec, const OpenOption
             throw InputError(name + ": dims and dtype options apply to raw files only");
         }
         return detail::openHdf5Volume(parts.file, parts.dataset, name);
+    }
+    const std::string ext = lowerExtension(parts.file);
+    if (ext == ".nrrd" || ext == ".nhdr" || ext == ".npy") {
+        // These files describe themselves; spacing and origin overrides are the renderer's.
+        if (options.dims || options.dtype) {
+            throw InputError(name + ": dims and dtype options apply to raw files only");
+        }
+        return ext == ".npy" ? detail::openNpyVolume(parts.file, name) : detail::openNrrdVolume(parts.file, name);
     }
     if (detail::looksLikeHdf5(parts.file)) {
         detail::throwMissingDatasetPath(parts.file);
@@ -62,12 +84,13 @@ std::unique_ptr<VolumeWriter> createVolume(std::string_view spec, const VolumeIn
         return detail::createHdf5Volume(parts.file, parts.dataset, info);
     }
     // A raw file named like HDF5 is almost always a forgotten ":/dataset".
-    std::string ext = fs::path(parts.file).extension().string();
-    for (char& c : ext) {
-        c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
-    }
+    const std::string ext = lowerExtension(parts.file);
     if (ext == ".h5" || ext == ".hdf5" || ext == ".hdf" || ext == ".he5") {
         throw InputError(name + ": name the dataset to write, e.g. " + parts.file + ":/density");
+    }
+    // NRRD and .npy are read-only here; a raw file under such a name would not read back.
+    if (ext == ".nrrd" || ext == ".nhdr" || ext == ".npy") {
+        throw InputError(name + ": writing " + ext + " files is not supported (write file.h5:/name or a raw file)");
     }
     return detail::createRawVolume(parts.file, info);
 }

@@ -3,6 +3,7 @@ add_executable(voxstream
   cmd_make.cpp
   cmd_info.cpp
   cmd_render.cpp
+  cmd_brick.cpp
 )
 target_link_libraries(voxstream PRIVATE vx_stages vx_storage vx_pipeline CLI11::CLI11
   nlohmann_json::nlohmann_json vx_warnings vx_flags)

@@ -17,5 +17,6 @@ using Runner = std::function<int()>;
 Runner addMake(CLI::App& app);
 Runner addInfo(CLI::App& app);
 Runner addRender(CLI::App& app);
+Runner addBrick(CLI::App& app);
 
 } // namespace vx::cli

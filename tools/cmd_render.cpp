@@ -45,6 +45,7 @@ struct RenderArgs {
     std::string statsPath;
     bool verbose = false;
     int frames = 1;
+    bool noEmptySkip = false;
     std::string memory = "1G";
 };
 
@@ -147,6 +148,7 @@ int runRender(const RenderArgs& a)
     o.ert = a.ert;
     o.brickSize = a.brick;
     o.slots = a.slots;
+    o.skipEmpty = !a.noEmptySkip;
     if (!a.spacing.empty()) o.spacing = storage::parseVec3(a.spacing, "--spacing", true);
     if (!a.origin.empty()) o.origin = storage::parseVec3(a.origin, "--origin", false);
     const auto bg = storage::parseVec3(a.background, "--background", false);
@@ -216,6 +218,7 @@ Runner addRender(CLI::App& app)
     cmd->add_option("--stats", args->statsPath, "write render statistics as JSON");
     cmd->add_option("--frames", args->frames, "render the frame N times (timing; the last image is written)")->capture_default_str();
     cmd->add_option("--memory", args->memory, "memory budget; the volume is held in memory when it fits half of it")->capture_default_str();
+    cmd->add_flag("--no-empty-skip", args->noEmptySkip, "cast every brick and sample, even where the TF is transparent (same image, slower)");
     cmd->add_flag("-v,--verbose", args->verbose, "print a per-stage summary on stderr");
     return [args] { return runRender(*args); };
 }

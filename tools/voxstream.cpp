@@ -45,6 +45,7 @@ int main(int argc, char** argv)
     runners["make"] = vx::cli::addMake(app);
     runners["info"] = vx::cli::addInfo(app);
     runners["render"] = vx::cli::addRender(app);
+    runners["brick"] = vx::cli::addBrick(app);
     app.add_subcommand("version", "Print the build configuration and the CUDA devices this process sees");
     runners["version"] = versionCommand;
 

@@ -230,6 +230,24 @@ struct BrickView {
     }
 };
 
+/// A brick of a coarser level of detail sampled at level-0 index positions: level k of the
+/// store is a 2^k box filter whose voxel j sits at level-0 index 2^k j + (2^k - 1) / 2, so
+/// q = p * scale + offset with scale = 2^-k, offset = -(1 - 2^-k) / 2, clamped to the
+/// level's extent (its last voxel stands for the volume's edge).
+struct ScaledView {
+    BrickView view;
+    Vec3f scale, offset, extent;
+
+    template <class T>
+    VX_HD_INLINE T operator()(const Vec3<T>& p) const
+    {
+        const Vec3<T> q{clampv(p.x * T(scale.x) + T(offset.x), T(0), T(extent.x)),
+                        clampv(p.y * T(scale.y) + T(offset.y), T(0), T(extent.y)),
+                        clampv(p.z * T(scale.z) + T(offset.z), T(0), T(extent.z))};
+        return view(q);
+    }
+};
+
 /// Transfer function as a table over [lo, hi]: rgbaStep holds color and the opacity already
 /// corrected for one full step; alphaUnit the opacity per opacity-unit length, for the partial
 /// segments at the ray's ends. Entries are interpolated linearly.
@@ -269,16 +287,51 @@ struct TfTable {
     }
 };
 
+/// Empty-space skipping inside a brick: a grid of macrocells of `size` voxel cells, each
+/// flagged when every value its samples can take (the min/max of the voxels they interpolate,
+/// boundaries included) maps to zero opacity. Samples in a flagged cell add exactly nothing,
+/// so skipping them changes no pixel. empty == nullptr: no skipping.
+struct MacroCells {
+    const unsigned char* empty; ///< x fastest, nx * ny * nz flags
+    int nx, ny, nz;
+    int size;                   ///< voxel cells per macrocell edge
+    Vec3f lo;                   ///< data-space position of the grid's corner (the brick's data origin)
+    Vec3f scale{1, 1, 1}, offset{0, 0, 0}; ///< level-0 index -> data space (see ScaledView)
+
+    /// Flag of the cell holding p, and the ray offset u at which the ray (through p at u)
+    /// leaves that cell.
+    template <class T>
+    VX_HD_INLINE bool emptyAt(const RaySetup<T>& r, const Vec3<T>& p, T u, T& exitU) const
+    {
+        int c[3];
+        T exit = T(1e30);
+        for (int a = 0; a < 3; ++a) {
+            const T local = (p[a] * T(scale[a]) + T(offset[a]) - T(lo[a])) / T(size);
+            const int n = a == 0 ? nx : (a == 1 ? ny : nz);
+            int ci = int(std::floor(local));
+            ci = ci < 0 ? 0 : (ci > n - 1 ? n - 1 : ci);
+            c[a] = ci;
+            // The cell's faces back in level-0 index space, where the ray lives.
+            const T far = (T(lo[a]) + T((r.dir[a] > T(0) ? ci + 1 : ci) * size) - T(offset[a])) / T(scale[a]);
+            if (r.dir[a] != T(0)) exit = minv(exit, u + (far - p[a]) * r.invDir[a]);
+        }
+        exitU = exit;
+        return empty[(c[2] * ny + c[1]) * nx + c[0]] != 0;
+    }
+};
+
 /// Front-to-back emission-absorption over the owned segments [a, b] of one ray.
 /// out = premultiplied rgb and transmittance T; stops once T <= stopT (early termination;
-/// stopT = 1 - ert). Returns the segment index where it stopped, or -1 if it did not.
+/// stopT = 1 - ert). Returns the segment index where it stopped, or -1 if it did not;
+/// `taken` grows by the number of samples actually evaluated (skipped ones excluded).
 ///
 /// The two end segments of the ray (partial lengths, opacity from pow) are peeled off the
 /// loop; interior segments are exactly dt long, sampled at first + (i - 1/2) dt, and lie
 /// between two owned samples, hence inside the brick: no clamping, no branches on i.
 template <class T, class Sampler, class Classifier>
 VX_HD_INLINE int marchDvr(const RaySetup<T>& ray, const SegmentGrid<T>& grid, int n, int a, int b,
-                          const Sampler& sampler, const Classifier& classifier, T invUnit, T stopT, T out[4])
+                          const Sampler& sampler, const Classifier& classifier, T invUnit, T stopT, T out[4],
+                          long& taken, const MacroCells* cells = nullptr)
 {
     // Local copies: the accumulators stay in registers and no store can alias the inputs.
     const RaySetup<T> r = ray;
@@ -297,8 +350,10 @@ VX_HD_INLINE int marchDvr(const RaySetup<T>& ray, const SegmentGrid<T>& grid, in
         tf.classify(v, rgb, aStep, aUnit);
         return aUnit >= T(1) ? T(1) : T(1) - std::pow(T(1) - aUnit, (u1 - u0) * invUnit);
     };
+    long evaluated = 0;
     if (i == 0 && i <= b) {
         T rgb[3];
+        ++evaluated;
         const T w = tr * endAlpha(0, rgb);
         cr += w * rgb[0];
         cg += w * rgb[1];
@@ -308,10 +363,25 @@ VX_HD_INLINE int marchDvr(const RaySetup<T>& ray, const SegmentGrid<T>& grid, in
         ++i;
     }
     const int interiorEnd = b < n - 1 ? b : n - 2;
+    const bool skipping = cells != nullptr && cells->empty != nullptr;
+    T checkAt = T(-1); // u from which the macrocell must be looked up again
     for (; stopped < 0 && i <= interiorEnd; ++i) {
         const T u = g.first + (T(i) - T(0.5)) * g.dt;
         const Vec3<T> p{r.enter.x + r.dir.x * u, r.enter.y + r.dir.y * u, r.enter.z + r.dir.z * u};
+        if (skipping && u >= checkAt) {
+            T exitU;
+            if (cells->emptyAt(r, p, u, exitU)) {
+                // First sample at or past the exit, less a hair so that rounding never skips
+                // a sample of the next cell; at least the next one (progress).
+                const T next = std::ceil((exitU - T(1e-4) * g.dt - g.first) / g.dt + T(0.5));
+                const int j = next > T(2e9) ? interiorEnd + 1 : int(next);
+                i = (j > i + 1 ? j : i + 1) - 1;
+                continue;
+            }
+            checkAt = exitU;
+        }
         const T v = sample(p);
+        ++evaluated;
         if (!(v == v)) continue;
         T c[4];
         tf.classifyStep(v, c);
@@ -324,6 +394,7 @@ VX_HD_INLINE int marchDvr(const RaySetup<T>& ray, const SegmentGrid<T>& grid, in
     }
     if (stopped < 0 && i <= b && i == n - 1 && i > 0) {
         T rgb[3];
+        ++evaluated;
         const T w = tr * endAlpha(i, rgb);
         cr += w * rgb[0];
         cg += w * rgb[1];
@@ -335,6 +406,7 @@ VX_HD_INLINE int marchDvr(const RaySetup<T>& ray, const SegmentGrid<T>& grid, in
     out[1] = cg;
     out[2] = cb;
     out[3] = tr;
+    taken += evaluated;
     return stopped;
 }
 

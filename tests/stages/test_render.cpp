@@ -214,3 +214,27 @@ TEST_CASE("early termination does not make the image depend on timing")
     const auto first = renderWith(volume, o);
     for (int i = 0; i < 3; ++i) CHECK(maxAbsDiff(renderWith(volume, o), first) == 0.0);
 }
+
+TEST_CASE("empty-space skipping changes no pixel")
+{
+    //! Bricks and macrocells whose values map to zero opacity add exactly nothing, so skipping them is exact.
+    const auto volume = test::MemoryVolume::synthetic(storage::SyntheticKind::Supernova, {97, 97, 97});
+    stages::TransferFunction tf = grayRamp();
+    tf.opacity = {{0, 0}, {0.3, 0}, {1, 1}}; // values below 0.3 are transparent
+    for (int brick : {16, 64}) {
+        stages::RenderOptions o;
+        o.camera.width = o.camera.height = 72;
+        o.camera.azimuth = 25;
+        o.camera.elevation = 35;
+        o.transferFunction = tf;
+        o.tfRange = std::make_pair(0.0, 1.0);
+        o.brickSize = brick;
+        o.skipEmpty = false;
+        const auto all = renderWith(volume, o);
+        o.skipEmpty = true;
+        pipeline::LocalTransport t;
+        const auto skipped = stages::render(volume, o, t);
+        CHECK(maxAbsDiff(skipped.image, all) == 0.0);
+        if (brick == 16) CHECK(skipped.stats.bricksEmpty > 0);
+    }
+}

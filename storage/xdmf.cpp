@@ -1,0 +1,149 @@
+// The brick store's XDMF 3 sidecar (xdmf.hpp).
+#include "storage/xdmf.hpp"
+
+#include <fcntl.h>
+#include <unistd.h>
+
+#include <cerrno>
+#include <charconv>
+#include <cstring>
+
+#include "pipeline/error.hpp"
+
+namespace vx::storage {
+
+namespace {
+
+/// Shortest text that reads back as the same double.
+std::string number(double v)
+{
+    char buf[32];
+    const auto [end, ec] = std::to_chars(buf, buf + sizeof buf, v);
+    return ec == std::errc() ? std::string(buf, end) : std::to_string(v);
+}
+
+std::string xmlEscaped(std::string_view text)
+{
+    std::string out;
+    out.reserve(text.size());
+    for (char c : text) {
+        switch (c) {
+        case '&':
+            out += "&amp;";
+            break;
+        case '<':
+            out += "&lt;";
+            break;
+        case '>':
+            out += "&gt;";
+            break;
+        case '"':
+            out += "&quot;";
+            break;
+        case '\'':
+            out += "&apos;";
+            break;
+        default:
+            out += c;
+        }
+    }
+    return out;
+}
+
+/// XDMF's NumberType and Precision for a stored dtype.
+std::pair<const char*, int> numberType(DType t)
+{
+    switch (t) {
+    case DType::U8:
+        return {"UChar", 1};
+    case DType::I8:
+        return {"Char", 1};
+    case DType::U16:
+        return {"UInt", 2};
+    case DType::I16:
+        return {"Int", 2};
+    case DType::U32:
+        return {"UInt", 4};
+    case DType::I32:
+        return {"Int", 4};
+    case DType::F32:
+        return {"Float", 4};
+    case DType::F64:
+        return {"Float", 8};
+    }
+    return {"Float", 4};
+}
+
+} // namespace
+
+std::string brickStoreXdmf(std::string_view h5FileName, std::string_view attribute, DType dtype,
+                           std::span<const LevelGeometry> levels)
+{
+    const auto [type, precision] = numberType(dtype);
+    const std::string file = xmlEscaped(h5FileName);
+    const std::string name = xmlEscaped(attribute.empty() ? std::string_view("value") : attribute);
+    std::string x;
+    x += "<?xml version=\"1.0\" ?>\n";
+    x += "<!DOCTYPE Xdmf SYSTEM \"Xdmf.dtd\" []>\n";
+    x += "<Xdmf Version=\"3.0\" xmlns:xi=\"http://www.w3.org/2001/XInclude\">\n";
+    x += "  <Domain>\n";
+    for (std::size_t k = 0; k < levels.size(); ++k) {
+        const LevelGeometry& g = levels[k];
+        // XDMF orders every triple slowest axis first: z y x, as the HDF5 datasets are stored.
+        const std::string dims =
+            std::to_string(g.dims[2]) + " " + std::to_string(g.dims[1]) + " " + std::to_string(g.dims[0]);
+        x += "    <Grid Name=\"level" + std::to_string(k) + "\" GridType=\"Uniform\">\n";
+        x += "      <Topology TopologyType=\"3DCoRectMesh\" Dimensions=\"" + dims + "\"/>\n";
+        x += "      <Geometry GeometryType=\"ORIGIN_DXDYDZ\">\n";
+        x += "        <DataItem Name=\"Origin\" Dimensions=\"3\" NumberType=\"Float\" Precision=\"8\" Format=\"XML\">" +
+             number(g.origin[2]) + " " + number(g.origin[1]) + " " + number(g.origin[0]) + "</DataItem>\n";
+        x += "        <DataItem Name=\"Spacing\" Dimensions=\"3\" NumberType=\"Float\" Precision=\"8\" Format=\"XML\">" +
+             number(g.spacing[2]) + " " + number(g.spacing[1]) + " " + number(g.spacing[0]) + "</DataItem>\n";
+        x += "      </Geometry>\n";
+        x += "      <Attribute Name=\"" + name + "\" AttributeType=\"Scalar\" Center=\"Node\">\n";
+        x += "        <DataItem Dimensions=\"" + dims + "\" NumberType=\"" + type + "\" Precision=\"" +
+             std::to_string(precision) + "\" Format=\"HDF\">" + file + ":/levels/" + std::to_string(k) +
+             "</DataItem>\n";
+        x += "      </Attribute>\n";
+        x += "    </Grid>\n";
+    }
+    x += "  </Domain>\n";
+    x += "</Xdmf>\n";
+    return x;
+}
+
+void writeTextFile(const std::filesystem::path& path, std::string_view text)
+{
+    const auto fail = [&](const char* what) {
+        throw Error(path.string() + ": " + what + ": " + std::strerror(errno));
+    };
+    const int fd = ::open(path.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0666);
+    if (fd < 0) {
+        fail("cannot create");
+    }
+    std::size_t off = 0;
+    while (off < text.size()) {
+        const ssize_t n = ::write(fd, text.data() + off, text.size() - off);
+        if (n < 0 && errno == EINTR) {
+            continue;
+        }
+        if (n <= 0) {
+            const int saved = errno;
+            ::close(fd);
+            errno = saved;
+            fail("cannot write");
+        }
+        off += static_cast<std::size_t>(n);
+    }
+    if (::fsync(fd) != 0 && errno != EINVAL && errno != EROFS) {
+        const int saved = errno;
+        ::close(fd);
+        errno = saved;
+        fail("cannot flush");
+    }
+    if (::close(fd) != 0) {
+        fail("cannot close");
+    }
+}
+
+} // namespace vx::storage
