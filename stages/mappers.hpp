@@ -12,12 +12,14 @@
 #include <cmath>
 #include <limits>
 #include <span>
+#include <type_traits>
 #include <vector>
 
 #include <tbb/blocked_range2d.h>
 #include <tbb/parallel_for.h>
 
 #include "gpu/hd/fragment.hpp"
+#include "stages/dvr_packet.hpp"
 #include "gpu/hd/raycast.hpp"
 #include "pipeline/mapreduce.hpp"
 #include "pipeline/trace.hpp"
@@ -173,6 +175,7 @@ struct FrameContext {
     float stopT = 0;       ///< transmittance at which a ray stops (1 - ert)
     int width = 0, height = 0;
     bool skipEmpty = true;
+    bool packets = true; ///< eight-ray AVX2 packets where built (same bits as the scalar loop)
 };
 
 struct MapperCounters {
@@ -256,36 +259,83 @@ private:
         const FrameContext& c = m_ctx;
         // Half a step of margin keeps the cheap depth test conservative under rounding.
         const float nearT = float(t.nearT) - 0.5f * c.grid.dt;
+        bool packets = false;
+#if defined(VX_HAVE_DVR_PACKET)
+        if constexpr (std::is_same_v<Sampler, hd::BrickView>) packets = c.packets && packetFits(view);
+#endif
+        const int width = packets ? 8 : 1;
         tbb::parallel_for(tbb::blocked_range2d<int>(t.py0, t.py1, 8, t.px0, t.px1, 32), [&](const tbb::blocked_range2d<int>& r) {
             std::array<Value, 256> local;
             std::size_t count = 0;
             long samples = 0;
+            PacketLane lanes[8];
+            std::uint32_t keys[8];
+            int as[8], bs[8], ns[8];
             for (int y = r.rows().begin(); y != r.rows().end(); ++y)
-                for (int x = r.cols().begin(); x != r.cols().end(); ++x) {
-                    const std::uint32_t key = std::uint32_t(y) * std::uint32_t(c.width) + std::uint32_t(x);
-                    const hd::RaySetup<float>& ray = c.rays[key];
-                    if (!(ray.length > 0)) continue;
-                    std::atomic<float>& opaque = m_opaqueU[key];
-                    const float stopU = opaque.load(std::memory_order_relaxed);
-                    if (ray.tEnter + stopU < nearT) continue; // the whole brick is behind an opaque fragment
-                    const int n = c.grid.count(ray.length);
-                    const auto mid = [&](int i) { return 0.5f * (c.grid.start(i) + c.grid.end(i, n, ray.length)); };
-                    int a, b;
-                    if (!hd::ownedRange(box, ray, c.grid, n, mid, a, b)) continue;
-                    if (stopU < mid(a)) continue; // starts behind a fragment that reached ert
-                    float acc[4] = {0, 0, 0, 1};
-                    const int stop = hd::marchDvr(ray, c.grid, n, a, b, view, c.tf, c.invUnit, c.stopT, acc, samples, &cells);
-                    if (stop >= 0) {
-                        const float u = mid(stop);
-                        float prev = opaque.load(std::memory_order_relaxed);
-                        while (u < prev && !opaque.compare_exchange_weak(prev, u, std::memory_order_relaxed)) {}
+                for (int x0 = r.cols().begin(); x0 < r.cols().end(); x0 += width) {
+                    const int lanesHere = std::min(width, r.cols().end() - x0);
+                    for (int l = 0; l < lanesHere; ++l) {
+                        PacketLane& lane = lanes[l];
+                        lane = PacketLane{};
+                        const std::uint32_t key = std::uint32_t(y) * std::uint32_t(c.width) + std::uint32_t(x0 + l);
+                        keys[l] = key;
+                        const hd::RaySetup<float>& ray = c.rays[key];
+                        if (!(ray.length > 0)) continue;
+                        const float stopU = m_opaqueU[key].load(std::memory_order_relaxed);
+                        if (ray.tEnter + stopU < nearT) continue; // the whole brick is behind an opaque fragment
+                        const int n = c.grid.count(ray.length);
+                        const auto mid = [&](int i) { return 0.5f * (c.grid.start(i) + c.grid.end(i, n, ray.length)); };
+                        int a, b;
+                        if (!hd::ownedRange(box, ray, c.grid, n, mid, a, b)) continue;
+                        if (stopU < mid(a)) continue; // starts behind a fragment that reached ert
+                        lane.ray = &ray;
+                        as[l] = a, bs[l] = b, ns[l] = n;
+                        if (!packets) {
+                            lane.stopped = hd::marchDvr(ray, c.grid, n, a, b, view, c.tf, c.invUnit, c.stopT, lane.acc, samples, &cells);
+                            continue;
+                        }
+                        // hd::marchDvr in three parts: first segment, interior (packet), last.
+                        lane.next = a;
+                        if (a == 0) {
+                            ++samples;
+                            if (hd::dvrEndSegment(ray, c.grid, n, 0, view, c.tf, c.invUnit, c.stopT, lane.acc)) lane.stopped = 0;
+                            lane.next = 1;
+                        }
+                        lane.last = std::min(b, n - 2);
                     }
-                    if (!(acc[3] < 1.0f)) continue; // nothing absorbed: no fragment
-                    const std::uint32_t seq = std::uint32_t(a) | (stop >= 0 ? kTerminated : 0u);
-                    local[count++] = Value{key, seq, acc[0], acc[1], acc[2], 1.0f - acc[3]};
-                    if (count == local.size()) {
-                        out.emit(std::span<const Value>(local.data(), count));
-                        count = 0;
+#if defined(VX_HAVE_DVR_PACKET)
+                    if (packets) {
+                        if constexpr (std::is_same_v<Sampler, hd::BrickView>) {
+                            samples += marchPacket(lanes, lanesHere, c.grid, view, c.tf, c.stopT, cells);
+                        }
+                        for (int l = 0; l < lanesHere; ++l) {
+                            PacketLane& lane = lanes[l];
+                            const int i = lane.next, n = ns[l];
+                            if (lane.ray && lane.stopped < 0 && i <= bs[l] && i == n - 1 && i > 0) {
+                                ++samples;
+                                if (hd::dvrEndSegment(*lane.ray, c.grid, n, i, view, c.tf, c.invUnit, c.stopT, lane.acc)) lane.stopped = i;
+                            }
+                        }
+                    }
+#endif
+                    for (int l = 0; l < lanesHere; ++l) {
+                        const PacketLane& lane = lanes[l];
+                        if (!lane.ray) continue;
+                        const std::uint32_t key = keys[l];
+                        if (lane.stopped >= 0) {
+                            const int n = ns[l];
+                            const float u = 0.5f * (c.grid.start(lane.stopped) + c.grid.end(lane.stopped, n, lane.ray->length));
+                            std::atomic<float>& opaque = m_opaqueU[key];
+                            float prev = opaque.load(std::memory_order_relaxed);
+                            while (u < prev && !opaque.compare_exchange_weak(prev, u, std::memory_order_relaxed)) {}
+                        }
+                        if (!(lane.acc[3] < 1.0f)) continue; // nothing absorbed: no fragment
+                        const std::uint32_t seq = std::uint32_t(as[l]) | (lane.stopped >= 0 ? kTerminated : 0u);
+                        local[count++] = Value{key, seq, lane.acc[0], lane.acc[1], lane.acc[2], 1.0f - lane.acc[3]};
+                        if (count == local.size()) {
+                            out.emit(std::span<const Value>(local.data(), count));
+                            count = 0;
+                        }
                     }
                 }
             out.emit(std::span<const Value>(local.data(), count));

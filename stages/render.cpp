@@ -264,6 +264,7 @@ RenderResult Renderer::render(const CameraOptions& cameraOptions)
     ctx.width = W;
     ctx.height = H;
     ctx.skipEmpty = m->options.skipEmpty;
+    ctx.packets = m->options.packets;
 
     BrickSource source(m->levels, plan.bricks, m->brickRanges);
     MapperCounters counters;

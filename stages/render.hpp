@@ -37,6 +37,7 @@ struct RenderOptions {
     std::optional<storage::Vec3d> spacing, origin;      ///< override the file's
     pipeline::KeyPartition::Kind partition = pipeline::KeyPartition::Kind::RoundRobin;
     bool skipEmpty = true; ///< skip bricks and macrocells that map to zero opacity (changes no pixel)
+    bool packets = true;   ///< CPU DVR: eight rays per AVX2 packet where built (changes no pixel)
     /// A brick store being rendered (its levels of detail and per-chunk statistics); the
     /// volume given to the Renderer is then its level 0 (or a resident copy of it).
     const storage::OpenedStore* store = nullptr;

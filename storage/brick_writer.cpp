@@ -24,6 +24,8 @@
 #include <signal.h>
 #include <sys/stat.h>
 #include <unistd.h>
+// For ZSTD_estimateCCtxSize_usingCParams (sizing the memory budget; exported by libzstd 1.5).
+#define ZSTD_STATIC_LINKING_ONLY
 #include <zstd.h>
 
 #include <algorithm>
@@ -524,7 +526,10 @@ std::optional<std::string> readStringAttribute(hid_t obj, const char* name)
 void removeStaleTemporaries(const fs::path& target)
 {
     const fs::path folder = target.parent_path().empty() ? fs::path(".") : target.parent_path();
-    const std::string prefix = "." + target.filename().string() + ".tmp-";
+    // Appended piecewise: GCC 12 at -O3 warns falsely (-Wrestrict) on "." + std::string&&.
+    std::string prefix = ".";
+    prefix += target.filename().string();
+    prefix += ".tmp-";
     std::error_code ec;
     for (const fs::directory_entry& entry : fs::directory_iterator(folder, ec)) {
         const std::string name = entry.path().filename().string();

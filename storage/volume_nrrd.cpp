@@ -6,9 +6,16 @@
 // break out-of-core for large files), reads stream through a small pool of zlib decoders, each
 // positioned somewhere in the decompressed payload. A read takes the idle decoder positioned
 // furthest at or before its first byte, or starts a fresh one from the beginning of the
-// payload. Cost: a read at decompressed offset o inflates from that decoder's position to o.
-// Reads in increasing z order (the brick writer, value scans, loadResident's slabs per thread)
-// are therefore linear overall; random box reads may inflate up to the whole payload each.
+// payload. Cost: a read at decompressed offset o inflates from that decoder's position to o,
+// and a box inflates every byte between its first and last voxel.
+//  - Reads in increasing z order (writers converting the volume, value scans, loadResident's
+//    slabs per thread) are linear overall: about one inflate of the payload.
+//  - A brick (a box narrower than the volume) still inflates all of its z-layer's bytes, so
+//    reading a layer of N bricks inflates that layer N times; with more than kMaxGzipDecoders
+//    bricks per layer, or in random order, reads also restart from the start of the payload.
+//    Measured, 256^3 f32 in 64^3 bricks, 2 cores: raw 0.06 s, gzip 6 s (full scan: 0.5 s).
+//    For out-of-core rendering of a gzip NRRD, convert it once (an HDF5 or brick-store writer
+//    reads it in z order) or let the renderer hold it in memory.
 #include <fcntl.h>
 #include <sys/stat.h>
 #include <unistd.h>
@@ -28,7 +35,6 @@
 #include <mutex>
 #include <optional>
 #include <span>
-#include <thread>
 #include <utility>
 #include <vector>
 
@@ -55,8 +61,12 @@ namespace {
 
 constexpr std::size_t kReadBlockBytes = 8u << 20;   ///< largest single fetch into a staging buffer
 constexpr std::size_t kMaxHeaderLine = 1u << 20;    ///< longer lines mean a missing blank line
-constexpr std::size_t kGzipInputBytes = 256u << 10; ///< compressed bytes per pread
-constexpr std::size_t kGzipSkipBytes = 64u << 10;   ///< scratch for inflating bytes nobody wants
+constexpr std::size_t kGzipInputBytes = 64u << 10; ///< compressed bytes per pread
+constexpr std::size_t kGzipSkipBytes = 64u << 10;  ///< scratch for inflating bytes nobody wants
+/// Decoders per gzip volume, created as needed (about 170 KiB each). Idle decoders act as
+/// checkpoints: any read pattern made of up to this many increasing sequences is linear,
+/// e.g. bricks read layer by layer with up to this many bricks per z-layer.
+constexpr std::size_t kMaxGzipDecoders = 32;
 
 std::string errnoText()
 {
@@ -329,6 +339,19 @@ std::vector<std::string_view> vectorTexts(std::string_view s)
     return out;
 }
 
+/// A header line fit for a one-line message: at most 60 characters, control bytes as '?'
+/// (a header missing its blank line runs into binary data).
+std::string printable(std::string_view line)
+{
+    std::string out(line.substr(0, 60));
+    for (char& c : out) {
+        if (!std::isprint(static_cast<unsigned char>(c))) {
+            c = '?';
+        }
+    }
+    return line.size() > 60 ? out + "..." : out;
+}
+
 /// Reads one line (without "\n" or "\r\n"); false at end of file with nothing read.
 bool readLine(std::istream& in, std::string& line, const std::string& what)
 {
@@ -355,7 +378,7 @@ void applyField(NrrdHeader& h, const std::string& field, std::string_view value,
 {
     const std::string& what = h.what;
     const auto bad = [&](const std::string& why) {
-        return InputError(what + ": field '" + field + ": " + std::string(value) + "': " + why);
+        return InputError(what + ": field '" + field + ": " + printable(value) + "': " + why);
     };
     if (field == "type") {
         h.dtype = parseNrrdType(value, what);
@@ -498,7 +521,7 @@ NrrdHeader readHeader(const fs::path& path, bool detachedName)
         }
         const std::size_t colon = line.find(':');
         if (colon == std::string::npos) {
-            throw InputError(h.what + ": malformed header line '" + line + "' (need 'field: value')");
+            throw InputError(h.what + ": malformed header line '" + printable(line) + "' (need 'field: value')");
         }
         if (colon + 1 < line.size() && line[colon + 1] == '=') {
             continue; // "key:=value" pairs carry no geometry
@@ -723,8 +746,7 @@ private:
 class GzipPool {
 public:
     GzipPool(int fd, std::int64_t begin, std::int64_t end, std::int64_t total, std::string what)
-        : m_fd(fd), m_begin(begin), m_end(end), m_total(total), m_what(std::move(what)),
-          m_max(std::clamp<std::size_t>(std::thread::hardware_concurrency(), 2, 16))
+        : m_fd(fd), m_begin(begin), m_end(end), m_total(total), m_what(std::move(what))
     {
     }
 
@@ -747,7 +769,8 @@ public:
     };
 
     /// The idle decoder best placed to reach offset: furthest at or before it, else a new one
-    /// while fewer than m_max exist, else the least recently used (it restarts).
+    /// while fewer than kMaxGzipDecoders exist, else the least recently used (it restarts).
+    /// Waits while every decoder is busy.
     Lease acquire(std::int64_t offset)
     {
         std::unique_lock lock(m_mutex);
@@ -766,7 +789,7 @@ public:
                     lru = i;
                 }
             }
-            if (!best && m_slots.size() < m_max) {
+            if (!best && m_slots.size() < kMaxGzipDecoders) {
                 m_slots.push_back(Slot{std::make_unique<GzipCursor>(m_fd, m_begin, m_end, m_total, m_what)});
                 best = m_slots.size() - 1;
             }
@@ -803,7 +826,6 @@ private:
     std::int64_t m_end;
     std::int64_t m_total;
     std::string m_what;
-    std::size_t m_max;
     std::mutex m_mutex; ///< guards m_slots (not the cursors' contents) and m_tick
     std::condition_variable m_idle;
     std::vector<Slot> m_slots;

@@ -328,6 +328,29 @@ struct MacroCells {
 /// The two end segments of the ray (partial lengths, opacity from pow) are peeled off the
 /// loop; interior segments are exactly dt long, sampled at first + (i - 1/2) dt, and lie
 /// between two owned samples, hence inside the brick: no clamping, no branches on i.
+/// One end segment k (0 or n - 1) of a ray: the sample at its midpoint, weighted by its true
+/// length. Updates acc (premultiplied rgb, transmittance); returns true when the ray stops.
+template <class T, class Sampler, class Classifier>
+VX_HD_INLINE bool dvrEndSegment(const RaySetup<T>& r, const SegmentGrid<T>& g, int n, int k, const Sampler& sample,
+                                const Classifier& tf, T invUnit, T stopT, T acc[4])
+{
+    const T u0 = g.start(k), u1 = g.end(k, n, r.length);
+    const T v = sample(r.at(T(0.5) * (u0 + u1)));
+    T rgb[3] = {T(0), T(0), T(0)};
+    T alpha = T(0);
+    if (v == v) { // NaN: transparent
+        T aStep, aUnit;
+        tf.classify(v, rgb, aStep, aUnit);
+        alpha = aUnit >= T(1) ? T(1) : T(1) - std::pow(T(1) - aUnit, (u1 - u0) * invUnit);
+    }
+    const T w = acc[3] * alpha;
+    acc[0] += w * rgb[0];
+    acc[1] += w * rgb[1];
+    acc[2] += w * rgb[2];
+    acc[3] -= w;
+    return acc[3] <= stopT;
+}
+
 template <class T, class Sampler, class Classifier>
 VX_HD_INLINE int marchDvr(const RaySetup<T>& ray, const SegmentGrid<T>& grid, int n, int a, int b,
                           const Sampler& sampler, const Classifier& classifier, T invUnit, T stopT, T out[4],
@@ -338,30 +361,15 @@ VX_HD_INLINE int marchDvr(const RaySetup<T>& ray, const SegmentGrid<T>& grid, in
     const SegmentGrid<T> g = grid;
     const Sampler sample = sampler;
     const Classifier tf = classifier;
-    T cr = out[0], cg = out[1], cb = out[2], tr = out[3];
     int stopped = -1;
     int i = a;
-    // The end segments (partial lengths): opacity from the true length.
-    const auto endAlpha = [&](int k, T rgb[3]) -> T {
-        const T u0 = g.start(k), u1 = g.end(k, n, r.length);
-        const T v = sample(r.at(T(0.5) * (u0 + u1)));
-        if (!(v == v)) return T(0); // NaN: transparent
-        T aStep, aUnit;
-        tf.classify(v, rgb, aStep, aUnit);
-        return aUnit >= T(1) ? T(1) : T(1) - std::pow(T(1) - aUnit, (u1 - u0) * invUnit);
-    };
     long evaluated = 0;
     if (i == 0 && i <= b) {
-        T rgb[3];
         ++evaluated;
-        const T w = tr * endAlpha(0, rgb);
-        cr += w * rgb[0];
-        cg += w * rgb[1];
-        cb += w * rgb[2];
-        tr -= w;
-        if (tr <= stopT) stopped = 0;
+        if (dvrEndSegment(r, g, n, 0, sample, tf, invUnit, stopT, out)) stopped = 0;
         ++i;
     }
+    T cr = out[0], cg = out[1], cb = out[2], tr = out[3];
     const int interiorEnd = b < n - 1 ? b : n - 2;
     const bool skipping = cells != nullptr && cells->empty != nullptr;
     T checkAt = T(-1); // u from which the macrocell must be looked up again
@@ -392,20 +400,14 @@ VX_HD_INLINE int marchDvr(const RaySetup<T>& ray, const SegmentGrid<T>& grid, in
         tr -= w;
         if (tr <= stopT) stopped = i;
     }
-    if (stopped < 0 && i <= b && i == n - 1 && i > 0) {
-        T rgb[3];
-        ++evaluated;
-        const T w = tr * endAlpha(i, rgb);
-        cr += w * rgb[0];
-        cg += w * rgb[1];
-        cb += w * rgb[2];
-        tr -= w;
-        if (tr <= stopT) stopped = i;
-    }
     out[0] = cr;
     out[1] = cg;
     out[2] = cb;
     out[3] = tr;
+    if (stopped < 0 && i <= b && i == n - 1 && i > 0) {
+        ++evaluated;
+        if (dvrEndSegment(r, g, n, i, sample, tf, invUnit, stopT, out)) stopped = i;
+    }
     taken += evaluated;
     return stopped;
 }

@@ -238,3 +238,27 @@ TEST_CASE("empty-space skipping changes no pixel")
         if (brick == 16) CHECK(skipped.stats.bricksEmpty > 0);
     }
 }
+
+TEST_CASE("eight-ray packets give the scalar loop's image bit for bit")
+{
+    //! The AVX2 packet loop repeats hd::marchDvr's arithmetic lane by lane: same bits, with skipping and early termination.
+    const auto volume = test::MemoryVolume::synthetic(storage::SyntheticKind::Supernova, {81, 81, 81});
+    stages::TransferFunction tf = grayRamp();
+    tf.opacity = {{0, 0}, {0.2, 0}, {1, 1}};
+    for (double ert : {1.0, 0.95}) {
+        stages::RenderOptions o;
+        o.camera.width = 70;
+        o.camera.height = 61;
+        o.camera.azimuth = 17;
+        o.camera.elevation = -28;
+        o.transferFunction = tf;
+        o.tfRange = std::make_pair(0.0, 1.0);
+        o.opacityUnit = 2.0;
+        o.brickSize = 32;
+        o.ert = ert;
+        o.packets = false;
+        const auto scalar = renderWith(volume, o);
+        o.packets = true;
+        CHECK(maxAbsDiff(renderWith(volume, o), scalar) == 0.0);
+    }
+}

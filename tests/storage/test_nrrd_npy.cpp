@@ -541,6 +541,9 @@ TEST_CASE("Bad NRRD inputs throw an InputError that names the file")
     checkOpenFails(write("noblank.nrrd", "NRRD0004\ntype: ushort\ndimension: 3\nsizes: 11 7 5\nendian: little\n"
                                          "encoding: raw\n"),
                    {named("noblank.nrrd"), "no blank line"});
+    checkOpenFails(write("binary.nrrd", "NRRD0004\ntype: ushort\ndimension: 3\nsizes: 11 7 5\nendian: little\n"
+                                        "encoding: raw\n" + payload),
+                   {named("binary.nrrd")});
     checkOpenFails(write("list.nhdr", "NRRD0004\ntype: ushort\ndimension: 3\nsizes: 11 7 5\nendian: little\n"
                                       "encoding: raw\ndata file: LIST\na.raw\nb.raw\n"),
                    {named("list.nhdr"), "several data files"});
