@@ -298,7 +298,7 @@ RenderResult Renderer::render(const CameraOptions& cameraOptions)
     }
     stats.samples = counters.samples.load();
     stats.fragments = std::int64_t(stats.mapReduce.valuesEmitted);
-    stats.bytesRead = source.bytesRead();
+    stats.bytesAssembled = source.bytesRead();
     stats.wallMs = double(trace::nowNs() - t0) * 1e-6;
     stats.stages = trace::summarize(trace::collect());
     if (!tracing) trace::setEnabled(false);

@@ -56,7 +56,7 @@ struct RenderStats {
     storage::VolumeSource::IoCounters io;     ///< of the source(s), this frame
     std::int64_t samples = 0;
     std::int64_t fragments = 0;
-    std::uint64_t bytesRead = 0;
+    std::uint64_t bytesAssembled = 0; ///< float voxels copied into bricks (0 when viewed in place)
     std::pair<double, double> valueRange{0, 0}; ///< what the TF was mapped over
     double wallMs = 0;
     pipeline::MapReduceStats mapReduce;

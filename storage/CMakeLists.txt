@@ -9,6 +9,7 @@ add_library(vx_storage STATIC
   value_range.cpp
   synthetic.cpp
   resident.cpp
+  store_reader.cpp
   codec.cpp
   brick_writer.cpp
   xdmf.cpp

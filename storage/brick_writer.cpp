@@ -1244,8 +1244,18 @@ std::uint64_t brickInputCacheBytes(const VolumeInfo& info, const BrickStoreOptio
     if (!info.chunk) {
         return 0;
     }
-    // Level-0 chunks are read in Morton order within a super-block, so a cache of a quarter of
-    // the budget keeps input chunks that several of ours share; aligned inputs need none.
+    const Index3& in = *info.chunk;
+    const std::uint64_t inBytes = static_cast<std::uint64_t>(product(in)) * dtypeSize(info.dtype);
+    // Input chunks that tile ours are each read by exactly one of our chunks: a cache would
+    // only hold dead chunks (and fault in fresh pages for each). Keep room for the few in flight.
+    const bool tiles = options.chunk > 0 && std::all_of(in.begin(), in.end(), [&](std::int64_t c) {
+        return c > 0 && options.chunk % c == 0;
+    });
+    if (tiles) {
+        return std::min<std::uint64_t>(options.memoryBytes / 8, 2 * inBytes);
+    }
+    // Otherwise neighbours of ours share input chunks; level-0 chunks are read in Morton order
+    // within a super-block, so a quarter of the budget keeps most of them until reused.
     return std::min<std::uint64_t>(options.memoryBytes / 4, kMaxInputCacheBytes);
 }
 

@@ -12,6 +12,7 @@
 #include "pipeline/error.hpp"
 #include "storage/dtype.hpp"
 #include "storage/volume.hpp"
+#include "storage/brick_store.hpp"
 #include "storage/volume_detail.hpp"
 #include "storage/volume_spec.hpp"
 
@@ -64,6 +65,8 @@ std::unique_ptr<VolumeSource> openVolume(std::string_view spec, const OpenOption
         return ext == ".npy" ? detail::openNpyVolume(parts.file, name) : detail::openNrrdVolume(parts.file, name);
     }
     if (detail::looksLikeHdf5(parts.file)) {
+        // A brick store needs no dataset path: its full-resolution level is the volume.
+        if (isBrickStore(parts.file)) return detail::openHdf5Volume(parts.file, "/levels/0", name);
         detail::throwMissingDatasetPath(parts.file);
     }
     return detail::openRawVolume(parts.file, options, name);

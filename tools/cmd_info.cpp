@@ -111,6 +111,7 @@ int runInfo(const InfoOptions& o)
             j["chunking"] = nullptr; // contiguous
         }
         j["filters"] = info.filters;
+        j["read_path"] = info.readPath;
         j["value_range"] = {range.first, range.second};
         j["value_range_source"] = stored ? "stored" : "scanned";
         std::cout << j.dump() << '\n';
@@ -135,6 +136,7 @@ int runInfo(const InfoOptions& o)
                                       std::to_string((*info.chunk)[2])
                                 : std::string("contiguous")},
         {"filters", filters.empty() ? std::string("none") : filters},
+        {"read path", info.readPath.empty() ? std::string("direct") : info.readPath},
         {"value range", number(range.first) + " .. " + number(range.second) + (stored ? " (stored)" : " (scanned)")},
     };
     std::size_t width = 0;

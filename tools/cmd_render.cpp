@@ -17,7 +17,9 @@
 #include "stages/image_io.hpp"
 #include "stages/render.hpp"
 #include "stages/transfer_function.hpp"
+#include "storage/brick_store.hpp"
 #include "storage/dtype.hpp"
+#include "storage/store_reader.hpp"
 #include "storage/volume.hpp"
 #include "tools/cli.hpp"
 #include "tools/cli_util.hpp"
@@ -46,6 +48,9 @@ struct RenderArgs {
     bool verbose = false;
     int frames = 1;
     bool noEmptySkip = false;
+    bool brickGiven = false;
+    std::string lod = "auto";
+    double lodPixels = 1;
     std::string memory = "1G";
 };
 
@@ -73,10 +78,13 @@ nlohmann::json statsJson(const RenderArgs& a, const stages::RenderStats& s, cons
             {"brick", a.brick},
             {"value_range", {s.valueRange.first, s.valueRange.second}},
             {"bricks", {{"total", s.bricksTotal}, {"cast", s.bricksCast}, {"empty", s.bricksEmpty},
-                        {"outside_view", s.bricksOutsideView}, {"read", m.items}}},
+                        {"skipped_by_stats", s.bricksSkippedByStats}, {"outside_view", s.bricksOutsideView},
+                        {"read", s.bricksRead}, {"per_level", s.bricksPerLevel}}},
+            {"io", {{"bytes_read", s.io.bytesRead}, {"bytes_decoded", s.io.bytesDecoded}, {"cache_hits", s.io.cacheHits},
+                    {"cache_misses", s.io.cacheMisses}}},
             {"samples", s.samples},
             {"fragments", s.fragments},
-            {"bytes_read", s.bytesRead},
+            {"bytes_assembled", s.bytesAssembled},
             {"wall_ms", s.wallMs},
             {"mapreduce", {{"map_phase_ms", m.mapPhaseMs}, {"exchange_ms", m.exchangeMs}, {"sort_ms", m.sortMs},
                            {"reduce_ms", m.reduceMs}, {"values_emitted", m.valuesEmitted}, {"values_kept", m.valuesKept},
@@ -92,9 +100,17 @@ nlohmann::json statsJson(const RenderArgs& a, const stages::RenderStats& s, cons
 void printSummary(const RenderArgs& a, const stages::RenderStats& s)
 {
     std::fprintf(stderr, "%s: %dx%d %s, %.1f ms\n", a.output.c_str(), a.width, a.height, a.mode.c_str(), s.wallMs);
-    std::fprintf(stderr, "bricks: %lld total, %lld cast, %lld empty, %lld outside the view; %.1f MB read\n",
-                 (long long)s.bricksTotal, (long long)s.bricksCast, (long long)s.bricksEmpty,
-                 (long long)s.bricksOutsideView, double(s.bytesRead) * 1e-6);
+    std::fprintf(stderr, "bricks: %lld total, %lld read, %lld cast, %lld empty (%lld skipped unread), %lld outside the view\n",
+                 (long long)s.bricksTotal, (long long)s.bricksRead, (long long)s.bricksCast, (long long)s.bricksEmpty,
+                 (long long)s.bricksSkippedByStats, (long long)s.bricksOutsideView);
+    std::fprintf(stderr, "io: %.1f MB read from the file, %.1f MB decoded, chunk cache %llu hits / %llu misses\n",
+                 double(s.io.bytesRead) * 1e-6, double(s.io.bytesDecoded) * 1e-6, (unsigned long long)s.io.cacheHits,
+                 (unsigned long long)s.io.cacheMisses);
+    if (s.bricksPerLevel.size() > 1) {
+        std::fprintf(stderr, "levels of detail:");
+        for (std::size_t k = 0; k < s.bricksPerLevel.size(); ++k) std::fprintf(stderr, " L%zu=%lld", k, (long long)s.bricksPerLevel[k]);
+        std::fprintf(stderr, "\n");
+    }
     std::fprintf(stderr, "samples: %lld (%.1f M/s), fragments: %lld\n", (long long)s.samples,
                  s.wallMs > 0 ? double(s.samples) / s.wallMs * 1e-3 : 0.0, (long long)s.fragments);
     std::fprintf(stderr, "%-10s %8s %10s %10s %10s\n", "stage", "count", "total ms", "mean ms", "p95 ms");
@@ -155,10 +171,33 @@ int runRender(const RenderArgs& a)
 
     if (a.frames < 1 || a.frames > 100000) throw InputError("--frames must be in [1, 100000]");
     const std::uint64_t memory = parseBytes(a.memory, "--memory");
-    std::unique_ptr<storage::VolumeSource> volume = storage::openVolume(a.input, open);
+    // A brick store is named by its file alone (or file:/levels/K, an ordinary dataset).
+    std::unique_ptr<storage::OpenedStore> store;
+    std::unique_ptr<storage::VolumeSource> volume;
+    if (a.input.find(":/") == std::string::npos && storage::isBrickStore(a.input)) {
+        store = storage::openStore(a.input);
+        volume = std::move(store->levels[0]);
+        if (!a.brickGiven) o.brickSize = store->chunk; // bricks = chunks: statistics apply
+        o.store = store.get();
+    } else {
+        volume = storage::openVolume(a.input, open);
+    }
+    o.lod = a.lod == "auto" ? -1 : int(parseDoubles<1>(a.lod, "--lod")[0]);
+    if (a.lod != "auto" && (o.lod < 0 || std::to_string(o.lod) != a.lod))
+        throw InputError("--lod must be auto or a level number, got '" + a.lod + "'");
+    o.lodPixels = a.lodPixels;
     // Hold the volume in memory when it fits half the budget: frames then read no file.
+    // Otherwise bricks stream through a chunk cache of a quarter of it.
     const bool resident = std::uint64_t(volume->info().voxelCount()) * sizeof(float) <= memory / 2;
-    if (resident) volume = storage::loadResident(*volume);
+    if (resident) {
+        volume = storage::loadResident(*volume);
+    } else {
+        // A quarter of the budget, but room for the chunks that bricks in flight share
+        // (a brick's apron reaches into 7 neighbouring chunks).
+        volume->setCacheCapacity(std::size_t(std::max<std::uint64_t>(memory / 4, 64ull << 20)));
+        if (store)
+            for (std::size_t k = 1; k < store->levels.size(); ++k) store->levels[k]->setCacheCapacity(std::size_t(memory / 16));
+    }
     pipeline::LocalTransport transport;
     stages::Renderer renderer(*volume, o, transport);
     stages::RenderResult result;
@@ -211,7 +250,13 @@ Runner addRender(CLI::App& app)
     cmd->add_option("--step", args->step, "sample step in units of the smallest spacing")->capture_default_str();
     cmd->add_option("--mode", args->mode, "dvr (emission-absorption) or mip (maximum intensity)")->capture_default_str();
     cmd->add_option("--ert", args->ert, "early ray termination opacity; 1 disables it")->capture_default_str();
-    cmd->add_option("--brick", args->brick, "voxels per brick edge")->capture_default_str();
+    cmd->add_option_function<int>(
+           "--brick", [args](int v) { args->brick = v, args->brickGiven = true; },
+           "voxels per brick edge (default 64; a brick store's chunk size)");
+    cmd->add_option("--lod", args->lod, "level of detail of a brick store: auto (per brick) or a level number (0 = full)")
+        ->capture_default_str();
+    cmd->add_option("--lod-pixels", args->lodPixels, "auto LOD: the coarsest level whose voxels cover at most this many pixels")
+        ->capture_default_str();
     cmd->add_option("--background", args->background, "R,G,B in [0,1] under the PNG")->capture_default_str();
     cmd->add_option("--threads", args->threads, "worker threads (default: all cores)");
     cmd->add_option("--slots", args->slots, "bricks in flight (default: 2 per thread + 2)");

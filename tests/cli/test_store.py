@@ -1,0 +1,106 @@
+#!/usr/bin/python3
+"""Rendering brick stores: level 0 equals the source, statistics skip unread bricks without
+changing a pixel, levels of detail are chosen by the pixels, stats report what was read.
+
+usage: test_store.py VOXSTREAM_BINARY SCRATCH_DIR
+"""
+import json
+import os
+import shutil
+import subprocess
+import sys
+import unittest
+
+import numpy as np
+
+BIN = None
+SCRATCH = None
+
+
+def run(*args, check=True):
+    p = subprocess.run([BIN, *map(str, args)], capture_output=True, text=True, timeout=300)
+    if check and p.returncode != 0:
+        raise AssertionError(f"voxstream {' '.join(map(str, args))} failed ({p.returncode}):\n{p.stderr}")
+    return p
+
+
+def path(name):
+    return os.path.join(SCRATCH, name)
+
+
+def stats(name):
+    with open(path(name)) as f:
+        return json.load(f)
+
+
+class Store(unittest.TestCase):
+    @classmethod
+    def setUpClass(cls):
+        cls.src = path("sn.h5") + ":/density"
+        run("make", "supernova", "-o", cls.src, "--dims", "100,90,80")
+        cls.store = path("sn_store.h5")
+        run("brick", cls.src, "-o", cls.store, "--chunk", "16", "--shuffle")
+        # Values below 0.25 transparent: the empty space inside and around the shell.
+        cls.tf = path("tf.json")
+        with open(cls.tf, "w") as f:
+            json.dump({"RGBPoints": [0, 1, 1, 1, 1, 1, 1, 1], "Points": [0, 0, 0.5, 0, 0.25, 0, 0.5, 0, 1, 1, 0.5, 0]}, f)
+
+    def render(self, src, out, *extra):
+        run("render", src, "-o", path(out), "--width", 80, "--height", 72, "--azimuth", 30, "--elevation", 20,
+            "--tf", self.tf, "--tf-range", "0,1", "--memory", 0, "--ert", 1, *extra)
+        return np.load(path(out))
+
+    def test_level_zero_of_the_store_equals_the_source(self):
+        a = self.render(self.src, "src.npy", "--brick", 16)
+        b = self.render(self.store, "lod0.npy", "--lod", 0)
+        self.assertLessEqual(float(np.abs(a - b).max()), 1e-6)
+        c = self.render(self.store + ":/levels/0", "dataset.npy", "--brick", 16)
+        self.assertLessEqual(float(np.abs(a - c).max()), 1e-6)
+
+    def test_statistics_skip_unread_bricks_without_changing_a_pixel(self):
+        a = self.render(self.store, "skip.npy", "--lod", 0, "--stats", path("skip.json"))
+        b = self.render(self.store, "noskip.npy", "--lod", 0, "--no-empty-skip", "--stats", path("noskip.json"))
+        np.testing.assert_array_equal(a, b)
+        s, n = stats("skip.json"), stats("noskip.json")
+        self.assertGreater(s["bricks"]["skipped_by_stats"], 0)
+        self.assertLess(s["bricks"]["read"], n["bricks"]["read"])
+        self.assertLess(s["io"]["bytes_read"], n["io"]["bytes_read"])
+
+    def test_auto_lod_reads_coarser_levels_for_a_distant_view(self):
+        self.render(self.store, "near.npy", "--lod", 0, "--stats", path("near.json"))
+        self.render(self.store, "far.npy", "--zoom", 0.25, "--stats", path("far.json"))
+        near, far = stats("near.json"), stats("far.json")
+        levels = far["bricks"]["per_level"]
+        self.assertGreater(sum(levels[1:]), 0)
+        self.assertLess(far["io"]["bytes_decoded"], near["io"]["bytes_decoded"])
+
+    def test_a_forced_level_beyond_the_pyramid_is_an_input_error(self):
+        p = run("render", self.store, "-o", path("bad.png"), "--lod", 99, check=False)
+        self.assertEqual(p.returncode, 2)
+        self.assertIn("--lod", p.stderr)
+        self.assertFalse(os.path.exists(path("bad.png")))
+
+    def test_a_corrupt_chunk_is_a_one_line_input_error(self):
+        import h5py
+        bad = path("corrupt.h5")
+        shutil.copy(self.store, bad)
+        with h5py.File(bad, "r+") as f:
+            d = f["levels/0"]
+            mask, raw = d.id.read_direct_chunk((0, 0, 0))
+            raw = bytearray(raw)
+            for i in range(8, min(len(raw), 64)):
+                raw[i] ^= 0x5A
+            d.id.write_direct_chunk((0, 0, 0), bytes(raw), mask)
+        p = run("render", bad, "-o", path("corrupt.png"), "--lod", 0, "--no-empty-skip", check=False)
+        self.assertEqual(p.returncode, 2, p.stderr)
+        lines = [l for l in p.stderr.splitlines() if l.strip()]
+        self.assertEqual(len(lines), 1, p.stderr)
+        self.assertIn("corrupt", lines[0])
+        self.assertFalse(os.path.exists(path("corrupt.png")))
+
+
+if __name__ == "__main__":
+    BIN, SCRATCH = sys.argv[1], sys.argv[2]
+    shutil.rmtree(SCRATCH, ignore_errors=True)
+    os.makedirs(SCRATCH)
+    unittest.main(argv=[sys.argv[0], "-v"])
