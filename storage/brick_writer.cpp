@@ -22,7 +22,9 @@
 
 #include <fcntl.h>
 #include <signal.h>
+#include <sys/resource.h>
 #include <sys/stat.h>
+#include <sys/statvfs.h>
 #include <unistd.h>
 // For ZSTD_estimateCCtxSize_usingCParams (sizing the memory budget; exported by libzstd 1.5).
 #define ZSTD_STATIC_LINKING_ONLY
@@ -448,11 +450,78 @@ private:
     hid_t m_id = H5I_INVALID_HID;
 };
 
-void writeChunk(hid_t dset, const Index3& lo, std::span<const std::byte> bytes, const fs::path& target,
-                const std::string& level)
+/// "512 bytes", "1.5 KiB", "32.0 MiB", "2.0 GiB".
+std::string sizeText(std::uint64_t bytes)
+{
+    char buf[32];
+    const double b = static_cast<double>(bytes);
+    if (bytes < 1024) {
+        std::snprintf(buf, sizeof buf, "%llu bytes", static_cast<unsigned long long>(bytes));
+    } else if (bytes < (1u << 20)) {
+        std::snprintf(buf, sizeof buf, "%.1f KiB", b / 1024);
+    } else if (bytes < (1ull << 30)) {
+        std::snprintf(buf, sizeof buf, "%.1f MiB", b / (1 << 20));
+    } else {
+        std::snprintf(buf, sizeof buf, "%.1f GiB", b / (1 << 30));
+    }
+    return buf;
+}
+
+/// Stops the write before the system refuses it (the file-size limit, a full disk), keeping
+/// room for what HDF5 still writes when it closes the file.
+///
+/// Why not let the write fail: HDF5 before 1.14.1 frees a file whose H5Fclose fails to flush
+/// but keeps its id, and its atexit handler then crashes on that id (HDFGroup/hdf5#2291).
+/// A write error from the system also leaves dirty metadata no API can discard, so the close
+/// would fail. Checked before every chunk, the failure is ours and the close still succeeds.
+/// Free space is checked too, best effort: another writer may take it meanwhile.
+class WriteRoom {
+public:
+    WriteRoom(const fs::path& target, std::uint64_t reserve) : m_reserve(reserve)
+    {
+        m_folder = target.parent_path().empty() ? fs::path(".") : target.parent_path();
+        struct rlimit rl {};
+        if (::getrlimit(RLIMIT_FSIZE, &rl) == 0 && rl.rlim_cur != RLIM_INFINITY) {
+            m_fileLimit = static_cast<std::uint64_t>(rl.rlim_cur);
+        }
+    }
+
+    /// With the Lock held, before `bytes` more go into the file (file < 0: before it exists).
+    void check(hid_t file, std::uint64_t bytes, const fs::path& target, const std::string& what) const
+    {
+        hsize_t size = 0;
+        if (file >= 0 && H5Fget_filesize(file, &size) < 0) {
+            H5Eclear2(H5E_DEFAULT);
+            return; // no size, no check: the write itself will report a failure
+        }
+        const std::uint64_t after = static_cast<std::uint64_t>(size) + bytes + m_reserve;
+        const std::string where = target.string() + ": cannot write" + (what.empty() ? "" : " " + what) + ": ";
+        if (after > m_fileLimit) {
+            throw Error(where + std::strerror(EFBIG) + " (the file size limit is " + sizeText(m_fileLimit) +
+                        ", the store needs more)");
+        }
+        struct statvfs fsStat {};
+        if (::statvfs(m_folder.c_str(), &fsStat) == 0) {
+            const std::uint64_t free = static_cast<std::uint64_t>(fsStat.f_bavail) * fsStat.f_frsize;
+            if (bytes + m_reserve > free) {
+                throw Error(where + std::strerror(ENOSPC) + " (" + sizeText(free) + " free in " + m_folder.string() +
+                            ")");
+            }
+        }
+    }
+
+private:
+    fs::path m_folder;
+    std::uint64_t m_fileLimit = std::numeric_limits<std::uint64_t>::max();
+    std::uint64_t m_reserve;
+};
+
+void writeChunk(hid_t file, hid_t dset, const Index3& lo, std::span<const std::byte> bytes, const WriteRoom& room,
+                const fs::path& target, const std::string& level)
 {
     const hsize_t offset[3] = {static_cast<hsize_t>(lo[2]), static_cast<hsize_t>(lo[1]), static_cast<hsize_t>(lo[0])};
     h5::Lock lock;
+    room.check(file, bytes.size(), target, level);
     // Filter mask 0: every filter of the pipeline (shuffle, zstd) was applied, by us.
     checkedWrite(H5Dwrite_chunk(dset, H5P_DEFAULT, 0, offset, bytes.size(), bytes.data()), "H5Dwrite_chunk", target,
                  level);
@@ -779,6 +848,7 @@ private:
     std::unique_ptr<WorkPool> m_pool;
     std::unique_ptr<tbb::task_arena> m_arena;
     std::unique_ptr<ProgressBar> m_progress;
+    std::unique_ptr<WriteRoom> m_room;
 
     std::atomic<std::int64_t> m_chunksWritten{0};
     std::atomic<std::uint64_t> m_bytesIn{0};
@@ -871,9 +941,9 @@ void BrickWriter::plan()
         }
     }
     const std::uint64_t need = base + regionsBytes(0) + perWork;
-    throw InputError("--memory " + std::to_string(memory >> 20) + " MiB is too small for --chunk " +
-                     std::to_string(m_chunk) + " " + std::string(dtypeName(m_dtype)) + " chunks of this volume (" +
-                     dimsText(m_info.dims) + "): need at least " + std::to_string((need >> 20) + 1) + " MiB");
+    throw InputError("--memory " + sizeText(memory) + " is too small for --chunk " + std::to_string(m_chunk) + " " +
+                     std::string(dtypeName(m_dtype)) + " chunks of this volume (" + dimsText(m_info.dims) +
+                     "): need at least " + sizeText(need));
 }
 
 void BrickWriter::createDatasets()
@@ -935,6 +1005,14 @@ BrickStoreReport BrickWriter::run()
     m_pool = std::make_unique<WorkPool>(m_threads);
     m_arena = std::make_unique<tbb::task_arena>(static_cast<int>(m_threads));
 
+    // Room kept for what follows the last chunk: the chunk index (a few dozen bytes a chunk),
+    // /stats (16 bytes a chunk), object headers and attributes.
+    std::uint64_t chunksAll = 0;
+    for (const Level& l : m_levels) {
+        chunksAll += static_cast<std::uint64_t>(product(l.grid));
+    }
+    m_room = std::make_unique<WriteRoom>(m_target, (1u << 20) + 64 * chunksAll);
+    m_room->check(H5I_INVALID_HID, 0, m_target, "");
     m_file.create(m_temp, m_target);
     createDatasets();
 
@@ -1094,8 +1172,8 @@ void BrickWriter::emit(int k, const Index3& c, const float* data, const Index3& 
     }
     zstdCompress(plain, m_options.zstdLevel, w.compressed);
     checkInterrupted();
-    writeChunk(level.dset.get(), {c[0] * m_chunk, c[1] * m_chunk, c[2] * m_chunk}, w.compressed, m_target,
-               level.name);
+    writeChunk(m_file.get(), level.dset.get(), {c[0] * m_chunk, c[1] * m_chunk, c[2] * m_chunk}, w.compressed,
+               *m_room, m_target, level.name);
     m_chunksWritten.fetch_add(1, std::memory_order_relaxed);
     m_bytesIn.fetch_add(level.chunkBytes, std::memory_order_relaxed);
     m_bytesOut.fetch_add(w.compressed.size(), std::memory_order_relaxed);

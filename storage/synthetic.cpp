@@ -1,6 +1,7 @@
 // Synthetic volumes. Every voxel is a pure function of (kind, dims, seed, i, j, k), so slabs
 // may be generated in any split and any order and still agree bit for bit.
 #include "storage/synthetic.hpp"
+#include "storage/dtype.hpp"
 
 #include <algorithm>
 #include <cmath>
@@ -242,22 +243,25 @@ double plume(double x, double y, double z, const PlumeSlice& s, std::uint64_t ke
 }
 
 /// Fills [z0, z0 + nz) with f(px, py, pz, kLocal), parallel over (z, y) rows.
-template <class F> void fill(const Index3& dims, std::int64_t z0, std::int64_t nz, std::span<float> out, const F& f)
+/// Evaluates f over the box [lo, lo + count) of a dims-sized volume into out (x fastest);
+/// f(x, y, z, k) gets the voxel's position in [-1, 1]^3 and its z index within the box.
+template <class F> void fill(const Index3& dims, const Index3& lo, const Index3& count, std::span<float> out, const F& f)
 {
-    const auto axis = [](std::int64_t n, std::int64_t first, std::int64_t count) {
-        std::vector<double> p(static_cast<std::size_t>(count));
-        for (std::int64_t i = 0; i < count; ++i) {
+    const auto axis = [](std::int64_t n, std::int64_t first, std::int64_t cnt) {
+        std::vector<double> p(static_cast<std::size_t>(cnt));
+        for (std::int64_t i = 0; i < cnt; ++i) {
             const std::int64_t g = first + i;
             p[static_cast<std::size_t>(i)] =
                 n == 1 ? 0.0 : 2.0 * static_cast<double>(g) / static_cast<double>(n - 1) - 1.0;
         }
         return p;
     };
-    const std::vector<double> px = axis(dims[0], 0, dims[0]);
-    const std::vector<double> py = axis(dims[1], 0, dims[1]);
-    const std::vector<double> pz = axis(dims[2], z0, nz);
-    const std::int64_t nx = dims[0];
-    const std::int64_t ny = dims[1];
+    const std::vector<double> px = axis(dims[0], lo[0], count[0]);
+    const std::vector<double> py = axis(dims[1], lo[1], count[1]);
+    const std::vector<double> pz = axis(dims[2], lo[2], count[2]);
+    const std::int64_t nx = count[0];
+    const std::int64_t ny = count[1];
+    const std::int64_t nz = count[2];
     tbb::parallel_for(tbb::blocked_range2d<std::int64_t>(0, nz, 1, 0, ny, 16),
                       [&](const tbb::blocked_range2d<std::int64_t>& r) {
                           for (std::int64_t k = r.rows().begin(); k != r.rows().end(); ++k) {
@@ -302,25 +306,32 @@ std::string_view syntheticKindName(SyntheticKind kind) noexcept
 void generateSlab(SyntheticKind kind, const Index3& dims, std::uint64_t seed, std::int64_t z0, std::int64_t nz,
                   std::span<float> out)
 {
+    generateBox(kind, dims, seed, {0, 0, z0}, {dims[0], dims[1], nz}, out);
+}
+
+void generateBox(SyntheticKind kind, const Index3& dims, std::uint64_t seed, const Index3& lo, const Index3& count,
+                 std::span<float> out)
+{
     VX_CHECK(dims[0] >= 1 && dims[1] >= 1 && dims[2] >= 1);
-    VX_CHECK(z0 >= 0 && nz >= 0 && z0 + nz <= dims[2]);
-    VX_CHECK(out.size() == static_cast<std::size_t>(dims[0] * dims[1] * nz));
+    for (int a = 0; a < 3; ++a) VX_CHECK(lo[a] >= 0 && count[a] >= 0 && lo[a] + count[a] <= dims[a]);
+    VX_CHECK(out.size() == static_cast<std::size_t>(count[0] * count[1] * count[2]));
+    const std::int64_t z0 = lo[2], nz = count[2];
     const std::uint64_t key = mix64(seed ^ (static_cast<std::uint64_t>(kind) + 1) * kPrimeZ);
     switch (kind) {
     case SyntheticKind::MarschnerLobb:
-        fill(dims, z0, nz, out, [](double x, double y, double z, std::int64_t) { return marschnerLobb(x, y, z); });
+        fill(dims, lo, count, out, [](double x, double y, double z, std::int64_t) { return marschnerLobb(x, y, z); });
         break;
     case SyntheticKind::Sphere:
-        fill(dims, z0, nz, out, [](double x, double y, double z, std::int64_t) { return sphere(x, y, z); });
+        fill(dims, lo, count, out, [](double x, double y, double z, std::int64_t) { return sphere(x, y, z); });
         break;
     case SyntheticKind::Box:
-        fill(dims, z0, nz, out, [](double x, double y, double z, std::int64_t) { return box(x, y, z); });
+        fill(dims, lo, count, out, [](double x, double y, double z, std::int64_t) { return box(x, y, z); });
         break;
     case SyntheticKind::Shells:
-        fill(dims, z0, nz, out, [](double x, double y, double z, std::int64_t) { return shells(x, y, z); });
+        fill(dims, lo, count, out, [](double x, double y, double z, std::int64_t) { return shells(x, y, z); });
         break;
     case SyntheticKind::Supernova:
-        fill(dims, z0, nz, out, [key](double x, double y, double z, std::int64_t) { return supernova(x, y, z, key); });
+        fill(dims, lo, count, out, [key](double x, double y, double z, std::int64_t) { return supernova(x, y, z, key); });
         break;
     case SyntheticKind::Plume: {
         std::vector<PlumeSlice> slices(static_cast<std::size_t>(nz));
@@ -329,12 +340,50 @@ void generateSlab(SyntheticKind kind, const Index3& dims, std::uint64_t seed, st
             const double z = dims[2] == 1 ? 0.0 : 2.0 * static_cast<double>(g) / static_cast<double>(dims[2] - 1) - 1.0;
             slices[static_cast<std::size_t>(k)] = plumeSlice(z, key);
         }
-        fill(dims, z0, nz, out, [&slices, key](double x, double y, double z, std::int64_t k) {
+        fill(dims, lo, count, out, [&slices, key](double x, double y, double z, std::int64_t k) {
             return plume(x, y, z, slices[static_cast<std::size_t>(k)], key);
         });
         break;
     }
     }
+}
+
+namespace {
+
+class SyntheticVolume final : public VolumeSource {
+public:
+    SyntheticVolume(SyntheticKind kind, const Index3& dims, std::uint64_t seed, DType dtype, const Vec3d& spacing,
+                    const Vec3d& origin)
+        : m_kind(kind), m_seed(seed)
+    {
+        m_info.dims = dims;
+        m_info.dtype = dtype;
+        m_info.spacing = spacing;
+        m_info.origin = origin;
+        m_info.name = std::string(syntheticKindName(kind)) + " (synthetic)";
+        m_info.readPath = "computed on read";
+    }
+    const VolumeInfo& info() const noexcept override { return m_info; }
+    void read(const Index3& lo, const Index3& count, std::span<float> dst) const override
+    {
+        generateBox(m_kind, m_info.dims, m_seed, lo, count, dst);
+        const double scale = dtypeMax(m_info.dtype);
+        if (scale != 1.0)
+            for (float& v : dst) v = static_cast<float>(std::round(static_cast<double>(v) * scale)); // as convertFromFloat rounds
+    }
+
+private:
+    SyntheticKind m_kind;
+    std::uint64_t m_seed;
+    VolumeInfo m_info;
+};
+
+} // namespace
+
+std::unique_ptr<VolumeSource> syntheticVolume(SyntheticKind kind, const Index3& dims, std::uint64_t seed, DType dtype,
+                                              const Vec3d& spacing, const Vec3d& origin)
+{
+    return std::make_unique<SyntheticVolume>(kind, dims, seed, dtype, spacing, origin);
 }
 
 } // namespace vx::storage

@@ -4,6 +4,7 @@
 #pragma once
 
 #include <cstdint>
+#include <memory>
 #include <span>
 #include <string_view>
 
@@ -23,5 +24,15 @@ std::string_view syntheticKindName(SyntheticKind kind) noexcept;
 /// Parallel (oneTBB); the result depends only on (kind, dims, seed), not on slab boundaries.
 void generateSlab(SyntheticKind kind, const Index3& dims, std::uint64_t seed, std::int64_t z0,
                   std::int64_t nz, std::span<float> out);
+
+/// Fills the box [lo, lo + count) (x fastest); the same values generateSlab gives there.
+void generateBox(SyntheticKind kind, const Index3& dims, std::uint64_t seed, const Index3& lo, const Index3& count,
+                 std::span<float> out);
+
+/// A volume that computes its voxels when read (never stored whole): lets `voxstream make`
+/// write a brick store of any size straight away. Integer dtypes hold round(v * max) as the
+/// stored file would. Thread-safe.
+std::unique_ptr<VolumeSource> syntheticVolume(SyntheticKind kind, const Index3& dims, std::uint64_t seed, DType dtype,
+                                              const Vec3d& spacing, const Vec3d& origin);
 
 } // namespace vx::storage

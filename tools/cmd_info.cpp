@@ -10,6 +10,14 @@
 
 #include <nlohmann/json.hpp>
 
+#include <tbb/global_control.h>
+#include <tbb/info.h>
+#include <tbb/parallel_reduce.h>
+#include <tbb/blocked_range.h>
+#include <chrono>
+#include <optional>
+#include <cmath>
+#include <limits>
 #include "pipeline/error.hpp"
 #include "storage/dtype.hpp"
 #include "storage/volume.hpp"
@@ -27,6 +35,9 @@ struct InfoOptions {
     std::string dims;
     std::string dtype;
     bool json = false;
+    bool scan = false;
+    int threads = 0;
+    int block = 64;
 };
 
 /// main() may hand us the root app (we add "info") or the "info" subcommand itself.
@@ -68,6 +79,62 @@ std::string humanBytes(std::int64_t bytes)
     return buf;
 }
 
+struct Scan {
+    double seconds = 0;
+    double lo = 0, hi = 0;
+    std::uint64_t storedBytes = 0;
+    VolumeSource::IoCounters io;
+    int threads = 0;
+};
+
+/// Reads the whole volume in block^3 boxes, in parallel, as the renderer does: checks every
+/// chunk decodes, gives the exact finite range and the read path's speed.
+Scan scanVolume(const VolumeSource& source, int threads, int block)
+{
+    if (block < 1 || block > 1024) throw InputError("--block must be in [1, 1024]");
+    if (threads < 0) throw InputError("--threads must be >= 0");
+    const VolumeInfo& info = source.info();
+    std::unique_ptr<tbb::global_control> limit;
+    if (threads > 0) limit = std::make_unique<tbb::global_control>(tbb::global_control::max_allowed_parallelism, std::size_t(threads));
+    Index3 grid;
+    for (int a = 0; a < 3; ++a) grid[a] = (info.dims[a] + block - 1) / block;
+    const std::int64_t blocks = grid[0] * grid[1] * grid[2];
+    struct MinMax {
+        double lo = std::numeric_limits<double>::infinity(), hi = -std::numeric_limits<double>::infinity();
+    };
+    const auto start = std::chrono::steady_clock::now();
+    const MinMax mm = tbb::parallel_reduce(
+        tbb::blocked_range<std::int64_t>(0, blocks, 1), MinMax{},
+        [&](const tbb::blocked_range<std::int64_t>& r, MinMax m) {
+            std::vector<float> buf;
+            for (std::int64_t b = r.begin(); b != r.end(); ++b) {
+                const Index3 c{b % grid[0], (b / grid[0]) % grid[1], b / (grid[0] * grid[1])};
+                Index3 lo, count;
+                for (int a = 0; a < 3; ++a) {
+                    lo[a] = c[a] * block;
+                    count[a] = std::min<std::int64_t>(block, info.dims[a] - lo[a]);
+                }
+                buf.resize(std::size_t(count[0] * count[1] * count[2]));
+                source.read(lo, count, buf);
+                for (float v : buf)
+                    if (std::isfinite(v)) {
+                        m.lo = std::min(m.lo, double(v));
+                        m.hi = std::max(m.hi, double(v));
+                    }
+            }
+            return m;
+        },
+        [](MinMax a, const MinMax& b) { return MinMax{std::min(a.lo, b.lo), std::max(a.hi, b.hi)}; });
+    Scan s;
+    s.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+    s.lo = mm.lo <= mm.hi ? mm.lo : 0;
+    s.hi = mm.lo <= mm.hi ? mm.hi : 0;
+    s.storedBytes = std::uint64_t(info.voxelCount()) * dtypeSize(info.dtype);
+    s.io = source.ioCounters();
+    s.threads = threads > 0 ? threads : tbb::info::default_concurrency();
+    return s;
+}
+
 int runInfo(const InfoOptions& o)
 {
     OpenOptions options;
@@ -92,6 +159,7 @@ int runInfo(const InfoOptions& o)
     }
     const bool stored = info.valueRange.has_value();
     const std::pair<double, double> range = valueRange(*source);
+    const std::optional<Scan> scan = o.scan ? std::optional<Scan>(scanVolume(*source, o.threads, o.block)) : std::nullopt;
 
     if (o.json) {
         nlohmann::ordered_json j;
@@ -114,6 +182,13 @@ int runInfo(const InfoOptions& o)
         j["read_path"] = info.readPath;
         j["value_range"] = {range.first, range.second};
         j["value_range_source"] = stored ? "stored" : "scanned";
+        if (scan) {
+            j["scan"] = {{"seconds", scan->seconds}, {"threads", scan->threads}, {"range", {scan->lo, scan->hi}},
+                         {"stored_bytes", scan->storedBytes}, {"bytes_read", scan->io.bytesRead},
+                         {"bytes_decoded", scan->io.bytesDecoded}, {"cache_hits", scan->io.cacheHits},
+                         {"cache_misses", scan->io.cacheMisses},
+                         {"decoded_gb_per_s", double(scan->storedBytes) / scan->seconds * 1e-9}};
+        }
         std::cout << j.dump() << '\n';
         return 0;
     }
@@ -139,11 +214,19 @@ int runInfo(const InfoOptions& o)
         {"read path", info.readPath.empty() ? std::string("direct") : info.readPath},
         {"value range", number(range.first) + " .. " + number(range.second) + (stored ? " (stored)" : " (scanned)")},
     };
+    std::vector<std::pair<std::string, std::string>> all = rows;
+    if (scan) {
+        char line[256];
+        std::snprintf(line, sizeof line, "%.3f s on %d threads, %.2f GB/s of voxels, %s read from the file, exact range %s .. %s",
+                      scan->seconds, scan->threads, double(scan->storedBytes) / scan->seconds * 1e-9,
+                      humanBytes(std::int64_t(scan->io.bytesRead)).c_str(), number(scan->lo).c_str(), number(scan->hi).c_str());
+        all.emplace_back("scan", line);
+    }
     std::size_t width = 0;
-    for (const auto& [key, value] : rows) {
+    for (const auto& [key, value] : all) {
         width = std::max(width, key.size());
     }
-    for (const auto& [key, value] : rows) {
+    for (const auto& [key, value] : all) {
         std::cout << key << ':' << std::string(width - key.size() + 1, ' ') << value << '\n';
     }
     return 0;
@@ -159,6 +242,9 @@ Runner addInfo(CLI::App& app)
     sub->add_option("--dims", o->dims, "raw file without sidecar: size X,Y,Z");
     sub->add_option("--dtype", o->dtype, "raw file without sidecar: u8, i8, u16, i16, u32, i32, f32 or f64");
     sub->add_flag("--json", o->json, "print one JSON object instead of aligned lines");
+    sub->add_flag("--scan", o->scan, "read every voxel (in --block boxes, in parallel): exact range, read speed, chunk check");
+    sub->add_option("--threads", o->threads, "--scan: threads (default: all cores)");
+    sub->add_option("--block", o->block, "--scan: box edge in voxels")->capture_default_str();
     return [o] { return runInfo(*o); };
 }
 

@@ -1,3 +1,5 @@
+#include <unistd.h>
+
 // `voxstream make KIND -o OUT --dims X,Y,Z`: write a synthetic volume slab by slab.
 #include <algorithm>
 #include <chrono>
@@ -15,7 +17,9 @@
 #include "storage/dtype.hpp"
 #include "storage/synthetic.hpp"
 #include "storage/volume.hpp"
+#include "storage/brick_store.hpp"
 #include "tools/cli.hpp"
+#include "tools/cli_util.hpp"
 
 namespace vx::cli {
 
@@ -38,6 +42,10 @@ struct MakeOptions {
     std::string origin = "0,0,0";
     std::uint64_t seed = 1;
     bool verbose = false;
+    bool store = false;
+    int chunk = 64;
+    int zstd = 3;
+    std::string memory = "1G";
 };
 
 /// main() may hand us the root app (we add "make") or the "make" subcommand itself.
@@ -85,6 +93,24 @@ int runMake(const MakeOptions& o)
         throw InputError("--dtype: make writes u8, u16 or f32, not " + o.dtype);
     }
     checkedVoxelCount(dims, dtype, o.output);
+    if (o.store) {
+        // Straight into a brick store: voxels are computed as the writer asks for them,
+        // so no intermediate file and no memory that grows with dims.
+        if (o.output.find(":/") != std::string::npos)
+            throw InputError(o.output + ": --store writes a whole file (STORE.h5), not a dataset");
+        const auto source = syntheticVolume(kind, dims, o.seed, dtype, parseVec3(o.spacing, "--spacing", true),
+                                            parseVec3(o.origin, "--origin", false));
+        BrickStoreOptions options;
+        options.chunk = o.chunk;
+        options.zstdLevel = o.zstd;
+        options.memoryBytes = cli::parseBytes(o.memory, "--memory");
+        options.progress = isatty(STDERR_FILENO) != 0;
+        const BrickStoreReport report = writeBrickStore(*source, o.output, options);
+        if (o.verbose)
+            std::cout << "make: wrote store " << o.output << " (" << syntheticKindName(kind) << ", " << dimsText(dims) << " "
+                      << dtypeName(dtype) << ", " << report.levels << " levels) in " << report.seconds << " s\n";
+        return 0;
+    }
     if (dims[0] * dims[1] > kMaxSliceVoxels) {
         throw InputError("--dims: a z-slice of " + std::to_string(dims[0]) + "x" + std::to_string(dims[1]) +
                          " voxels is too large (at most 2^28 voxels per slice)");
@@ -140,6 +166,10 @@ Runner addMake(CLI::App& app)
     sub->add_option("--spacing", o->spacing, "voxel spacing X,Y,Z")->capture_default_str();
     sub->add_option("--origin", o->origin, "world position of voxel (0,0,0) as X,Y,Z")->capture_default_str();
     sub->add_flag("-v,--verbose", o->verbose, "print what was written and how long it took");
+    sub->add_flag("--store", o->store, "write a brick store (OUT is STORE.h5), computing voxels as they are written");
+    sub->add_option("--chunk", o->chunk, "--store: chunk edge")->capture_default_str();
+    sub->add_option("--zstd", o->zstd, "--store: zstd level")->capture_default_str();
+    sub->add_option("--memory", o->memory, "--store: working memory to stay within")->capture_default_str();
     return [o] { return runMake(*o); };
 }
 
