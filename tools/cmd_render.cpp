@@ -182,6 +182,8 @@ int runRender(const RenderArgs& a)
     } else {
         volume = storage::openVolume(a.input, open);
     }
+    if (volume->info().readPath.find("slower") != std::string::npos)
+        std::fprintf(stderr, "voxstream render: note: %s: read through %s\n", a.input.c_str(), volume->info().readPath.c_str());
     o.lod = a.lod == "auto" ? -1 : int(parseDoubles<1>(a.lod, "--lod")[0]);
     if (a.lod != "auto" && (o.lod < 0 || std::to_string(o.lod) != a.lod))
         throw InputError("--lod must be auto or a level number, got '" + a.lod + "'");

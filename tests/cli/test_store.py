@@ -57,6 +57,41 @@ class Store(unittest.TestCase):
         c = self.render(self.store + ":/levels/0", "dataset.npy", "--brick", 16)
         self.assertLessEqual(float(np.abs(a - c).max()), 1e-6)
 
+    def test_bricks_unlike_chunks_assemble_exactly(self):
+        # Bricks of 24 over chunks of 16: every brick gathers its apron from several chunks.
+        a = self.render(self.src, "src24.npy", "--brick", 24)
+        b = self.render(self.store, "store24.npy", "--brick", 24, "--lod", 0)
+        self.assertLessEqual(float(np.abs(a - b).max()), 1e-6)
+
+    def test_a_truncated_store_is_a_one_line_input_error(self):
+        bad = path("truncated.h5")
+        with open(self.store, "rb") as f:
+            data = f.read()
+        with open(bad, "wb") as f:
+            f.write(data[: len(data) // 2])
+        p = run("render", bad, "-o", path("truncated.png"), check=False)
+        self.assertNotEqual(p.returncode, 0)
+        lines = [l for l in p.stderr.splitlines() if l.strip()]
+        self.assertEqual(len(lines), 1, p.stderr)
+        self.assertIn("truncated.h5", lines[0])
+        self.assertFalse(os.path.exists(path("truncated.png")))
+
+    def test_rendering_a_volume_larger_than_the_budget_stays_inside_it(self):
+        # 512 MiB of float voxels rendered with --memory 64M: peak RSS <= budget + 256 MiB.
+        big = path("big_store.h5")
+        run("make", "marschner-lobb", "-o", big, "--store", "--dims", "512,512,512", "--chunk", "64")
+        script = ("import resource, subprocess, sys; subprocess.run(sys.argv[1:], check=True); "
+                  "print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)")
+        p = subprocess.run([sys.executable, "-c", script, BIN, "render", big, "-o", path("big.png"), "--lod", "0",
+                            "--memory", "64M", "--width", "256", "--height", "256", "--stats", path("big.json")],
+                           capture_output=True, text=True, timeout=600)
+        self.assertEqual(p.returncode, 0, p.stderr)
+        peak_kib = int(p.stdout.strip().splitlines()[-1])
+        self.assertLess(peak_kib * 1024, (64 + 256) * 2**20, f"peak RSS {peak_kib} KiB")
+        s = stats("big.json")
+        self.assertFalse(s["resident"])
+        self.assertGreater(s["io"]["bytes_decoded"], 0)
+
     def test_statistics_skip_unread_bricks_without_changing_a_pixel(self):
         a = self.render(self.store, "skip.npy", "--lod", 0, "--stats", path("skip.json"))
         b = self.render(self.store, "noskip.npy", "--lod", 0, "--no-empty-skip", "--stats", path("noskip.json"))
