@@ -29,6 +29,27 @@
 
 namespace vx::stages {
 
+/// DvrFragment::seq bit: the ray reached ert inside this fragment (segment indices stay
+/// below 2^31: render() bounds the samples per ray).
+inline constexpr std::uint32_t kTerminated = 0x80000000u;
+
+/// Per-frame constants every mapper task reads.
+struct FrameContext {
+    const hd::RaySetup<float>* rays = nullptr; ///< per pixel (y * width + x); length 0: misses
+    hd::VolumeFrame<float> volume;
+    hd::SegmentGrid<float> grid;
+    hd::TfTable tf;
+    const TransferTable* table = nullptr;
+    float invUnit = 1;     ///< 1 / opacity unit (world)
+    float stopT = 0;       ///< transmittance at which a ray stops (1 - ert)
+    int width = 0, height = 0;
+    bool skipEmpty = true;
+    bool packets = true; ///< eight-ray AVX2 packets where built (same bits as the scalar loop)
+    /// DVR: per pixel, offset u of the sample where some fragment reached ert (+inf: none
+    /// yet). Written by the mapper, read by the source to leave occluded bricks unread.
+    std::atomic<float>* opaqueU = nullptr;
+};
+
 /// Macrocell edge in voxel cells for empty-space skipping inside a brick.
 inline constexpr int kMacroCell = 8;
 
@@ -52,6 +73,7 @@ struct BrickSlot {
     float lo = 0, hi = 0;
     bool anyFinite = false;
     const BrickRange* range = nullptr; ///< the brick's cached ranges (macrocells included)
+    bool occluded = false;             ///< not read: everything behind terminated rays
 };
 
 /// Chunk source: yields the frame plan's bricks in order, loads each into a slot.
@@ -73,8 +95,18 @@ public:
         item = m_bricks[m_next++];
         return true;
     }
+    /// Occlusion culling for DVR: with ctx given, a brick every ray of whose footprint already
+    /// terminated in front of it is not read (its fragments would all be dropped by the
+    /// reducer, so the image is the same).
+    void setOcclusion(const FrameContext* ctx) noexcept { m_occlusion = ctx; }
+
     void load(const Item& t, Slot& slot)
     {
+        slot.occluded = m_occlusion && occluded(t, *m_occlusion);
+        if (slot.occluded) {
+            m_occluded.fetch_add(1, std::memory_order_relaxed);
+            return;
+        }
         const storage::Index3& c = t.dataCount;
         const std::size_t n = std::size_t(c[0] * c[1] * c[2]);
         const storage::VolumeSource& volume = *m_levels[std::size_t(t.level)];
@@ -101,8 +133,22 @@ public:
         slot.range = &r;
     }
     std::size_t bytesRead() const noexcept { return m_bytesRead.load(); }
+    std::int64_t occludedBricks() const noexcept { return m_occluded.load(); }
 
 private:
+    static bool occluded(const BrickTask& t, const FrameContext& c)
+    {
+        const float nearT = float(t.nearT) - 0.5f * c.grid.dt; // as DvrMapper's per-pixel test
+        for (int y = t.py0; y < t.py1; ++y)
+            for (int x = t.px0; x < t.px1; ++x) {
+                const std::size_t key = std::size_t(y) * std::size_t(c.width) + std::size_t(x);
+                const hd::RaySetup<float>& ray = c.rays[key];
+                if (!(ray.length > 0)) continue;
+                if (!(ray.tEnter + c.opaqueU[key].load(std::memory_order_relaxed) < nearT)) return false;
+            }
+        return true;
+    }
+
     /// Finite min/max of every macrocell (its voxels [m * M, (m + 1) * M], boundaries
     /// included, as trilinear samples inside it read them) and of the whole brick.
     static void measure(const BrickSlot& slot, const storage::Index3& c, BrickRange& r)
@@ -158,25 +204,10 @@ private:
     std::vector<std::vector<BrickRange>>& m_ranges;
     std::size_t m_next = 0;
     std::atomic<std::size_t> m_bytesRead{0};
+    std::atomic<std::int64_t> m_occluded{0};
+    const FrameContext* m_occlusion = nullptr;
 };
 
-/// DvrFragment::seq bit: the ray reached ert inside this fragment (segment indices stay
-/// below 2^31: render() bounds the samples per ray).
-inline constexpr std::uint32_t kTerminated = 0x80000000u;
-
-/// Per-frame constants every mapper task reads.
-struct FrameContext {
-    const hd::RaySetup<float>* rays = nullptr; ///< per pixel (y * width + x); length 0: misses
-    hd::VolumeFrame<float> volume;
-    hd::SegmentGrid<float> grid;
-    hd::TfTable tf;
-    const TransferTable* table = nullptr;
-    float invUnit = 1;     ///< 1 / opacity unit (world)
-    float stopT = 0;       ///< transmittance at which a ray stops (1 - ert)
-    int width = 0, height = 0;
-    bool skipEmpty = true;
-    bool packets = true; ///< eight-ray AVX2 packets where built (same bits as the scalar loop)
-};
 
 struct MapperCounters {
     std::atomic<std::int64_t> samples{0};
@@ -212,16 +243,17 @@ class DvrMapper {
 public:
     using Value = hd::DvrFragment;
 
-    DvrMapper(const FrameContext& ctx, MapperCounters& counters)
-        : m_ctx(ctx), m_counters(counters), m_opaqueU(std::size_t(ctx.width) * std::size_t(ctx.height))
+    /// ctx.opaqueU must hold width * height entries, all +inf at the start of the frame.
+    DvrMapper(const FrameContext& ctx, MapperCounters& counters) : m_ctx(ctx), m_counters(counters), m_opaqueU(ctx.opaqueU)
     {
-        for (auto& o : m_opaqueU) o.store(std::numeric_limits<float>::infinity(), std::memory_order_relaxed);
+        VX_CHECK(m_opaqueU != nullptr);
     }
 
     std::size_t maxValues(const BrickTask& t) const { return std::size_t(t.footprintPixels()); }
 
     void map(const BrickTask& t, const BrickSlot& slot, pipeline::Emitter<Value>& out)
     {
+        if (slot.occluded) return;
         if (!slot.anyFinite || (m_ctx.skipEmpty && !m_ctx.table->anyAlpha(slot.lo, slot.hi))) {
             m_counters.bricksEmpty.fetch_add(1, std::memory_order_relaxed);
             return;
@@ -345,8 +377,7 @@ private:
 
     const FrameContext& m_ctx;
     MapperCounters& m_counters;
-    /// Per pixel: offset u of the sample where some fragment reached ert (+inf: none yet).
-    std::vector<std::atomic<float>> m_opaqueU;
+    std::atomic<float>* m_opaqueU; ///< FrameContext::opaqueU
 };
 
 /// Premultiplied RGBA of one pixel.

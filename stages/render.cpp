@@ -3,6 +3,11 @@
 #include <algorithm>
 #include <cmath>
 #include <cstring>
+#include <limits>
+
+#include <csignal>
+#include <cstdlib>
+#include <numeric>
 
 #include <tbb/info.h>
 #include <tbb/parallel_for.h>
@@ -54,11 +59,139 @@ void validate(const RenderOptions& o, const VolumeGeometry& g, double dt)
         throw InputError("--step is too small for this volume (over 1e9 samples per ray)");
 }
 
+// ---- ranks (MPI): brick assignment, fault-test hook, per-rank stats ----
+
+/// Owner rank of each brick of plan.bricks (same on every rank: the plan is deterministic).
+std::vector<int> assignBricks(const FramePlan& plan, int ranks, RenderOptions::BrickAssign how)
+{
+    const std::size_t n = plan.bricks.size();
+    std::vector<int> owner(n, 0);
+    if (ranks <= 1) return owner;
+    if (how == RenderOptions::BrickAssign::RoundRobin) {
+        for (std::size_t i = 0; i < n; ++i) owner[i] = int(i % std::size_t(ranks));
+        return owner;
+    }
+    // k-d split: cut the bricks' grid coordinates along the widest axis so that each side
+    // gets bricks in proportion to its ranks; recurse. Every brick weighs one (the plan holds
+    // only visible bricks not known empty).
+    const storage::Index3 g = plan.grid;
+    std::vector<std::array<std::int64_t, 3>> at(n);
+    for (std::size_t i = 0; i < n; ++i) {
+        const std::int64_t id = plan.bricks[i].id;
+        at[i] = {id % g[0], (id / g[0]) % g[1], id / (g[0] * g[1])};
+    }
+    std::vector<std::size_t> idx(n);
+    std::iota(idx.begin(), idx.end(), std::size_t(0));
+    const auto split = [&](auto& self, std::size_t b, std::size_t e, int r0, int nr) -> void {
+        if (nr == 1 || e - b == 0) {
+            for (std::size_t i = b; i < e; ++i) owner[idx[i]] = r0;
+            return;
+        }
+        int axis = 0;
+        std::int64_t widest = -1;
+        for (int a = 0; a < 3; ++a) {
+            std::int64_t lo = INT64_MAX, hi = INT64_MIN;
+            for (std::size_t i = b; i < e; ++i) lo = std::min(lo, at[idx[i]][std::size_t(a)]), hi = std::max(hi, at[idx[i]][std::size_t(a)]);
+            if (hi - lo > widest) widest = hi - lo, axis = a;
+        }
+        std::sort(idx.begin() + std::ptrdiff_t(b), idx.begin() + std::ptrdiff_t(e), [&](std::size_t x, std::size_t y) {
+            const auto ax = at[x][std::size_t(axis)], ay = at[y][std::size_t(axis)];
+            return ax != ay ? ax < ay : plan.bricks[x].id < plan.bricks[y].id;
+        });
+        const int left = nr / 2;
+        const std::size_t cut = b + ((e - b) * std::size_t(left) + std::size_t(nr) / 2) / std::size_t(nr);
+        self(self, b, cut, r0, left);
+        self(self, cut, e, r0 + left, nr - left);
+    };
+    split(split, 0, n, 0, ranks);
+    return owner;
+}
+
+/// Hidden test hook (tests/mpi): VOXSTREAM_TEST_FAIL_RANK=R makes rank R's mapper throw on
+/// its first brick; VOXSTREAM_TEST_KILL_RANK=R makes it SIGKILL itself there.
+enum class TestHook { None, Throw, Kill };
+
+TestHook testHookFor(int rank)
+{
+    const auto is = [&](const char* name) {
+        const char* v = std::getenv(name);
+        return v && *v && std::atoi(v) == rank;
+    };
+    if (is("VOXSTREAM_TEST_KILL_RANK")) return TestHook::Kill;
+    if (is("VOXSTREAM_TEST_FAIL_RANK")) return TestHook::Throw;
+    return TestHook::None;
+}
+
+template <class Inner>
+struct HookedMapper {
+    using Value = typename Inner::Value;
+    Inner& inner;
+    TestHook hook = TestHook::None;
+    std::size_t maxValues(const BrickTask& t) const { return inner.maxValues(t); }
+    void map(const BrickTask& t, const BrickSlot& slot, pipeline::Emitter<Value>& out)
+    {
+        if (hook == TestHook::Kill) std::raise(SIGKILL);
+        if (hook == TestHook::Throw) throw Error("test hook: VOXSTREAM_TEST_FAIL_RANK: mapper failed on brick " + std::to_string(t.id));
+        inner.map(t, slot, out);
+    }
+};
+
+/// Flat bytes of a RankStats for the gather (host byte order: one job, one architecture).
+class StatsWriter {
+public:
+    template <class T>
+    void put(const T& v)
+    {
+        static_assert(std::is_trivially_copyable_v<T>);
+        const auto* p = reinterpret_cast<const std::byte*>(&v);
+        bytes.insert(bytes.end(), p, p + sizeof(T));
+    }
+    void put(const std::string& str)
+    {
+        put(std::uint32_t(str.size()));
+        const auto* p = reinterpret_cast<const std::byte*>(str.data());
+        bytes.insert(bytes.end(), p, p + str.size());
+    }
+    std::vector<std::byte> bytes;
+};
+
+class StatsReader {
+public:
+    explicit StatsReader(const std::vector<std::byte>& b) : m_b(b) {}
+    template <class T>
+    T get()
+    {
+        T v;
+        VX_CHECK(m_at + sizeof(T) <= m_b.size());
+        std::memcpy(&v, m_b.data() + m_at, sizeof(T));
+        m_at += sizeof(T);
+        return v;
+    }
+    std::string getString()
+    {
+        const auto n = get<std::uint32_t>();
+        VX_CHECK(m_at + n <= m_b.size());
+        std::string str(reinterpret_cast<const char*>(m_b.data() + m_at), n);
+        m_at += n;
+        return str;
+    }
+
+private:
+    const std::vector<std::byte>& m_b;
+    std::size_t m_at = 0;
+};
+
+struct RankTotals { // what rank 0 sums over ranks, besides RankStats
+    std::int64_t bricksRead, bricksCast, bricksEmptyCast, bricksOccluded, samples, fragments;
+    std::uint64_t bytesAssembled, bytesRead, bytesDecoded, cacheHits, cacheMisses;
+};
+
 } // namespace
 
 struct Renderer::State {
-    using DvrJob = pipeline::MapReduce<BrickSource, DvrMapper, OverReducer>;
-    using MipJob = pipeline::MapReduce<BrickSource, MipMapper, MaxReducer>;
+    using DvrJob = pipeline::MapReduce<BrickSource, HookedMapper<DvrMapper>, OverReducer>;
+    using MipJob = pipeline::MapReduce<BrickSource, HookedMapper<MipMapper>, MaxReducer>;
+    TestHook testHook = TestHook::None;
 
     const storage::VolumeSource& volume;
     RenderOptions options;
@@ -73,6 +206,7 @@ struct Renderer::State {
     std::unique_ptr<DvrJob> dvr;
     std::unique_ptr<MipJob> mip;
     std::vector<hd::RaySetup<float>> rays; ///< per pixel, recomputed each frame
+    std::vector<std::atomic<float>> opaqueU; ///< per pixel, reset each frame (FrameContext::opaqueU)
 
     State(const storage::VolumeSource& v, const RenderOptions& o, pipeline::Transport& t)
         : volume(v), options(o), transport(t), geometry(geometryOf(v.info(), o))
@@ -95,6 +229,8 @@ struct Renderer::State {
         if (o.lod >= int(levels.size()))
             throw InputError("--lod " + std::to_string(o.lod) + ": the input has levels 0.." + std::to_string(levels.size() - 1));
         if (!(o.lodPixels > 0) || !std::isfinite(o.lodPixels)) throw InputError("--lod-pixels must be a positive number");
+        if (o.batchBytes < 64 || o.batchBytes > (std::size_t(1) << 30)) throw InputError("--batch must be in [64, 1G] bytes");
+        testHook = testHookFor(t.rank());
     }
 
     /// Level of detail for each brick, its data box at that level, and skipping by the
@@ -164,6 +300,7 @@ struct Renderer::State {
         const std::size_t threads = std::size_t(std::max(1, tbb::info::default_concurrency()));
         cfg.slots = options.slots ? options.slots : 2 * threads + 2;
         cfg.loadConcurrency = 2; // HDF5 reads serialize inside; raw reads and conversion overlap
+        cfg.batchBytes = options.batchBytes;
         return cfg;
     }
 
@@ -223,6 +360,13 @@ RenderResult Renderer::render(const CameraOptions& cameraOptions)
     stats.bricksTotal = plan.bricksTotal;
     stats.bricksOutsideView = plan.bricksOutsideView;
     m->assignLevels(plan, camera, stats);
+    if (m->transport.size() > 1) { // this rank maps only its bricks (same plan on every rank)
+        const std::vector<int> owner = assignBricks(plan, m->transport.size(), m->options.assign);
+        std::vector<BrickTask> mine;
+        for (std::size_t i = 0; i < plan.bricks.size(); ++i)
+            if (owner[i] == m->transport.rank()) mine.push_back(plan.bricks[i]);
+        plan.bricks = std::move(mine);
+    }
     if (m->brickRanges.size() != m->levels.size() || m->brickRanges[0].size() != std::size_t(plan.bricksTotal))
         m->brickRanges.assign(m->levels.size(), std::vector<BrickRange>(std::size_t(plan.bricksTotal)));
     stats.bricksPerLevel.assign(m->levels.size(), 0);
@@ -267,19 +411,25 @@ RenderResult Renderer::render(const CameraOptions& cameraOptions)
     ctx.packets = m->options.packets;
 
     BrickSource source(m->levels, plan.bricks, m->brickRanges);
+    if (m->opaqueU.size() != std::size_t(W) * std::size_t(H)) m->opaqueU = std::vector<std::atomic<float>>(std::size_t(W) * std::size_t(H));
+    for (auto& o : m->opaqueU) o.store(std::numeric_limits<float>::infinity(), std::memory_order_relaxed);
+    ctx.opaqueU = m->opaqueU.data();
+    if (m->options.mode == RenderMode::Dvr && m->options.skipEmpty) source.setOcclusion(&ctx);
     MapperCounters counters;
     if (m->transport.rank() == 0) result.image = ImageRGBA(W, H);
     float* pixels = result.image.rgba.data();
     const TransferTable& table = *m->table;
 
     if (m->options.mode == RenderMode::Dvr) {
-        DvrMapper mapper(ctx, counters);
+        DvrMapper inner(ctx, counters);
+        HookedMapper<DvrMapper> mapper{inner, m->testHook};
         stats.mapReduce = m->runFrame(m->dvr, source, mapper, OverReducer{}, [&](pipeline::Key key, const PixelRgba& p) {
             float* px = pixels + std::size_t(key) * 4;
             px[0] = p.r, px[1] = p.g, px[2] = p.b, px[3] = p.a;
         });
     } else {
-        MipMapper mapper(ctx, counters);
+        MipMapper inner(ctx, counters);
+        HookedMapper<MipMapper> mapper{inner, m->testHook};
         stats.mapReduce = m->runFrame(m->mip, source, mapper, MaxReducer{}, [&](pipeline::Key key, const PixelMax& p) {
             if (!p.hit) return;
             const auto rgb = table.color(p.value);
@@ -288,6 +438,8 @@ RenderResult Renderer::render(const CameraOptions& cameraOptions)
         });
     }
     stats.bricksCast = counters.bricksCast.load();
+    stats.bricksOccluded = source.occludedBricks();
+    stats.bricksRead -= stats.bricksOccluded;
     stats.bricksEmpty = counters.bricksEmpty.load() + stats.bricksSkippedByStats;
     for (std::size_t k = 0; k < m->levels.size(); ++k) {
         const auto now = m->levels[k]->ioCounters();
@@ -302,7 +454,100 @@ RenderResult Renderer::render(const CameraOptions& cameraOptions)
     stats.wallMs = double(trace::nowNs() - t0) * 1e-6;
     stats.stages = trace::summarize(trace::collect());
     if (!tracing) trace::setEnabled(false);
+    if (m->transport.size() > 1) mergeRankStats(stats);
     return result;
+}
+
+/// Every rank's counters to rank 0: RenderStats::ranks, and the totals summed over ranks.
+void Renderer::mergeRankStats(RenderStats& stats)
+{
+    const pipeline::MapReduceStats& mr = stats.mapReduce;
+    StatsWriter w;
+    w.put(RankTotals{stats.bricksRead, stats.bricksCast, stats.bricksEmpty - stats.bricksSkippedByStats, stats.bricksOccluded,
+                     stats.samples, stats.fragments, stats.bytesAssembled, stats.io.bytesRead, stats.io.bytesDecoded,
+                     stats.io.cacheHits, stats.io.cacheMisses});
+    w.put(std::uint64_t(mr.valuesKept));
+    w.put(std::uint64_t(mr.valuesSent));
+    w.put(std::uint64_t(mr.valuesReceived));
+    w.put(std::uint64_t(mr.bytesSent));
+    w.put(std::uint64_t(mr.batchesSent));
+    for (double d : {stats.wallMs, mr.mapPhaseMs, mr.exchangeMs, mr.sortMs, mr.reduceMs}) w.put(d);
+    w.put(std::uint32_t(stats.bricksPerLevel.size()));
+    for (std::int64_t c : stats.bricksPerLevel) w.put(c);
+    w.put(std::uint32_t(stats.stages.size()));
+    for (const auto& st : stats.stages) {
+        w.put(st.stage);
+        w.put(std::uint64_t(st.count));
+        w.put(st.totalMs);
+        w.put(std::uint64_t(st.bytes));
+    }
+    const auto parts = m->transport.gather(w.bytes);
+    if (m->transport.rank() != 0) return;
+    const std::size_t valueBytes = m->options.mode == RenderMode::Dvr ? sizeof(DvrMapper::Value) : sizeof(MipMapper::Value);
+    RankTotals sum{};
+    std::vector<std::int64_t> perLevel(stats.bricksPerLevel.size(), 0);
+    stats.ranks.clear();
+    for (std::size_t r = 0; r < parts.size(); ++r) {
+        StatsReader in(parts[r]);
+        const auto t = in.get<RankTotals>();
+        RankStats rs;
+        rs.rank = int(r);
+        rs.bricksAssigned = t.bricksRead + t.bricksOccluded;
+        rs.bricksCast = t.bricksCast;
+        rs.samples = t.samples;
+        rs.fragmentsProduced = std::uint64_t(t.fragments);
+        rs.fragmentsKept = in.get<std::uint64_t>();
+        rs.fragmentsSent = in.get<std::uint64_t>();
+        rs.fragmentsReceived = in.get<std::uint64_t>();
+        rs.bytesSent = in.get<std::uint64_t>();
+        rs.batchesSent = in.get<std::uint64_t>();
+        rs.bytesReceived = rs.fragmentsReceived * valueBytes;
+        rs.bytesRead = t.bytesRead;
+        rs.wallMs = in.get<double>();
+        rs.mapPhaseMs = in.get<double>();
+        rs.exchangeMs = in.get<double>();
+        rs.sortMs = in.get<double>();
+        rs.reduceMs = in.get<double>();
+        const auto levels = in.get<std::uint32_t>();
+        for (std::uint32_t k = 0; k < levels; ++k) {
+            const auto c = in.get<std::int64_t>();
+            if (k < perLevel.size()) perLevel[k] += c;
+        }
+        const auto nStages = in.get<std::uint32_t>();
+        for (std::uint32_t k = 0; k < nStages; ++k) {
+            pipeline::trace::StageSummary st;
+            st.stage = in.getString();
+            st.count = in.get<std::uint64_t>();
+            st.totalMs = in.get<double>();
+            st.bytes = in.get<std::uint64_t>();
+            st.meanMs = st.count ? st.totalMs / double(st.count) : 0;
+            rs.stages.push_back(std::move(st));
+        }
+        sum.bricksRead += t.bricksRead;
+        sum.bricksCast += t.bricksCast;
+        sum.bricksEmptyCast += t.bricksEmptyCast;
+        sum.bricksOccluded += t.bricksOccluded;
+        sum.samples += t.samples;
+        sum.fragments += t.fragments;
+        sum.bytesAssembled += t.bytesAssembled;
+        sum.bytesRead += t.bytesRead;
+        sum.bytesDecoded += t.bytesDecoded;
+        sum.cacheHits += t.cacheHits;
+        sum.cacheMisses += t.cacheMisses;
+        stats.ranks.push_back(std::move(rs));
+    }
+    stats.bricksRead = sum.bricksRead;
+    stats.bricksCast = sum.bricksCast;
+    stats.bricksEmpty = sum.bricksEmptyCast + stats.bricksSkippedByStats;
+    stats.bricksOccluded = sum.bricksOccluded;
+    stats.samples = sum.samples;
+    stats.fragments = sum.fragments;
+    stats.bytesAssembled = sum.bytesAssembled;
+    stats.io.bytesRead = sum.bytesRead;
+    stats.io.bytesDecoded = sum.bytesDecoded;
+    stats.io.cacheHits = sum.cacheHits;
+    stats.io.cacheMisses = sum.cacheMisses;
+    stats.bricksPerLevel = perLevel;
 }
 
 RenderResult render(const storage::VolumeSource& volume, const RenderOptions& options, pipeline::Transport& transport)

@@ -43,6 +43,32 @@ struct RenderOptions {
     const storage::OpenedStore* store = nullptr;
     int lod = -1;          ///< level of detail: -1 auto (per brick), K >= 0 forces level K
     double lodPixels = 1;  ///< auto: the coarsest level whose voxels cover at most this many pixels
+
+    // ---- ranks (MPI): which rank maps which brick; batch size on the wire ----
+    enum class BrickAssign {
+        Kd,         ///< k-d split of the brick grid, balanced by the frame's bricks to read
+        RoundRobin, ///< position in the frame's front-to-back brick list % ranks
+    };
+    BrickAssign assign = BrickAssign::Kd;
+    std::size_t batchBytes = 1 << 20; ///< fragment batch sent to another rank when it fills
+};
+
+/// What one rank did in a frame (RenderStats::ranks, gathered to rank 0).
+struct RankStats {
+    int rank = 0;
+    std::int64_t bricksAssigned = 0;    ///< bricks of the frame plan this rank maps
+    std::int64_t bricksCast = 0;
+    std::int64_t samples = 0;
+    std::uint64_t fragmentsProduced = 0; ///< emitted by this rank's mappers
+    std::uint64_t fragmentsKept = 0;     ///< produced and reduced here
+    std::uint64_t fragmentsSent = 0;     ///< produced here, reduced elsewhere
+    std::uint64_t fragmentsReceived = 0; ///< produced elsewhere, reduced here
+    std::uint64_t bytesSent = 0;         ///< on the wire, to other ranks
+    std::uint64_t bytesReceived = 0;
+    std::uint64_t batchesSent = 0;
+    std::uint64_t bytesRead = 0;         ///< from the source files
+    double wallMs = 0, mapPhaseMs = 0, exchangeMs = 0, sortMs = 0, reduceMs = 0;
+    std::vector<pipeline::trace::StageSummary> stages; ///< count, total_ms, bytes (no percentiles)
 };
 
 struct RenderStats {
@@ -52,6 +78,7 @@ struct RenderStats {
     std::int64_t bricksOutsideView = 0; ///< never read
     std::int64_t bricksRead = 0;        ///< loaded from the source (or viewed in place)
     std::int64_t bricksSkippedByStats = 0; ///< empty by the store's statistics: never read
+    std::int64_t bricksOccluded = 0;       ///< behind rays that already terminated: never read
     std::vector<std::int64_t> bricksPerLevel; ///< bricks loaded at each level of detail
     storage::VolumeSource::IoCounters io;     ///< of the source(s), this frame
     std::int64_t samples = 0;
@@ -61,6 +88,9 @@ struct RenderStats {
     double wallMs = 0;
     pipeline::MapReduceStats mapReduce;
     std::vector<pipeline::trace::StageSummary> stages;
+    /// On rank 0 of a multi-rank run: every rank's part, index = rank; the brick, sample,
+    /// fragment and io totals above are then sums over ranks (mapReduce and stages: rank 0's).
+    std::vector<RankStats> ranks;
 };
 
 struct RenderResult {
@@ -83,6 +113,7 @@ public:
     RenderResult render(const CameraOptions& camera);
 
 private:
+    void mergeRankStats(RenderStats& stats); ///< gather to rank 0 (every rank calls it)
     struct State;
     std::unique_ptr<State> m;
 };

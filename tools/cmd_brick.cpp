@@ -120,10 +120,9 @@ int runBrick(const BrickArgs& a)
                   << report.levels << " levels, " << report.chunks << " chunks of " << options.chunk << "^3, zstd "
                   << options.zstdLevel << (options.shuffle ? " + shuffle" : "") << ")\n";
         std::cout << "brick: " << megabytes(static_cast<double>(report.bytesIn)) << " -> "
-                  << megabytes(static_cast<double>(report.bytesOut)) << " (ratio " << std::fixed
-                  << std::setprecision(2) << ratio << ") in " << std::setprecision(2) << report.seconds << " s, input "
-                  << std::setprecision(1) << (report.seconds > 0 ? inputBytes / 1e6 / report.seconds : 0.0)
-                  << " MB/s\n";
+                  << megabytes(static_cast<double>(report.bytesOut)) << " (ratio " << std::fixed << std::setprecision(2)
+                  << ratio << ") in " << std::setprecision(2) << report.seconds << " s, input " << std::setprecision(1)
+                  << (report.seconds > 0 ? inputBytes / 1e6 / report.seconds : 0.0) << " MB/s\n";
     }
     return 0;
 }

@@ -13,6 +13,7 @@
 #include <tbb/global_control.h>
 
 #include "pipeline/error.hpp"
+#include "pipeline/launch.hpp"
 #include "pipeline/transport.hpp"
 #include "stages/image_io.hpp"
 #include "stages/render.hpp"
@@ -52,6 +53,8 @@ struct RenderArgs {
     std::string lod = "auto";
     double lodPixels = 1;
     std::string memory = "1G";
+    // ranks (MPI)
+    std::string partition = "round-robin", assign = "kd", batch = "1M";
 };
 
 double median(std::vector<double> v)
@@ -60,6 +63,36 @@ double median(std::vector<double> v)
     std::sort(v.begin(), v.end());
     const std::size_t n = v.size();
     return n % 2 ? v[n / 2] : 0.5 * (v[n / 2 - 1] + v[n / 2]);
+}
+
+/// Per-rank part of the stats (RenderStats::ranks, rank 0 of a multi-rank run).
+nlohmann::json ranksJson(const stages::RenderStats& s)
+{
+    nlohmann::json out = nlohmann::json::array();
+    for (const auto& r : s.ranks) {
+        nlohmann::json stagesJson = nlohmann::json::object();
+        for (const auto& st : r.stages)
+            stagesJson[st.stage] = {{"count", st.count}, {"total_ms", st.totalMs}, {"bytes", st.bytes}};
+        out.push_back({{"rank", r.rank},
+                       {"bricks_assigned", r.bricksAssigned},
+                       {"bricks_cast", r.bricksCast},
+                       {"samples", r.samples},
+                       {"fragments_produced", r.fragmentsProduced},
+                       {"fragments_kept", r.fragmentsKept},
+                       {"fragments_sent", r.fragmentsSent},
+                       {"fragments_received", r.fragmentsReceived},
+                       {"bytes_sent", r.bytesSent},
+                       {"bytes_received", r.bytesReceived},
+                       {"batches_sent", r.batchesSent},
+                       {"bytes_read", r.bytesRead},
+                       {"wall_ms", r.wallMs},
+                       {"map_phase_ms", r.mapPhaseMs},
+                       {"exchange_ms", r.exchangeMs},
+                       {"sort_ms", r.sortMs},
+                       {"reduce_ms", r.reduceMs},
+                       {"stages", stagesJson}});
+    }
+    return out;
 }
 
 nlohmann::json statsJson(const RenderArgs& a, const stages::RenderStats& s, const std::vector<double>& frameMs, bool resident)
@@ -78,7 +111,7 @@ nlohmann::json statsJson(const RenderArgs& a, const stages::RenderStats& s, cons
             {"brick", a.brick},
             {"value_range", {s.valueRange.first, s.valueRange.second}},
             {"bricks", {{"total", s.bricksTotal}, {"cast", s.bricksCast}, {"empty", s.bricksEmpty},
-                        {"skipped_by_stats", s.bricksSkippedByStats}, {"outside_view", s.bricksOutsideView},
+                        {"skipped_by_stats", s.bricksSkippedByStats}, {"occluded", s.bricksOccluded}, {"outside_view", s.bricksOutsideView},
                         {"read", s.bricksRead}, {"per_level", s.bricksPerLevel}}},
             {"io", {{"bytes_read", s.io.bytesRead}, {"bytes_decoded", s.io.bytesDecoded}, {"cache_hits", s.io.cacheHits},
                     {"cache_misses", s.io.cacheMisses}}},
@@ -94,15 +127,22 @@ nlohmann::json statsJson(const RenderArgs& a, const stages::RenderStats& s, cons
             {"frame_ms", frameMs},
             {"median_frame_ms", median(frameMs)},
             {"resident", resident},
-            {"stages", stagesJson}};
+            {"stages", stagesJson},
+            {"transport", pipeline::describeTransport(&pipeline::processTransport())},
+            {"partition", a.partition},
+            {"assign", a.assign},
+            {"batch_bytes", parseBytes(a.batch, "--batch")},
+            {"ranks", ranksJson(s)}};
 }
 
 void printSummary(const RenderArgs& a, const stages::RenderStats& s)
 {
     std::fprintf(stderr, "%s: %dx%d %s, %.1f ms\n", a.output.c_str(), a.width, a.height, a.mode.c_str(), s.wallMs);
-    std::fprintf(stderr, "bricks: %lld total, %lld read, %lld cast, %lld empty (%lld skipped unread), %lld outside the view\n",
+    std::fprintf(stderr,
+                 "bricks: %lld total, %lld read, %lld cast, %lld empty (%lld skipped unread), %lld occluded (unread), "
+                 "%lld outside the view\n",
                  (long long)s.bricksTotal, (long long)s.bricksRead, (long long)s.bricksCast, (long long)s.bricksEmpty,
-                 (long long)s.bricksSkippedByStats, (long long)s.bricksOutsideView);
+                 (long long)s.bricksSkippedByStats, (long long)s.bricksOccluded, (long long)s.bricksOutsideView);
     std::fprintf(stderr, "io: %.1f MB read from the file, %.1f MB decoded, chunk cache %llu hits / %llu misses\n",
                  double(s.io.bytesRead) * 1e-6, double(s.io.bytesDecoded) * 1e-6, (unsigned long long)s.io.cacheHits,
                  (unsigned long long)s.io.cacheMisses);
@@ -135,6 +175,9 @@ void checkOutput(const std::string& output, const std::string& input)
 
 int runRender(const RenderArgs& a)
 {
+    // MPI when started by a launcher (every rank renders its share), else the local queue.
+    // Made first, so that errors below are reported once, by rank 0 (tools/voxstream.cpp).
+    pipeline::Transport& transport = pipeline::processTransport();
     checkOutput(a.output, a.input);
     std::unique_ptr<tbb::global_control> threads;
     if (a.threads > 0)
@@ -168,6 +211,13 @@ int runRender(const RenderArgs& a)
     if (!a.spacing.empty()) o.spacing = storage::parseVec3(a.spacing, "--spacing", true);
     if (!a.origin.empty()) o.origin = storage::parseVec3(a.origin, "--origin", false);
     const auto bg = storage::parseVec3(a.background, "--background", false);
+    if (a.partition == "round-robin") o.partition = pipeline::KeyPartition::Kind::RoundRobin;
+    else if (a.partition == "tiles") o.partition = pipeline::KeyPartition::Kind::Tiles;
+    else throw InputError("--partition must be round-robin or tiles, got '" + a.partition + "'");
+    if (a.assign == "kd") o.assign = stages::RenderOptions::BrickAssign::Kd;
+    else if (a.assign == "round-robin") o.assign = stages::RenderOptions::BrickAssign::RoundRobin;
+    else throw InputError("--assign must be kd or round-robin, got '" + a.assign + "'");
+    o.batchBytes = std::size_t(parseBytes(a.batch, "--batch"));
 
     if (a.frames < 1 || a.frames > 100000) throw InputError("--frames must be in [1, 100000]");
     const std::uint64_t memory = parseBytes(a.memory, "--memory");
@@ -182,7 +232,7 @@ int runRender(const RenderArgs& a)
     } else {
         volume = storage::openVolume(a.input, open);
     }
-    if (volume->info().readPath.find("slower") != std::string::npos)
+    if (transport.rank() == 0 && volume->info().readPath.find("slower") != std::string::npos)
         std::fprintf(stderr, "voxstream render: note: %s: read through %s\n", a.input.c_str(), volume->info().readPath.c_str());
     o.lod = a.lod == "auto" ? -1 : int(parseDoubles<1>(a.lod, "--lod")[0]);
     if (a.lod != "auto" && (o.lod < 0 || std::to_string(o.lod) != a.lod))
@@ -200,7 +250,6 @@ int runRender(const RenderArgs& a)
         if (store)
             for (std::size_t k = 1; k < store->levels.size(); ++k) store->levels[k]->setCacheCapacity(std::size_t(memory / 16));
     }
-    pipeline::LocalTransport transport;
     stages::Renderer renderer(*volume, o, transport);
     stages::RenderResult result;
     std::vector<double> frameMs;
@@ -265,6 +314,11 @@ Runner addRender(CLI::App& app)
     cmd->add_option("--stats", args->statsPath, "write render statistics as JSON");
     cmd->add_option("--frames", args->frames, "render the frame N times (timing; the last image is written)")->capture_default_str();
     cmd->add_option("--memory", args->memory, "memory budget; the volume is held in memory when it fits half of it")->capture_default_str();
+    cmd->add_option("--partition", args->partition, "pixels among ranks: round-robin (pixel % ranks) or tiles (64^2 tiles dealt round-robin)")
+        ->capture_default_str();
+    cmd->add_option("--assign", args->assign, "bricks among ranks: kd (k-d split of the brick grid) or round-robin")
+        ->capture_default_str();
+    cmd->add_option("--batch", args->batch, "fragment batch size sent to another rank (bytes, K/M/G)")->capture_default_str();
     cmd->add_flag("--no-empty-skip", args->noEmptySkip, "cast every brick and sample, even where the TF is transparent (same image, slower)");
     cmd->add_flag("-v,--verbose", args->verbose, "print a per-stage summary on stderr");
     return [args] { return runRender(*args); };

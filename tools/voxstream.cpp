@@ -9,6 +9,7 @@
 
 #include "gpu/device.hpp"
 #include "pipeline/error.hpp"
+#include "pipeline/launch.hpp"
 #include "tools/cli.hpp"
 
 namespace {
@@ -31,6 +32,10 @@ int versionCommand()
     for (const auto& d : devices)
         std::cout << "cuda device " << d.index << ": " << d.name << ", sm_" << d.major << d.minor << ", "
                   << d.totalBytes / (1 << 20) << " MiB (" << d.freeBytes / (1 << 20) << " MiB free)\n";
+    // Without a launcher this only reads the environment: MPI is not initialized.
+    vx::pipeline::Transport* t = vx::pipeline::detectLauncher().launched ? &vx::pipeline::processTransport() : nullptr;
+    std::cout << "mpi transport: " << (vx::pipeline::builtWithMpi() ? "built" : "not built") << "\n";
+    std::cout << "transport: " << vx::pipeline::describeTransport(t) << "\n";
     return 0;
 }
 
@@ -56,16 +61,38 @@ int main(int argc, char** argv)
         std::cerr << "voxstream: error: " << oneLine(e.what()) << " (see --help)\n";
         return 2;
     }
+    // MPI_Finalize (collective) when main returns; the many-rank error path aborts instead.
+    struct TransportRelease {
+        ~TransportRelease() { vx::pipeline::releaseProcessTransport(); }
+    } release;
     for (auto& [name, run] : runners) {
         if (!app.got_subcommand(name)) continue;
         try {
             return run();
-        } catch (const vx::InputError& e) {
-            std::cerr << "voxstream " << name << ": error: " << oneLine(e.what()) << "\n";
-            return 2;
         } catch (const std::exception& e) {
-            std::cerr << "voxstream " << name << ": failed: " << oneLine(e.what()) << "\n";
-            return 1;
+            const bool input = dynamic_cast<const vx::InputError*>(&e) != nullptr;
+            const int code = input ? 2 : 1;
+            vx::pipeline::Transport* t = vx::pipeline::processTransportIfMade();
+            if (!t || t->size() == 1) {
+                std::cerr << "voxstream " << name << (input ? ": error: " : ": failed: ") << oneLine(e.what()) << "\n";
+                return code;
+            }
+            // Many ranks (STYLE habit 10): this one place logs with the rank and ends the job.
+            const int rank = t->rank();
+            const auto report = [&] {
+                std::fprintf(stderr, "voxstream %s: error (rank %d): %s\n", name.c_str(), rank, oneLine(e.what()).c_str());
+                std::fflush(stderr);
+            };
+            if (input) {
+                // Bad input fails alike on every rank: rank 0 reports it and all exit together.
+                if (rank == 0) report();
+                if (vx::pipeline::agreeToExit(*t, 5.0)) return code;
+                if (rank != 0) report(); // only some ranks failed: rank 0 may not have spoken
+            } else {
+                report();
+            }
+            vx::pipeline::abortJob(*t, code); // MPI_Abort: every rank ends within seconds
+            return code;
         }
     }
     return 2;
