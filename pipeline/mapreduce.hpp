@@ -152,6 +152,7 @@ public:
         out.stats = {};
         std::atomic<std::size_t> items{0}, emitted{0}, kept{0}, sent{0};
 
+        m_received = 0; // before the exchange opens: batches may arrive at once (MPI thread)
         m_transport.beginExchange([this](int, std::span<const std::byte> bytes) {
             VX_CHECK(bytes.size() % sizeof(Value) == 0);
             trace::ScopedSpan span("receive", -1, bytes.size());
@@ -159,7 +160,6 @@ public:
             m_store.ingest(values, m_partition, m_transport.rank());
             m_received.fetch_add(bytes.size() / sizeof(Value), std::memory_order_relaxed);
         });
-        m_received = 0;
         struct ExchangeGuard { // ends the exchange on the error path too
             Transport& t; bool open = true;
             void end() { if (open) { open = false; t.endExchange(); } }

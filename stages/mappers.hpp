@@ -11,6 +11,7 @@
 #include <atomic>
 #include <cmath>
 #include <limits>
+#include <memory>
 #include <span>
 #include <type_traits>
 #include <vector>
@@ -64,16 +65,51 @@ struct BrickRange {
 };
 
 /// One brick's voxels (owned box plus apron) as float32, x fastest, and their finite range.
-/// base points either into `voxels` (a copy assembled from the file) or straight into a
-/// resident volume, with that array's strides.
+/// base points either into `voxels` (assembled from the file) or into the brick cache.
 struct BrickSlot {
     std::vector<float> voxels;
+    std::shared_ptr<const std::vector<float>> cached; ///< the brick cache's copy, when it has one
     const float* base = nullptr;
     long strideY = 0, strideZ = 0;
     float lo = 0, hi = 0;
     bool anyFinite = false;
     const BrickRange* range = nullptr; ///< the brick's cached ranges (macrocells included)
     bool occluded = false;             ///< not read: everything behind terminated rays
+};
+
+/// Assembled bricks kept across frames, [level][brick id], up to a byte budget (what does not
+/// fit is assembled again each frame). Dense bricks sample faster than a window into a whole
+/// resident volume would (they stay in cache), so this is how a volume that fits in memory
+/// is held. Different bricks may be inserted concurrently; one brick is loaded once a frame.
+class BrickCache {
+public:
+    using Brick = std::shared_ptr<const std::vector<float>>;
+    void configure(std::size_t levels, std::size_t bricks, std::size_t capacityBytes)
+    {
+        if (m_bricks.size() == levels && (levels == 0 || m_bricks[0].size() == bricks) && m_capacity == capacityBytes) return;
+        m_bricks.assign(levels, std::vector<Brick>(bricks));
+        m_capacity = capacityBytes;
+        m_bytes = 0;
+    }
+    const Brick& find(int level, std::int64_t id) const { return m_bricks[std::size_t(level)][std::size_t(id)]; }
+    /// Keeps the brick if it fits; returns the kept copy or nullptr.
+    const Brick* insert(int level, std::int64_t id, std::vector<float>&& voxels)
+    {
+        const std::size_t bytes = voxels.size() * sizeof(float);
+        if (m_bytes.fetch_add(bytes) + bytes > m_capacity) {
+            m_bytes.fetch_sub(bytes);
+            return nullptr;
+        }
+        Brick& slot = m_bricks[std::size_t(level)][std::size_t(id)];
+        slot = std::make_shared<const std::vector<float>>(std::move(voxels));
+        return &slot;
+    }
+    std::size_t bytes() const noexcept { return m_bytes.load(); }
+
+private:
+    std::vector<std::vector<Brick>> m_bricks;
+    std::size_t m_capacity = 0;
+    std::atomic<std::size_t> m_bytes{0};
 };
 
 /// Chunk source: yields the frame plan's bricks in order, loads each into a slot.
@@ -85,8 +121,8 @@ public:
     /// levels[k] is level k of detail (levels[0] the full-resolution volume); ranges[k] caches
     /// the value ranges of level k's bricks.
     BrickSource(std::vector<const storage::VolumeSource*> levels, const std::vector<BrickTask>& bricks,
-                std::vector<std::vector<BrickRange>>& ranges)
-        : m_levels(std::move(levels)), m_bricks(bricks), m_ranges(ranges)
+                std::vector<std::vector<BrickRange>>& ranges, BrickCache& cache)
+        : m_levels(std::move(levels)), m_bricks(bricks), m_ranges(ranges), m_cache(cache)
     {
     }
     bool next(Item& item)
@@ -110,20 +146,22 @@ public:
         const storage::Index3& c = t.dataCount;
         const std::size_t n = std::size_t(c[0] * c[1] * c[2]);
         const storage::VolumeSource& volume = *m_levels[std::size_t(t.level)];
-        if (const float* resident = volume.residentData()) {
-            pipeline::trace::ScopedSpan span("assemble", t.id, 0);
-            const storage::Index3& d = volume.info().dims;
-            slot.strideY = long(d[0]);
-            slot.strideZ = long(d[0] * d[1]);
-            slot.base = resident + t.dataLo[2] * slot.strideZ + t.dataLo[1] * slot.strideY + t.dataLo[0];
+        slot.strideY = long(c[0]);
+        slot.strideZ = long(c[0] * c[1]);
+        slot.cached = m_cache.find(t.level, t.id);
+        if (slot.cached && slot.cached->size() == n) {
+            slot.base = slot.cached->data();
+            m_cacheHits.fetch_add(1, std::memory_order_relaxed);
         } else {
-            pipeline::trace::ScopedSpan span("read", t.id, n * sizeof(float));
+            pipeline::trace::ScopedSpan span("assemble", t.id, n * sizeof(float));
             slot.voxels.resize(n);
             volume.read(t.dataLo, t.dataCount, slot.voxels);
             slot.base = slot.voxels.data();
-            slot.strideY = long(c[0]);
-            slot.strideZ = long(c[0] * c[1]);
             m_bytesRead.fetch_add(n * sizeof(float), std::memory_order_relaxed);
+            if (const BrickCache::Brick* kept = m_cache.insert(t.level, t.id, std::move(slot.voxels))) {
+                slot.cached = *kept;
+                slot.base = slot.cached->data();
+            }
         }
         BrickRange& r = m_ranges[std::size_t(t.level)][std::size_t(t.id)];
         if (!r.known) measure(slot, c, r);
@@ -134,6 +172,7 @@ public:
     }
     std::size_t bytesRead() const noexcept { return m_bytesRead.load(); }
     std::int64_t occludedBricks() const noexcept { return m_occluded.load(); }
+    std::int64_t cachedBricks() const noexcept { return m_cacheHits.load(); }
 
 private:
     static bool occluded(const BrickTask& t, const FrameContext& c)
@@ -205,7 +244,9 @@ private:
     std::size_t m_next = 0;
     std::atomic<std::size_t> m_bytesRead{0};
     std::atomic<std::int64_t> m_occluded{0};
+    std::atomic<std::int64_t> m_cacheHits{0};
     const FrameContext* m_occlusion = nullptr;
+    BrickCache& m_cache;
 };
 
 

@@ -7,7 +7,9 @@
 
 #include <csignal>
 #include <cstdlib>
+#include <chrono>
 #include <numeric>
+#include <thread>
 
 #include <tbb/info.h>
 #include <tbb/parallel_for.h>
@@ -108,8 +110,9 @@ std::vector<int> assignBricks(const FramePlan& plan, int ranks, RenderOptions::B
 }
 
 /// Hidden test hook (tests/mpi): VOXSTREAM_TEST_FAIL_RANK=R makes rank R's mapper throw on
-/// its first brick; VOXSTREAM_TEST_KILL_RANK=R makes it SIGKILL itself there.
-enum class TestHook { None, Throw, Kill };
+/// its first brick; VOXSTREAM_TEST_KILL_RANK=R makes it SIGKILL itself there;
+/// VOXSTREAM_TEST_HANG_RANK=R makes it hang there (for the transport's watchdog).
+enum class TestHook { None, Throw, Kill, Hang };
 
 TestHook testHookFor(int rank)
 {
@@ -119,6 +122,7 @@ TestHook testHookFor(int rank)
     };
     if (is("VOXSTREAM_TEST_KILL_RANK")) return TestHook::Kill;
     if (is("VOXSTREAM_TEST_FAIL_RANK")) return TestHook::Throw;
+    if (is("VOXSTREAM_TEST_HANG_RANK")) return TestHook::Hang;
     return TestHook::None;
 }
 
@@ -131,6 +135,7 @@ struct HookedMapper {
     void map(const BrickTask& t, const BrickSlot& slot, pipeline::Emitter<Value>& out)
     {
         if (hook == TestHook::Kill) std::raise(SIGKILL);
+        while (hook == TestHook::Hang) std::this_thread::sleep_for(std::chrono::seconds(1));
         if (hook == TestHook::Throw) throw Error("test hook: VOXSTREAM_TEST_FAIL_RANK: mapper failed on brick " + std::to_string(t.id));
         inner.map(t, slot, out);
     }
@@ -202,6 +207,7 @@ struct Renderer::State {
     std::unique_ptr<TransferTable> table;
     std::vector<std::vector<BrickRange>> brickRanges; ///< [level][brick]
     std::vector<const storage::VolumeSource*> levels;  ///< level of detail k
+    BrickCache brickCache;
     std::unique_ptr<pipeline::KeyPartition> partition;
     std::unique_ptr<DvrJob> dvr;
     std::unique_ptr<MipJob> mip;
@@ -410,7 +416,8 @@ RenderResult Renderer::render(const CameraOptions& cameraOptions)
     ctx.skipEmpty = m->options.skipEmpty;
     ctx.packets = m->options.packets;
 
-    BrickSource source(m->levels, plan.bricks, m->brickRanges);
+    m->brickCache.configure(m->levels.size(), std::size_t(plan.bricksTotal), m->options.brickCacheBytes);
+    BrickSource source(m->levels, plan.bricks, m->brickRanges, m->brickCache);
     if (m->opaqueU.size() != std::size_t(W) * std::size_t(H)) m->opaqueU = std::vector<std::atomic<float>>(std::size_t(W) * std::size_t(H));
     for (auto& o : m->opaqueU) o.store(std::numeric_limits<float>::infinity(), std::memory_order_relaxed);
     ctx.opaqueU = m->opaqueU.data();
@@ -439,6 +446,8 @@ RenderResult Renderer::render(const CameraOptions& cameraOptions)
     }
     stats.bricksCast = counters.bricksCast.load();
     stats.bricksOccluded = source.occludedBricks();
+    stats.bricksFromCache = source.cachedBricks();
+    stats.brickCacheBytes = m->brickCache.bytes();
     stats.bricksRead -= stats.bricksOccluded;
     stats.bricksEmpty = counters.bricksEmpty.load() + stats.bricksSkippedByStats;
     for (std::size_t k = 0; k < m->levels.size(); ++k) {

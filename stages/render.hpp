@@ -39,9 +39,10 @@ struct RenderOptions {
     bool skipEmpty = true; ///< skip bricks and macrocells that map to zero opacity (changes no pixel)
     bool packets = true;   ///< CPU DVR: eight rays per AVX2 packet where built (changes no pixel)
     /// A brick store being rendered (its levels of detail and per-chunk statistics); the
-    /// volume given to the Renderer is then its level 0 (or a resident copy of it).
+    /// volume given to the Renderer is then its level 0.
     const storage::OpenedStore* store = nullptr;
     int lod = -1;          ///< level of detail: -1 auto (per brick), K >= 0 forces level K
+    std::size_t brickCacheBytes = 0; ///< assembled bricks kept across frames (0: none)
     double lodPixels = 1;  ///< auto: the coarsest level whose voxels cover at most this many pixels
 
     // ---- ranks (MPI): which rank maps which brick; batch size on the wire ----
@@ -79,6 +80,8 @@ struct RenderStats {
     std::int64_t bricksRead = 0;        ///< loaded from the source (or viewed in place)
     std::int64_t bricksSkippedByStats = 0; ///< empty by the store's statistics: never read
     std::int64_t bricksOccluded = 0;       ///< behind rays that already terminated: never read
+    std::int64_t bricksFromCache = 0;      ///< taken from the brick cache (not assembled this frame)
+    std::uint64_t brickCacheBytes = 0;     ///< what the brick cache holds after the frame
     std::vector<std::int64_t> bricksPerLevel; ///< bricks loaded at each level of detail
     storage::VolumeSource::IoCounters io;     ///< of the source(s), this frame
     std::int64_t samples = 0;

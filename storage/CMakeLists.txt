@@ -8,7 +8,6 @@ add_library(vx_storage STATIC
   volume_npy.cpp
   value_range.cpp
   synthetic.cpp
-  resident.cpp
   store_reader.cpp
   codec.cpp
   brick_writer.cpp

@@ -64,7 +64,9 @@ namespace vx::storage {
 namespace fs = std::filesystem;
 
 BrickStoreInterrupted::BrickStoreInterrupted(int signal)
-    : Error(std::string("interrupted by ") + (signal == SIGTERM ? "SIGTERM" : signal == SIGINT ? "SIGINT" : "a signal")),
+    : Error(std::string("interrupted by ") + (signal == SIGTERM  ? "SIGTERM"
+                                              : signal == SIGINT ? "SIGINT"
+                                                                 : "a signal")),
       m_signal(signal)
 {
 }
@@ -85,7 +87,10 @@ using Clock = std::chrono::steady_clock;
 std::atomic<int> g_signal{0};
 static_assert(std::atomic<int>::is_always_lock_free, "the signal flag must be lock-free");
 
-extern "C" void onStopSignal(int sig) { g_signal.store(sig, std::memory_order_relaxed); }
+extern "C" void onStopSignal(int sig)
+{
+    g_signal.store(sig, std::memory_order_relaxed);
+}
 
 /// Installs the SIGINT/SIGTERM handlers for one write and restores the previous ones. A signal
 /// that was ignored (nohup, a background job) stays ignored.
@@ -132,9 +137,15 @@ void checkInterrupted()
 
 // ---- geometry helpers ----
 
-std::int64_t ceilDiv(std::int64_t a, std::int64_t b) { return (a + b - 1) / b; }
+std::int64_t ceilDiv(std::int64_t a, std::int64_t b)
+{
+    return (a + b - 1) / b;
+}
 
-std::int64_t product(const Index3& v) { return v[0] * v[1] * v[2]; }
+std::int64_t product(const Index3& v)
+{
+    return v[0] * v[1] * v[2];
+}
 
 Index3 chunkGrid(const Index3& dims, int chunk)
 {
@@ -179,10 +190,7 @@ struct View {
     Index3 lo{0, 0, 0};
     Index3 dims{0, 0, 0};
 
-    float* row(std::int64_t y, std::int64_t z) const
-    {
-        return data + ((z - lo[2]) * dims[1] + (y - lo[1])) * dims[0];
-    }
+    float* row(std::int64_t y, std::int64_t z) const { return data + ((z - lo[2]) * dims[1] + (y - lo[1])) * dims[0]; }
 };
 
 // ---- per-chunk statistics: min/max of 8 parts, combined with the neighbours' at the end ----
@@ -252,7 +260,10 @@ template <bool kCheckFinite> Summary summarizeT(const float* v, const Index3& n)
     return s;
 }
 
-bool isIntegral(DType t) { return t != DType::F32 && t != DType::F64; }
+bool isIntegral(DType t)
+{
+    return t != DType::F32 && t != DType::F64;
+}
 
 Summary summarize(DType t, const float* v, const Index3& n)
 {
@@ -420,8 +431,8 @@ public:
         const h5::Id fapl(checkedWrite(H5Pcreate(H5P_FILE_ACCESS), "H5Pcreate", target, ""));
         // The 1.10 format: fixed-size chunked datasets get a fixed-array chunk index (O(1)
         // lookups for the renderer's direct chunk reads). Readers need HDF5 >= 1.10.
-        checkedWrite(H5Pset_libver_bounds(fapl.get(), H5F_LIBVER_V110, H5F_LIBVER_V110), "H5Pset_libver_bounds",
-                     target, "");
+        checkedWrite(H5Pset_libver_bounds(fapl.get(), H5F_LIBVER_V110, H5F_LIBVER_V110), "H5Pset_libver_bounds", target,
+                     "");
         m_id = checkedWrite(H5Fcreate(path.c_str(), H5F_ACC_TRUNC, H5P_DEFAULT, fapl.get()), "H5Fcreate", target, "");
     }
     hid_t get() const noexcept { return m_id; }
@@ -531,8 +542,8 @@ void writeIntAttribute(hid_t obj, const char* name, long long value, const fs::p
 {
     h5::Lock lock;
     h5::Id space(checkedWrite(H5Screate(H5S_SCALAR), "H5Screate", target, name));
-    h5::Id attr(checkedWrite(H5Acreate2(obj, name, H5T_STD_I64LE, space.get(), H5P_DEFAULT, H5P_DEFAULT),
-                             "H5Acreate2", target, name));
+    h5::Id attr(checkedWrite(H5Acreate2(obj, name, H5T_STD_I64LE, space.get(), H5P_DEFAULT, H5P_DEFAULT), "H5Acreate2",
+                             target, name));
     checkedWrite(H5Awrite(attr.get(), H5T_NATIVE_LLONG, &value), "H5Awrite", target, name);
 }
 
@@ -672,9 +683,9 @@ void syncFile(const fs::path& p, const fs::path& target)
 // ---- working sets: tokens that are the buffers (STYLE.md habit 7) ----
 
 struct Work {
-    std::vector<float> data;          ///< one chunk as float32 (level 0: read from the input)
-    std::vector<std::byte> encoded;   ///< the chunk in the stored dtype, padded to the chunk shape
-    std::vector<std::byte> shuffled;  ///< after the byte shuffle (when on)
+    std::vector<float> data;         ///< one chunk as float32 (level 0: read from the input)
+    std::vector<std::byte> encoded;  ///< the chunk in the stored dtype, padded to the chunk shape
+    std::vector<std::byte> shuffled; ///< after the byte shuffle (when on)
     std::vector<std::byte> compressed;
 };
 
@@ -818,7 +829,8 @@ private:
     template <class F> void parallel(std::size_t n, F&& body)
     {
         m_arena->execute([&] {
-            tbb::parallel_for(std::size_t(0), n, [&](std::size_t i) { tbb::this_task_arena::isolate([&] { body(i); }); });
+            tbb::parallel_for(std::size_t(0), n,
+                              [&](std::size_t i) { tbb::this_task_arena::isolate([&] { body(i); }); });
         });
     }
 
@@ -974,8 +986,8 @@ void BrickWriter::createDatasets()
             checkedWrite(H5Pset_filter(dcpl.get(), kFilterZstd, H5Z_FLAG_OPTIONAL, 1, &zstdLevel), "H5Pset_filter",
                          m_target, level.name);
         }
-        level.dset = h5::datasetCreate(m_file.get(), level.name, fileType(m_dtype), space.get(), lcpl.get(),
-                                       dcpl.get(), dapl.get(), ctx + ":" + level.name);
+        level.dset = h5::datasetCreate(m_file.get(), level.name, fileType(m_dtype), space.get(), lcpl.get(), dcpl.get(),
+                                       dapl.get(), ctx + ":" + level.name);
         level.summaries.assign(static_cast<std::size_t>(product(level.grid)), Summary{});
     }
 }
@@ -1076,7 +1088,8 @@ void BrickWriter::node(int k, const Index3& p)
         const Level& above = m_levels[static_cast<std::size_t>(k + 1)];
         const Index3 pp{p[0] / 2, p[1] / 2, p[2] / 2};
         const View dst{m_parents[static_cast<std::size_t>(k + 1)].data(),
-                       {pp[0] * m_chunk, pp[1] * m_chunk, pp[2] * m_chunk}, chunkCount(pp, above.geo.dims, m_chunk)};
+                       {pp[0] * m_chunk, pp[1] * m_chunk, pp[2] * m_chunk},
+                       chunkCount(pp, above.geo.dims, m_chunk)};
         downsample(m_dtype, data, {p[0] * m_chunk, p[1] * m_chunk, p[2] * m_chunk}, n, dst);
     }
 }
@@ -1172,8 +1185,8 @@ void BrickWriter::emit(int k, const Index3& c, const float* data, const Index3& 
     }
     zstdCompress(plain, m_options.zstdLevel, w.compressed);
     checkInterrupted();
-    writeChunk(m_file.get(), level.dset.get(), {c[0] * m_chunk, c[1] * m_chunk, c[2] * m_chunk}, w.compressed,
-               *m_room, m_target, level.name);
+    writeChunk(m_file.get(), level.dset.get(), {c[0] * m_chunk, c[1] * m_chunk, c[2] * m_chunk}, w.compressed, *m_room,
+               m_target, level.name);
     m_chunksWritten.fetch_add(1, std::memory_order_relaxed);
     m_bytesIn.fetch_add(level.chunkBytes, std::memory_order_relaxed);
     m_bytesOut.fetch_add(w.compressed.size(), std::memory_order_relaxed);
@@ -1327,8 +1340,8 @@ std::uint64_t brickInputCacheBytes(const VolumeInfo& info, const BrickStoreOptio
     // Input chunks that tile ours are each read by exactly one of our chunks: a cache would
     // only hold dead chunks (and fault in fresh pages for each). Keep room for the few in flight.
     const bool tiles = options.chunk > 0 && std::all_of(in.begin(), in.end(), [&](std::int64_t c) {
-        return c > 0 && options.chunk % c == 0;
-    });
+                           return c > 0 && options.chunk % c == 0;
+                       });
     if (tiles) {
         return std::min<std::uint64_t>(options.memoryBytes / 8, 2 * inBytes);
     }

@@ -52,9 +52,15 @@ ProgressBar::ProgressBar(std::string label, std::uint64_t totalBytes, bool enabl
     }
 }
 
-ProgressBar::~ProgressBar() { abandon(); }
+ProgressBar::~ProgressBar()
+{
+    abandon();
+}
 
-bool ProgressBar::stderrIsTerminal() noexcept { return ::isatty(STDERR_FILENO) == 1; }
+bool ProgressBar::stderrIsTerminal() noexcept
+{
+    return ::isatty(STDERR_FILENO) == 1;
+}
 
 std::string ProgressBar::frame(std::string_view label, std::uint64_t done, std::uint64_t total, double seconds)
 {

@@ -55,9 +55,6 @@ public:
     /// dst.size() == count[0] * count[1] * count[2]. The box must lie inside dims.
     /// @throw vx::InputError when the file turns out corrupt, vx::Error on I/O failure.
     virtual void read(const Index3& lo, const Index3& count, std::span<float> dst) const = 0;
-    /// The whole volume as float32, x fastest, when it is held in memory (ResidentVolume);
-    /// nullptr otherwise. Bricks of a resident volume are viewed in place, not copied.
-    virtual const float* residentData() const noexcept { return nullptr; }
 
     /// What read() has done so far (all threads).
     struct IoCounters {
@@ -72,10 +69,6 @@ public:
     virtual void setCacheCapacity(std::size_t bytes) { (void)bytes; }
 };
 
-/// Reads a whole volume into memory as float32 (z-slabs, parallel conversion), so that
-/// repeated frames read no file. The caller decides whether it fits (see voxelCount()).
-/// @throw what source.read() throws.
-std::unique_ptr<VolumeSource> loadResident(const VolumeSource& source);
 
 /// How to interpret a raw file that has no JSON sidecar.
 struct OpenOptions {

@@ -15,6 +15,7 @@
 #include <tbb/parallel_for.h>
 
 #include "pipeline/error.hpp"
+#include "pipeline/trace.hpp"
 #include "storage/chunk_cache.hpp"
 #include "storage/codec.hpp"
 #include "storage/dtype.hpp"
@@ -455,6 +456,7 @@ void Hdf5VolumeSource::read(const Index3& lo, const Index3& count, std::span<flo
     const std::vector<hsize_t> extent{static_cast<hsize_t>(count[2]), static_cast<hsize_t>(count[1]),
                                       static_cast<hsize_t>(count[0])};
     try {
+        pipeline::trace::ScopedSpan span("read", -1, dst.size() * dtypeSize(m_info.dtype));
         // A fresh file dataspace per call: selections are state, and read() runs on many threads.
         h5::Id fileSpace = h5::datasetSpace(m_dset.get(), name);
         h5::spaceSelectHyperslab(fileSpace.get(), start, extent, name);
@@ -496,11 +498,18 @@ ChunkCache::Ptr Hdf5VolumeSource::decodedChunk(const Index3& ci) const
         std::uint32_t mask = 0;
         const std::vector<hsize_t> offset{hsize_t(ci[2] * C[2]), hsize_t(ci[1] * C[1]), hsize_t(ci[0] * C[0])};
         auto decoded = std::make_shared<ChunkCache::Bytes>();
-        if (!h5::datasetReadChunk(m_dset.get(), offset, raw, mask, m_info.name)) {
+        bool stored = false;
+        {
+            pipeline::trace::ScopedSpan span("read", std::int64_t(key), 0);
+            stored = h5::datasetReadChunk(m_dset.get(), offset, raw, mask, m_info.name);
+            span.setBytes(raw.size());
+        }
+        if (!stored) {
             decoded->assign(bytes, std::byte{0}); // never written: the fill value
             return decoded;
         }
         m_bytesRead.fetch_add(raw.size(), std::memory_order_relaxed);
+        pipeline::trace::ScopedSpan span("decode", std::int64_t(key), bytes);
         try {
             if (m_pipeline.empty()) {
                 if (raw.size() != bytes) throw InputError("corrupt chunk: " + std::to_string(raw.size()) + " bytes, expected " + std::to_string(bytes));

@@ -23,6 +23,7 @@
 #include <vector>
 
 #include "pipeline/error.hpp"
+#include "pipeline/trace.hpp"
 #include "storage/dtype.hpp"
 #include "storage/volume_detail.hpp"
 
@@ -424,6 +425,7 @@ NpyVolumeSource::NpyVolumeSource(const fs::path& path, const std::string& name) 
 
 void NpyVolumeSource::read(const Index3& lo, const Index3& count, std::span<float> dst) const
 {
+    pipeline::trace::ScopedSpan span("read", -1, dst.size() * dtypeSize(m_info.dtype));
     for (int a = 0; a < 3; ++a) {
         VX_CHECK(lo[a] >= 0 && count[a] >= 0 && lo[a] + count[a] <= m_info.dims[a]);
     }

@@ -8,7 +8,7 @@
 // furthest at or before its first byte, or starts a fresh one from the beginning of the
 // payload. Cost: a read at decompressed offset o inflates from that decoder's position to o,
 // and a box inflates every byte between its first and last voxel.
-//  - Reads in increasing z order (writers converting the volume, value scans, loadResident's
+//  - Reads in increasing z order (writers converting the volume, value scans, whole-volume
 //    slabs per thread) are linear overall: about one inflate of the payload.
 //  - A brick (a box narrower than the volume) still inflates all of its z-layer's bytes, so
 //    reading a layer of N bricks inflates that layer N times; with more than kMaxGzipDecoders
@@ -39,6 +39,7 @@
 #include <vector>
 
 #include "pipeline/error.hpp"
+#include "pipeline/trace.hpp"
 #include "storage/dtype.hpp"
 #include "storage/volume_detail.hpp"
 
@@ -1024,6 +1025,7 @@ NrrdVolumeSource::NrrdVolumeSource(const fs::path& headerPath, const std::string
 
 void NrrdVolumeSource::read(const Index3& lo, const Index3& count, std::span<float> dst) const
 {
+    pipeline::trace::ScopedSpan span("read", -1, dst.size() * dtypeSize(m_info.dtype));
     for (int a = 0; a < 3; ++a) {
         VX_CHECK(lo[a] >= 0 && count[a] >= 0 && lo[a] + count[a] <= m_info.dims[a]);
     }

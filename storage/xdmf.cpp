@@ -97,8 +97,9 @@ std::string brickStoreXdmf(std::string_view h5FileName, std::string_view attribu
         x += "      <Geometry GeometryType=\"ORIGIN_DXDYDZ\">\n";
         x += "        <DataItem Name=\"Origin\" Dimensions=\"3\" NumberType=\"Float\" Precision=\"8\" Format=\"XML\">" +
              number(g.origin[2]) + " " + number(g.origin[1]) + " " + number(g.origin[0]) + "</DataItem>\n";
-        x += "        <DataItem Name=\"Spacing\" Dimensions=\"3\" NumberType=\"Float\" Precision=\"8\" Format=\"XML\">" +
-             number(g.spacing[2]) + " " + number(g.spacing[1]) + " " + number(g.spacing[0]) + "</DataItem>\n";
+        x +=
+            "        <DataItem Name=\"Spacing\" Dimensions=\"3\" NumberType=\"Float\" Precision=\"8\" Format=\"XML\">" +
+            number(g.spacing[2]) + " " + number(g.spacing[1]) + " " + number(g.spacing[0]) + "</DataItem>\n";
         x += "      </Geometry>\n";
         x += "      <Attribute Name=\"" + name + "\" AttributeType=\"Scalar\" Center=\"Node\">\n";
         x += "        <DataItem Dimensions=\"" + dims + "\" NumberType=\"" + type + "\" Precision=\"" +
@@ -114,9 +115,7 @@ std::string brickStoreXdmf(std::string_view h5FileName, std::string_view attribu
 
 void writeTextFile(const std::filesystem::path& path, std::string_view text)
 {
-    const auto fail = [&](const char* what) {
-        throw Error(path.string() + ": " + what + ": " + std::strerror(errno));
-    };
+    const auto fail = [&](const char* what) { throw Error(path.string() + ": " + what + ": " + std::strerror(errno)); };
     const int fd = ::open(path.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0666);
     if (fd < 0) {
         fail("cannot create");

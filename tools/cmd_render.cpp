@@ -111,7 +111,7 @@ nlohmann::json statsJson(const RenderArgs& a, const stages::RenderStats& s, cons
             {"brick", a.brick},
             {"value_range", {s.valueRange.first, s.valueRange.second}},
             {"bricks", {{"total", s.bricksTotal}, {"cast", s.bricksCast}, {"empty", s.bricksEmpty},
-                        {"skipped_by_stats", s.bricksSkippedByStats}, {"occluded", s.bricksOccluded}, {"outside_view", s.bricksOutsideView},
+                        {"skipped_by_stats", s.bricksSkippedByStats}, {"occluded", s.bricksOccluded}, {"from_cache", s.bricksFromCache}, {"outside_view", s.bricksOutsideView},
                         {"read", s.bricksRead}, {"per_level", s.bricksPerLevel}}},
             {"io", {{"bytes_read", s.io.bytesRead}, {"bytes_decoded", s.io.bytesDecoded}, {"cache_hits", s.io.cacheHits},
                     {"cache_misses", s.io.cacheMisses}}},
@@ -238,11 +238,12 @@ int runRender(const RenderArgs& a)
     if (a.lod != "auto" && (o.lod < 0 || std::to_string(o.lod) != a.lod))
         throw InputError("--lod must be auto or a level number, got '" + a.lod + "'");
     o.lodPixels = a.lodPixels;
-    // Hold the volume in memory when it fits half the budget: frames then read no file.
+    // Hold the volume in memory (as assembled bricks) when it fits half the budget: later
+    // frames then read no file.
     // Otherwise bricks stream through a chunk cache of a quarter of it.
     const bool resident = std::uint64_t(volume->info().voxelCount()) * sizeof(float) <= memory / 2;
     if (resident) {
-        volume = storage::loadResident(*volume);
+        o.brickCacheBytes = std::size_t(memory / 2); // bricks assembled once, kept for every frame
     } else {
         // A quarter of the budget, but room for the chunks that bricks in flight share
         // (a brick's apron reaches into 7 neighbouring chunks).

@@ -296,7 +296,7 @@ void checkStore(const fs::path& store, const MemoryVolume& source, const BrickSt
         Index3 dims{};
         bool shuffled = false;
         const std::vector<float> level = readLevelRaw(store, k, t, dims, shuffled);
-        CHECK(shuffled == (o.shuffle && dtypeSize(t) > 1));
+        CHECK(shuffled == o.shuffle); // in the pipeline when asked for (an identity for 1-byte types)
         CHECK(dims == geometry[std::size_t(k)].dims);
         if (k == 0) {
             REQUIRE(level.size() == prev.size());
@@ -346,7 +346,7 @@ void checkStore(const fs::path& store, const MemoryVolume& source, const BrickSt
                         }
                     }
                     const std::size_t at = std::size_t(((cz * sd[1] + cy) * sd[2] + cx) * 2);
-                    REQUIRE(stats[at] <= lo);  // brackets the truth...
+                    REQUIRE(stats[at] <= lo); // brackets the truth...
                     REQUIRE(stats[at + 1] >= hi);
                     loose += (stats[at] == lo && stats[at + 1] == hi) ? 0 : 1; // ...and this writer is exact
                 }
@@ -435,17 +435,15 @@ TEST_CASE("Every level of a u8, u16 and f32 store round-trips exactly, with exac
         int zstd;
     };
     const Case cases[] = {
-        {DType::U8, {100, 37, 250}, 32, false, 3},
-        {DType::U16, {100, 37, 250}, 64, true, 1},
-        {DType::F32, {100, 37, 250}, 32, true, 9},
-        {DType::F32, {33, 70, 17}, 16, false, 3},
+        {DType::U8, {100, 37, 250}, 32, false, 3}, {DType::U16, {100, 37, 250}, 64, true, 1},
+        {DType::F32, {100, 37, 250}, 32, true, 9}, {DType::F32, {33, 70, 17}, 16, false, 3},
         {DType::I16, {45, 23, 31}, 8, true, 3},
     };
     for (const Case& c : cases) {
         CAPTURE(dtypeName(c.dtype));
         CAPTURE(c.chunk);
-        const fs::path dir = scratch(std::string("roundtrip_") + std::string(dtypeName(c.dtype)) + "_" +
-                                     std::to_string(c.chunk));
+        const fs::path dir =
+            scratch(std::string("roundtrip_") + std::string(dtypeName(c.dtype)) + "_" + std::to_string(c.chunk));
         const MemoryVolume volume = patternVolume(c.dtype, c.dims, c.dtype == DType::F32);
         BrickStoreOptions o;
         o.chunk = c.chunk;
@@ -511,7 +509,8 @@ TEST_CASE("The root attributes describe the store and isBrickStore recognizes it
     CHECK(rootString(store, "format") == kStoreFormatName);
     CHECK(rootAttribute(store, "format_version") == std::vector<double>{1});
     CHECK(rootAttribute(store, "chunk") == std::vector<double>{16});
-    CHECK(rootAttribute(store, "levels") == std::vector<double>{double(levelPyramid({{40, 30, 20}, {}, {}}, 16).size())});
+    CHECK(rootAttribute(store, "levels") ==
+          std::vector<double>{double(levelPyramid({{40, 30, 20}, {}, {}}, 16).size())});
     CHECK(rootAttribute(store, "spacing") == std::vector<double>{0.5, 1.0, 2.0});
     CHECK(rootAttribute(store, "origin") == std::vector<double>{-1.0, 0.0, 10.0});
     float lo = std::numeric_limits<float>::infinity(), hi = -lo;
@@ -551,8 +550,8 @@ TEST_CASE("The XDMF sidecar names every level with its geometry in z y x order")
     CHECK(x.find("v.h5:/levels/4") == std::string::npos);
     CHECK(x.find("Dimensions=\"250 37 100\"") != std::string::npos);
     CHECK(x.find("Dimensions=\"125 19 50\"") != std::string::npos);
-    CHECK(x.find(">10 0 -1<") != std::string::npos);        // level-0 origin, z y x
-    CHECK(x.find(">2 1 0.5<") != std::string::npos);        // level-0 spacing, z y x
+    CHECK(x.find(">10 0 -1<") != std::string::npos); // level-0 origin, z y x
+    CHECK(x.find(">2 1 0.5<") != std::string::npos); // level-0 spacing, z y x
     CHECK(x.find("NumberType=\"UChar\" Precision=\"1\"") != std::string::npos);
     const LevelGeometry one{{2, 3, 4}, {1, 1, 1}, {0, 0, 0}};
     const std::string escaped = brickStoreXdmf("a&b.h5", "d<1>", DType::F32, std::span(&one, 1));
@@ -598,7 +597,9 @@ TEST_CASE("Bad options and targets throw InputError and leave no file")
 
     // Output == input (same inode, under another name too).
     const fs::path input = dir / "in.h5";
-    { std::ofstream(input) << "x"; }
+    {
+        std::ofstream(input) << "x";
+    }
     const MemoryVolume named(volume.info().dims, DType::U8, volume.values(), input.string() + ":/v");
     CHECK_THROWS_AS(writeBrickStore(named, input.string(), BrickStoreOptions{}), vx::InputError);
     fs::create_hard_link(input, dir / "alias.h5");
@@ -620,10 +621,14 @@ TEST_CASE("A failing input or a signal mid-way removes the temporary and leaves 
     CHECK_THROWS_WITH_AS(writeBrickStore(volume, store.string(), o), "disk read failed", vx::Error);
     CHECK(folderEntries(dir).empty());
 
-    { std::ofstream(store) << "earlier"; }
+    {
+        std::ofstream(store) << "earlier";
+    }
     // SIGINT at its default (a test runner may start us with it ignored, which the writer
     // would respect); the writer's handler only sets a flag.
-    struct sigaction dfl {}, before {}, after {};
+    struct sigaction dfl {};
+    struct sigaction before {};
+    struct sigaction after {};
     dfl.sa_handler = SIG_DFL;
     sigemptyset(&dfl.sa_mask);
     sigaction(SIGINT, &dfl, &before);

@@ -395,8 +395,7 @@ TEST_CASE("Gzip-encoded NRRD files read any box, in any order, from many threads
             th.join();
         }
         CHECK(wrong == 0);
-        const auto resident = loadResident(*source);
-        CHECK(std::equal(values.begin(), values.end(), resident->residentData()));
+        CHECK(readBox(*source, {0, 0, 0}, dims) == expectedBox(values, dims, {0, 0, 0}, dims)); // the whole volume at once
         const auto [lo, hi] = valueRange(*source, 4096); // many small slabs in z order
         CHECK(lo == *std::min_element(values.begin(), values.end()));
         CHECK(hi == *std::max_element(values.begin(), values.end()));
