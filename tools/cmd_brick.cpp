@@ -1,6 +1,5 @@
 // `voxstream brick INPUT -o STORE.h5`: convert a volume into the brick store (re-chunked,
 // zstd, level-of-detail pyramid, per-chunk statistics), never holding it in memory.
-#include <malloc.h>
 
 #include <cstdint>
 #include <iomanip>
@@ -65,22 +64,9 @@ std::string megabytes(double bytes)
     return s.str();
 }
 
-/// Chunk-sized blocks (about 1 MiB each) come and go for every chunk the input reader
-/// decodes. glibc's defaults hand such blocks back to the kernel and fault them in again for
-/// the next chunk, which cost as much as the compression (page faults are slow in VMs): keep
-/// them in the heap instead. Peak use is still what --memory bounds; only reuse changes. On
-/// the 512^3 f32 HDF5 input this took bricking from 185 to 258 MB/s. Process-wide, so set
-/// here in the CLI, never in the library.
-void keepFreedChunksInHeap()
-{
-    // mallopt returns 0 when it refuses a value; the defaults are then simply kept.
-    mallopt(M_MMAP_THRESHOLD, 32 << 20);
-    mallopt(M_TRIM_THRESHOLD, 128 << 20);
-}
 
 int runBrick(const BrickArgs& a)
 {
-    keepFreedChunksInHeap();
     BrickStoreOptions options;
     options.chunk = a.chunk;
     options.levels = parseLevels(a.levels);
