@@ -2,9 +2,16 @@
 
 #include <algorithm>
 #include <atomic>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
 #include <map>
 #include <memory>
 #include <mutex>
+#include <set>
+#include <utility>
+
+#include "pipeline/error.hpp"
 
 namespace vx::pipeline::trace {
 namespace {
@@ -106,6 +113,83 @@ std::vector<StageSummary> summarize(const std::vector<Span>& spans)
         out.push_back(s);
     }
     return out;
+}
+
+namespace {
+
+/// Stage names are identifiers today; escape anyway so that the file stays valid JSON.
+std::string jsonString(const char* text)
+{
+    std::string out = "\"";
+    for (const char* c = text; *c; ++c) {
+        const unsigned char u = static_cast<unsigned char>(*c);
+        if (u == '"' || u == '\\') out += '\\', out += char(u);
+        else if (u < 0x20) {
+            char buf[8];
+            std::snprintf(buf, sizeof buf, "\\u%04x", u);
+            out += buf;
+        } else out += char(u);
+    }
+    return out + "\"";
+}
+
+} // namespace
+
+void writeChromeTrace(const std::string& path, const std::vector<Span>& spans, std::uint64_t originNs, const char* mainStage)
+{
+    if (originNs == 0 && !spans.empty()) {
+        originNs = spans.front().startNs;
+        for (const Span& s : spans) originNs = std::min(originNs, s.startNs);
+    }
+    std::set<std::pair<std::int32_t, std::uint32_t>> tracks;
+    std::set<std::pair<std::int32_t, std::uint32_t>> mainTracks;
+    const std::string mainName = mainStage ? mainStage : "";
+    for (const Span& s : spans) {
+        tracks.insert({s.rank, s.thread});
+        if (!mainName.empty() && mainName == s.stage) mainTracks.insert({s.rank, s.thread});
+    }
+    const std::string tmp = path + ".tmp";
+    std::ofstream f(tmp);
+    if (!f) throw Error(path + ": cannot write the trace");
+    f << "{\"displayTimeUnit\":\"ms\",\"traceEvents\":[\n";
+    bool first = true;
+    const auto sep = [&] {
+        if (!first) f << ",\n";
+        first = false;
+    };
+    std::set<std::int32_t> ranks;
+    for (const auto& [rank, thread] : tracks) {
+        if (ranks.insert(rank).second) {
+            sep();
+            f << "{\"name\":\"process_name\",\"ph\":\"M\",\"pid\":" << rank << ",\"tid\":0,\"args\":{\"name\":\"rank "
+              << rank << "\"}}";
+            sep();
+            f << "{\"name\":\"process_sort_index\",\"ph\":\"M\",\"pid\":" << rank << ",\"tid\":0,\"args\":{\"sort_index\":"
+              << rank << "}}";
+        }
+        const bool isMain = mainTracks.count({rank, thread}) != 0;
+        sep();
+        f << "{\"name\":\"thread_name\",\"ph\":\"M\",\"pid\":" << rank << ",\"tid\":" << thread
+          << ",\"args\":{\"name\":\"" << (isMain ? "main" : "thread") << " " << thread << "\"}}";
+        sep();
+        f << "{\"name\":\"thread_sort_index\",\"ph\":\"M\",\"pid\":" << rank << ",\"tid\":" << thread
+          << ",\"args\":{\"sort_index\":" << (isMain ? -1 : std::int64_t(thread)) << "}}";
+    }
+    char buf[96];
+    for (const Span& s : spans) {
+        sep();
+        const double ts = (double(s.startNs) - double(originNs)) * 1e-3;
+        const double dur = double(s.endNs - s.startNs) * 1e-3;
+        std::snprintf(buf, sizeof buf, "\"ts\":%.3f,\"dur\":%.3f", ts, dur);
+        f << "{\"name\":" << jsonString(s.stage) << ",\"cat\":\"voxstream\",\"ph\":\"X\"," << buf << ",\"pid\":" << s.rank
+          << ",\"tid\":" << s.thread << ",\"args\":{\"item\":" << s.item << ",\"bytes\":" << s.bytes << "}}";
+    }
+    f << "\n]}\n";
+    f.close();
+    if (!f) throw Error(path + ": cannot write the trace");
+    std::error_code ec;
+    std::filesystem::rename(tmp, path, ec);
+    if (ec) throw Error(path + ": cannot write the trace (" + ec.message() + ")");
 }
 
 } // namespace vx::pipeline::trace

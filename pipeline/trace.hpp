@@ -79,4 +79,13 @@ struct StageSummary {
 /// Stages in order of first appearance.
 std::vector<StageSummary> summarize(const std::vector<Span>& spans);
 
+/// Writes `spans` as Chrome trace event JSON (chrome://tracing, ui.perfetto.dev): one
+/// complete ("X") event per span with name = stage and args {item, bytes}; pid = rank and
+/// tid = thread, each named by metadata events ("rank R", "thread T"; "main" for the thread
+/// that recorded `mainStage`). Times are microseconds from `originNs` (0: the earliest
+/// span). Written to a temporary file, then renamed.
+/// @throw vx::Error when the file cannot be written.
+void writeChromeTrace(const std::string& path, const std::vector<Span>& spans, std::uint64_t originNs = 0,
+                      const char* mainStage = "frame");
+
 } // namespace vx::pipeline::trace

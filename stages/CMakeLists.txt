@@ -5,6 +5,7 @@ add_library(vx_stages STATIC
   frame_plan.cpp
   transfer_table.cpp
   render.cpp
+  reference.cpp
 )
 target_include_directories(vx_stages PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(vx_stages

@@ -349,8 +349,10 @@ RenderResult Renderer::render(const CameraOptions& cameraOptions)
 {
     validateCamera(cameraOptions);
     const std::uint64_t t0 = trace::nowNs();
+    // Spans feed stats.stages, so they are recorded unless the options say not to (profile
+    // --overhead measures frames without them); the caller's setting is restored below.
     const bool tracing = trace::enabled();
-    if (!tracing) trace::setEnabled(true);
+    if (tracing != m->options.recordSpans) trace::setEnabled(m->options.recordSpans);
     trace::clear();
 
     RenderResult result;
@@ -462,7 +464,7 @@ RenderResult Renderer::render(const CameraOptions& cameraOptions)
     stats.bytesAssembled = source.bytesRead();
     stats.wallMs = double(trace::nowNs() - t0) * 1e-6;
     stats.stages = trace::summarize(trace::collect());
-    if (!tracing) trace::setEnabled(false);
+    if (tracing != m->options.recordSpans) trace::setEnabled(tracing);
     if (m->transport.size() > 1) mergeRankStats(stats);
     return result;
 }

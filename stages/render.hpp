@@ -44,6 +44,10 @@ struct RenderOptions {
     int lod = -1;          ///< level of detail: -1 auto (per brick), K >= 0 forces level K
     std::size_t brickCacheBytes = 0; ///< assembled bricks kept across frames (0: none)
     double lodPixels = 1;  ///< auto: the coarsest level whose voxels cover at most this many pixels
+    bool reference = false; ///< CLI: render with stages::renderReference (stages/reference.hpp) instead
+    /// Record trace spans during render() (stats.stages comes from them). Off only to measure
+    /// what tracing costs (voxstream profile --overhead): stats.stages is then empty.
+    bool recordSpans = true;
 
     // ---- ranks (MPI): which rank maps which brick; batch size on the wire ----
     enum class BrickAssign {

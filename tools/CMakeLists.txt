@@ -4,6 +4,9 @@ add_executable(voxstream
   cmd_info.cpp
   cmd_render.cpp
   cmd_brick.cpp
+  cmd_profile.cpp
+  cmd_compare.cpp
+  render_args.cpp
 )
 target_link_libraries(voxstream PRIVATE vx_stages vx_storage vx_pipeline CLI11::CLI11
   nlohmann_json::nlohmann_json vx_warnings vx_flags)

@@ -18,5 +18,7 @@ Runner addMake(CLI::App& app);
 Runner addInfo(CLI::App& app);
 Runner addRender(CLI::App& app);
 Runner addBrick(CLI::App& app);
+Runner addProfile(CLI::App& app);
+Runner addCompare(CLI::App& app);
 
 } // namespace vx::cli

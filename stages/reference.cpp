@@ -1,0 +1,275 @@
+#include "stages/reference.hpp"
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <limits>
+#include <string>
+#include <vector>
+
+#include <tbb/blocked_range.h>
+#include <tbb/combinable.h>
+#include <tbb/parallel_for.h>
+
+#include "gpu/hd/raycast.hpp"
+#include "pipeline/error.hpp"
+#include "stages/frame_plan.hpp"
+
+namespace vx::stages {
+namespace {
+
+/// The transfer function evaluated exactly, in double, as a Classifier for hd::marchDvr:
+/// no table, the step opacity corrected with pow per call.
+struct ExactClassifier {
+    const TransferFunction* tf;
+    double lo, invSpan;     ///< normalized x = (v - lo) * invSpan
+    double stepOverUnit;    ///< interior segments: dt / unit
+
+    void evaluate(double v, double rgb[3], double& a) const
+    {
+        const double x = std::clamp((v - lo) * invSpan, 0.0, 1.0);
+        const auto c = tf->color(x);
+        rgb[0] = c[0];
+        rgb[1] = c[1];
+        rgb[2] = c[2];
+        a = std::clamp(tf->alpha(x), 0.0, 1.0);
+    }
+    void classify(double v, double rgb[3], double& aStep, double& aUnit) const
+    {
+        evaluate(v, rgb, aUnit);
+        aStep = aUnit >= 1.0 ? 1.0 : 1.0 - std::pow(1.0 - aUnit, stepOverUnit);
+    }
+    void classifyStep(double v, double rgba[4]) const
+    {
+        double a;
+        evaluate(v, rgba, a);
+        rgba[3] = a >= 1.0 ? 1.0 : 1.0 - std::pow(1.0 - a, stepOverUnit);
+    }
+};
+
+VolumeGeometry geometryOf(const storage::VolumeInfo& info, const RenderOptions& o)
+{
+    VolumeGeometry g{info.dims, o.spacing.value_or(info.spacing), o.origin.value_or(info.origin)};
+    for (std::size_t a = 0; a < 3; ++a) {
+        if (!(g.spacing[a] > 0) || !std::isfinite(g.spacing[a])) throw InputError(info.name + ": spacing must be positive and finite");
+        if (!std::isfinite(g.origin[a])) throw InputError(info.name + ": origin must be finite");
+        if (g.dims[a] < 1) throw InputError(info.name + ": empty volume");
+    }
+    return g;
+}
+
+void validate(const RenderOptions& o, const VolumeGeometry& g, double dt)
+{
+    const CameraOptions& c = o.camera;
+    if (c.width < 1 || c.height < 1) throw InputError("--width and --height must be at least 1");
+    if (c.width > 32768 || c.height > 32768) throw InputError("--width and --height must be at most 32768");
+    if (!(o.step > 0) || !std::isfinite(o.step)) throw InputError("--step must be a positive number");
+    if (o.opacityUnit && (!(*o.opacityUnit > 0) || !std::isfinite(*o.opacityUnit)))
+        throw InputError("--opacity-unit must be a positive number");
+    if (o.tfRange && !(o.tfRange->first < o.tfRange->second && std::isfinite(o.tfRange->first) && std::isfinite(o.tfRange->second)))
+        throw InputError("--tf-range needs LO < HI, both finite");
+    const Bounds b = g.bounds();
+    if (hd::length(b.hi - b.lo) / dt > 1e9)
+        throw InputError("--step is too small for the reference (step / " + std::to_string(int(kReferenceStepDivisor)) +
+                         ": over 1e9 samples per ray)");
+}
+
+/// Linear interpolation through a few colors: black, purple, red, yellow, white.
+std::array<float, 3> heat(double t)
+{
+    static constexpr float stops[5][3] = {{0, 0, 0}, {0.35f, 0.05f, 0.55f}, {0.85f, 0.15f, 0.15f}, {1, 0.85f, 0.1f}, {1, 1, 1}};
+    t = std::clamp(t, 0.0, 1.0) * 4.0;
+    const int i = std::min(3, int(t));
+    const float w = float(t - i);
+    return {stops[i][0] + (stops[i + 1][0] - stops[i][0]) * w, stops[i][1] + (stops[i + 1][1] - stops[i][1]) * w,
+            stops[i][2] + (stops[i + 1][2] - stops[i][2]) * w};
+}
+
+void requireSameShape(const ImageRGBA& a, const ImageRGBA& b)
+{
+    if (a.width != b.width || a.height != b.height)
+        throw InputError("images differ in shape: " + std::to_string(a.width) + "x" + std::to_string(a.height) + " vs " +
+                         std::to_string(b.width) + "x" + std::to_string(b.height));
+    VX_CHECK(a.rgba.size() == std::size_t(a.width) * std::size_t(a.height) * 4 && b.rgba.size() == a.rgba.size());
+}
+
+/// |a - b|, with a non-finite value on either side counted as a full-scale error.
+double absError(float a, float b)
+{
+    if (!std::isfinite(a) || !std::isfinite(b)) return 1.0;
+    return std::abs(double(a) - double(b));
+}
+
+double percentile99(std::vector<double>& v)
+{
+    if (v.empty()) return 0;
+    // Nearest rank: the smallest value with at least 99 % of the values at or below it.
+    const std::size_t k = std::size_t(std::ceil(0.99 * double(v.size()))) - 1;
+    std::nth_element(v.begin(), v.begin() + std::ptrdiff_t(k), v.end());
+    return v[k];
+}
+
+} // namespace
+
+ImageRGBA64 renderReferenceDouble(const storage::VolumeSource& volume, const RenderOptions& options, std::uint64_t maxBytes,
+                                  RenderStats* stats)
+{
+    const auto t0 = std::chrono::steady_clock::now();
+    const storage::VolumeInfo& info = volume.info();
+    const VolumeGeometry geometry = geometryOf(info, options);
+    const double dt = options.step / kReferenceStepDivisor * geometry.minSpacing();
+    validate(options, geometry, dt);
+    const double unit = options.opacityUnit.value_or(geometry.minSpacing());
+
+    const std::uint64_t voxels = std::uint64_t(info.voxelCount());
+    const std::uint64_t bytes = voxels * sizeof(float);
+    if (voxels > std::uint64_t(std::numeric_limits<std::int64_t>::max() / 4) || bytes > maxBytes)
+        throw InputError(info.name + ": --reference holds the whole volume as float in memory: " + std::to_string(bytes >> 20) +
+                         " MiB exceeds the limit of " + std::to_string(maxBytes >> 20) + " MiB");
+
+    std::pair<double, double> range;
+    if (options.tfRange) {
+        range = *options.tfRange;
+    } else {
+        range = storage::valueRange(volume);
+        if (!(range.second > range.first)) range = {range.first - 0.5, range.first + 0.5};
+    }
+    const TransferFunction tf =
+        options.transferFunction.colors.empty() ? loadTransferFunction("cool-warm") : options.transferFunction;
+    const ExactClassifier classifier{&tf, range.first, 1.0 / (range.second - range.first), dt / unit};
+
+    // The whole volume as one brick, read in z-slabs (x fastest, as BrickView expects).
+    const std::int64_t nx = info.dims[0], ny = info.dims[1], nz = info.dims[2];
+    std::vector<float> data(static_cast<std::size_t>(voxels));
+    {
+        const std::int64_t slice = nx * ny;
+        const std::int64_t slab = std::max<std::int64_t>(1, (std::int64_t(64) << 20) / (slice * 4));
+        for (std::int64_t z = 0; z < nz; z += slab) {
+            const std::int64_t n = std::min(slab, nz - z);
+            volume.read({0, 0, z}, {nx, ny, n}, std::span<float>(data.data() + z * slice, std::size_t(n * slice)));
+        }
+    }
+    const hd::BrickView view{data.data(), int(nx), int(ny), int(nz), long(nx), long(nx * ny), hd::Vec3f{0, 0, 0}};
+
+    const Camera camera(geometry.bounds(), options.camera);
+    const hd::RayGen<double> gen = camera.rayGen<double>();
+    const hd::VolumeFrame<double> vf = geometry.frame();
+    const hd::SegmentGrid<double> grid{dt, dt};
+    const double invUnit = 1.0 / unit;
+    const double stopT = -1.0; // never: transmittance stays >= 0
+
+    const int W = options.camera.width, H = options.camera.height;
+    ImageRGBA64 image{W, H, std::vector<double>(std::size_t(W) * std::size_t(H) * 4, 0.0)};
+    double* pixels = image.rgba.data();
+    tbb::combinable<long> samples([] { return 0L; });
+    const bool mip = options.mode == RenderMode::Mip;
+    tbb::parallel_for(tbb::blocked_range<int>(0, H, 1), [&](const tbb::blocked_range<int>& rows) {
+        long& taken = samples.local();
+        for (int y = rows.begin(); y != rows.end(); ++y)
+            for (int x = 0; x < W; ++x) {
+                hd::Vec3d o, d;
+                gen.ray(x, y, o, d);
+                hd::RaySetup<double> ray;
+                if (!hd::setupRay(o, d, vf, ray)) continue;
+                const int n = grid.count(ray.length);
+                double* px = pixels + (std::size_t(y) * std::size_t(W) + std::size_t(x)) * 4;
+                if (mip) {
+                    // Points: the segment boundaries 0, first, first + dt, ..., and the exit L.
+                    const auto point = [&](int i) { return i >= n ? ray.length : grid.start(i); };
+                    double best = 0;
+                    taken += n + 1;
+                    if (!hd::marchMip(ray, 0, n, view, point, best)) continue;
+                    double rgb[3], a;
+                    classifier.evaluate(best, rgb, a);
+                    px[0] = rgb[0], px[1] = rgb[1], px[2] = rgb[2], px[3] = 1.0;
+                } else {
+                    double acc[4] = {0, 0, 0, 1};
+                    hd::marchDvr(ray, grid, n, 0, n - 1, view, classifier, invUnit, stopT, acc, taken);
+                    px[0] = acc[0], px[1] = acc[1], px[2] = acc[2], px[3] = 1.0 - acc[3];
+                }
+            }
+    });
+    if (stats) {
+        stats->valueRange = range;
+        stats->samples = samples.combine([](long a, long b) { return a + b; });
+        stats->bricksTotal = stats->bricksCast = stats->bricksRead = 1;
+        stats->bytesAssembled = bytes;
+        stats->wallMs = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+    }
+    return image;
+}
+
+RenderResult renderReference(const storage::VolumeSource& volume, const RenderOptions& options, std::uint64_t maxBytes)
+{
+    const auto t0 = std::chrono::steady_clock::now();
+    RenderResult result;
+    const ImageRGBA64 exact = renderReferenceDouble(volume, options, maxBytes, &result.stats);
+    result.image = ImageRGBA(exact.width, exact.height);
+    for (std::size_t i = 0; i < exact.rgba.size(); ++i) result.image.rgba[i] = float(exact.rgba[i]);
+    result.stats.wallMs = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+    return result;
+}
+
+ImageError compareImages(const ImageRGBA& test, const ImageRGBA& ref)
+{
+    requireSameShape(test, ref);
+    ImageError e;
+    e.width = test.width;
+    e.height = test.height;
+    const std::size_t pixels = std::size_t(test.width) * std::size_t(test.height);
+    std::array<std::vector<double>, 4> channel;
+    for (auto& c : channel) c.resize(pixels);
+    std::vector<double> pixelMax(pixels);
+    std::array<double, 4> sq{};
+    for (std::size_t p = 0; p < pixels; ++p) {
+        double m = 0;
+        for (std::size_t c = 0; c < 4; ++c) {
+            const float a = test.rgba[4 * p + c], b = ref.rgba[4 * p + c];
+            if (!std::isfinite(a) || !std::isfinite(b)) ++e.nonFinite;
+            const double d = absError(a, b);
+            channel[c][p] = d;
+            sq[c] += d * d;
+            e.maxAbsChannel[c] = std::max(e.maxAbsChannel[c], d);
+            m = std::max(m, d);
+        }
+        pixelMax[p] = m;
+    }
+    double total = 0;
+    for (std::size_t c = 0; c < 4; ++c) {
+        total += sq[c];
+        e.rmseChannel[c] = pixels ? std::sqrt(sq[c] / double(pixels)) : 0.0;
+        e.maxAbs = std::max(e.maxAbs, e.maxAbsChannel[c]);
+        e.p99Channel[c] = percentile99(channel[c]);
+    }
+    const double mse = pixels ? total / double(4 * pixels) : 0.0;
+    e.rmse = std::sqrt(mse);
+    e.psnr = mse > 0 ? -10.0 * std::log10(mse) : std::numeric_limits<double>::infinity();
+    e.p99 = percentile99(pixelMax);
+    return e;
+}
+
+ImageRGBA errorHeatMap(const ImageRGBA& test, const ImageRGBA& ref, double scale)
+{
+    requireSameShape(test, ref);
+    const std::size_t pixels = std::size_t(test.width) * std::size_t(test.height);
+    std::vector<double> err(pixels);
+    double largest = 0;
+    for (std::size_t p = 0; p < pixels; ++p) {
+        double m = 0;
+        for (std::size_t c = 0; c < 4; ++c) m = std::max(m, absError(test.rgba[4 * p + c], ref.rgba[4 * p + c]));
+        err[p] = m;
+        largest = std::max(largest, m);
+    }
+    if (!(scale > 0)) scale = largest;
+    ImageRGBA out(test.width, test.height);
+    for (std::size_t p = 0; p < pixels; ++p) {
+        const auto c = heat(scale > 0 ? err[p] / scale : 0.0);
+        out.rgba[4 * p + 0] = c[0];
+        out.rgba[4 * p + 1] = c[1];
+        out.rgba[4 * p + 2] = c[2];
+        out.rgba[4 * p + 3] = 1.0f;
+    }
+    return out;
+}
+
+} // namespace vx::stages

@@ -1,0 +1,130 @@
+// The render options shared by `voxstream render` and `voxstream profile`.
+#include "tools/render_args.hpp"
+
+#include <algorithm>
+#include <cstdio>
+
+#include "pipeline/error.hpp"
+#include "stages/transfer_function.hpp"
+#include "storage/brick_store.hpp"
+#include "storage/dtype.hpp"
+#include "tools/cli_util.hpp"
+
+namespace vx::cli {
+
+void addRenderOptions(CLI::App* cmd, const std::shared_ptr<RenderArgs>& args)
+{
+    cmd->add_option("input", args->input, "file.h5:/dataset, a raw file (with its .json sidecar or --dims/--dtype), or a sidecar .json")
+        ->required();
+    cmd->add_option("--dims", args->dims, "raw input: X,Y,Z voxels");
+    cmd->add_option("--dtype", args->dtype, "raw input: u8, i8, u16, i16, u32, i32, f32, f64");
+    cmd->add_option("--spacing", args->spacing, "X,Y,Z voxel spacing (overrides the file's)");
+    cmd->add_option("--origin", args->origin, "X,Y,Z world position of voxel (0,0,0) (overrides the file's)");
+    cmd->add_option("--width", args->width, "image width in pixels")->capture_default_str();
+    cmd->add_option("--height", args->height, "image height in pixels")->capture_default_str();
+    cmd->add_option("--azimuth", args->azimuth, "degrees about the view-up, as ParaView's camera")->capture_default_str();
+    cmd->add_option("--elevation", args->elevation, "degrees about the camera's right axis, as ParaView's camera")->capture_default_str();
+    cmd->add_option("--zoom", args->zoom, "zoom factor (> 1 magnifies)")->capture_default_str();
+    cmd->add_flag("--ortho", args->ortho, "parallel projection (parallel scale = bounding-sphere radius)");
+    cmd->add_option("--tf", args->tf, "transfer function: grayscale, viridis, cool-warm, ... or a ParaView preset .json")->capture_default_str();
+    cmd->add_option("--tf-range", args->tfRange, "LO,HI data values the transfer function spans (default: the data's range)");
+    cmd->add_option("--opacity-unit", args->opacityUnit, "distance over which the TF opacity applies (default: smallest spacing)");
+    cmd->add_option("--step", args->step, "sample step in units of the smallest spacing")->capture_default_str();
+    cmd->add_option("--mode", args->mode, "dvr (emission-absorption) or mip (maximum intensity)")->capture_default_str();
+    cmd->add_option("--ert", args->ert, "early ray termination opacity; 1 disables it")->capture_default_str();
+    cmd->add_option_function<int>(
+           "--brick", [args](int v) { args->brick = v, args->brickGiven = true; },
+           "voxels per brick edge (default 64; a brick store's chunk size)");
+    cmd->add_option("--lod", args->lod, "level of detail of a brick store: auto (per brick) or a level number (0 = full)")
+        ->capture_default_str();
+    cmd->add_option("--lod-pixels", args->lodPixels, "auto LOD: the coarsest level whose voxels cover at most this many pixels")
+        ->capture_default_str();
+    cmd->add_option("--background", args->background, "R,G,B in [0,1] under the PNG")->capture_default_str();
+    cmd->add_option("--threads", args->threads, "worker threads (default: all cores)");
+    cmd->add_option("--slots", args->slots, "bricks in flight (default: 2 per thread + 2)");
+    cmd->add_option("--memory", args->memory, "memory budget; the volume is held in memory when it fits half of it")->capture_default_str();
+    cmd->add_option("--partition", args->partition, "pixels among ranks: round-robin (pixel % ranks) or tiles (64^2 tiles dealt round-robin)")
+        ->capture_default_str();
+    cmd->add_option("--assign", args->assign, "bricks among ranks: kd (k-d split of the brick grid) or round-robin")
+        ->capture_default_str();
+    cmd->add_option("--batch", args->batch, "fragment batch size sent to another rank (bytes, K/M/G)")->capture_default_str();
+    cmd->add_flag("--no-empty-skip", args->noEmptySkip, "cast every brick and sample, even where the TF is transparent (same image, slower)");
+}
+
+PreparedRender prepareRender(const RenderArgs& a, int rank, const char* command)
+{
+    PreparedRender p;
+    if (a.threads > 0)
+        p.threads = std::make_unique<tbb::global_control>(tbb::global_control::max_allowed_parallelism, std::size_t(a.threads));
+
+    storage::OpenOptions open;
+    if (!a.dims.empty()) open.dims = storage::parseIndex3(a.dims, "--dims");
+    if (!a.dtype.empty()) open.dtype = storage::parseDType(a.dtype);
+
+    stages::RenderOptions& o = p.options;
+    if (a.mode == "dvr") o.mode = stages::RenderMode::Dvr;
+    else if (a.mode == "mip") o.mode = stages::RenderMode::Mip;
+    else throw InputError("--mode must be dvr or mip, got '" + a.mode + "'");
+    o.camera.width = a.width;
+    o.camera.height = a.height;
+    o.camera.azimuth = a.azimuth;
+    o.camera.elevation = a.elevation;
+    o.camera.zoom = a.zoom;
+    o.camera.parallel = a.ortho;
+    o.transferFunction = stages::loadTransferFunction(a.tf);
+    if (!a.tfRange.empty()) {
+        const auto r = parseDoubles<2>(a.tfRange, "--tf-range");
+        o.tfRange = std::make_pair(r[0], r[1]);
+    }
+    if (a.opacityUnit != 0) o.opacityUnit = a.opacityUnit;
+    o.step = a.step;
+    o.ert = a.ert;
+    o.brickSize = a.brick;
+    o.slots = a.slots;
+    o.skipEmpty = !a.noEmptySkip;
+    o.reference = a.reference;
+    if (!a.spacing.empty()) o.spacing = storage::parseVec3(a.spacing, "--spacing", true);
+    if (!a.origin.empty()) o.origin = storage::parseVec3(a.origin, "--origin", false);
+    p.background = storage::parseVec3(a.background, "--background", false);
+    if (a.partition == "round-robin") o.partition = pipeline::KeyPartition::Kind::RoundRobin;
+    else if (a.partition == "tiles") o.partition = pipeline::KeyPartition::Kind::Tiles;
+    else throw InputError("--partition must be round-robin or tiles, got '" + a.partition + "'");
+    if (a.assign == "kd") o.assign = stages::RenderOptions::BrickAssign::Kd;
+    else if (a.assign == "round-robin") o.assign = stages::RenderOptions::BrickAssign::RoundRobin;
+    else throw InputError("--assign must be kd or round-robin, got '" + a.assign + "'");
+    o.batchBytes = std::size_t(parseBytes(a.batch, "--batch"));
+
+    if (a.frames < 1 || a.frames > 100000) throw InputError("--frames must be in [1, 100000]");
+    const std::uint64_t memory = parseBytes(a.memory, "--memory");
+    // A brick store is named by its file alone (or file:/levels/K, an ordinary dataset).
+    if (a.input.find(":/") == std::string::npos && storage::isBrickStore(a.input)) {
+        p.store = storage::openStore(a.input);
+        p.volume = std::move(p.store->levels[0]);
+        if (!a.brickGiven) o.brickSize = p.store->chunk; // bricks = chunks: statistics apply
+        o.store = p.store.get();
+    } else {
+        p.volume = storage::openVolume(a.input, open);
+    }
+    if (rank == 0 && p.volume->info().readPath.find("slower") != std::string::npos)
+        std::fprintf(stderr, "voxstream %s: note: %s: read through %s\n", command, a.input.c_str(), p.volume->info().readPath.c_str());
+    o.lod = a.lod == "auto" ? -1 : int(parseDoubles<1>(a.lod, "--lod")[0]);
+    if (a.lod != "auto" && (o.lod < 0 || std::to_string(o.lod) != a.lod))
+        throw InputError("--lod must be auto or a level number, got '" + a.lod + "'");
+    o.lodPixels = a.lodPixels;
+    // Hold the volume in memory (as assembled bricks) when it fits half the budget: later
+    // frames then read no file.
+    // Otherwise bricks stream through a chunk cache of a quarter of it.
+    p.resident = std::uint64_t(p.volume->info().voxelCount()) * sizeof(float) <= memory / 2;
+    if (p.resident) {
+        o.brickCacheBytes = std::size_t(memory / 2); // bricks assembled once, kept for every frame
+    } else {
+        // A quarter of the budget, but room for the chunks that bricks in flight share
+        // (a brick's apron reaches into 7 neighbouring chunks).
+        p.volume->setCacheCapacity(std::size_t(std::max<std::uint64_t>(memory / 4, 64ull << 20)));
+        if (p.store)
+            for (std::size_t k = 1; k < p.store->levels.size(); ++k) p.store->levels[k]->setCacheCapacity(std::size_t(memory / 16));
+    }
+    return p;
+}
+
+} // namespace vx::cli

@@ -1,0 +1,69 @@
+/// @file tools/render_args.hpp
+/// @brief The render options that `render` and `profile` share: their CLI11 registration and
+///        their conversion to stages::RenderOptions plus the opened volume. Host compilers only.
+#pragma once
+
+#include <array>
+#include <cstdint>
+#include <memory>
+#include <string>
+
+#include <CLI/CLI.hpp>
+#include <tbb/global_control.h>
+
+#include "stages/render.hpp"
+#include "storage/store_reader.hpp"
+#include "storage/volume.hpp"
+
+namespace vx::cli {
+
+/// What the command line says about the scene, camera and pipeline (not about outputs).
+struct RenderArgs {
+    std::string input, output;
+    std::string dims, dtype, spacing, origin;
+    int width = 512, height = 512;
+    double azimuth = 0, elevation = 0, zoom = 1;
+    bool ortho = false;
+    std::string tf = "cool-warm", tfRange;
+    double opacityUnit = 0;
+    double step = 0.5;
+    std::string mode = "dvr";
+    double ert = 0.998;
+    int brick = 64;
+    std::string background = "0,0,0";
+    int threads = 0;
+    std::size_t slots = 0;
+    std::string statsPath;
+    bool verbose = false;
+    int frames = 1;
+    bool noEmptySkip = false;
+    bool reference = false; ///< render --reference (stages/reference.hpp)
+    bool brickGiven = false;
+    std::string lod = "auto";
+    double lodPixels = 1;
+    std::string memory = "1G";
+    // ranks (MPI)
+    std::string partition = "round-robin", assign = "kd", batch = "1M";
+};
+
+/// Registers INPUT and the scene/camera/pipeline options on `cmd` (not -o, --stats,
+/// --frames or -v, whose meaning differs between subcommands).
+void addRenderOptions(CLI::App* cmd, const std::shared_ptr<RenderArgs>& args);
+
+/// The opened volume and the options to render it with. Move-only: options.store points
+/// into `store`, and `threads` limits TBB for as long as this lives.
+struct PreparedRender {
+    std::unique_ptr<tbb::global_control> threads;
+    std::unique_ptr<storage::OpenedStore> store;
+    std::unique_ptr<storage::VolumeSource> volume;
+    stages::RenderOptions options;
+    std::array<double, 3> background{0, 0, 0};
+    bool resident = false; ///< the volume is held in memory as assembled bricks
+};
+
+/// Validates the arguments (vx::InputError names the option), opens the volume and sizes
+/// its caches from --memory. `command` prefixes the notes printed on rank 0.
+/// @throw vx::InputError for bad values or input; vx::Error for other failures.
+PreparedRender prepareRender(const RenderArgs& a, int rank, const char* command);
+
+} // namespace vx::cli
