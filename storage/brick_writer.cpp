@@ -360,29 +360,6 @@ void downsample(DType t, const float* src, const Index3& lo, const Index3& n, co
 
 // ---- HDF5 pieces the shared wrappers do not cover ----
 
-hid_t fileType(DType t)
-{
-    switch (t) {
-    case DType::U8:
-        return H5T_STD_U8LE;
-    case DType::I8:
-        return H5T_STD_I8LE;
-    case DType::U16:
-        return H5T_STD_U16LE;
-    case DType::I16:
-        return H5T_STD_I16LE;
-    case DType::U32:
-        return H5T_STD_U32LE;
-    case DType::I32:
-        return H5T_STD_I32LE;
-    case DType::F32:
-        return H5T_IEEE_F32LE;
-    case DType::F64:
-        return H5T_IEEE_F64LE;
-    }
-    return H5T_IEEE_F32LE;
-}
-
 /// "File too large" out of HDF5's "... errno = 27, error message = 'File too large' ..."; empty
 /// when the message carries no errno (then the HDF5 text itself is the best explanation).
 std::string ioReason(const std::string& hdf5Message)
@@ -986,7 +963,7 @@ void BrickWriter::createDatasets()
             checkedWrite(H5Pset_filter(dcpl.get(), kFilterZstd, H5Z_FLAG_OPTIONAL, 1, &zstdLevel), "H5Pset_filter",
                          m_target, level.name);
         }
-        level.dset = h5::datasetCreate(m_file.get(), level.name, fileType(m_dtype), space.get(), lcpl.get(), dcpl.get(),
+        level.dset = h5::datasetCreate(m_file.get(), level.name, h5::fileType(m_dtype), space.get(), lcpl.get(), dcpl.get(),
                                        dapl.get(), ctx + ":" + level.name);
         level.summaries.assign(static_cast<std::size_t>(product(level.grid)), Summary{});
     }

@@ -330,6 +330,29 @@ H5T_order_t typeOrder(hid_t type, std::string_view context)
     return order;
 }
 
+hid_t fileType(DType t) noexcept
+{
+    switch (t) {
+    case DType::U8:
+        return H5T_STD_U8LE;
+    case DType::I8:
+        return H5T_STD_I8LE;
+    case DType::U16:
+        return H5T_STD_U16LE;
+    case DType::I16:
+        return H5T_STD_I16LE;
+    case DType::U32:
+        return H5T_STD_U32LE;
+    case DType::I32:
+        return H5T_STD_I32LE;
+    case DType::F32:
+        return H5T_IEEE_F32LE;
+    case DType::F64:
+        return H5T_IEEE_F64LE;
+    }
+    return H5T_IEEE_F32LE;
+}
+
 // ---- property lists ----
 
 Id plistCreate(hid_t cls, std::string_view context)

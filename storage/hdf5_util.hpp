@@ -20,6 +20,8 @@
 #include <utility>
 #include <vector>
 
+#include "storage/volume.hpp"
+
 namespace vx::storage::h5 {
 
 /// The one storage mutex: HDF5 is one big critical section (STYLE.md habit 5). Recursive, so
@@ -105,6 +107,8 @@ void spaceSelectHyperslab(hid_t space, const std::vector<hsize_t>& start, const 
                           std::string_view context);
 
 // ---- datatypes ----
+/// The little-endian file type voxstream stores dt as (H5T_STD_U8LE, ..., H5T_IEEE_F64LE).
+hid_t fileType(DType dt) noexcept;
 H5T_class_t typeClass(hid_t type, std::string_view context);
 std::size_t typeSize(hid_t type, std::string_view context);
 H5T_sign_t typeSign(hid_t type, std::string_view context);

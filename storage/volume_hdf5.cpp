@@ -89,29 +89,6 @@ std::string typeClassName(H5T_class_t cls)
     }
 }
 
-hid_t fileType(DType t)
-{
-    switch (t) {
-    case DType::U8:
-        return H5T_STD_U8LE;
-    case DType::I8:
-        return H5T_STD_I8LE;
-    case DType::U16:
-        return H5T_STD_U16LE;
-    case DType::I16:
-        return H5T_STD_I16LE;
-    case DType::U32:
-        return H5T_STD_U32LE;
-    case DType::I32:
-        return H5T_STD_I32LE;
-    case DType::F32:
-        return H5T_IEEE_F32LE;
-    case DType::F64:
-        return H5T_IEEE_F64LE;
-    }
-    return H5T_IEEE_F32LE;
-}
-
 hid_t memoryType(DType t)
 {
     switch (t) {
@@ -616,7 +593,7 @@ Hdf5VolumeWriter::Hdf5VolumeWriter(const std::string& file, const std::string& d
                                                                std::max(kWriteCacheMaxBytes, chunkBytes));
         h5::Id dapl = h5::plistCreate(H5P_DATASET_ACCESS, m_name);
         h5::plistSetChunkCache(dapl.get(), chunkCacheSlots(cacheBytes, chunkBytes), cacheBytes, 1.0, m_name);
-        m_dset = h5::datasetCreate(m_file.get(), dataset, fileType(m_info.dtype), space.get(), lcpl.get(), dcpl.get(),
+        m_dset = h5::datasetCreate(m_file.get(), dataset, h5::fileType(m_info.dtype), space.get(), lcpl.get(), dcpl.get(),
                                    dapl.get(), m_name);
         m_written.assign(static_cast<std::size_t>(d[2]), 0);
     } catch (...) {

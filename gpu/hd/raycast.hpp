@@ -257,14 +257,23 @@ struct TfTable {
     int size;
     float lo, scale; ///< table position = (v - lo) * scale, clamped to [0, size - 1]
 
+    /// Table entry i and weight w of the value (the packet loop in stages/ repeats this).
     template <class T>
-    VX_HD_INLINE void classify(T v, T rgb[3], T& aStep, T& aUnit) const
+    VX_HD_INLINE void locate(T v, int& i, T& w) const
     {
         T f = (v - T(lo)) * T(scale);
         f = clampv(f, T(0), T(size - 1));
-        int i = int(f);
+        i = int(f);
         if (i > size - 2) i = size - 2;
-        const T w = f - T(i);
+        w = f - T(i);
+    }
+
+    template <class T>
+    VX_HD_INLINE void classify(T v, T rgb[3], T& aStep, T& aUnit) const
+    {
+        int i;
+        T w;
+        locate(v, i, w);
         const float* e = rgbaStep + 4 * i;
         rgb[0] = T(e[0]) + (T(e[4]) - T(e[0])) * w;
         rgb[1] = T(e[1]) + (T(e[5]) - T(e[1])) * w;
@@ -277,11 +286,9 @@ struct TfTable {
     template <class T>
     VX_HD_INLINE void classifyStep(T v, T rgba[4]) const
     {
-        T f = (v - T(lo)) * T(scale);
-        f = clampv(f, T(0), T(size - 1));
-        int i = int(f);
-        if (i > size - 2) i = size - 2;
-        const T w = f - T(i);
+        int i;
+        T w;
+        locate(v, i, w);
         const float* e = rgbaStep + 4 * i;
         for (int c = 0; c < 4; ++c) rgba[c] = T(e[c]) + (T(e[c + 4]) - T(e[c])) * w;
     }

@@ -7,10 +7,8 @@ usage: test_brick.py VOXSTREAM_BINARY SCRATCH_DIR
 """
 import os
 import resource
-import shutil
 import signal
 import subprocess
-import sys
 import time
 import unittest
 import xml.etree.ElementTree as ET
@@ -19,20 +17,14 @@ import h5py
 import numpy as np
 import zstandard
 
-BIN = None
-SCRATCH = None
+import vxtest
+from vxtest import path, run
+
 MIB = 1 << 20
 
 
-def run(*args, check=True, **kw):
-    p = subprocess.run([BIN, *map(str, args)], capture_output=True, text=True, timeout=300, **kw)
-    if check and p.returncode != 0:
-        raise AssertionError(f"voxstream {' '.join(map(str, args))} failed ({p.returncode}):\n{p.stderr}")
-    return p
 
 
-def path(name):
-    return os.path.join(SCRATCH, name)
 
 
 def leftovers(target):
@@ -265,10 +257,10 @@ class Failures(unittest.TestCase):
             with self.subTest(sig=sig):
                 target = path("interrupted.h5")
                 # zstd 19 on 216 MiB takes tens of seconds: the signal lands mid-way.
-                p = subprocess.Popen([BIN, "brick", self.big, "-o", target, "--zstd", "19", "--memory", "32M"],
+                p = subprocess.Popen([vxtest.BIN, "brick", self.big, "-o", target, "--zstd", "19", "--memory", "32M"],
                                      stderr=subprocess.PIPE, text=True)
                 deadline = time.time() + 20
-                while not any(f.startswith(".interrupted.h5.tmp-") for f in os.listdir(SCRATCH)):
+                while not any(f.startswith(".interrupted.h5.tmp-") for f in os.listdir(vxtest.SCRATCH)):
                     self.assertLess(time.time(), deadline, "no temporary appeared")
                     self.assertIsNone(p.poll(), "finished before the signal")
                     time.sleep(0.02)
@@ -312,7 +304,7 @@ class Failures(unittest.TestCase):
         for src in (self.big, f"{big_h5}:/density"):
             with self.subTest(src=src):
                 target = path("budget.h5")
-                p = subprocess.Popen([BIN, "brick", src, "-o", target, "--memory", "32M", "-v"],
+                p = subprocess.Popen([vxtest.BIN, "brick", src, "-o", target, "--memory", "32M", "-v"],
                                      stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True)
                 rc, err, rss = wait_rusage(p, 120)
                 self.assertEqual(rc, 0, err)
@@ -335,7 +327,4 @@ class Failures(unittest.TestCase):
 
 
 if __name__ == "__main__":
-    BIN, SCRATCH = sys.argv[1], sys.argv[2]
-    shutil.rmtree(SCRATCH, ignore_errors=True)
-    os.makedirs(SCRATCH)
-    unittest.main(argv=[sys.argv[0], "-v"])
+    vxtest.main()

@@ -5,26 +5,17 @@ usage: test_cli.py VOXSTREAM_BINARY SCRATCH_DIR
 """
 import json
 import os
-import shutil
-import subprocess
-import sys
 import unittest
 
 import numpy as np
 
-BIN = None
-SCRATCH = None
+import vxtest
+from vxtest import path, run
 
 
-def run(*args, check=True):
-    p = subprocess.run([BIN, *map(str, args)], capture_output=True, text=True, timeout=300)
-    if check and p.returncode != 0:
-        raise AssertionError(f"voxstream {' '.join(map(str, args))} failed ({p.returncode}):\n{p.stderr}")
-    return p
 
 
-def path(name):
-    return os.path.join(SCRATCH, name)
+
 
 
 class Make(unittest.TestCase):
@@ -160,7 +151,7 @@ class BadInput(unittest.TestCase):
         self.assertEqual(len(lines), 1, p.stderr)
         self.assertIn(mention, lines[0])
         self.assertFalse(os.path.exists(out))
-        leftovers = [n for n in os.listdir(SCRATCH) if n.startswith(".never")]
+        leftovers = [n for n in os.listdir(vxtest.SCRATCH) if n.startswith(".never")]
         self.assertEqual(leftovers, [])
 
     def test_missing_file(self):
@@ -196,7 +187,4 @@ class BadInput(unittest.TestCase):
 
 
 if __name__ == "__main__":
-    BIN, SCRATCH = sys.argv[1], sys.argv[2]
-    shutil.rmtree(SCRATCH, ignore_errors=True)
-    os.makedirs(SCRATCH)
-    unittest.main(argv=[sys.argv[0], "-v"])
+    vxtest.main()

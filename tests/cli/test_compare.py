@@ -7,26 +7,17 @@ usage: test_compare.py VOXSTREAM_BINARY SCRATCH_DIR
 import json
 import math
 import os
-import shutil
-import subprocess
-import sys
 import unittest
 
 import numpy as np
 
-BIN = None
-SCRATCH = None
+import vxtest
+from vxtest import path, run
 
 
-def run(*args, check=True):
-    p = subprocess.run([BIN, *map(str, args)], capture_output=True, text=True, timeout=120)
-    if check and p.returncode != 0:
-        raise AssertionError(f"voxstream {' '.join(map(str, args))} failed ({p.returncode}):\n{p.stderr}")
-    return p
 
 
-def path(name):
-    return os.path.join(SCRATCH, name)
+
 
 
 def save(name, img):
@@ -114,7 +105,7 @@ class CompareTest(unittest.TestCase):
         run("compare", bp, self.a, "--diff", target)
         with open(target, "rb") as f:
             self.assertEqual(f.read(8), b"\x89PNG\r\n\x1a\n")
-        self.assertEqual([f for f in os.listdir(SCRATCH) if ".tmp" in f], [])
+        self.assertEqual([f for f in os.listdir(vxtest.SCRATCH) if ".tmp" in f], [])
         try:
             import matplotlib.image as mpimg  # decode when available
         except ImportError:
@@ -131,7 +122,4 @@ class CompareTest(unittest.TestCase):
 
 
 if __name__ == "__main__":
-    BIN, SCRATCH = sys.argv[1], sys.argv[2]
-    shutil.rmtree(SCRATCH, ignore_errors=True)
-    os.makedirs(SCRATCH)
-    unittest.main(argv=[sys.argv[0], "-v"])
+    vxtest.main()

@@ -4,28 +4,18 @@
 usage: test_profile.py VOXSTREAM_BINARY SCRATCH_DIR
 """
 import json
-import os
-import shutil
-import subprocess
-import sys
 import unittest
 
-BIN = None
-SCRATCH = None
+import vxtest
+from vxtest import path, run
+
 
 # Every frame of a DVR render runs these (read/assemble only while bricks are not cached).
 CORE_STAGES = {"plan", "rays", "map", "partition", "sort", "reduce", "stitch"}
 
 
-def run(*args, check=True):
-    p = subprocess.run([BIN, *map(str, args)], capture_output=True, text=True, timeout=300)
-    if check and p.returncode != 0:
-        raise AssertionError(f"voxstream {' '.join(map(str, args))} failed ({p.returncode}):\n{p.stderr}")
-    return p
 
 
-def path(name):
-    return os.path.join(SCRATCH, name)
 
 
 def load(name):
@@ -146,7 +136,4 @@ class Profile(unittest.TestCase):
 
 
 if __name__ == "__main__":
-    BIN, SCRATCH = sys.argv[1], sys.argv[2]
-    shutil.rmtree(SCRATCH, ignore_errors=True)
-    os.makedirs(SCRATCH)
-    unittest.main(argv=[sys.argv[0], "-v"])
+    vxtest.main()

@@ -13,19 +13,13 @@ import unittest
 
 import numpy as np
 
-BIN = None
-SCRATCH = None
+import vxtest
+from vxtest import path, run
 
 
-def run(*args, check=True):
-    p = subprocess.run([BIN, *map(str, args)], capture_output=True, text=True, timeout=300)
-    if check and p.returncode != 0:
-        raise AssertionError(f"voxstream {' '.join(map(str, args))} failed ({p.returncode}):\n{p.stderr}")
-    return p
 
 
-def path(name):
-    return os.path.join(SCRATCH, name)
+
 
 
 def stats(name):
@@ -82,7 +76,7 @@ class Store(unittest.TestCase):
         run("make", "marschner-lobb", "-o", big, "--store", "--dims", "512,512,512", "--chunk", "64")
         script = ("import resource, subprocess, sys; subprocess.run(sys.argv[1:], check=True); "
                   "print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)")
-        p = subprocess.run([sys.executable, "-c", script, BIN, "render", big, "-o", path("big.png"), "--lod", "0",
+        p = subprocess.run([sys.executable, "-c", script, vxtest.BIN, "render", big, "-o", path("big.png"), "--lod", "0",
                             "--memory", "64M", "--width", "256", "--height", "256", "--stats", path("big.json")],
                            capture_output=True, text=True, timeout=600)
         self.assertEqual(p.returncode, 0, p.stderr)
@@ -135,7 +129,4 @@ class Store(unittest.TestCase):
 
 
 if __name__ == "__main__":
-    BIN, SCRATCH = sys.argv[1], sys.argv[2]
-    shutil.rmtree(SCRATCH, ignore_errors=True)
-    os.makedirs(SCRATCH)
-    unittest.main(argv=[sys.argv[0], "-v"])
+    vxtest.main()
