@@ -25,6 +25,7 @@
 #include "pipeline/error.hpp"
 #include "pipeline/trace.hpp"
 #include "storage/dtype.hpp"
+#include "storage/posix_file.hpp"
 #include "storage/volume_detail.hpp"
 
 namespace vx::storage::detail {
@@ -36,10 +37,7 @@ namespace {
 constexpr std::size_t kMaxHeaderBytes = 16u << 20; ///< a longer header dict is not a volume
 constexpr std::size_t kSwapBlockElems = 1u << 20;  ///< values byte-swapped per staging copy
 
-std::string errnoText()
-{
-    return std::strerror(errno);
-}
+using posix::errnoText;
 
 // ---- mmap: thin checked wrapper with a nothrow twin (STYLE.md habit 5) ----
 

@@ -41,6 +41,7 @@
 #include "pipeline/error.hpp"
 #include "pipeline/trace.hpp"
 #include "storage/dtype.hpp"
+#include "storage/posix_file.hpp"
 #include "storage/volume_detail.hpp"
 
 namespace vx::storage::detail {
@@ -69,39 +70,10 @@ constexpr std::size_t kGzipSkipBytes = 64u << 10;  ///< scratch for inflating by
 /// e.g. bricks read layer by layer with up to this many bricks per z-layer.
 constexpr std::size_t kMaxGzipDecoders = 32;
 
-std::string errnoText()
-{
-    return std::strerror(errno);
-}
-
-/// A move-only read-only POSIX file descriptor; closing cannot lose data, so only a nothrow close.
-class Fd {
-public:
-    Fd() noexcept = default;
-    explicit Fd(int fd) noexcept : m_fd(fd) {}
-    Fd(const Fd&) = delete;
-    Fd& operator=(const Fd&) = delete;
-    Fd(Fd&& other) noexcept : m_fd(std::exchange(other.m_fd, -1)) {}
-    Fd& operator=(Fd&& other) noexcept
-    {
-        if (this != &other) {
-            closeNothrow();
-            m_fd = std::exchange(other.m_fd, -1);
-        }
-        return *this;
-    }
-    ~Fd() { closeNothrow(); }
-    int get() const noexcept { return m_fd; }
-    void closeNothrow() noexcept
-    {
-        if (m_fd >= 0) {
-            ::close(std::exchange(m_fd, -1)); // read-only descriptor: a failed close loses nothing
-        }
-    }
-
-private:
-    int m_fd = -1;
-};
+using posix::errnoText;
+using posix::Fd;
+using posix::preadAll;
+using posix::preadSome;
 
 /// Opens a regular file for reading. @throw vx::InputError naming it.
 Fd openRegular(const fs::path& path, std::int64_t& size)
@@ -122,37 +94,6 @@ Fd openRegular(const fs::path& path, std::int64_t& size)
     }
     size = static_cast<std::int64_t>(st.st_size);
     return fd;
-}
-
-/// Reads up to n bytes at offset (fewer only at the end of the file). @throw vx::Error on I/O errors.
-std::size_t preadSome(int fd, void* dst, std::size_t n, std::int64_t offset, const std::string& what)
-{
-    auto* p = static_cast<char*>(dst);
-    std::size_t done = 0;
-    while (done < n) {
-        const ssize_t got = ::pread(fd, p + done, n - done, static_cast<off_t>(offset + static_cast<std::int64_t>(done)));
-        if (got < 0) {
-            if (errno == EINTR) {
-                continue;
-            }
-            throw Error(what + ": read failed at byte " + std::to_string(offset) + ": " + errnoText());
-        }
-        if (got == 0) {
-            break;
-        }
-        done += static_cast<std::size_t>(got);
-    }
-    return done;
-}
-
-/// Reads exactly n bytes at offset. @throw vx::InputError on a short file, vx::Error on I/O errors.
-void preadAll(int fd, void* dst, std::size_t n, std::int64_t offset, const std::string& what)
-{
-    const std::size_t got = preadSome(fd, dst, n, offset, what);
-    if (got != n) {
-        throw InputError(what + ": file ends early at byte " + std::to_string(offset + static_cast<std::int64_t>(got)) +
-                         " (truncated?)");
-    }
 }
 
 // ---- header ----

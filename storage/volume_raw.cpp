@@ -19,6 +19,7 @@
 #include "pipeline/error.hpp"
 #include "pipeline/trace.hpp"
 #include "storage/dtype.hpp"
+#include "storage/posix_file.hpp"
 #include "storage/volume_detail.hpp"
 
 namespace vx::storage::detail {
@@ -30,85 +31,10 @@ namespace {
 constexpr int kSidecarVersion = 1;
 constexpr std::size_t kReadBlockBytes = 8u << 20; ///< largest single pread into the staging buffer
 
-std::string errnoText()
-{
-    return std::strerror(errno);
-}
-
-/// A move-only POSIX file descriptor.
-class Fd {
-public:
-    Fd() noexcept = default;
-    explicit Fd(int fd) noexcept : m_fd(fd) {}
-    Fd(const Fd&) = delete;
-    Fd& operator=(const Fd&) = delete;
-    Fd(Fd&& other) noexcept : m_fd(std::exchange(other.m_fd, -1)) {}
-    Fd& operator=(Fd&& other) noexcept
-    {
-        if (this != &other) {
-            closeNothrow();
-            m_fd = std::exchange(other.m_fd, -1);
-        }
-        return *this;
-    }
-    ~Fd() { closeNothrow(); }
-
-    int get() const noexcept { return m_fd; }
-    /// @throw vx::Error when close reports a failure (a delayed write error on NFS, say).
-    void close(const std::string& what)
-    {
-        if (m_fd >= 0 && ::close(std::exchange(m_fd, -1)) != 0) {
-            throw Error(what + ": close failed: " + errnoText());
-        }
-    }
-    void closeNothrow() noexcept
-    {
-        if (m_fd >= 0) {
-            ::close(std::exchange(m_fd, -1)); // nothrow twin: nothing useful to do on failure
-        }
-    }
-
-private:
-    int m_fd = -1;
-};
-
-/// Reads exactly n bytes at offset; @throw vx::InputError on a short file, vx::Error on I/O errors.
-void preadAll(int fd, void* dst, std::size_t n, std::int64_t offset, const std::string& what)
-{
-    auto* p = static_cast<char*>(dst);
-    while (n > 0) {
-        const ssize_t got = ::pread(fd, p, n, static_cast<off_t>(offset));
-        if (got < 0) {
-            if (errno == EINTR) {
-                continue;
-            }
-            throw Error(what + ": read failed at byte " + std::to_string(offset) + ": " + errnoText());
-        }
-        if (got == 0) {
-            throw InputError(what + ": file ends early at byte " + std::to_string(offset) + " (truncated?)");
-        }
-        p += got;
-        n -= static_cast<std::size_t>(got);
-        offset += got;
-    }
-}
-
-void pwriteAll(int fd, const void* src, std::size_t n, std::int64_t offset, const std::string& what)
-{
-    const auto* p = static_cast<const char*>(src);
-    while (n > 0) {
-        const ssize_t put = ::pwrite(fd, p, n, static_cast<off_t>(offset));
-        if (put < 0) {
-            if (errno == EINTR) {
-                continue;
-            }
-            throw Error(what + ": write failed at byte " + std::to_string(offset) + ": " + errnoText());
-        }
-        p += put;
-        n -= static_cast<std::size_t>(put);
-        offset += put;
-    }
-}
+using posix::errnoText;
+using posix::Fd;
+using posix::preadAll;
+using posix::pwriteAll;
 
 std::string oneLine(std::string text)
 {
