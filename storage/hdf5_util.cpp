@@ -246,6 +246,8 @@ bool datasetReadChunk(hid_t dset, const std::vector<hsize_t>& offset, std::vecto
     hsize_t size = 0;
     check(H5Dget_chunk_info_by_coord(dset, offset.data(), &mask, &address, &size), "H5Dget_chunk_info_by_coord", context);
     if (address == HADDR_UNDEF || size == 0) return false;
+    // Callers pass a buffer they reuse: resize() only grows it the first times (a fresh
+    // buffer would be zero-filled and faulted in page by page while the lock is held).
     raw.resize(static_cast<std::size_t>(size));
     std::uint32_t filters = 0;
     check(H5Dread_chunk(dset, H5P_DEFAULT, offset.data(), &filters, raw.data()), "H5Dread_chunk", context);

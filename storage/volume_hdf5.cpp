@@ -471,7 +471,7 @@ ChunkCache::Ptr Hdf5VolumeSource::decodedChunk(const Index3& ci) const
     return m_cache->get(key, [&]() -> ChunkCache::Ptr {
         const std::size_t elem = dtypeSize(m_info.dtype);
         const std::size_t bytes = std::size_t(C[0] * C[1] * C[2]) * elem;
-        std::vector<std::byte> raw;
+        thread_local std::vector<std::byte> raw; // reused: see h5::datasetReadChunk
         std::uint32_t mask = 0;
         const std::vector<hsize_t> offset{hsize_t(ci[2] * C[2]), hsize_t(ci[1] * C[1]), hsize_t(ci[0] * C[0])};
         auto decoded = std::make_shared<ChunkCache::Bytes>();
@@ -490,7 +490,7 @@ ChunkCache::Ptr Hdf5VolumeSource::decodedChunk(const Index3& ci) const
         try {
             if (m_pipeline.empty()) {
                 if (raw.size() != bytes) throw InputError("corrupt chunk: " + std::to_string(raw.size()) + " bytes, expected " + std::to_string(bytes));
-                *decoded = std::move(raw);
+                decoded->assign(raw.begin(), raw.end());
             } else {
                 decodeChunk(raw, m_pipeline, mask, elem, bytes, *decoded);
             }

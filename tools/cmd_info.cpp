@@ -106,7 +106,7 @@ Scan scanVolume(const VolumeSource& source, int threads, int block)
     const MinMax mm = tbb::parallel_reduce(
         tbb::blocked_range<std::int64_t>(0, blocks, 1), MinMax{},
         [&](const tbb::blocked_range<std::int64_t>& r, MinMax m) {
-            std::vector<float> buf;
+            thread_local std::vector<float> buf; // reused across blocks: no fresh pages per block
             for (std::int64_t b = r.begin(); b != r.end(); ++b) {
                 const Index3 c{b % grid[0], (b / grid[0]) % grid[1], b / (grid[0] * grid[1])};
                 Index3 lo, count;
@@ -116,11 +116,16 @@ Scan scanVolume(const VolumeSource& source, int threads, int block)
                 }
                 buf.resize(std::size_t(count[0] * count[1] * count[2]));
                 source.read(lo, count, buf);
-                for (float v : buf)
-                    if (std::isfinite(v)) {
-                        m.lo = std::min(m.lo, double(v));
-                        m.hi = std::max(m.hi, double(v));
-                    }
+                // Comparisons that NaN and +-Inf fail, in float: the loop vectorizes.
+                float vlo = std::numeric_limits<float>::infinity(), vhi = -vlo;
+                constexpr float kMax = std::numeric_limits<float>::max();
+                for (float v : buf) {
+                    const bool finite = v >= -kMax && v <= kMax;
+                    vlo = finite && v < vlo ? v : vlo;
+                    vhi = finite && v > vhi ? v : vhi;
+                }
+                m.lo = std::min(m.lo, double(vlo));
+                m.hi = std::max(m.hi, double(vhi));
             }
             return m;
         },
