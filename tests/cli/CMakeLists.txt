@@ -1,16 +1,13 @@
-# Integration tests: drive the voxstream binary on generated volumes.
-add_test(NAME cli_integration
-  COMMAND ${VOXSTREAM_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/test_cli.py $<TARGET_FILE:voxstream> ${CMAKE_CURRENT_BINARY_DIR}/scratch)
-set_tests_properties(cli_integration PROPERTIES LABELS "cli" TIMEOUT 900)
-add_test(NAME cli_store
-  COMMAND ${VOXSTREAM_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/test_store.py $<TARGET_FILE:voxstream> ${CMAKE_CURRENT_BINARY_DIR}/scratch_store)
-set_tests_properties(cli_store PROPERTIES LABELS "cli;storage" TIMEOUT 900)
-add_test(NAME cli_brick
-  COMMAND ${VOXSTREAM_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/test_brick.py $<TARGET_FILE:voxstream> ${CMAKE_CURRENT_BINARY_DIR}/scratch_brick)
-set_tests_properties(cli_brick PROPERTIES LABELS "cli;storage" TIMEOUT 300)
-add_test(NAME cli_profile
-  COMMAND ${VOXSTREAM_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/test_profile.py $<TARGET_FILE:voxstream> ${CMAKE_CURRENT_BINARY_DIR}/scratch_profile)
-set_tests_properties(cli_profile PROPERTIES LABELS "cli" TIMEOUT 300)
-add_test(NAME cli_compare
-  COMMAND ${VOXSTREAM_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/test_compare.py $<TARGET_FILE:voxstream> ${CMAKE_CURRENT_BINARY_DIR}/scratch_compare)
-set_tests_properties(cli_compare PROPERTIES LABELS "cli" TIMEOUT 120)
+# Integration tests: drive the voxstream binary on generated volumes. Each script takes the
+# binary and a scratch folder of its own (tests/cli/vxtest.py).
+function(vx_add_cli_test name script labels timeout)
+  add_test(NAME ${name}
+    COMMAND ${VOXSTREAM_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/${script} $<TARGET_FILE:voxstream> ${CMAKE_CURRENT_BINARY_DIR}/scratch_${name})
+  set_tests_properties(${name} PROPERTIES LABELS "${labels}" TIMEOUT ${timeout})
+endfunction()
+
+vx_add_cli_test(cli_integration test_cli.py "cli" 900)
+vx_add_cli_test(cli_store test_store.py "cli;storage" 900)
+vx_add_cli_test(cli_brick test_brick.py "cli;storage" 300)
+vx_add_cli_test(cli_profile test_profile.py "cli" 300)
+vx_add_cli_test(cli_compare test_compare.py "cli" 120)

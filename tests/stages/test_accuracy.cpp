@@ -8,29 +8,17 @@
 #include <vector>
 
 #include "memory_volume.hpp"
+#include "render_helpers.hpp"
 #include "pipeline/error.hpp"
 #include "pipeline/transport.hpp"
 #include "stages/reference.hpp"
 #include "stages/render.hpp"
 
 using namespace vx;
+using test::constantTf;
+using test::renderWith;
 
 namespace {
-
-stages::ImageRGBA renderWith(const storage::VolumeSource& v, const stages::RenderOptions& o)
-{
-    pipeline::LocalTransport t;
-    return stages::render(v, o, t).image;
-}
-
-stages::TransferFunction constantTf(double r, double g, double b, double a)
-{
-    stages::TransferFunction tf;
-    tf.name = "constant";
-    tf.colors = {{0, r, g, b}, {1, r, g, b}};
-    tf.opacity = {{0, a}, {1, a}};
-    return tf;
-}
 
 /// Least-squares slope of y against x.
 double slope(const std::vector<double>& x, const std::vector<double>& y)

@@ -5,46 +5,16 @@
 #include <vector>
 
 #include "memory_volume.hpp"
+#include "render_helpers.hpp"
 #include "pipeline/transport.hpp"
 #include "stages/render.hpp"
 
 using namespace vx;
 
-namespace {
-
-stages::TransferFunction constantTf(double r, double g, double b, double a)
-{
-    stages::TransferFunction tf;
-    tf.name = "constant";
-    tf.colors = {{0, r, g, b}, {1, r, g, b}};
-    tf.opacity = {{0, a}, {1, a}};
-    return tf;
-}
-
-stages::TransferFunction grayRamp()
-{
-    stages::TransferFunction tf;
-    tf.name = "gray";
-    tf.colors = {{0, 0, 0, 0}, {1, 1, 1, 1}};
-    tf.opacity = {{0, 0}, {1, 1}};
-    return tf;
-}
-
-stages::ImageRGBA renderWith(const storage::VolumeSource& v, const stages::RenderOptions& o)
-{
-    pipeline::LocalTransport t;
-    return stages::render(v, o, t).image;
-}
-
-double maxAbsDiff(const stages::ImageRGBA& a, const stages::ImageRGBA& b)
-{
-    REQUIRE(a.rgba.size() == b.rgba.size());
-    double m = 0;
-    for (std::size_t i = 0; i < a.rgba.size(); ++i) m = std::max(m, double(std::abs(a.rgba[i] - b.rgba[i])));
-    return m;
-}
-
-} // namespace
+using test::constantTf;
+using test::grayRamp;
+using test::maxAbsDiff;
+using test::renderWith;
 
 TEST_CASE("a homogeneous medium composites exactly for any step")
 {
