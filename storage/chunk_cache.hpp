@@ -5,7 +5,9 @@
 /// Thread-safe. A chunk asked for by several tasks at once is decoded once: the first caller
 /// runs the loader (outside the cache lock), the others wait for its result. Chunks in use
 /// stay alive through their shared_ptr even after eviction, so the bound counts what the
-/// cache holds, not what callers still read.
+/// cache holds, not what callers still read. Evicted buffers nobody reads any more are
+/// handed to the next loader (recycled()): decoding into them needs no zero-filling and no
+/// fresh pages, which otherwise cost as much as the decoding itself.
 #pragma once
 
 #include <cstddef>
@@ -76,6 +78,16 @@ public:
         return value;
     }
 
+    /// A buffer to decode into: an evicted chunk's storage when one is free, else a new one.
+    std::shared_ptr<Bytes> recycled()
+    {
+        std::lock_guard lock(m_mutex);
+        if (m_spare.empty()) return std::make_shared<Bytes>();
+        std::shared_ptr<Bytes> b = std::move(m_spare.back());
+        m_spare.pop_back();
+        return b;
+    }
+
     Counters counters() const
     {
         std::lock_guard lock(m_mutex);
@@ -103,6 +115,9 @@ private:
             m_lru.pop_back();
             auto it = m_entries.find(victim);
             m_bytes -= it->second.value ? it->second.value->size() : 0;
+            // Only the cache holds it: nobody reads it any more, so its storage can be reused.
+            if (it->second.value && it->second.value.use_count() == 1 && m_spare.size() < kMaxSpare)
+                m_spare.push_back(std::const_pointer_cast<Bytes>(std::move(it->second.value)));
             m_entries.erase(it);
             ++m_counters.evictions;
         }
@@ -117,6 +132,8 @@ private:
     std::list<std::uint64_t> m_lru; // front: most recent
     std::unordered_map<std::uint64_t, Entry> m_entries;
     std::unordered_map<std::uint64_t, std::shared_future<Ptr>> m_loading;
+    static constexpr std::size_t kMaxSpare = 16;
+    std::vector<std::shared_ptr<Bytes>> m_spare;
     Counters m_counters;
 };
 

@@ -474,7 +474,7 @@ ChunkCache::Ptr Hdf5VolumeSource::decodedChunk(const Index3& ci) const
         thread_local std::vector<std::byte> raw; // reused: see h5::datasetReadChunk
         std::uint32_t mask = 0;
         const std::vector<hsize_t> offset{hsize_t(ci[2] * C[2]), hsize_t(ci[1] * C[1]), hsize_t(ci[0] * C[0])};
-        auto decoded = std::make_shared<ChunkCache::Bytes>();
+        std::shared_ptr<ChunkCache::Bytes> decoded = m_cache->recycled();
         bool stored = false;
         {
             pipeline::trace::ScopedSpan span("read", std::int64_t(key), 0);
