@@ -198,6 +198,9 @@ private:
     /// through the chunk cache.
     void readChunked(const Index3& lo, const Index3& count, std::span<float> dst) const;
     ChunkCache::Ptr decodedChunk(const Index3& chunkIndex) const;
+    /// Reads chunk ci's stored bytes and decodes them into `decoded` (resized to a chunk).
+    void loadChunk(const Index3& ci, std::uint64_t key, ChunkCache::Bytes& decoded) const;
+    std::uint64_t chunkKey(const Index3& ci) const noexcept;
 
     void openFile(const std::string& file);
     void checkPath(const std::string& dataset);
@@ -463,42 +466,53 @@ VolumeSource::IoCounters Hdf5VolumeSource::ioCounters() const
     return c;
 }
 
-ChunkCache::Ptr Hdf5VolumeSource::decodedChunk(const Index3& ci) const
+void Hdf5VolumeSource::loadChunk(const Index3& ci, std::uint64_t key, ChunkCache::Bytes& decoded) const
+{
+    const Index3& C = *m_info.chunk;
+    const std::size_t elem = dtypeSize(m_info.dtype);
+    const std::size_t bytes = std::size_t(C[0] * C[1] * C[2]) * elem;
+    thread_local std::vector<std::byte> raw; // reused: see h5::datasetReadChunk
+    std::uint32_t mask = 0;
+    const std::vector<hsize_t> offset{hsize_t(ci[2] * C[2]), hsize_t(ci[1] * C[1]), hsize_t(ci[0] * C[0])};
+    bool stored = false;
+    {
+        pipeline::trace::ScopedSpan span("read", std::int64_t(key), 0);
+        stored = h5::datasetReadChunk(m_dset.get(), offset, raw, mask, m_info.name);
+        span.setBytes(raw.size());
+    }
+    if (!stored) {
+        decoded.assign(bytes, std::byte{0}); // never written: the fill value
+        return;
+    }
+    m_bytesRead.fetch_add(raw.size(), std::memory_order_relaxed);
+    pipeline::trace::ScopedSpan span("decode", std::int64_t(key), bytes);
+    try {
+        if (m_pipeline.empty()) {
+            if (raw.size() != bytes) throw InputError("corrupt chunk: " + std::to_string(raw.size()) + " bytes, expected " + std::to_string(bytes));
+            decoded.assign(raw.begin(), raw.end());
+        } else {
+            decodeChunk(raw, m_pipeline, mask, elem, bytes, decoded);
+        }
+    } catch (const InputError& e) {
+        throw InputError(m_info.name + ": chunk at (" + std::to_string(ci[0] * C[0]) + ", " + std::to_string(ci[1] * C[1]) +
+                         ", " + std::to_string(ci[2] * C[2]) + "): " + e.what());
+    }
+    m_bytesDecoded.fetch_add(bytes, std::memory_order_relaxed);
+}
+
+std::uint64_t Hdf5VolumeSource::chunkKey(const Index3& ci) const noexcept
 {
     const Index3& C = *m_info.chunk;
     const Index3 n{(m_info.dims[0] + C[0] - 1) / C[0], (m_info.dims[1] + C[1] - 1) / C[1], 0};
-    const std::uint64_t key = std::uint64_t((ci[2] * n[1] + ci[1]) * n[0] + ci[0]);
+    return std::uint64_t((ci[2] * n[1] + ci[1]) * n[0] + ci[0]);
+}
+
+ChunkCache::Ptr Hdf5VolumeSource::decodedChunk(const Index3& ci) const
+{
+    const std::uint64_t key = chunkKey(ci);
     return m_cache->get(key, [&]() -> ChunkCache::Ptr {
-        const std::size_t elem = dtypeSize(m_info.dtype);
-        const std::size_t bytes = std::size_t(C[0] * C[1] * C[2]) * elem;
-        thread_local std::vector<std::byte> raw; // reused: see h5::datasetReadChunk
-        std::uint32_t mask = 0;
-        const std::vector<hsize_t> offset{hsize_t(ci[2] * C[2]), hsize_t(ci[1] * C[1]), hsize_t(ci[0] * C[0])};
         std::shared_ptr<ChunkCache::Bytes> decoded = m_cache->recycled();
-        bool stored = false;
-        {
-            pipeline::trace::ScopedSpan span("read", std::int64_t(key), 0);
-            stored = h5::datasetReadChunk(m_dset.get(), offset, raw, mask, m_info.name);
-            span.setBytes(raw.size());
-        }
-        if (!stored) {
-            decoded->assign(bytes, std::byte{0}); // never written: the fill value
-            return decoded;
-        }
-        m_bytesRead.fetch_add(raw.size(), std::memory_order_relaxed);
-        pipeline::trace::ScopedSpan span("decode", std::int64_t(key), bytes);
-        try {
-            if (m_pipeline.empty()) {
-                if (raw.size() != bytes) throw InputError("corrupt chunk: " + std::to_string(raw.size()) + " bytes, expected " + std::to_string(bytes));
-                decoded->assign(raw.begin(), raw.end());
-            } else {
-                decodeChunk(raw, m_pipeline, mask, elem, bytes, *decoded);
-            }
-        } catch (const InputError& e) {
-            throw InputError(m_info.name + ": chunk at (" + std::to_string(ci[0] * C[0]) + ", " + std::to_string(ci[1] * C[1]) +
-                             ", " + std::to_string(ci[2] * C[2]) + "): " + e.what());
-        }
-        m_bytesDecoded.fetch_add(bytes, std::memory_order_relaxed);
+        loadChunk(ci, key, *decoded);
         return decoded;
     });
 }
@@ -517,6 +531,24 @@ void Hdf5VolumeSource::readChunked(const Index3& lo, const Index3& count, std::s
         for (std::int64_t y = c0[1]; y <= c1[1]; ++y)
             for (std::int64_t x = c0[0]; x <= c1[0]; ++x) chunks.push_back({x, y, z});
     const std::size_t elem = dtypeSize(m_info.dtype);
+    // A read of exactly one whole chunk (scans, the brick writer's input) gains nothing from
+    // caching it: decode into this thread's scratch buffer, skipping the cache's allocation,
+    // zero-fill and fresh pages. Bricks read their apron from neighbouring chunks, so their
+    // reads span several chunks and keep using the cache.
+    bool wholeChunk = chunks.size() == 1;
+    for (int a = 0; a < 3 && wholeChunk; ++a)
+        wholeChunk = lo[a] == c0[a] * C[a] && lo[a] + count[a] == std::min((c0[a] + 1) * C[a], m_info.dims[a]);
+    if (wholeChunk) {
+        thread_local ChunkCache::Bytes scratch;
+        loadChunk(c0, chunkKey(c0), scratch);
+        for (std::int64_t z = 0; z < count[2]; ++z)
+            for (std::int64_t y = 0; y < count[1]; ++y)
+                convertToFloat(m_info.dtype,
+                               std::span<const std::byte>(scratch.data() + ((z * C[1] + y) * C[0]) * std::int64_t(elem),
+                                                          std::size_t(count[0]) * elem),
+                               dst.subspan(std::size_t((z * count[1] + y) * count[0]), std::size_t(count[0])));
+        return;
+    }
     // Each chunk fills a disjoint part of dst, so decode and copy run in parallel.
     tbb::parallel_for(std::size_t(0), chunks.size(), [&](std::size_t i) {
         const Index3& ci = chunks[i];
