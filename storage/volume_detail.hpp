@@ -36,6 +36,10 @@ std::unique_ptr<VolumeWriter> createHdf5Volume(const std::string& file, const st
                                                const VolumeInfo& info);
 std::unique_ptr<VolumeWriter> createRawVolume(const std::string& path, const VolumeInfo& info);
 
+/// The contract of VolumeSource::read(): the box lies inside dims and dst holds it exactly
+/// (VX_CHECK, these guard memory). Returns false for an empty box (nothing to read).
+bool checkReadBox(const VolumeInfo& info, const Index3& lo, const Index3& count, std::span<float> dst);
+
 /// Checks that target's folder exists and is writable.
 /// @throw vx::InputError naming the folder.
 void checkWritableFolder(const std::filesystem::path& target);

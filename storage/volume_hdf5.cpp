@@ -418,11 +418,7 @@ void Hdf5VolumeSource::readAttributes()
 
 void Hdf5VolumeSource::read(const Index3& lo, const Index3& count, std::span<float> dst) const
 {
-    for (int a = 0; a < 3; ++a) {
-        VX_CHECK(lo[a] >= 0 && count[a] >= 0 && lo[a] + count[a] <= m_info.dims[a]);
-    }
-    VX_CHECK(dst.size() == static_cast<std::size_t>(count[0] * count[1] * count[2]));
-    if (dst.empty()) {
+    if (!detail::checkReadBox(m_info, lo, count, dst)) {
         return;
     }
     if (m_fastPath) {

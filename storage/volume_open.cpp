@@ -100,6 +100,15 @@ std::unique_ptr<VolumeWriter> createVolume(std::string_view spec, const VolumeIn
 
 namespace detail {
 
+bool checkReadBox(const VolumeInfo& info, const Index3& lo, const Index3& count, std::span<float> dst)
+{
+    for (int a = 0; a < 3; ++a) {
+        VX_CHECK(lo[a] >= 0 && count[a] >= 0 && lo[a] + count[a] <= info.dims[a]);
+    }
+    VX_CHECK(dst.size() == static_cast<std::size_t>(count[0] * count[1] * count[2]));
+    return !dst.empty();
+}
+
 bool looksLikeHdf5(const std::string& path) noexcept
 {
     // The signature sits at offset 0 unless a user block precedes it (then at 512, 1024, ...);

@@ -252,11 +252,7 @@ RawVolumeSource::RawVolumeSource(const std::string& spec, const OpenOptions& opt
 void RawVolumeSource::read(const Index3& lo, const Index3& count, std::span<float> dst) const
 {
     pipeline::trace::ScopedSpan span("read", -1, dst.size() * dtypeSize(m_info.dtype));
-    for (int a = 0; a < 3; ++a) {
-        VX_CHECK(lo[a] >= 0 && count[a] >= 0 && lo[a] + count[a] <= m_info.dims[a]);
-    }
-    VX_CHECK(dst.size() == static_cast<std::size_t>(count[0] * count[1] * count[2]));
-    if (dst.empty()) {
+    if (!detail::checkReadBox(m_info, lo, count, dst)) {
         return;
     }
     const Index3& d = m_info.dims;
