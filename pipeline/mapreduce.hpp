@@ -8,6 +8,10 @@
 ///   Mapper   Value (a Record: trivially copyable with a dense `key`);
 ///            std::size_t maxValues(const Item&) (upper bound on what map() emits for it);
 ///            void map(const Item&, const Slot&, Emitter<Value>&) (may run concurrently)
+///            or, for work that completes outside the graph (a GPU), an AsyncMapper:
+///            void mapAsync(const Item&, Slot&, Emitter<Value>&, AsyncDone done): enqueues and
+///            returns; done(error) is called exactly once, from any thread, after the last
+///            value was emitted. It runs in an async_node, so no TBB worker waits for it.
 ///   Reducer  Result; Result identity(); void reduce(Key, std::span<Value>, Result&)
 ///            optional: static constexpr bool kOrdered = true; bool before(a, b) to order the
 ///            values of one key (front to back) before reduce() sees them.
@@ -32,8 +36,12 @@
 #include <algorithm>
 #include <atomic>
 #include <concepts>
+#include <condition_variable>
 #include <cstring>
+#include <exception>
+#include <functional>
 #include <mutex>
+#include <optional>
 #include <span>
 #include <tuple>
 #include <type_traits>
@@ -97,6 +105,16 @@ concept MapperFor = Record<typename M::Value> &&
         { m.map(item, slot, e) };
     };
 
+/// Completion of an asynchronous map: error is null on success.
+using AsyncDone = std::function<void(std::exception_ptr error)>;
+
+template <class M, class S>
+concept AsyncMapperFor = Record<typename M::Value> &&
+    requires(M& m, const typename S::Item& item, typename S::Slot& slot, Emitter<typename M::Value>& e, AsyncDone done) {
+        { m.maxValues(item) } -> std::convertible_to<std::size_t>;
+        { m.mapAsync(item, slot, e, std::move(done)) };
+    };
+
 template <class R, class V>
 concept ReducerFor = std::is_trivially_copyable_v<typename R::Result> &&
     requires(const R& r, Key k, std::span<V> values, typename R::Result& out) {
@@ -122,7 +140,8 @@ struct MapReduceOutput {
     MapReduceStats stats;
 };
 
-template <ChunkSource Source, MapperFor<Source> Mapper, ReducerFor<typename Mapper::Value> Reducer>
+template <ChunkSource Source, class Mapper, ReducerFor<typename Mapper::Value> Reducer>
+    requires MapperFor<Mapper, Source> || AsyncMapperFor<Mapper, Source>
 class MapReduce {
 public:
     using Item = typename Source::Item;
@@ -151,6 +170,10 @@ public:
         MapReduceOutput<Result>& out = m_output;
         out.stats = {};
         std::atomic<std::size_t> items{0}, emitted{0}, kept{0}, sent{0};
+        std::atomic<bool> failed{false};
+        std::exception_ptr asyncError; // first failure of an asynchronous map
+        std::mutex asyncErrorMutex;
+        AsyncFlight flight; // outlives the graph: done() touches the graph until it finishes
 
         m_received = 0; // before the exchange opens: batches may arrive at once (MPI thread)
         m_transport.beginExchange([this](int, std::span<const std::byte> bytes) {
@@ -173,7 +196,7 @@ public:
             bool exhausted = false;
             flow::input_node<Item> input(g, [&](tbb::flow_control& fc) -> Item {
                 Item item{};
-                if (exhausted || !source.next(item)) {
+                if (exhausted || failed.load(std::memory_order_relaxed) || !source.next(item)) {
                     exhausted = true;
                     fc.stop();
                 }
@@ -190,33 +213,77 @@ public:
                     source.load(box->item, box->slot);
                     return box;
                 });
-            flow::function_node<SlotBox*, SlotBox*> map(g, flow::unlimited, [&](SlotBox* box) {
-                const std::size_t capacity = mapper.maxValues(box->item);
-                if (box->values.size() < capacity) box->values.resize(capacity);
-                Emitter<Value> emitter(box->values.data(), capacity);
-                {
-                    trace::ScopedSpan span("map", std::int64_t(items.fetch_add(1)));
-                    mapper.map(box->item, box->slot, emitter);
-                }
-                box->count = emitter.size();
-                emitted.fetch_add(box->count, std::memory_order_relaxed);
-                return box;
-            });
             flow::function_node<SlotBox*, flow::continue_msg> partition(g, flow::unlimited, [&](SlotBox* box) {
-                route(std::span<const Value>(box->values.data(), box->count), kept, sent);
+                if (box->error) {
+                    // An asynchronous map failed: keep the first error, read nothing more, and
+                    // let what is in flight drain; run() rethrows after the graph is idle.
+                    std::lock_guard lock(asyncErrorMutex);
+                    if (!asyncError) asyncError = box->error;
+                    failed.store(true, std::memory_order_relaxed);
+                    box->error = nullptr;
+                } else {
+                    route(std::span<const Value>(box->values.data(), box->count), kept, sent);
+                }
                 m_slots.released();
                 freeSlots.try_put(box);
                 return flow::continue_msg{};
             });
-            flow::make_edge(input, flow::input_port<0>(admit));
-            flow::make_edge(freeSlots, flow::input_port<1>(admit));
-            flow::make_edge(admit, load);
-            flow::make_edge(load, map);
-            flow::make_edge(map, partition);
-            for (std::size_t i = 0; i < m_slots.size(); ++i) freeSlots.try_put(m_slots.token(i));
-            input.activate();
-            g.wait_for_all();
+            const auto prepare = [&](SlotBox* box) -> Emitter<Value>& {
+                const std::size_t capacity = mapper.maxValues(box->item);
+                if (box->values.size() < capacity) box->values.resize(capacity);
+                box->emitter.emplace(box->values.data(), capacity);
+                return *box->emitter;
+            };
+            if constexpr (AsyncMapperFor<Mapper, Source>) {
+                using AsyncNode = flow::async_node<SlotBox*, SlotBox*>;
+                AsyncNode map(g, flow::unlimited, [&](SlotBox* box, typename AsyncNode::gateway_type& gateway) {
+                    Emitter<Value>& emitter = prepare(box);
+                    items.fetch_add(1, std::memory_order_relaxed);
+                    gateway.reserve_wait(); // the graph is not idle until done() below
+                    flight.add();
+                    AsyncDone done = [box, &gateway, &emitted, &flight](std::exception_ptr error) {
+                        box->count = box->emitter->size();
+                        emitted.fetch_add(box->count, std::memory_order_relaxed);
+                        box->error = error;
+                        gateway.try_put(box);
+                        gateway.release_wait();
+                        flight.finish();
+                    };
+                    try {
+                        trace::ScopedSpan span("submit", std::int64_t(items.load(std::memory_order_relaxed)));
+                        mapper.mapAsync(box->item, box->slot, emitter, done);
+                    } catch (...) { // mapAsync threw, so it will not call done
+                        done(std::current_exception());
+                    }
+                });
+                flow::make_edge(load, map);
+                flow::make_edge(map, partition);
+                try {
+                    connectAndRun(g, input, freeSlots, admit, load);
+                } catch (...) {
+                    // A node threw and the graph is cancelled, but batches are still in flight
+                    // outside it: wait for their done() before the graph goes away.
+                    flight.waitIdle();
+                    throw;
+                }
+                flight.waitIdle(); // the last done() may still be returning
+            } else {
+                flow::function_node<SlotBox*, SlotBox*> map(g, flow::unlimited, [&](SlotBox* box) {
+                    Emitter<Value>& emitter = prepare(box);
+                    {
+                        trace::ScopedSpan span("map", std::int64_t(items.fetch_add(1)));
+                        mapper.map(box->item, box->slot, emitter);
+                    }
+                    box->count = emitter.size();
+                    emitted.fetch_add(box->count, std::memory_order_relaxed);
+                    return box;
+                });
+                flow::make_edge(load, map);
+                flow::make_edge(map, partition);
+                connectAndRun(g, input, freeSlots, admit, load);
+            }
         }
+        if (asyncError) std::rethrow_exception(asyncError);
         const std::uint64_t t1 = trace::nowNs();
         {
             trace::ScopedSpan span("exchange");
@@ -248,7 +315,43 @@ private:
         Item item{};
         std::vector<Value> values; // grows to the largest maxValues() seen, then stays
         std::size_t count = 0;
+        std::optional<Emitter<Value>> emitter; // lives as long as an asynchronous map
+        std::exception_ptr error;              // set by a failed asynchronous map
     };
+
+    /// Asynchronous maps not yet done.
+    struct AsyncFlight {
+        std::mutex mutex;
+        std::condition_variable cv;
+        int count = 0;
+        void add()
+        {
+            std::lock_guard lock(mutex);
+            ++count;
+        }
+        void finish()
+        {
+            std::lock_guard lock(mutex);
+            --count;
+            cv.notify_all();
+        }
+        void waitIdle()
+        {
+            std::unique_lock lock(mutex);
+            cv.wait(lock, [&] { return count == 0; });
+        }
+    };
+
+    template <class Graph, class Input, class FreeSlots, class Admit, class Load>
+    void connectAndRun(Graph& g, Input& input, FreeSlots& freeSlots, Admit& admit, Load& load)
+    {
+        tbb::flow::make_edge(input, tbb::flow::input_port<0>(admit));
+        tbb::flow::make_edge(freeSlots, tbb::flow::input_port<1>(admit));
+        tbb::flow::make_edge(admit, load);
+        for (std::size_t i = 0; i < m_slots.size(); ++i) freeSlots.try_put(m_slots.token(i));
+        input.activate();
+        g.wait_for_all();
+    }
 
     /// Values received for reduction here: batches as they arrived, with per-key counts
     /// taken on arrival so the counting sort needs no second counting pass. Batch vectors are
@@ -342,6 +445,7 @@ private:
         auto& counts = m_store.counts();
         auto& batches = m_store.batches();
         const std::size_t keys = counts.size();
+        if (batches.empty()) return; // nothing reached this rank (a GPU reduced on the device): results stay identity
         const std::uint64_t t0 = trace::nowNs();
         // Counting sort: offsets from the arrival counts, then a parallel scatter.
         std::vector<std::uint64_t>& offsets = m_offsets;

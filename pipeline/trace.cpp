@@ -21,9 +21,13 @@ struct ThreadBuffer {
     std::vector<Span> spans;
 };
 
+constexpr std::uint32_t kTrackBase = 1u << 20; // named tracks: ids past any thread's
+
 struct Registry {
     std::mutex mutex;
     std::vector<std::unique_ptr<ThreadBuffer>> buffers; // never shrinks: threads keep pointers
+    std::vector<std::string> trackNames;                // track kTrackBase + i
+    std::vector<Span> trackSpans;
 };
 
 Registry& registry()
@@ -70,12 +74,32 @@ void record(const char* stage, std::uint64_t startNs, std::uint64_t endNs, std::
     b.spans.push_back(Span{stage, startNs, endNs, item, bytes, b.thread, g_rank.load(std::memory_order_relaxed)});
 }
 
+std::uint32_t namedTrack(const std::string& name)
+{
+    Registry& r = registry();
+    std::lock_guard lock(r.mutex);
+    for (std::size_t i = 0; i < r.trackNames.size(); ++i)
+        if (r.trackNames[i] == name) return kTrackBase + std::uint32_t(i);
+    r.trackNames.push_back(name);
+    return kTrackBase + std::uint32_t(r.trackNames.size() - 1);
+}
+
+void recordOnTrack(std::uint32_t track, const char* stage, std::uint64_t startNs, std::uint64_t endNs, std::int64_t item,
+                   std::uint64_t bytes)
+{
+    if (!enabled()) return;
+    Registry& r = registry();
+    std::lock_guard lock(r.mutex);
+    r.trackSpans.push_back(Span{stage, startNs, endNs, item, bytes, track, g_rank.load(std::memory_order_relaxed)});
+}
+
 std::vector<Span> collect()
 {
     Registry& r = registry();
     std::lock_guard lock(r.mutex);
     std::vector<Span> all;
     for (const auto& b : r.buffers) all.insert(all.end(), b->spans.begin(), b->spans.end());
+    all.insert(all.end(), r.trackSpans.begin(), r.trackSpans.end());
     std::sort(all.begin(), all.end(), [](const Span& a, const Span& b) { return a.startNs < b.startNs; });
     return all;
 }
@@ -85,6 +109,7 @@ void clear()
     Registry& r = registry();
     std::lock_guard lock(r.mutex);
     for (auto& b : r.buffers) b->spans.clear();
+    r.trackSpans.clear();
 }
 
 std::vector<StageSummary> summarize(const std::vector<Span>& spans)
@@ -168,9 +193,15 @@ void writeChromeTrace(const std::string& path, const std::vector<Span>& spans, s
               << rank << "}}";
         }
         const bool isMain = mainTracks.count({rank, thread}) != 0;
+        std::string name = std::string(isMain ? "main" : "thread") + " " + std::to_string(thread);
+        if (thread >= kTrackBase) {
+            Registry& r = registry();
+            std::lock_guard lock(r.mutex);
+            if (thread - kTrackBase < r.trackNames.size()) name = r.trackNames[thread - kTrackBase];
+        }
         sep();
         f << "{\"name\":\"thread_name\",\"ph\":\"M\",\"pid\":" << rank << ",\"tid\":" << thread
-          << ",\"args\":{\"name\":\"" << (isMain ? "main" : "thread") << " " << thread << "\"}}";
+          << ",\"args\":{\"name\":" << jsonString(name.c_str()) << "}}";
         sep();
         f << "{\"name\":\"thread_sort_index\",\"ph\":\"M\",\"pid\":" << rank << ",\"tid\":" << thread
           << ",\"args\":{\"sort_index\":" << (isMain ? -1 : std::int64_t(thread)) << "}}";

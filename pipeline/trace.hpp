@@ -40,6 +40,14 @@ void setRank(int rank) noexcept;
 void record(const char* stage, std::uint64_t startNs, std::uint64_t endNs, std::int64_t item = -1,
             std::uint64_t bytes = 0);
 
+/// A track that is not a thread (a CUDA stream), shown as its own row named `name`; the same
+/// name gives the same track. Track ids do not collide with thread ids.
+std::uint32_t namedTrack(const std::string& name);
+/// Appends a span to a named track, from any thread. Takes a lock: for spans reported once
+/// per batch from a completion thread, not for hot paths.
+void recordOnTrack(std::uint32_t track, const char* stage, std::uint64_t startNs, std::uint64_t endNs,
+                   std::int64_t item = -1, std::uint64_t bytes = 0);
+
 /// Every span recorded since the last clear(), all threads. Call only when quiescent.
 std::vector<Span> collect();
 void clear();

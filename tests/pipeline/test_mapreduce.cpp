@@ -3,6 +3,9 @@
 #include <algorithm>
 #include <atomic>
 #include <chrono>
+#include <condition_variable>
+#include <mutex>
+#include <string>
 #include <cstdint>
 #include <random>
 #include <span>
@@ -252,4 +255,116 @@ TEST_CASE("runs are repeatable on one MapReduce object")
     const auto first = mr.run(a, ma, SumReducer{});
     const auto second = mr.run(b, mb, SumReducer{});
     CHECK(first.results == second.results);
+}
+
+namespace {
+
+/// An asynchronous mapper shaped like the GPU stage: mapAsync() queues the work for a
+/// completion thread of its own and returns; that thread emits and calls done() later.
+class CompletionThreadMapper {
+public:
+    using Value = Count;
+    ~CompletionThreadMapper() { stop(); }
+    std::size_t maxValues(const ByteChunks::Item&) const { return 256; }
+    void mapAsync(const ByteChunks::Item& item, ByteChunks::Slot& slot, pl::Emitter<Count>& out, pl::AsyncDone done)
+    {
+        if (item.index == failOn) throw std::runtime_error("enqueue failed on item " + std::to_string(item.index));
+        std::lock_guard lock(m_mutex);
+        m_queue.push_back(Job{item.index, &slot, &out, std::move(done)});
+        ++submitted;
+        m_cv.notify_one();
+    }
+    void stop()
+    {
+        {
+            std::lock_guard lock(m_mutex);
+            m_stop = true;
+        }
+        m_cv.notify_all();
+        if (m_thread.joinable()) m_thread.join();
+    }
+    int failOn = -1;      ///< mapAsync throws for this item
+    int failAsyncOn = -1; ///< done(error) for this item
+    std::atomic<int> submitted{0}, completed{0};
+
+private:
+    struct Job {
+        int index;
+        ByteChunks::Slot* slot;
+        pl::Emitter<Count>* out;
+        pl::AsyncDone done;
+    };
+    void loop()
+    {
+        for (;;) {
+            Job job;
+            {
+                std::unique_lock lock(m_mutex);
+                m_cv.wait(lock, [&] { return m_stop || !m_queue.empty(); });
+                if (m_queue.empty()) return;
+                job = std::move(m_queue.front());
+                m_queue.erase(m_queue.begin());
+            }
+            std::this_thread::sleep_for(std::chrono::microseconds(200)); // "the device is busy"
+            if (job.index == failAsyncOn) {
+                job.done(std::make_exception_ptr(std::runtime_error("device failed on item " + std::to_string(job.index))));
+            } else {
+                std::uint32_t local[256] = {};
+                for (std::uint8_t b : job.slot->bytes) ++local[b];
+                for (std::uint32_t k = 0; k < 256; ++k)
+                    if (local[k]) job.out->emit(Count{k, local[k]});
+                job.done(nullptr);
+            }
+            ++completed;
+        }
+    }
+    std::mutex m_mutex;
+    std::condition_variable m_cv;
+    std::vector<Job> m_queue;
+    bool m_stop = false;
+    std::thread m_thread{[this] { loop(); }};
+};
+
+} // namespace
+
+TEST_CASE("an asynchronous mapper completing on its own thread gives the synchronous result")
+{
+    //! The GPU stage's shape: an async_node whose work finishes outside the graph; every item is done exactly once.
+    ByteChunks source;
+    source.chunks = 120;
+    CompletionThreadMapper mapper;
+    pl::LocalTransport transport;
+    const pl::KeyPartition partition(256, 1, 1);
+    pl::MapReduce<ByteChunks, CompletionThreadMapper, SumReducer> mr({3, 2, 1 << 20}, partition, transport);
+    const auto out = mr.run(source, mapper, SumReducer{});
+    const auto expected = expectedHistogram(120, 4096);
+    for (int k = 0; k < 256; ++k) CHECK(out.results[std::size_t(k)] == expected[std::size_t(k)]);
+    CHECK(out.stats.items == 120);
+    CHECK(mapper.submitted.load() == 120);
+    CHECK(mapper.completed.load() == 120);
+    CHECK(out.stats.peakSlots <= 3);
+    // The same object runs again (frames).
+    ByteChunks again;
+    again.chunks = 120;
+    CHECK(mr.run(again, mapper, SumReducer{}).results == out.results);
+}
+
+TEST_CASE("a failure reported by an asynchronous mapper ends the run and reaches the caller")
+{
+    //! done(error) from the completion thread: reading stops, what is in flight drains, run() rethrows.
+    for (bool atEnqueue : {false, true}) {
+        CAPTURE(atEnqueue);
+        ByteChunks source;
+        source.chunks = 200;
+        CompletionThreadMapper mapper;
+        (atEnqueue ? mapper.failOn : mapper.failAsyncOn) = 7;
+        pl::LocalTransport transport;
+        const pl::KeyPartition partition(256, 1, 1);
+        pl::MapReduce<ByteChunks, CompletionThreadMapper, SumReducer> mr({2, 1, 1 << 20}, partition, transport);
+        CHECK_THROWS_WITH(mr.run(source, mapper, SumReducer{}),
+                          atEnqueue ? "enqueue failed on item 7" : "device failed on item 7");
+        CHECK(source.next_ < 200); // stopped reading long before the end
+        mapper.stop();
+        CHECK(mapper.completed.load() == mapper.submitted.load()); // nothing left behind
+    }
 }

@@ -1,0 +1,219 @@
+/// @file stages/gpu_stage.hpp
+/// @brief The CUDA backend's parts for pipeline::MapReduce: a source whose items are batches
+///        of front-to-back bricks (resident ones pinned in the GPU atlas, the others read,
+///        assembled and packed into pinned staging) and an asynchronous mapper that hands a
+///        batch to gpu::Caster. Host compilers only: no CUDA type appears here.
+///
+/// The same reducers as the CPU backend (OverReducer, MaxReducer) composite what comes back,
+/// unless the caster reduces on the device (--reduce-on gpu), when nothing comes back and
+/// Caster::finishFrame() delivers the image.
+#pragma once
+
+#include <cstdint>
+#include <memory>
+#include <span>
+#include <vector>
+
+#include <tbb/parallel_for.h>
+
+#include "gpu/caster.hpp"
+#include "pipeline/mapreduce.hpp"
+#include "stages/mappers.hpp"
+#include "stages/render.hpp"
+
+namespace vx::stages {
+
+/// A run [first, first + count) of the frame plan's bricks.
+struct GpuBatchItem {
+    std::size_t first = 0, count = 0;
+};
+
+struct GpuBatchSlot {
+    std::unique_ptr<gpu::BatchResources> resources; ///< made on first use, then reused
+    std::vector<gpu::BrickDesc> bricks;             ///< what survives emptiness tests
+    std::vector<unsigned char> cellFlags;
+    std::vector<BrickSlot> host;                    ///< assembled bricks to upload
+    std::vector<std::int64_t> unused;               ///< resident bricks found empty: unpinned at once
+};
+
+class GpuBrickSource {
+public:
+    using Item = GpuBatchItem;
+    using Slot = GpuBatchSlot;
+
+    /// resident must hold bricks.size() flags (written by next(), read by load()).
+    GpuBrickSource(BrickSource& host, const std::vector<BrickTask>& bricks, std::vector<std::vector<BrickRange>>& ranges,
+                   gpu::Caster& caster, const FrameContext& ctx, RenderMode mode, std::int64_t bricksTotal,
+                   std::vector<unsigned char>& resident, MapperCounters& counters)
+        : m_host(host), m_bricks(bricks), m_ranges(ranges), m_caster(caster), m_ctx(ctx), m_mode(mode),
+          m_bricksTotal(bricksTotal), m_resident(resident), m_counters(counters)
+    {
+        VX_CHECK(resident.size() == bricks.size());
+    }
+
+    std::int64_t keyOf(const BrickTask& t) const { return std::int64_t(t.level) * m_bricksTotal + t.id; }
+
+    /// Serial: pins resident bricks so that nothing evicts them before their batch is done.
+    bool next(Item& item)
+    {
+        if (m_next == m_bricks.size()) return false;
+        item.first = m_next;
+        int uploads = 0;
+        const std::size_t most = std::size_t(m_caster.maxBricksPerBatch());
+        while (m_next < m_bricks.size() && m_next - item.first < most) {
+            const bool resident = m_caster.acquire(keyOf(m_bricks[m_next]));
+            if (!resident && uploads == m_caster.maxUploadsPerBatch()) break;
+            m_resident[m_next] = resident;
+            uploads += !resident;
+            ++m_next;
+        }
+        item.count = m_next - item.first;
+        return true;
+    }
+
+    void load(const Item& item, Slot& slot)
+    {
+        if (!slot.resources) slot.resources = m_caster.newBatch();
+        slot.bricks.clear();
+        slot.cellFlags.clear();
+        slot.unused.clear();
+        try {
+            // Read and assemble what is not on the GPU (or whose ranges are not known yet).
+            std::vector<std::size_t> reads;
+            for (std::size_t i = item.first; i < item.first + item.count; ++i) {
+                const BrickTask& t = m_bricks[i];
+                if (!m_resident[i] || !m_ranges[std::size_t(t.level)][std::size_t(t.id)].known) reads.push_back(i);
+            }
+            if (slot.host.size() < reads.size()) slot.host.resize(reads.size());
+            tbb::parallel_for(std::size_t(0), reads.size(), [&](std::size_t r) { m_host.load(m_bricks[reads[r]], slot.host[r]); });
+
+            std::size_t floats = 0;
+            for (std::size_t i = item.first; i < item.first + item.count; ++i)
+                if (!m_resident[i]) floats += gpu::stagingFloats(dimsOf(m_bricks[i]).data());
+            float* staging = floats ? slot.resources->staging(floats) : nullptr;
+            std::size_t at = 0, nextRead = 0;
+            for (std::size_t i = item.first; i < item.first + item.count; ++i) {
+                const BrickTask& t = m_bricks[i];
+                const BrickSlot* assembled = nullptr;
+                if (nextRead < reads.size() && reads[nextRead] == i) assembled = &slot.host[nextRead++];
+                const BrickRange& r = m_ranges[std::size_t(t.level)][std::size_t(t.id)];
+                VX_CHECK(r.known);
+                const bool empty = !r.anyFinite || (m_mode == RenderMode::Dvr && m_ctx.skipEmpty && !m_ctx.table->anyAlpha(r.lo, r.hi));
+                if (empty) {
+                    m_counters.bricksEmpty.fetch_add(1, std::memory_order_relaxed);
+                    if (m_resident[i]) slot.unused.push_back(keyOf(t));
+                    continue;
+                }
+                m_counters.bricksCast.fetch_add(1, std::memory_order_relaxed);
+                gpu::BrickDesc d = describe(t, r, slot.cellFlags);
+                if (!m_resident[i]) {
+                    VX_CHECK(assembled != nullptr);
+                    d.stagingOffset = std::int64_t(at);
+                    gpu::packBrick(assembled->base, assembled->strideY, assembled->strideZ, d.dims, staging + at);
+                    at += gpu::stagingFloats(d.dims);
+                }
+                slot.bricks.push_back(d);
+            }
+        } catch (...) {
+            // Nothing of this batch will be submitted: unpin what next() pinned.
+            std::vector<std::int64_t> pinned;
+            for (std::size_t i = item.first; i < item.first + item.count; ++i)
+                if (m_resident[i]) pinned.push_back(keyOf(m_bricks[i]));
+            m_caster.release(pinned);
+            slot.bricks.clear();
+            throw;
+        }
+        if (!slot.unused.empty()) m_caster.release(slot.unused);
+    }
+
+private:
+    static std::array<int, 3> dimsOf(const BrickTask& t)
+    {
+        return {int(t.dataCount[0]), int(t.dataCount[1]), int(t.dataCount[2])};
+    }
+
+    gpu::BrickDesc describe(const BrickTask& t, const BrickRange& r, std::vector<unsigned char>& flags) const
+    {
+        gpu::BrickDesc d;
+        d.key = keyOf(t);
+        const auto dims = dimsOf(t);
+        for (int a = 0; a < 3; ++a) d.dims[a] = dims[std::size_t(a)];
+        d.box = t.box<float>();
+        d.dataLo = {float(t.dataLo[0]), float(t.dataLo[1]), float(t.dataLo[2])};
+        d.level = t.level;
+        if (t.level > 0) levelTransform(t.level, d.scale, d.offset);
+        d.levelExtent = {float(t.levelDims[0] - 1), float(t.levelDims[1] - 1), float(t.levelDims[2] - 1)};
+        d.px0 = t.px0, d.py0 = t.py0, d.px1 = t.px1, d.py1 = t.py1;
+        d.nearT = float(t.nearT);
+        if (m_mode == RenderMode::Dvr && m_ctx.skipEmpty) {
+            // This frame's transfer function decides which macrocells are empty (DvrMapper).
+            const std::size_t cells = r.macroLoHi.size() / 2, first = flags.size();
+            std::size_t empty = 0;
+            flags.resize(first + cells);
+            for (std::size_t i = 0; i < cells; ++i) {
+                const float lo = r.macroLoHi[2 * i], hi = r.macroLoHi[2 * i + 1];
+                flags[first + i] = !(lo <= hi) || !m_ctx.table->anyAlpha(lo, hi);
+                empty += flags[first + i];
+            }
+            if (empty == 0) {
+                flags.resize(first); // nothing to skip: the plain loop is faster
+            } else {
+                d.cells[0] = r.mx, d.cells[1] = r.my, d.cells[2] = r.mz;
+            }
+        }
+        return d;
+    }
+
+    BrickSource& m_host;
+    const std::vector<BrickTask>& m_bricks;
+    std::vector<std::vector<BrickRange>>& m_ranges;
+    gpu::Caster& m_caster;
+    const FrameContext& m_ctx;
+    RenderMode m_mode;
+    std::int64_t m_bricksTotal;
+    std::vector<unsigned char>& m_resident;
+    MapperCounters& m_counters;
+    std::size_t m_next = 0;
+};
+
+/// Hands each batch to the caster; its fragments come back on the completion thread.
+template <class V>
+class GpuMapper {
+public:
+    using Value = V;
+
+    GpuMapper(gpu::Caster& caster, const std::vector<BrickTask>& bricks, bool reduceOnGpu)
+        : m_caster(caster), m_bricks(bricks), m_reduceOnGpu(reduceOnGpu)
+    {
+    }
+
+    /// Every fragment comes back to the host unless the device reduces: one per footprint pixel at most.
+    std::size_t maxValues(const GpuBatchItem& item) const
+    {
+        if (m_reduceOnGpu) return 0;
+        std::size_t n = 0;
+        for (std::size_t i = item.first; i < item.first + item.count; ++i) n += std::size_t(m_bricks[i].footprintPixels());
+        return n;
+    }
+
+    void mapAsync(const GpuBatchItem&, GpuBatchSlot& slot, pipeline::Emitter<V>& out, pipeline::AsyncDone done)
+    {
+        if (slot.bricks.empty()) {
+            done(nullptr);
+            return;
+        }
+        gpu::BatchCallbacks callbacks;
+        callbacks.sink = [&out](const void* fragments, std::size_t count) {
+            out.emit(std::span<const V>(static_cast<const V*>(fragments), count));
+        };
+        callbacks.done = std::move(done);
+        m_caster.submit(*slot.resources, slot.bricks, slot.cellFlags, std::move(callbacks));
+    }
+
+private:
+    gpu::Caster& m_caster;
+    const std::vector<BrickTask>& m_bricks;
+    bool m_reduceOnGpu;
+};
+
+} // namespace vx::stages
