@@ -855,19 +855,35 @@ TransferFunction loadTransferFunction(std::string_view nameOrPath)
     if (!in) {
         fail(label, std::string("cannot open: ") + std::strerror(errno));
     }
-    std::ostringstream text;
-    text << in.rdbuf();
-    if (in.bad()) {
+    // ParaView presets are a few KiB (its whole preset library is under 1 MiB); refuse to
+    // read a large file whole because its name was given as a transfer function.
+    constexpr std::uintmax_t kMaxPresetBytes = 16u << 20;
+    const std::uintmax_t size = std::filesystem::file_size(path, ec);
+    if (ec || size > kMaxPresetBytes) {
+        fail(label, ec ? "cannot get its size: " + ec.message() : "larger than 16 MiB, not a transfer function preset");
+    }
+    std::string text(static_cast<std::size_t>(size), '\0');
+    in.read(text.data(), static_cast<std::streamsize>(size));
+    if (in.bad() || in.gcount() != static_cast<std::streamsize>(size)) {
         fail(label, "read error");
     }
+    return parseTransferFunction(text, label);
+}
 
+TransferFunction parseTransferFunction(std::string_view jsonText, std::string_view label)
+{
+    const std::string name(label);
     json document;
     try {
-        document = json::parse(text.str());
-    } catch (const json::parse_error& e) {
-        fail(label, "malformed JSON: " + oneLine(e.what()));
+        document = json::parse(jsonText.begin(), jsonText.end());
+    } catch (const json::exception& e) {
+        fail(name, "malformed JSON: " + oneLine(e.what()));
     }
-    return parsePreset(document, label, path);
+    try {
+        return parsePreset(document, name, std::filesystem::path(name));
+    } catch (const json::exception& e) {
+        fail(name, "bad preset: " + oneLine(e.what()));
+    }
 }
 
 } // namespace vx::stages

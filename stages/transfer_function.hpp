@@ -58,4 +58,9 @@ std::vector<std::string> builtinTransferFunctionNames();
 ///        values outside [0, 1], unsorted points, missing file).
 TransferFunction loadTransferFunction(std::string_view nameOrPath);
 
+/// The preset JSON text itself, as loadTransferFunction reads it from a file; label names it in
+/// messages (and gives the name when the preset has none). Every point it returns is finite,
+/// inside [0, 1] and sorted. @throw vx::InputError as loadTransferFunction.
+TransferFunction parseTransferFunction(std::string_view jsonText, std::string_view label);
+
 } // namespace vx::stages

@@ -432,14 +432,17 @@ void decodeChunk(std::span<const std::byte> raw, std::span<const FilterStep> pip
             if (sizeKnown) {
                 zstdDecodeExact(cur, dst);
             } else {
-                dst = {dstVec.data(), zstdDecodeAny(cur, dstVec)};
+                // The size first: decoding grows dstVec, so its data() is known only after.
+                const std::size_t n = zstdDecodeAny(cur, dstVec);
+                dst = {dstVec.data(), n};
             }
             break;
         case kFilterDeflate:
             if (sizeKnown) {
                 inflateExact(cur, dst);
             } else {
-                dst = {dstVec.data(), inflateAny(cur, dstVec)};
+                const std::size_t n = inflateAny(cur, dstVec); // as above: grows dstVec
+                dst = {dstVec.data(), n};
             }
             break;
         default:

@@ -74,7 +74,7 @@ DType parseDType(std::string_view text)
             return n.type;
         }
     }
-    throw InputError("unknown dtype '" + std::string(text) + "' (use u8, i8, u16, i16, u32, i32, f32 or f64)");
+    throw InputError("unknown dtype '" + printableText(text) + "' (use u8, i8, u16, i16, u32, i32, f32 or f64)");
 }
 
 namespace {
@@ -193,6 +193,11 @@ std::int64_t checkedVoxelCount(const Index3& dims, DType t, std::string_view wha
             throw InputError(std::string(what) + ": dims " + dimsText(dims) + " must each be >= 1");
         }
     }
+    for (std::int64_t d : dims) {
+        if (d > kMaxVolumeAxis) {
+            throw InputError(std::string(what) + ": dims " + dimsText(dims) + " are too large (at most 2^31 per axis)");
+        }
+    }
     std::int64_t count = 0;
     std::int64_t bytes = 0;
     if (__builtin_mul_overflow(dims[0], dims[1], &count) || __builtin_mul_overflow(count, dims[2], &count) ||
@@ -200,12 +205,29 @@ std::int64_t checkedVoxelCount(const Index3& dims, DType t, std::string_view wha
         throw InputError(std::string(what) + ": dims " + dimsText(dims) + " " + std::string(dtypeName(t)) +
                          " are too large (byte count overflows 64 bits)");
     }
+    if (count > kMaxVolumeVoxels) {
+        throw InputError(std::string(what) + ": dims " + dimsText(dims) + " are too large (" + std::to_string(count) +
+                         " voxels, at most 2^42)");
+    }
     return count;
 }
 
 std::string dimsText(const Index3& dims)
 {
     return std::to_string(dims[0]) + "x" + std::to_string(dims[1]) + "x" + std::to_string(dims[2]);
+}
+
+std::string printableText(std::string_view text)
+{
+    // Found by tests/fuzz cli_args: option values were quoted raw, newlines and all.
+    constexpr std::size_t kShown = 60;
+    std::string out(text.substr(0, kShown));
+    for (char& c : out) {
+        if (static_cast<unsigned char>(c) < 0x20 || c == 0x7f) {
+            c = '?';
+        }
+    }
+    return text.size() > kShown ? out + "..." : out;
 }
 
 namespace {
@@ -237,20 +259,20 @@ std::vector<std::string_view> splitThree(std::string_view text, bool allowX)
 Index3 parseIndex3(std::string_view text, std::string_view what)
 {
     const auto fail = [&](const std::string& why) -> InputError {
-        return InputError(std::string(what) + ": '" + std::string(text) + "': " + why);
+        return InputError(std::string(what) + ": '" + printableText(text) + "': " + why);
     };
     const std::vector<std::string_view> parts = splitThree(text, true);
     if (parts.size() != 3) {
         throw fail("need three integers X,Y,Z");
     }
-    constexpr std::int64_t kMaxAxis = std::int64_t(1) << 31;
+    constexpr std::int64_t kMaxAxis = kMaxVolumeAxis;
     Index3 out{};
     for (int a = 0; a < 3; ++a) {
         const std::string_view p = parts[static_cast<std::size_t>(a)];
         std::int64_t v = 0;
         const auto [end, ec] = std::from_chars(p.data(), p.data() + p.size(), v);
         if (p.empty() || ec != std::errc() || end != p.data() + p.size()) {
-            throw fail("'" + std::string(p) + "' is not an integer");
+            throw fail("'" + printableText(p) + "' is not an integer");
         }
         if (v < 1) {
             throw fail("each size must be >= 1");
@@ -266,7 +288,7 @@ Index3 parseIndex3(std::string_view text, std::string_view what)
 Vec3d parseVec3(std::string_view text, std::string_view what, bool positive)
 {
     const auto fail = [&](const std::string& why) -> InputError {
-        return InputError(std::string(what) + ": '" + std::string(text) + "': " + why);
+        return InputError(std::string(what) + ": '" + printableText(text) + "': " + why);
     };
     const std::vector<std::string_view> parts = splitThree(text, false);
     if (parts.size() != 3) {
@@ -278,10 +300,15 @@ Vec3d parseVec3(std::string_view text, std::string_view what, bool positive)
         double v = 0;
         const auto [end, ec] = std::from_chars(p.data(), p.data() + p.size(), v);
         if (p.empty() || ec != std::errc() || end != p.data() + p.size() || !std::isfinite(v)) {
-            throw fail("'" + std::string(p) + "' is not a finite number");
+            throw fail("'" + printableText(p) + "' is not a finite number");
         }
         if (positive && !(v > 0)) {
             throw fail("each value must be > 0");
+        }
+        // As checkGeometry bounds a file's spacing and origin: world lengths and their squares
+        // must stay finite (a 1e300 spacing would make the camera's distance infinite).
+        if (std::abs(v) > 1e100 || (positive && v < 1e-100)) {
+            throw fail(positive ? "each value must lie in [1e-100, 1e100]" : "each value must lie in [-1e100, 1e100]");
         }
         out[static_cast<std::size_t>(a)] = v;
     }

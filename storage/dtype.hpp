@@ -28,18 +28,31 @@ double quantize(DType t, double v) noexcept;
 /// The largest value of an integer dtype ("full range" scaling in `voxstream make`); 1 for floats.
 double dtypeMax(DType t) noexcept;
 
-/// dims[0] * dims[1] * dims[2] after checking each is >= 1 and that the byte count
-/// (times dtypeSize(t)) fits in int64. @throw vx::InputError "<what>: ..." otherwise.
+/// Largest volume any reader, writer or option accepts: 2^31 voxels per axis (index
+/// arithmetic in 64 bits never overflows) and 2^42 in all (16384^3; a frame plans one brick
+/// task per 64^3 voxels, so a larger volume, which only a hostile header declares, would hang
+/// planning or exhaust memory before reading a byte).
+inline constexpr std::int64_t kMaxVolumeAxis = std::int64_t(1) << 31;
+inline constexpr std::int64_t kMaxVolumeVoxels = std::int64_t(1) << 42;
+
+/// dims[0] * dims[1] * dims[2] after checking each is in [1, kMaxVolumeAxis], the product is
+/// at most kMaxVolumeVoxels and the byte count (times dtypeSize(t)) fits in int64.
+/// @throw vx::InputError "<what>: ..." otherwise.
 std::int64_t checkedVoxelCount(const Index3& dims, DType t, std::string_view what);
 
 /// "100x37x25".
 std::string dimsText(const Index3& dims);
 
+/// Text from a file or the command line as quoted in a one-line message: control bytes as
+/// '?', at most 60 characters ("..." marks the cut).
+std::string printableText(std::string_view text);
+
 /// Parses "X,Y,Z" (also "XxYxZ") into three integers >= 1 and <= 2^31.
 /// @throw vx::InputError naming what (e.g. "--dims") and the text.
 Index3 parseIndex3(std::string_view text, std::string_view what);
 
-/// Parses "X,Y,Z" into three finite doubles; positive requires each > 0.
+/// Parses "X,Y,Z" into three finite doubles of magnitude <= 1e100; positive requires each in
+/// [1e-100, 1e100] (the limits checkGeometry holds files to).
 /// @throw vx::InputError naming what and the text.
 Vec3d parseVec3(std::string_view text, std::string_view what, bool positive);
 

@@ -238,7 +238,7 @@ void datasetWrite(hid_t dset, hid_t memType, hid_t memSpace, hid_t fileSpace, co
 }
 
 bool datasetReadChunk(hid_t dset, const std::vector<hsize_t>& offset, std::vector<std::byte>& raw,
-                      std::uint32_t& filterMask, std::string_view context)
+                      std::uint32_t& filterMask, std::size_t maxBytes, std::string_view context)
 {
     Lock lock;
     unsigned mask = 0;
@@ -246,6 +246,26 @@ bool datasetReadChunk(hid_t dset, const std::vector<hsize_t>& offset, std::vecto
     hsize_t size = 0;
     check(H5Dget_chunk_info_by_coord(dset, offset.data(), &mask, &address, &size), "H5Dget_chunk_info_by_coord", context);
     if (address == HADDR_UNDEF || size == 0) return false;
+    const auto where = [&] {
+        std::string at = std::string(context) + ": chunk at (";
+        for (std::size_t i = offset.size(); i-- > 0;) at += std::to_string(offset[i]) + (i > 0 ? ", " : ")");
+        return at;
+    };
+    if (size > maxBytes) {
+        throw InputError(where() + ": the chunk index says " + std::to_string(size) + " stored bytes, more than its " +
+                         std::to_string(maxBytes) + " may take (corrupt file)");
+    }
+    // The index is part of the file: a chunk placed past the end of it is a truncated or
+    // corrupt file, reported as such rather than as whatever the read would fail with.
+    const hid_t file = H5Iget_file_id(dset);
+    hsize_t fileSize = 0;
+    const herr_t sized = file < 0 ? herr_t(-1) : H5Fget_filesize(file, &fileSize);
+    if (file >= 0) H5Idec_ref(file); // only fails for an id that is not ours, which this is
+    check(sized, "H5Fget_filesize", context);
+    if (address > fileSize || size > fileSize - address) {
+        throw InputError(where() + ": stored at bytes " + std::to_string(address) + ".." + std::to_string(address + size) +
+                         ", past the end of the file (" + std::to_string(fileSize) + " bytes): truncated or corrupt");
+    }
     // Callers pass a buffer they reuse: resize() only grows it the first times (a fresh
     // buffer would be zero-filled and faulted in page by page while the lock is held).
     raw.resize(static_cast<std::size_t>(size));

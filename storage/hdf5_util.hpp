@@ -95,8 +95,10 @@ void datasetWrite(hid_t dset, hid_t memType, hid_t memSpace, hid_t fileSpace, co
 /// Raw bytes of the chunk whose first element is at offset (dataset order, z y x) as stored:
 /// still compressed, with the chunk's filter mask (H5Dget_chunk_info_by_coord +
 /// H5Dread_chunk under one lock). Returns false for a chunk never written (all fill value).
+/// The chunk index is checked before it is trusted: a stored size above maxBytes, or a chunk
+/// reaching past the end of the file, is a vx::InputError naming the chunk (nothing allocated).
 bool datasetReadChunk(hid_t dset, const std::vector<hsize_t>& offset, std::vector<std::byte>& raw,
-                      std::uint32_t& filterMask, std::string_view context);
+                      std::uint32_t& filterMask, std::size_t maxBytes, std::string_view context);
 
 // ---- dataspaces ----
 Id spaceCreateSimple(const std::vector<hsize_t>& dims, std::string_view context);

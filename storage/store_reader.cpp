@@ -1,9 +1,12 @@
 #include "storage/store_reader.hpp"
 
+#include <algorithm>
 #include <cmath>
 #include <limits>
+#include <utility>
 
 #include "pipeline/error.hpp"
+#include "storage/dtype.hpp"
 #include "storage/hdf5_util.hpp"
 
 namespace vx::storage {
@@ -13,16 +16,179 @@ double readScalarAttribute(hid_t obj, const std::string& attr, const std::string
 {
     if (!h5::attributeExists(obj, attr, context)) throw InputError(context + ": not a brick store (no '" + attr + "' attribute)");
     h5::Id a = h5::attributeOpen(obj, attr, context);
+    h5::Id type = h5::attributeType(a.get(), context);
+    const H5T_class_t cls = h5::typeClass(type.get(), context);
+    if (cls != H5T_INTEGER && cls != H5T_FLOAT) throw InputError(context + ": attribute '" + attr + "' is not a number");
     h5::Id space = h5::attributeSpace(a.get(), context);
-    std::size_t n = 1;
-    for (hsize_t d : h5::spaceDims(space.get(), context)) n *= std::size_t(d);
+    // A scalar or a one-element array: anything else (null, empty, several values) is not one number.
+    std::uint64_t n = h5::spaceClass(space.get(), context) == H5S_NULL ? 0 : 1;
+    for (hsize_t d : h5::spaceDims(space.get(), context)) n = d == 1 ? n : 0;
     if (n != 1) throw InputError(context + ": attribute '" + attr + "' should hold one number");
     double v = 0;
     h5::attributeRead(a.get(), H5T_NATIVE_DOUBLE, &v, context);
     return v;
 }
 
+/// The largest float <= v, and the smallest float >= v (v not NaN). A double outside float's
+/// range converts to an infinity here; a plain float(v) would be undefined behaviour.
+float floatBelow(double v)
+{
+    constexpr double kMax = std::numeric_limits<float>::max();
+    if (v > kMax) return std::numeric_limits<float>::max();
+    if (v < -kMax) return -std::numeric_limits<float>::infinity();
+    const float f = float(v);
+    return double(f) > v ? std::nextafter(f, -std::numeric_limits<float>::infinity()) : f;
+}
+
+float floatAbove(double v) { return -floatBelow(-v); }
+
+/// A store level whose reads are checked against its statistics: the finite values of a box
+/// must lie inside the union of the ranges of the chunks it overlaps (each covers its voxels and
+/// the one-voxel apron on its high side, so a voxel's own chunk alone covers it). Statistics
+/// narrower than the data would let empty-space skipping drop visible voxels; where a read
+/// shows that, the store is refused instead of rendered wrong.
+class StatsCheckedLevel final : public VolumeSource {
+public:
+    StatsCheckedLevel(std::unique_ptr<VolumeSource> level, std::vector<float> stats, const Index3& grid,
+                      std::string context)
+        : m_level(std::move(level)), m_stats(std::move(stats)), m_grid(grid), m_context(std::move(context))
+    {
+        VX_CHECK(m_level->info().chunk.has_value());
+        VX_CHECK(m_stats.size() == std::size_t(grid[0] * grid[1] * grid[2]) * 2);
+    }
+
+    const VolumeInfo& info() const noexcept override { return m_level->info(); }
+    IoCounters ioCounters() const override { return m_level->ioCounters(); }
+    void setCacheCapacity(std::size_t bytes) override { m_level->setCacheCapacity(bytes); }
+
+    void read(const Index3& lo, const Index3& count, std::span<float> dst) const override
+    {
+        m_level->read(lo, count, dst);
+        if (dst.empty()) return;
+        const Index3& C = *m_level->info().chunk;
+        Index3 c0, c1;
+        for (std::size_t a = 0; a < 3; ++a) {
+            c0[a] = lo[a] / C[a];
+            c1[a] = std::min((lo[a] + count[a] - 1) / C[a], m_grid[a] - 1);
+        }
+        float allowedLo = std::numeric_limits<float>::infinity();
+        float allowedHi = -allowedLo;
+        for (std::int64_t z = c0[2]; z <= c1[2]; ++z)
+            for (std::int64_t y = c0[1]; y <= c1[1]; ++y)
+                for (std::int64_t x = c0[0]; x <= c1[0]; ++x) {
+                    const std::size_t i = std::size_t((z * m_grid[1] + y) * m_grid[0] + x) * 2;
+                    allowedLo = std::min(allowedLo, m_stats[i]);
+                    allowedHi = std::max(allowedHi, m_stats[i + 1]);
+                }
+        // One pass that vectorizes (NaN drops out of both comparisons); infinities, which the
+        // statistics leave out, are filtered only when that pass finds something outside.
+        float vlo = std::numeric_limits<float>::infinity();
+        float vhi = -vlo;
+        for (float v : dst) {
+            vlo = v < vlo ? v : vlo;
+            vhi = v > vhi ? v : vhi;
+        }
+        if (vlo >= allowedLo && vhi <= allowedHi) return;
+        vlo = std::numeric_limits<float>::infinity();
+        vhi = -vlo;
+        for (float v : dst) {
+            if (std::isfinite(v)) {
+                vlo = std::min(vlo, v);
+                vhi = std::max(vhi, v);
+            }
+        }
+        if (vlo > vhi || (vlo >= allowedLo && vhi <= allowedHi)) return;
+        throw InputError(m_context + ": statistics disagree with the data: voxels (" + std::to_string(lo[0]) + ", " +
+                         std::to_string(lo[1]) + ", " + std::to_string(lo[2]) + ") + " + dimsText(count) +
+                         " hold values in [" + std::to_string(vlo) + ", " + std::to_string(vhi) +
+                         "], the statistics of their chunks say [" + std::to_string(allowedLo) + ", " +
+                         std::to_string(allowedHi) + "]");
+    }
+
+private:
+    std::unique_ptr<VolumeSource> m_level;
+    std::vector<float> m_stats; ///< a copy: OpenedStore::stats is the renderer's to use
+    Index3 m_grid;
+    std::string m_context;
+};
+
 } // namespace
+
+namespace store_checks {
+
+Root checkRoot(double formatVersion, double chunk, double levels, const std::string& path)
+{
+    if (formatVersion != kStoreFormatVersion)
+        throw InputError(path + ": brick store format version " + std::to_string(formatVersion) + ", this build reads " +
+                         std::to_string(kStoreFormatVersion));
+    if (!(chunk >= 1 && chunk <= 4096 && chunk == std::floor(chunk)))
+        throw InputError(path + ": chunk attribute " + std::to_string(chunk) + " is not a size");
+    if (!(levels >= 1 && levels <= 64 && levels == std::floor(levels)))
+        throw InputError(path + ": levels attribute " + std::to_string(levels) + " is not a level count");
+    return Root{int(chunk), int(levels)};
+}
+
+Index3 checkLevel(const std::string& name, int k, const Index3& dims, const std::optional<Index3>& chunk,
+                  const Index3* parentDims, int storeChunk)
+{
+    VX_CHECK(storeChunk >= 1);
+    for (std::int64_t d : dims)
+        if (d < 1 || d > kMaxVolumeAxis) throw InputError(name + ": level shape " + dimsText(dims) + " is not valid");
+    if (parentDims) {
+        for (int a = 0; a < 3; ++a)
+            if (dims[std::size_t(a)] != ((*parentDims)[std::size_t(a)] + 1) / 2)
+                throw InputError(name + ": shape does not halve level " + std::to_string(k - 1));
+    }
+    if (!chunk) throw InputError(name + ": level is not chunked");
+    for (int a = 0; a < 3; ++a) {
+        const std::int64_t c = (*chunk)[std::size_t(a)];
+        if (c != std::min<std::int64_t>(storeChunk, dims[std::size_t(a)]) && c != storeChunk)
+            throw InputError(name + ": chunk shape differs from the store's chunk " + std::to_string(storeChunk));
+    }
+    Index3 grid;
+    std::int64_t chunks = 1;
+    for (int a = 0; a < 3; ++a) {
+        const std::size_t ua = std::size_t(a);
+        grid[ua] = (dims[ua] + (*chunk)[ua] - 1) / (*chunk)[ua]; // dims <= 2^31, chunk >= 1: no overflow
+        if (__builtin_mul_overflow(chunks, grid[ua], &chunks) || chunks > kMaxChunksPerLevel)
+            throw InputError(name + ": more than 2^24 chunks in one level (" + std::to_string(grid[0]) + " x ... of " +
+                             std::to_string(storeChunk) + "^3)");
+    }
+    return grid;
+}
+
+void checkStatsShape(const std::string& context, std::span<const std::uint64_t> shape, const Index3& grid)
+{
+    if (shape.size() != 4 || shape[0] != std::uint64_t(grid[2]) || shape[1] != std::uint64_t(grid[1]) ||
+        shape[2] != std::uint64_t(grid[0]) || shape[3] != 2)
+        throw InputError(context + ": shape does not match the level's chunk grid");
+}
+
+std::vector<float> statsToFloat(std::span<const double> values, const std::string& context)
+{
+    if (values.size() % 2 != 0) throw InputError(context + ": odd number of statistics values");
+    std::vector<float> stats(values.size());
+    constexpr float kInf = std::numeric_limits<float>::infinity();
+    for (std::size_t i = 0; i < values.size(); i += 2) {
+        const double lo = values[i], hi = values[i + 1];
+        if (std::isnan(lo) || std::isnan(hi)) throw InputError(context + ": NaN in statistics");
+        const bool none = lo == std::numeric_limits<double>::infinity() && hi == -std::numeric_limits<double>::infinity();
+        // lo > hi would skip a chunk whatever its voxels: the statistics cannot be trusted.
+        if (lo > hi && !none)
+            throw InputError(context + ": chunk " + std::to_string(i / 2) + " has min " + std::to_string(lo) +
+                             " > max " + std::to_string(hi));
+        // Round outward so the float range still brackets the data.
+        stats[i] = floatBelow(lo);
+        stats[i + 1] = floatAbove(hi);
+        if (none) {
+            stats[i] = kInf;
+            stats[i + 1] = -kInf;
+        }
+    }
+    return stats;
+}
+
+} // namespace store_checks
 
 std::unique_ptr<OpenedStore> openStore(const std::string& path)
 {
@@ -34,36 +200,19 @@ std::unique_ptr<OpenedStore> openStore(const std::string& path)
         h5::Id file = h5::fileOpenReadOnly(path);
         h5::Id root = h5::objectOpen(file.get(), "/", path);
         const double version = readScalarAttribute(root.get(), "format_version", path);
-        if (version != kStoreFormatVersion)
-            throw InputError(path + ": brick store format version " + std::to_string(version) + ", this build reads " +
-                             std::to_string(kStoreFormatVersion));
         const double chunk = readScalarAttribute(root.get(), "chunk", path);
         const double count = readScalarAttribute(root.get(), "levels", path);
-        if (!(chunk >= 1 && chunk <= 4096 && chunk == std::floor(chunk)))
-            throw InputError(path + ": chunk attribute " + std::to_string(chunk) + " is not a size");
-        if (!(count >= 1 && count <= 64 && count == std::floor(count)))
-            throw InputError(path + ": levels attribute " + std::to_string(count) + " is not a level count");
-        store->chunk = int(chunk);
-        levels = int(count);
+        const store_checks::Root r = store_checks::checkRoot(version, chunk, count, path);
+        store->chunk = r.chunk;
+        levels = r.levels;
     }
     for (int k = 0; k < levels; ++k) {
         const std::string name = path + ":/levels/" + std::to_string(k);
         auto level = openVolume(name);
         const VolumeInfo& info = level->info();
-        if (k > 0) {
-            const Index3& prev = store->geometry.back().dims;
-            for (int a = 0; a < 3; ++a)
-                if (info.dims[std::size_t(a)] != (prev[std::size_t(a)] + 1) / 2)
-                    throw InputError(name + ": shape does not halve level " + std::to_string(k - 1));
-        }
-        if (!info.chunk) throw InputError(name + ": level is not chunked");
-        for (int a = 0; a < 3; ++a)
-            if ((*info.chunk)[std::size_t(a)] != std::min<std::int64_t>(store->chunk, info.dims[std::size_t(a)]) &&
-                (*info.chunk)[std::size_t(a)] != store->chunk)
-                throw InputError(name + ": chunk shape differs from the store's chunk " + std::to_string(store->chunk));
+        const Index3 grid = store_checks::checkLevel(name, k, info.dims, info.chunk,
+                                                     k > 0 ? &store->geometry.back().dims : nullptr, store->chunk);
         store->geometry.push_back({info.dims, info.spacing, info.origin});
-        Index3 grid;
-        for (int a = 0; a < 3; ++a) grid[std::size_t(a)] = (info.dims[std::size_t(a)] + (*info.chunk)[std::size_t(a)] - 1) / (*info.chunk)[std::size_t(a)];
         store->chunkGrid.push_back(grid);
 
         // Statistics: (ncz, ncy, ncx, 2) float64; kept as float (skipping needs no more).
@@ -73,24 +222,17 @@ std::unique_ptr<OpenedStore> openStore(const std::string& path)
         if (!h5::linkExists(file.get(), "/stats", context) || !h5::linkExists(file.get(), statsName, context))
             throw InputError(context + ": missing");
         h5::Id dset = h5::datasetOpen(file.get(), statsName, H5P_DEFAULT, context);
+        h5::Id type = h5::datasetType(dset.get(), context);
+        const H5T_class_t cls = h5::typeClass(type.get(), context);
+        if (cls != H5T_INTEGER && cls != H5T_FLOAT) throw InputError(context + ": statistics are not numeric");
         h5::Id space = h5::datasetSpace(dset.get(), context);
         const auto dims = h5::spaceDims(space.get(), context);
-        if (dims.size() != 4 || dims[0] != hsize_t(grid[2]) || dims[1] != hsize_t(grid[1]) || dims[2] != hsize_t(grid[0]) || dims[3] != 2)
-            throw InputError(context + ": shape does not match the level's chunk grid");
-        std::vector<double> values(std::size_t(grid[0] * grid[1] * grid[2]) * 2);
+        const std::vector<std::uint64_t> shape(dims.begin(), dims.end());
+        store_checks::checkStatsShape(context, shape, grid);
+        std::vector<double> values(std::size_t(grid[0] * grid[1] * grid[2]) * 2); // <= 2^25 values (checkLevel)
         h5::datasetRead(dset.get(), H5T_NATIVE_DOUBLE, H5S_ALL, H5S_ALL, values.data(), context);
-        std::vector<float> stats(values.size());
-        for (std::size_t i = 0; i < values.size(); i += 2) {
-            // Round outward so the float range still brackets the data.
-            const double lo = values[i], hi = values[i + 1];
-            if (std::isnan(lo) || std::isnan(hi)) throw InputError(context + ": NaN in statistics");
-            stats[i] = std::nextafter(float(lo), -std::numeric_limits<float>::infinity());
-            stats[i + 1] = std::nextafter(float(hi), std::numeric_limits<float>::infinity());
-            if (std::isinf(lo) && lo > 0) stats[i] = std::numeric_limits<float>::infinity();
-            if (std::isinf(hi) && hi < 0) stats[i + 1] = -std::numeric_limits<float>::infinity();
-        }
-        store->stats.push_back(std::move(stats));
-        store->levels.push_back(std::move(level));
+        store->stats.push_back(store_checks::statsToFloat(values, context));
+        store->levels.push_back(std::make_unique<StatsCheckedLevel>(std::move(level), store->stats.back(), grid, context));
     }
     return store;
 }

@@ -3,7 +3,10 @@
 ///        fast-path volume, the level geometry and the per-chunk statistics. Host only.
 #pragma once
 
+#include <cstdint>
 #include <memory>
+#include <optional>
+#include <span>
 #include <string>
 #include <vector>
 
@@ -21,6 +24,35 @@ struct OpenedStore {
     std::vector<std::vector<float>> stats;
     std::vector<Index3> chunkGrid; ///< chunks per axis of each level
 };
+
+/// The store's metadata checks, one function per object, before openStore trusts or sizes
+/// anything from it (exposed for tests and tests/fuzz). Each throws vx::InputError naming what.
+namespace store_checks {
+
+/// Most chunks one level may have: its statistics (16 bytes a chunk) are read whole, and a
+/// frame plans a task per brick. 2^24 chunks of 64^3 is a 16384^3 level.
+inline constexpr std::int64_t kMaxChunksPerLevel = std::int64_t(1) << 24;
+
+struct Root {
+    int chunk = 0;
+    int levels = 0;
+};
+/// Root attributes format_version, chunk and levels as stored (any numeric type, read as double).
+Root checkRoot(double formatVersion, double chunk, double levels, const std::string& path);
+
+/// Level k's shape and chunking (x, y, z) against the store's chunk and, for k > 0, the shape of
+/// level k - 1 (it must halve it, odd sizes rounded up). Returns the level's chunk grid.
+Index3 checkLevel(const std::string& name, int k, const Index3& dims, const std::optional<Index3>& chunk,
+                  const Index3* parentDims, int storeChunk);
+
+/// /stats/K's stored shape (ncz, ncy, ncx, 2) against the level's chunk grid (x, y, z).
+void checkStatsShape(const std::string& context, std::span<const std::uint64_t> shape, const Index3& grid);
+
+/// Per-chunk (lo, hi) as stored, to float rounded outward: no NaN, lo <= hi unless the chunk has
+/// no finite voxel (lo = +inf, hi = -inf).
+std::vector<float> statsToFloat(std::span<const double> values, const std::string& context);
+
+} // namespace store_checks
 
 /// @throw vx::InputError when path is not a brick store or its metadata is inconsistent
 ///        (level shapes, chunk sizes, stats shapes), naming the file and object.

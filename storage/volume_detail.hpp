@@ -3,11 +3,17 @@
 ///        and the temporary-file helpers both writers share. Host compilers only.
 #pragma once
 
+#include <bit>
 #include <cstddef>
+#include <cstdint>
 #include <filesystem>
+#include <istream>
 #include <memory>
+#include <optional>
 #include <span>
 #include <string>
+#include <string_view>
+#include <utility>
 
 #include "storage/volume.hpp"
 
@@ -25,6 +31,45 @@ std::unique_ptr<VolumeSource> openNrrdVolume(const std::string& path, const std:
 /// path is a NumPy .npy file holding a C-order 3-D array of shape (z, y, x), memory-mapped.
 /// @throw vx::InputError naming the file.
 std::unique_ptr<VolumeSource> openNpyVolume(const std::string& path, const std::string& name);
+
+/// A NRRD header as read, before any data file is opened (storage/volume_nrrd.cpp).
+enum class NrrdEncoding : std::uint8_t { Raw, Gzip };
+struct NrrdHeader {
+    std::string what; ///< the header file, for messages
+    std::optional<DType> dtype;
+    std::optional<int> dimension;
+    std::optional<Index3> sizes;
+    std::optional<std::endian> endian;
+    std::optional<NrrdEncoding> encoding;
+    std::optional<Vec3d> spacings;
+    std::optional<Vec3d> directions; ///< diagonals of "space directions"
+    Vec3d origin{0.0, 0.0, 0.0};
+    std::int64_t byteSkip = 0;
+    std::int64_t lineSkip = 0;
+    std::optional<std::filesystem::path> dataFile; ///< detached data; resolved against the header's folder
+    std::int64_t headerEnd = -1;                   ///< attached data: first byte after the blank line
+};
+/// Parses the header at the start of `in`; path names it in messages and anchors a relative
+/// "data file". detachedName: a .nhdr, which must name its data file. On return the required
+/// fields are present and sizes and geometry are checked (checkedVoxelCount, checkGeometry).
+/// @throw vx::InputError naming path.
+NrrdHeader parseNrrdHeader(std::istream& in, const std::filesystem::path& path, bool detachedName);
+
+/// A raw volume's JSON sidecar as read (storage/volume_raw.cpp).
+struct RawSidecar {
+    std::filesystem::path path; ///< the sidecar itself
+    std::filesystem::path rawFile;
+    std::optional<Index3> dims;
+    std::optional<DType> dtype;
+    Vec3d spacing{1.0, 1.0, 1.0};
+    Vec3d origin{0.0, 0.0, 0.0};
+    std::optional<std::pair<double, double>> valueRange;
+};
+/// Parses sidecar JSON text; path names it in messages and anchors a relative "file". Checks
+/// what it holds: dims (checkedVoxelCount, with the dtype when given), spacing, origin and
+/// value range (checkGeometry). @throw vx::InputError naming path.
+RawSidecar parseRawSidecar(std::string_view text, const std::filesystem::path& path);
+
 /// Reverses the byte order of each elemSize-byte value in data (big-endian files -> host order).
 void byteSwapInPlace(std::span<std::byte> data, std::size_t elemSize) noexcept;
 /// True when the file starts with the HDF5 signature (used to explain a missing ":/dataset").
@@ -48,7 +93,11 @@ std::filesystem::path temporaryPath(const std::filesystem::path& target);
 /// Validates a writer's VolumeInfo (dims, spacing, origin, value range).
 /// @throw vx::InputError naming what.
 void checkWriterInfo(const VolumeInfo& info, const std::string& what);
-/// Validates spacing (finite, > 0), origin (finite), value range (finite, lo <= hi).
+/// Geometry limits checkGeometry applies (and the CLI's --spacing/--origin, storage::parseVec3).
+inline constexpr double kMinSpacing = 1e-100;
+inline constexpr double kMaxCoordinate = 1e100;
+/// Validates spacing (finite, in [kMinSpacing, kMaxCoordinate]), origin (finite, |o| <=
+/// kMaxCoordinate), value range (finite, lo <= hi, inside float32's range).
 /// @throw vx::InputError naming what.
 void checkGeometry(const VolumeInfo& info, const std::string& what);
 

@@ -361,7 +361,7 @@ void Hdf5VolumeSource::readShapeAndType()
         if (d == 0) {
             throw InputError(name + ": dataset is empty (" + dimsText(m_info.dims) + ")");
         }
-        if (d > (hsize_t(1) << 40)) {
+        if (d > hsize_t(kMaxVolumeAxis)) { // also keeps the int64 dims above non-negative
             throw InputError(name + ": dataset dims " + std::to_string(dims[2]) + "x" + std::to_string(dims[1]) + "x" +
                              std::to_string(dims[0]) + " are too large");
         }
@@ -379,6 +379,20 @@ void Hdf5VolumeSource::readLayout()
     if (h5::plistLayout(dcpl.get(), name) == H5D_CHUNKED) {
         const std::vector<hsize_t> chunk = h5::plistChunk(dcpl.get(), 3, name);
         if (chunk.size() == 3) {
+            // Chunk buffers are sized from these: HDF5 itself bounds a chunk to 2^32 - 1 bytes
+            // and each axis to 32 bits, but a crafted file is not held to what HDF5 writes.
+            std::uint64_t bytes = dtypeSize(m_info.dtype);
+            for (hsize_t c : chunk) {
+                if (c == 0 || c > (hsize_t(1) << 32)) {
+                    throw InputError(name + ": chunk shape " + std::to_string(chunk[2]) + "x" + std::to_string(chunk[1]) +
+                                     "x" + std::to_string(chunk[0]) + " is not valid");
+                }
+                bytes *= c; // both factors <= 2^32 here: the product fits in 64 bits
+                if (bytes > 0xFFFFFFFFull) {
+                    throw InputError(name + ": chunk shape " + std::to_string(chunk[2]) + "x" + std::to_string(chunk[1]) +
+                                     "x" + std::to_string(chunk[0]) + " holds more than 4 GiB (HDF5's limit)");
+                }
+            }
             m_info.chunk = Index3{static_cast<std::int64_t>(chunk[2]), static_cast<std::int64_t>(chunk[1]),
                                   static_cast<std::int64_t>(chunk[0])};
         }
@@ -473,7 +487,10 @@ void Hdf5VolumeSource::loadChunk(const Index3& ci, std::uint64_t key, ChunkCache
     bool stored = false;
     {
         pipeline::trace::ScopedSpan span("read", std::int64_t(key), 0);
-        stored = h5::datasetReadChunk(m_dset.get(), offset, raw, mask, m_info.name);
+        // Stored bytes beyond what the chunk decodes to, plus compressors' worst-case growth
+        // (zstd and deflate add well under 1%, and HDF5 stores a chunk its filters expanded
+        // unfiltered), mean a corrupt chunk index.
+        stored = h5::datasetReadChunk(m_dset.get(), offset, raw, mask, bytes + bytes / 8 + (64u << 10), m_info.name);
         span.setBytes(raw.size());
     }
     if (!stored) {

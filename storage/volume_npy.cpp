@@ -129,7 +129,10 @@ struct PyValue {
     std::int64_t num = 0;
     bool flag = false;
     std::vector<PyValue> items;                          ///< Seq: tuple or list
-    std::vector<std::pair<std::string, PyValue>> fields; ///< Dict: string keys in order
+    // Dict: string keys in order, and their values. Two vectors, not one of pairs: a pair needs
+    // PyValue complete where this member is declared (clang with libstdc++ refuses it).
+    std::vector<std::string> keys;
+    std::vector<PyValue> values;
 };
 
 class PyParser {
@@ -191,7 +194,8 @@ private:
                 if (!take(':')) {
                     throw fail("expected ':'");
                 }
-                v.fields.emplace_back(std::move(key.str), value(depth + 1));
+                v.keys.push_back(std::move(key.str));
+                v.values.push_back(value(depth + 1));
                 if (!take(',')) {
                     if (!take('}')) {
                         throw fail("expected ',' or '}'");
@@ -275,9 +279,9 @@ private:
 
 const PyValue* field(const PyValue& dict, std::string_view key)
 {
-    for (const auto& [k, v] : dict.fields) {
-        if (k == key) {
-            return &v;
+    for (std::size_t i = 0; i < dict.keys.size(); ++i) {
+        if (dict.keys[i] == key) {
+            return &dict.values[i];
         }
     }
     return nullptr;

@@ -31,6 +31,7 @@
 #include <cstring>
 #include <filesystem>
 #include <fstream>
+#include <limits>
 #include <memory>
 #include <mutex>
 #include <optional>
@@ -98,23 +99,7 @@ Fd openRegular(const fs::path& path, std::int64_t& size)
 
 // ---- header ----
 
-enum class Encoding : std::uint8_t { Raw, Gzip };
-
-struct NrrdHeader {
-    std::string what; ///< the header file, for messages
-    std::optional<DType> dtype;
-    std::optional<int> dimension;
-    std::optional<Index3> sizes;
-    std::optional<std::endian> endian;
-    std::optional<Encoding> encoding;
-    std::optional<Vec3d> spacings;
-    std::optional<Vec3d> directions; ///< diagonals of "space directions"
-    Vec3d origin{0.0, 0.0, 0.0};
-    std::int64_t byteSkip = 0;
-    std::int64_t lineSkip = 0;
-    std::optional<fs::path> dataFile; ///< detached data; resolved against the header's folder
-    std::int64_t headerEnd = -1;      ///< attached data: first byte after the blank line
-};
+using Encoding = NrrdEncoding;
 
 std::string lower(std::string_view s)
 {
@@ -225,9 +210,9 @@ DType parseNrrdType(std::string_view value, const std::string& what)
         }
     }
     if (t.find("long") != std::string::npos || t.find("64") != std::string::npos) {
-        throw InputError(what + ": type '" + std::string(value) + "' (64-bit integers) is not supported");
+        throw InputError(what + ": type '" + printableText(value) + "' (64-bit integers) is not supported");
     }
-    throw InputError(what + ": type '" + std::string(value) +
+    throw InputError(what + ": type '" + printableText(value) +
                      "' is not supported (need an 8-, 16- or 32-bit integer, float or double)");
 }
 
@@ -240,7 +225,7 @@ Encoding parseEncoding(std::string_view value, const std::string& what)
     if (e == "gzip" || e == "gz") {
         return Encoding::Gzip;
     }
-    throw InputError(what + ": unsupported encoding '" + std::string(value) + "' (need raw or gzip)");
+    throw InputError(what + ": unsupported encoding '" + printableText(value) + "' (need raw or gzip)");
 }
 
 /// "(1,0,0)" -> {1, 0, 0}; nullopt when not a 3-vector.
@@ -424,7 +409,7 @@ void applyField(NrrdHeader& h, const std::string& field, std::string_view value,
             throw bad("no file name");
         }
         if (w.front() == "LIST" || (name.find('%') != std::string_view::npos && w.size() >= 4)) {
-            throw InputError(what + ": several data files ('data file: " + std::string(name) + "') are not supported");
+            throw InputError(what + ": several data files ('data file: " + printableText(name) + "') are not supported");
         }
         const fs::path p(name);
         h.dataFile = p.is_absolute() ? p : headerPath.parent_path() / p;
@@ -433,18 +418,12 @@ void applyField(NrrdHeader& h, const std::string& field, std::string_view value,
     // do not change how voxels are read or placed here.
 }
 
-NrrdHeader readHeader(const fs::path& path, bool detachedName)
+} // namespace
+
+NrrdHeader parseNrrdHeader(std::istream& in, const fs::path& path, bool detachedName)
 {
     NrrdHeader h;
     h.what = path.string();
-    std::ifstream in(path, std::ios::binary);
-    if (!in) {
-        std::error_code ec;
-        if (!fs::exists(path, ec)) {
-            throw InputError(h.what + ": no such file");
-        }
-        throw InputError(h.what + ": cannot read (" + errnoText() + ")");
-    }
     char magic[8] = {};
     in.read(magic, sizeof magic);
     if (in.gcount() != 8 || std::memcmp(magic, "NRRD000", 7) != 0 || magic[7] < '1' || magic[7] > '5') {
@@ -503,7 +482,32 @@ NrrdHeader readHeader(const fs::path& path, bool detachedName)
     if (h.byteSkip == -1 && *h.encoding != Encoding::Raw) {
         throw InputError(h.what + ": 'byte skip: -1' works only with raw encoding");
     }
+    // Sizes and geometry are checked here, before anything is sized from them.
+    VolumeInfo probe;
+    probe.dims = *h.sizes;
+    probe.dtype = *h.dtype;
+    probe.spacing = h.directions ? *h.directions : h.spacings.value_or(Vec3d{1.0, 1.0, 1.0});
+    probe.origin = h.origin;
+    checkedVoxelCount(probe.dims, probe.dtype, h.what);
+    checkedVoxelCount(probe.dims, DType::F64, h.what); // float buffers sized from dims must fit too
+    checkGeometry(probe, h.what);
     return h;
+}
+
+namespace {
+
+/// Reads the header of the file at path. @throw vx::InputError naming it.
+NrrdHeader readHeader(const fs::path& path, bool detachedName)
+{
+    std::ifstream in(path, std::ios::binary);
+    if (!in) {
+        std::error_code ec;
+        if (!fs::exists(path, ec)) {
+            throw InputError(path.string() + ": no such file");
+        }
+        throw InputError(path.string() + ": cannot read (" + errnoText() + ")");
+    }
+    return parseNrrdHeader(in, path, detachedName);
 }
 
 // ---- zlib: thin checked wrappers (STYLE.md habit 5) ----
@@ -896,9 +900,7 @@ NrrdVolumeSource::NrrdVolumeSource(const fs::path& headerPath, const std::string
         m_info.filters.push_back("gzip");
     }
     m_swap = dtypeSize(m_info.dtype) > 1 && *h.endian != std::endian::native;
-    const std::int64_t count = checkedVoxelCount(m_info.dims, m_info.dtype, h.what);
-    checkedVoxelCount(m_info.dims, DType::F64, h.what); // float buffers sized from dims must fit too
-    checkGeometry(m_info, h.what);
+    const std::int64_t count = checkedVoxelCount(m_info.dims, m_info.dtype, h.what); // checked by parseNrrdHeader
     const std::int64_t payload = count * static_cast<std::int64_t>(dtypeSize(m_info.dtype));
 
     const fs::path dataPath = h.dataFile ? *h.dataFile : headerPath;
@@ -918,6 +920,9 @@ NrrdVolumeSource::NrrdVolumeSource(const fs::path& headerPath, const std::string
             }
             start = fileSize - payload;
         } else {
+            if (h.byteSkip > fileSize - start) { // compared, not added: a skip near 2^63 would overflow
+                throw InputError(m_dataName + ": 'byte skip: " + std::to_string(h.byteSkip) + "' skips past the end of the file");
+            }
             start += h.byteSkip;
         }
         if (fileSize - start != payload) {
@@ -932,6 +937,9 @@ NrrdVolumeSource::NrrdVolumeSource(const fs::path& headerPath, const std::string
     // gzip: check the framing now so that a wrong or truncated file fails at open, not mid-render.
     m_dataStart = start;
     m_skip = h.byteSkip;
+    if (m_skip > std::numeric_limits<std::int64_t>::max() - payload) {
+        throw InputError(m_dataName + ": 'byte skip: " + std::to_string(m_skip) + "' is too large");
+    }
     const std::int64_t compressed = fileSize - start;
     if (compressed < 2) {
         throw InputError(m_dataName + ": no gzip data after the header (truncated?)");

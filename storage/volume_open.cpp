@@ -8,11 +8,13 @@
 #include <cmath>
 #include <cstring>
 #include <fstream>
+#include <limits>
 
 #include "pipeline/error.hpp"
 #include "storage/dtype.hpp"
 #include "storage/volume.hpp"
 #include "storage/brick_store.hpp"
+#include "storage/store_reader.hpp"
 #include "storage/volume_detail.hpp"
 #include "storage/volume_spec.hpp"
 
@@ -66,7 +68,8 @@ std::unique_ptr<VolumeSource> openVolume(std::string_view spec, const OpenOption
     }
     if (detail::looksLikeHdf5(parts.file)) {
         // A brick store needs no dataset path: its full-resolution level is the volume.
-        if (isBrickStore(parts.file)) return detail::openHdf5Volume(parts.file, "/levels/0", name);
+        // Its metadata is checked whole (openStore), and reads are checked against its statistics.
+        if (isBrickStore(parts.file)) return std::move(openStore(parts.file)->levels[0]);
         detail::throwMissingDatasetPath(parts.file);
     }
     return detail::openRawVolume(parts.file, options, name);
@@ -178,20 +181,35 @@ void checkGeometry(const VolumeInfo& info, const std::string& what)
 {
     const Vec3d& s = info.spacing;
     const Vec3d& o = info.origin;
+    // Bounds: squares of world lengths (camera distance, ray lengths) must stay finite and
+    // non-zero, so spacing lies in [1e-100, 1e100] and |origin| <= 1e100; volumes of up to 2^31
+    // voxels an axis then span at most about 2e109.
     for (double v : s) {
         if (!std::isfinite(v) || !(v > 0)) {
             throw InputError(what + ": spacing " + listText({s[0], s[1], s[2]}) + " must be finite and > 0");
+        }
+        if (v < kMinSpacing || v > kMaxCoordinate) {
+            throw InputError(what + ": spacing " + listText({s[0], s[1], s[2]}) + " must lie in [1e-100, 1e100]");
         }
     }
     for (double v : o) {
         if (!std::isfinite(v)) {
             throw InputError(what + ": origin " + listText({o[0], o[1], o[2]}) + " must be finite");
         }
+        if (std::abs(v) > kMaxCoordinate) {
+            throw InputError(what + ": origin " + listText({o[0], o[1], o[2]}) + " must lie in [-1e100, 1e100]");
+        }
     }
     if (info.valueRange) {
         const auto [lo, hi] = *info.valueRange;
         if (!std::isfinite(lo) || !std::isfinite(hi) || lo > hi) {
             throw InputError(what + ": value_range " + listText({lo, hi}) + " must be finite with lo <= hi");
+        }
+        // The renderer maps it onto float32 tables: beyond float's range it would become an
+        // infinity and the table position NaN (found by tests/fuzz cli_args for --tf-range).
+        constexpr double kFloatMax = double(std::numeric_limits<float>::max());
+        if (std::abs(lo) > kFloatMax || std::abs(hi) > kFloatMax) {
+            throw InputError(what + ": value_range " + listText({lo, hi}) + " lies outside float32's range");
         }
     }
 }

@@ -44,15 +44,14 @@ std::string oneLine(std::string text)
 
 // ---- sidecar ----
 
-struct Sidecar {
-    fs::path path; ///< the sidecar itself
-    fs::path rawFile;
-    std::optional<Index3> dims;
-    std::optional<DType> dtype;
-    Vec3d spacing{1.0, 1.0, 1.0};
-    Vec3d origin{0.0, 0.0, 0.0};
-    std::optional<std::pair<double, double>> valueRange;
-};
+/// A JSON value quoted in a one-line message: at most 40 characters of it.
+std::string shortDump(const nlohmann::json& v)
+{
+    const std::string text = oneLine(v.dump(-1, ' ', true, nlohmann::json::error_handler_t::replace));
+    return text.size() > 40 ? text.substr(0, 40) + "..." : text;
+}
+
+using Sidecar = RawSidecar;
 
 template <std::size_t N>
 std::array<double, N> numbers(const nlohmann::json& j, const char* key, const std::string& what)
@@ -71,16 +70,14 @@ std::array<double, N> numbers(const nlohmann::json& j, const char* key, const st
     return out;
 }
 
-Sidecar readSidecar(const fs::path& path)
+} // namespace
+
+RawSidecar parseRawSidecar(std::string_view text, const fs::path& path)
 {
     const std::string what = path.string();
-    std::ifstream in(path, std::ios::binary);
-    if (!in) {
-        throw InputError(what + ": cannot read (" + errnoText() + ")");
-    }
     nlohmann::json j;
     try {
-        j = nlohmann::json::parse(in);
+        j = nlohmann::json::parse(text.begin(), text.end());
     } catch (const nlohmann::json::exception& e) {
         throw InputError(what + ": malformed JSON: " + oneLine(e.what()));
     }
@@ -88,21 +85,27 @@ Sidecar readSidecar(const fs::path& path)
         if (!j.is_object()) {
             throw InputError(what + ": sidecar must be a JSON object");
         }
-        if (j.value("format", std::string()) != "voxstream-raw") {
+        const auto format = j.find("format");
+        if (format == j.end() || !format->is_string() || format->get<std::string>() != "voxstream-raw") {
             throw InputError(what + ": not a voxstream raw sidecar (\"format\" must be \"voxstream-raw\")");
         }
-        const int version = j.value("version", 0);
-        if (version != kSidecarVersion) {
-            throw InputError(what + ": sidecar version " + std::to_string(version) + " is not supported (need " +
-                             std::to_string(kSidecarVersion) + ")");
+        // An integer, compared as one: a float version (1e300) must not be converted to int.
+        const auto version = j.find("version");
+        if (version == j.end() || !version->is_number_integer() || version->get<std::int64_t>() != kSidecarVersion) {
+            throw InputError(what + ": sidecar version " + (version == j.end() ? std::string("(none)") : shortDump(*version)) +
+                             " is not supported (need " + std::to_string(kSidecarVersion) + ")");
         }
         Sidecar s;
         s.path = path;
-        const std::string file = j.at("file").get<std::string>();
-        if (file.empty()) {
+        const auto file = j.find("file");
+        if (file == j.end() || !file->is_string()) {
+            throw InputError(what + ": \"file\" must be a string naming the raw file");
+        }
+        const std::string name = file->get<std::string>();
+        if (name.empty()) {
             throw InputError(what + ": \"file\" is empty");
         }
-        s.rawFile = fs::path(file).is_absolute() ? fs::path(file) : path.parent_path() / file;
+        s.rawFile = fs::path(name).is_absolute() ? fs::path(name) : path.parent_path() / name;
         if (j.contains("dims")) {
             const nlohmann::json& d = j.at("dims");
             if (!d.is_array() || d.size() != 3 || !d[0].is_number_integer() || !d[1].is_number_integer() ||
@@ -112,15 +115,20 @@ Sidecar readSidecar(const fs::path& path)
             s.dims = Index3{d[0].get<std::int64_t>(), d[1].get<std::int64_t>(), d[2].get<std::int64_t>()};
         }
         if (j.contains("dtype")) {
+            const nlohmann::json& t = j.at("dtype");
+            if (!t.is_string()) {
+                throw InputError(what + ": \"dtype\" must be a string (u8, i8, u16, i16, u32, i32, f32 or f64)");
+            }
             try {
-                s.dtype = parseDType(j.at("dtype").get<std::string>());
+                s.dtype = parseDType(t.get<std::string>());
             } catch (const InputError& e) {
-                throw InputError(what + ": " + e.what());
+                throw InputError(what + ": " + oneLine(e.what()));
             }
         }
-        const std::string order = j.value("byte_order", std::string("little"));
-        if (order != "little") {
-            throw InputError(what + ": byte_order \"" + order + "\" is not supported (need \"little\")");
+        if (const auto order = j.find("byte_order"); order != j.end()) {
+            if (!order->is_string() || order->get<std::string>() != "little") {
+                throw InputError(what + ": byte_order " + shortDump(*order) + " is not supported (need \"little\")");
+            }
         }
         if (j.contains("spacing")) {
             const auto v = numbers<3>(j, "spacing", what);
@@ -134,10 +142,47 @@ Sidecar readSidecar(const fs::path& path)
             const auto v = numbers<2>(j, "value_range", what);
             s.valueRange = std::pair{v[0], v[1]};
         }
+        // What the sidecar says is checked here, before anything is sized or placed from it.
+        VolumeInfo probe;
+        probe.spacing = s.spacing;
+        probe.origin = s.origin;
+        probe.valueRange = s.valueRange;
+        if (s.dims) {
+            checkedVoxelCount(*s.dims, s.dtype.value_or(DType::F64), what);
+            checkedVoxelCount(*s.dims, DType::F64, what); // float buffers sized from dims must fit too
+        }
+        checkGeometry(probe, what);
         return s;
     } catch (const nlohmann::json::exception& e) {
         throw InputError(what + ": bad sidecar: " + oneLine(e.what()));
     }
+}
+
+namespace {
+
+Sidecar readSidecar(const fs::path& path)
+{
+    const std::string what = path.string();
+    std::ifstream in(path, std::ios::binary);
+    if (!in) {
+        throw InputError(what + ": cannot read (" + errnoText() + ")");
+    }
+    // A sidecar is a few hundred bytes; a large file named .json is not one (and is not read whole).
+    constexpr std::uintmax_t kMaxSidecarBytes = 1u << 20;
+    std::error_code ec;
+    const std::uintmax_t size = fs::file_size(path, ec);
+    if (ec) {
+        throw InputError(what + ": cannot read (" + ec.message() + ")");
+    }
+    if (size > kMaxSidecarBytes) {
+        throw InputError(what + ": larger than 1 MiB, not a raw sidecar");
+    }
+    std::string text(static_cast<std::size_t>(size), '\0');
+    in.read(text.data(), static_cast<std::streamsize>(size));
+    if (in.bad() || in.gcount() != static_cast<std::streamsize>(size)) {
+        throw InputError(what + ": cannot read (" + errnoText() + ")");
+    }
+    return parseRawSidecar(text, path);
 }
 
 /// The sidecar describing raw file `path`: "<path>.json", then "<stem>.json" — each only if it

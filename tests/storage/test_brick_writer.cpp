@@ -17,6 +17,7 @@
 #include <fstream>
 #include <functional>
 #include <limits>
+#include <optional>
 #include <sstream>
 #include <string>
 #include <vector>
@@ -25,6 +26,7 @@
 #include "storage/brick_store.hpp"
 #include "storage/dtype.hpp"
 #include "storage/progress.hpp"
+#include "storage/store_reader.hpp"
 #include "storage/volume.hpp"
 #include "storage/xdmf.hpp"
 
@@ -697,4 +699,52 @@ TEST_CASE("The progress bar shows bytes, rate and ETA, and draws nothing when di
     off.finish();
     CHECK(off.done() == 4);
     CHECK_FALSE(off.enabled());
+}
+
+TEST_CASE("Store metadata checks refuse what a crafted file may declare before anything is sized")
+{
+    //! store_checks (storage/store_reader.hpp) run on every value openStore reads from a store;
+    //! tests/fuzz store_metadata fuzzes them, these are the cases the hostile corpus uses.
+    namespace sc = store_checks;
+    const auto refused = [](auto f, const char* words) {
+        CHECK_THROWS_WITH_AS(f(), doctest::Contains(words), vx::InputError);
+    };
+    CHECK(sc::checkRoot(1, 64, 3, "s.h5").chunk == 64);
+    refused([] { sc::checkRoot(2, 64, 3, "s.h5"); }, "version");
+    refused([] { sc::checkRoot(1, std::nan(""), 3, "s.h5"); }, "chunk");
+    refused([] { sc::checkRoot(1, 1e10, 3, "s.h5"); }, "chunk");
+    refused([] { sc::checkRoot(1, 16.5, 3, "s.h5"); }, "chunk");
+    refused([] { sc::checkRoot(1, 16, 0, "s.h5"); }, "levels");
+    refused([] { sc::checkRoot(1, 16, 65, "s.h5"); }, "levels");
+
+    const Index3 dims{40, 30, 20};
+    const Index3 grid = sc::checkLevel("s.h5:/levels/0", 0, dims, Index3{16, 16, 16}, nullptr, 16);
+    CHECK(grid == Index3{3, 2, 2});
+    CHECK(sc::checkLevel("s.h5:/levels/1", 1, {20, 15, 10}, Index3{16, 15, 10}, &dims, 16) == Index3{2, 1, 1});
+    refused([&] { sc::checkLevel("s.h5:/levels/1", 1, {20, 16, 10}, Index3{16, 16, 10}, &dims, 16); }, "halve");
+    refused([] { sc::checkLevel("s.h5:/levels/0", 0, {1, 1, std::int64_t(1) << 40}, Index3{1, 1, 16}, nullptr, 16); },
+            "not valid");
+    refused([] { sc::checkLevel("s.h5:/levels/0", 0, {40, 30, 20}, std::nullopt, nullptr, 16); }, "not chunked");
+    refused([] { sc::checkLevel("s.h5:/levels/0", 0, {40, 30, 20}, Index3{8, 16, 16}, nullptr, 16); }, "chunk shape");
+    refused([] { sc::checkLevel("s.h5:/levels/0", 0, {1 << 20, 1 << 20, 1}, Index3{1, 1, 1}, nullptr, 1); },
+            "2^24 chunks");
+
+    const std::uint64_t shape[] = {2, 2, 3, 2};
+    sc::checkStatsShape("s.h5:/stats/0", shape, grid);
+    const std::uint64_t wrong[] = {2, 2, 3};
+    refused([&] { sc::checkStatsShape("s.h5:/stats/0", wrong, grid); }, "shape");
+
+    const double inf = std::numeric_limits<double>::infinity();
+    const std::vector<double> values{0.1, 0.7, inf, -inf, -1e300, 1e300, 5, 5};
+    const std::vector<float> stats = sc::statsToFloat(values, "s.h5:/stats/0");
+    CHECK(double(stats[0]) <= 0.1);
+    CHECK(double(stats[1]) >= 0.7);
+    CHECK(stats[2] == std::numeric_limits<float>::infinity()); // no finite voxel: skipped always
+    CHECK(stats[3] == -std::numeric_limits<float>::infinity());
+    CHECK(stats[4] == -std::numeric_limits<float>::infinity()); // beyond float: widened, not UB
+    CHECK(stats[5] == std::numeric_limits<float>::infinity());
+    CHECK(stats[6] == 5.0f);
+    CHECK(stats[7] == 5.0f);
+    refused([] { sc::statsToFloat(std::vector<double>{std::nan(""), 1}, "s.h5:/stats/0"); }, "NaN");
+    refused([] { sc::statsToFloat(std::vector<double>{1, 0}, "s.h5:/stats/0"); }, "min");
 }

@@ -11,6 +11,8 @@
 #include <cstring>
 #include <filesystem>
 #include <string>
+#include <thread>
+#include <utility>
 #include <vector>
 
 #include <tbb/parallel_for.h>
@@ -215,6 +217,28 @@ TEST_CASE("Shuffle+zstd and shuffle+deflate pipelines decode in reverse order")
     const std::vector<FilterStep> reversed{{kFilterDeflate, {6}}, {kFilterZstd, {3}}};
     CHECK(decode(zstdNoContentSize(deflate(data)), reversed, 0, 4, data.size()) == data);
     CHECK(decode(Bytes(data), {}, 0, 4, data.size()) == data);
+}
+
+TEST_CASE("Two compressors decode on a thread whose scratch buffers must first grow")
+{
+    //! Regression (found by tests/fuzz chunk_decode): the inner result's span took the scratch
+    //! buffer's data() before decoding grew that buffer, so on a fresh thread (empty scratch)
+    //! the next filter read freed or null memory. Each case runs on a new thread.
+    const Bytes data = floatField(20000);
+    const std::vector<FilterStep> zstdDeflate{{kFilterZstd, {3}}, {kFilterDeflate, {6}}};
+    const std::vector<FilterStep> deflateZstd{{kFilterDeflate, {6}}, {kFilterZstd, {3}}};
+    const std::vector<FilterStep> deflateDeflate{{kFilterDeflate, {1}}, {kFilterDeflate, {9}}};
+    const std::vector<std::pair<Bytes, const std::vector<FilterStep>*>> cases{
+        {deflate(zstd(data)), &zstdDeflate},
+        {zstd(deflate(data)), &deflateZstd},
+        {zstdNoContentSize(deflate(data)), &deflateZstd},
+        {deflate(deflate(data, 1), 9), &deflateDeflate}};
+    for (const auto& [raw, pipeline] : cases) {
+        Bytes out;
+        std::thread t([&] { decodeChunk(raw, *pipeline, 0, 4, data.size(), out); });
+        t.join();
+        CHECK(out == data);
+    }
 }
 
 TEST_CASE("Filters whose bit is set in the chunk's filter mask are skipped")
