@@ -26,11 +26,12 @@ Camera::Camera(const Bounds& b, const CameraOptions& o) : m_width(o.width), m_he
     if (o.width < 1 || o.height < 1) throw InputError("image size must be at least 1x1");
     if (!(o.zoom > 0) || !std::isfinite(o.zoom)) throw InputError("--zoom must be a positive number");
     if (!std::isfinite(o.azimuth) || !std::isfinite(o.elevation)) throw InputError("camera angles must be finite");
+    if (!(o.dolly > 0) || !std::isfinite(o.dolly)) throw InputError("--dolly must be a positive number");
     m_focal = (b.lo + b.hi) * 0.5;
     double radius = 0.5 * hd::length(b.hi - b.lo);
     if (radius == 0) radius = 0.5; // vtkRenderer::ResetCamera does the same for empty bounds
     const double angle = radians(o.viewAngle);
-    const double distance = radius / std::sin(angle * 0.5);
+    const double distance = radius / std::sin(angle * 0.5) / o.dolly;
 
     Vec3d offset{0, 0, distance}; // position - focal point
     Vec3d up{0, 1, 0};

@@ -23,6 +23,7 @@ struct CameraOptions {
     double zoom = 1;
     bool parallel = false;
     double viewAngle = 30; ///< degrees, vertical
+    double dolly = 1;      ///< > 1 moves the camera toward the focal point (distance / dolly), as vtkCamera::Dolly
 };
 
 struct Bounds {

@@ -147,7 +147,8 @@ inline long marchPacket(PacketLane* lanes, int count, const hd::SegmentGrid<floa
             const __m256 c01 = lerp(v001, v101, fx), c11 = lerp(v011, v111, fx);
             const __m256 c0 = lerp(c00, c10, fy), c1 = lerp(c01, c11, fy);
             const __m256 v = lerp(c0, c1, fz);
-            const __m256 use = _mm256_and_ps(sampling, _mm256_cmp_ps(v, v, _CMP_ORD_Q)); // NaN: transparent
+            // NaN, +-Inf: transparent (v - v is 0 only for a finite v, as hd::finiteValue)
+            const __m256 use = _mm256_and_ps(sampling, _mm256_cmp_ps(_mm256_sub_ps(v, v), _mm256_setzero_ps(), _CMP_EQ_OQ));
             __m256 f = _mm256_mul_ps(_mm256_sub_ps(v, tlo), tscale);
             f = _mm256_min_ps(_mm256_max_ps(f, _mm256_setzero_ps()), tmax);
             f = _mm256_and_ps(f, use);

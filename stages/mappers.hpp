@@ -20,8 +20,9 @@
 #include <tbb/parallel_for.h>
 
 #include "gpu/hd/fragment.hpp"
-#include "stages/dvr_packet.hpp"
+#include "gpu/hd/preintegration.hpp"
 #include "gpu/hd/raycast.hpp"
+#include "stages/dvr_packet.hpp"
 #include "pipeline/mapreduce.hpp"
 #include "pipeline/trace.hpp"
 #include "stages/frame_plan.hpp"
@@ -38,17 +39,25 @@ inline constexpr std::uint32_t kTerminated = 0x80000000u;
 struct FrameContext {
     const hd::RaySetup<float>* rays = nullptr; ///< per pixel (y * width + x); length 0: misses
     hd::VolumeFrame<float> volume;
-    hd::SegmentGrid<float> grid;
+    hd::SegmentGrid<float> grid; ///< without jitter, every pixel's grid; with it, grid.dt is the step
+    bool jitter = false;         ///< per-pixel grids (gridAt): SegmentGrid::first from the pixel's hash
     hd::TfTable tf;
+    /// DVR interior segments from the pre-integrated table (hd::marchDvrPreintegrated);
+    /// preint.rgba == nullptr: the midpoint rule.
+    hd::PreintTable preint{nullptr, 0, 0, 0};
     const TransferTable* table = nullptr;
     float invUnit = 1;     ///< 1 / opacity unit (world)
     float stopT = 0;       ///< transmittance at which a ray stops (1 - ert)
+    float skipMargin = 0;  ///< widens value ranges in transparency tests (pre-integration: one table cell)
     int width = 0, height = 0;
     bool skipEmpty = true;
     bool packets = true; ///< eight-ray AVX2 packets where built (same bits as the scalar loop)
     /// DVR: per pixel, offset u of the sample where some fragment reached ert (+inf: none
     /// yet). Written by the mapper, read by the source to leave occluded bricks unread.
     std::atomic<float>* opaqueU = nullptr;
+
+    /// The sample grid of pixel (x, y): the same for every brick (hd::jitteredGrid).
+    hd::SegmentGrid<float> gridAt(int x, int y) const { return jitter ? hd::jitteredGrid(grid.dt, x, y) : grid; }
 };
 
 /// Macrocell edge in voxel cells for empty-space skipping inside a brick.
@@ -62,6 +71,7 @@ struct BrickRange {
     bool anyFinite = false;
     int mx = 0, my = 0, mz = 0;       ///< macrocells per axis
     std::vector<float> macroLoHi;     ///< per macrocell (x fastest): lo, hi (+inf, -inf if no finite voxel)
+    std::int64_t nonFinite = 0;       ///< NaN/Inf voxels the brick owns (level 0; each voxel has one owner)
 };
 
 /// One brick's voxels (owned box plus apron) as float32, x fastest, and their finite range.
@@ -135,6 +145,9 @@ public:
     /// terminated in front of it is not read (its fragments would all be dropped by the
     /// reducer, so the image is the same).
     void setOcclusion(const FrameContext* ctx) noexcept { m_occlusion = ctx; }
+    /// Multiplies every voxel by s (a power of two, so exactly) as it is assembled; the
+    /// renderer sets it when the value span would overflow float arithmetic.
+    void setValueScale(float s) noexcept { m_valueScale = s; }
 
     void load(const Item& t, Slot& slot)
     {
@@ -156,6 +169,8 @@ public:
             pipeline::trace::ScopedSpan span("assemble", t.id, n * sizeof(float));
             slot.voxels.resize(n);
             volume.read(t.dataLo, t.dataCount, slot.voxels);
+            if (m_valueScale != 1.0f)
+                for (float& v : slot.voxels) v *= m_valueScale;
             slot.base = slot.voxels.data();
             m_bytesRead.fetch_add(n * sizeof(float), std::memory_order_relaxed);
             if (const BrickCache::Brick* kept = m_cache.insert(t.level, t.id, std::move(slot.voxels))) {
@@ -164,7 +179,8 @@ public:
             }
         }
         BrickRange& r = m_ranges[std::size_t(t.level)][std::size_t(t.id)];
-        if (!r.known) measure(slot, c, r);
+        if (!r.known) measure(t, slot, c, r);
+        if (t.level == 0) m_nonFinite.fetch_add(r.nonFinite, std::memory_order_relaxed);
         slot.anyFinite = r.anyFinite;
         slot.lo = r.lo;
         slot.hi = r.hi;
@@ -173,6 +189,8 @@ public:
     std::size_t bytesRead() const noexcept { return m_bytesRead.load(); }
     std::int64_t occludedBricks() const noexcept { return m_occluded.load(); }
     std::int64_t cachedBricks() const noexcept { return m_cacheHits.load(); }
+    /// NaN/Inf voxels owned by the level-0 bricks loaded this frame (rendered transparent).
+    std::int64_t nonFiniteVoxels() const noexcept { return m_nonFinite.load(); }
 
 private:
     static bool occluded(const BrickTask& t, const FrameContext& c)
@@ -190,8 +208,24 @@ private:
 
     /// Finite min/max of every macrocell (its voxels [m * M, (m + 1) * M], boundaries
     /// included, as trilinear samples inside it read them) and of the whole brick.
-    static void measure(const BrickSlot& slot, const storage::Index3& c, BrickRange& r)
+    static void measure(const BrickTask& t, const BrickSlot& slot, const storage::Index3& c, BrickRange& r)
     {
+        // Non-finite voxels of the owned box [lo, hi) (closed on the volume's far faces), so
+        // that bricks sharing an apron count each voxel once.
+        if (t.level == 0) {
+            std::int64_t own0[3], own1[3];
+            for (std::size_t a = 0; a < 3; ++a) {
+                own0[a] = t.lo[a] - t.dataLo[a];
+                own1[a] = t.hi[a] - t.dataLo[a] + (((t.closedHi >> a) & 1) ? 1 : 0);
+            }
+            std::int64_t bad = 0;
+            for (std::int64_t z = own0[2]; z < own1[2]; ++z)
+                for (std::int64_t y = own0[1]; y < own1[1]; ++y) {
+                    const float* row = slot.base + z * slot.strideZ + y * slot.strideY;
+                    for (std::int64_t x = own0[0]; x < own1[0]; ++x) bad += !std::isfinite(row[x]);
+                }
+            r.nonFinite = bad;
+        }
         const auto cells = [](std::int64_t n) { return int(std::max<std::int64_t>(1, (n - 1 + kMacroCell - 1) / kMacroCell)); };
         r.mx = cells(c[0]), r.my = cells(c[1]), r.mz = cells(c[2]);
         const float inf = std::numeric_limits<float>::infinity();
@@ -245,7 +279,9 @@ private:
     std::atomic<std::size_t> m_bytesRead{0};
     std::atomic<std::int64_t> m_occluded{0};
     std::atomic<std::int64_t> m_cacheHits{0};
+    std::atomic<std::int64_t> m_nonFinite{0};
     const FrameContext* m_occlusion = nullptr;
+    float m_valueScale = 1.0f;
     BrickCache& m_cache;
 };
 
@@ -295,7 +331,7 @@ public:
     void map(const BrickTask& t, const BrickSlot& slot, pipeline::Emitter<Value>& out)
     {
         if (slot.occluded) return;
-        if (!slot.anyFinite || (m_ctx.skipEmpty && !m_ctx.table->anyAlpha(slot.lo, slot.hi))) {
+        if (!slot.anyFinite || (m_ctx.skipEmpty && !m_ctx.table->anyAlpha(slot.lo - m_ctx.skipMargin, slot.hi + m_ctx.skipMargin))) {
             m_counters.bricksEmpty.fetch_add(1, std::memory_order_relaxed);
             return;
         }
@@ -310,8 +346,10 @@ public:
             empty[i] = !(lo <= hi) || !m_ctx.table->anyAlpha(lo, hi);
             emptyCount += empty[i];
         }
-        hd::MacroCells cells{emptyCount && m_ctx.skipEmpty ? empty.data() : nullptr, range.mx, range.my, range.mz, kMacroCell,
-                             view.lo};
+        // Pre-integrated segments read values up to half a step outside their macrocell: no
+        // macrocell skipping then (see hd::marchDvrPreintegrated); whole bricks still are.
+        const bool cellSkip = emptyCount && m_ctx.skipEmpty && m_ctx.preint.rgba == nullptr;
+        hd::MacroCells cells{cellSkip ? empty.data() : nullptr, range.mx, range.my, range.mz, kMacroCell, view.lo};
         if (t.level == 0) {
             cast(t, view, cells, out);
             return;
@@ -334,8 +372,12 @@ private:
         const float nearT = float(t.nearT) - 0.5f * c.grid.dt;
         bool packets = false;
 #if defined(VX_HAVE_DVR_PACKET)
-        if constexpr (std::is_same_v<Sampler, hd::BrickView>) packets = c.packets && packetFits(view);
+        // The packet loop assumes one grid for all lanes and the midpoint rule: --jitter and
+        // --preintegrate take the scalar march (hd::marchDvr / marchDvrPreintegrated).
+        if constexpr (std::is_same_v<Sampler, hd::BrickView>)
+            packets = c.packets && !c.jitter && c.preint.rgba == nullptr && packetFits(view);
 #endif
+        const bool preintegrated = c.preint.rgba != nullptr;
         const int width = packets ? 8 : 1;
         tbb::parallel_for(tbb::blocked_range2d<int>(t.py0, t.py1, 8, t.px0, t.px1, 32), [&](const tbb::blocked_range2d<int>& r) {
             std::array<Value, 256> local;
@@ -344,6 +386,7 @@ private:
             PacketLane lanes[8];
             std::uint32_t keys[8];
             int as[8], bs[8], ns[8];
+            hd::SegmentGrid<float> grids[8];
             for (int y = r.rows().begin(); y != r.rows().end(); ++y)
                 for (int x0 = r.cols().begin(); x0 < r.cols().end(); x0 += width) {
                     const int lanesHere = std::min(width, r.cols().end() - x0);
@@ -356,15 +399,22 @@ private:
                         if (!(ray.length > 0)) continue;
                         const float stopU = m_opaqueU[key].load(std::memory_order_relaxed);
                         if (ray.tEnter + stopU < nearT) continue; // the whole brick is behind an opaque fragment
-                        const int n = c.grid.count(ray.length);
-                        const auto mid = [&](int i) { return 0.5f * (c.grid.start(i) + c.grid.end(i, n, ray.length)); };
+                        const hd::SegmentGrid<float> grid = c.gridAt(x0 + l, y);
+                        grids[l] = grid;
+                        const int n = grid.count(ray.length);
+                        const auto mid = [&](int i) { return 0.5f * (grid.start(i) + grid.end(i, n, ray.length)); };
                         int a, b;
-                        if (!hd::ownedRange(box, ray, c.grid, n, mid, a, b)) continue;
+                        if (!hd::ownedRange(box, ray, grid, n, mid, a, b)) continue;
                         if (stopU < mid(a)) continue; // starts behind a fragment that reached ert
                         lane.ray = &ray;
                         as[l] = a, bs[l] = b, ns[l] = n;
+                        if (preintegrated) {
+                            lane.stopped = hd::marchDvrPreintegrated(ray, grid, n, a, b, view, c.tf, c.preint, c.invUnit, c.stopT,
+                                                                     lane.acc, samples);
+                            continue;
+                        }
                         if (!packets) {
-                            lane.stopped = hd::marchDvr(ray, c.grid, n, a, b, view, c.tf, c.invUnit, c.stopT, lane.acc, samples, &cells);
+                            lane.stopped = hd::marchDvr(ray, grid, n, a, b, view, c.tf, c.invUnit, c.stopT, lane.acc, samples, &cells);
                             continue;
                         }
                         // hd::marchDvr in three parts: first segment, interior (packet), last.
@@ -397,7 +447,8 @@ private:
                         const std::uint32_t key = keys[l];
                         if (lane.stopped >= 0) {
                             const int n = ns[l];
-                            const float u = 0.5f * (c.grid.start(lane.stopped) + c.grid.end(lane.stopped, n, lane.ray->length));
+                            const hd::SegmentGrid<float>& grid = grids[l];
+                            const float u = 0.5f * (grid.start(lane.stopped) + grid.end(lane.stopped, n, lane.ray->length));
                             std::atomic<float>& opaque = m_opaqueU[key];
                             float prev = opaque.load(std::memory_order_relaxed);
                             while (u < prev && !opaque.compare_exchange_weak(prev, u, std::memory_order_relaxed)) {}
@@ -493,10 +544,11 @@ private:
                     const hd::RaySetup<float>& ray = c.rays[key];
                     if (!(ray.length > 0)) continue;
                     // Points: the segment boundaries 0, first, first + dt, ..., and the exit L.
-                    const int n = c.grid.count(ray.length);
-                    const auto point = [&](int i) { return i >= n ? ray.length : c.grid.start(i); };
+                    const hd::SegmentGrid<float> grid = c.gridAt(x, y);
+                    const int n = grid.count(ray.length);
+                    const auto point = [&](int i) { return i >= n ? ray.length : grid.start(i); };
                     int a, b;
-                    if (!hd::ownedRange(box, ray, c.grid, n + 1, point, a, b)) continue;
+                    if (!hd::ownedRange(box, ray, grid, n + 1, point, a, b)) continue;
                     float best = 0;
                     samples += b - a + 1;
                     if (!hd::marchMip(ray, a, b, view, point, best)) continue;

@@ -189,6 +189,7 @@ private:
 struct RankTotals { // what rank 0 sums over ranks, besides RankStats
     std::int64_t bricksRead, bricksCast, bricksEmptyCast, bricksOccluded, samples, fragments;
     std::uint64_t bytesAssembled, bytesRead, bytesDecoded, cacheHits, cacheMisses;
+    std::int64_t nonFiniteVoxels;
 };
 
 } // namespace
@@ -205,6 +206,10 @@ struct Renderer::State {
     double dt = 0, unit = 1;
     std::pair<double, double> range;
     std::unique_ptr<TransferTable> table;
+    std::unique_ptr<PreintegratedTable> preint; ///< --preintegrate (DVR)
+    int apron = 0;      ///< extra voxels around each brick's box: pre-integrated segment ends (ceil(step / 2) + 1)
+    float skipMargin = 0; ///< value margin of the transparency tests (one pre-integration table cell)
+    float valueScale = 1; ///< power of two applied to voxels on load (and to the table's range)
     std::vector<std::vector<BrickRange>> brickRanges; ///< [level][brick]
     std::vector<const storage::VolumeSource*> levels;  ///< level of detail k
     BrickCache brickCache;
@@ -228,7 +233,25 @@ struct Renderer::State {
             if (!(range.second > range.first)) range = {range.first - 0.5, range.first + 0.5};
         }
         const TransferFunction tf = o.transferFunction.colors.empty() ? loadTransferFunction("cool-warm") : o.transferFunction;
-        table = std::make_unique<TransferTable>(tf, range.first, range.second, dt / unit);
+        // Values whose span is far from 1 (f32 data near +-FLT_MAX, or spanning 1e-37) would
+        // overflow float arithmetic: differences of neighbouring voxels, the table position
+        // (v - lo) * scale. Bricks are then scaled by a power of two on load (exact), and the
+        // table with them.
+        const double span = range.second - range.first;
+        if (std::isfinite(span) && (span > 0x1p40 || span < 0x1p-40))
+            valueScale = float(std::ldexp(1.0, -std::ilogb(span)));
+        else if (!std::isfinite(span))
+            valueScale = 0x1p-64f;
+        table = std::make_unique<TransferTable>(tf, range.first * valueScale, range.second * valueScale, dt / unit);
+        if (o.preintegrate && o.mode == RenderMode::Dvr) {
+            preint = std::make_unique<PreintegratedTable>(*table, dt / unit);
+            // A segment's ends lie up to dt / 2 from its owned midpoint: at most step / 2 voxels
+            // on any axis (dt is a multiple of the smallest spacing); one more for trilinear.
+            apron = int(std::ceil(o.step / 2)) + 1;
+            // The table is bilinear over its nodes: a value range is transparent only when the
+            // node cells around it are.
+            skipMargin = float(1.0 / double(preint->view().scale));
+        }
         levels.push_back(&v);
         if (o.store)
             for (std::size_t k = 1; k < o.store->levels.size(); ++k) levels.push_back(o.store->levels[k].get());
@@ -260,8 +283,9 @@ struct Renderer::State {
                 const storage::Index3& n = levels[std::size_t(k)]->info().dims;
                 const double f = std::ldexp(1.0, -k), off = -0.5 * (1.0 - f);
                 for (std::size_t a = 0; a < 3; ++a) {
-                    const std::int64_t d0 = std::max<std::int64_t>(0, std::int64_t(std::floor(double(t.lo[a]) * f + off)));
-                    const std::int64_t d1 = std::min<std::int64_t>(n[a] - 1, std::int64_t(std::ceil(double(t.hi[a]) * f + off)) + 1);
+                    const std::int64_t d0 = std::max<std::int64_t>(0, std::int64_t(std::floor(double(t.lo[a] - apron) * f + off)));
+                    const std::int64_t d1 =
+                        std::min<std::int64_t>(n[a] - 1, std::int64_t(std::ceil(double(t.hi[a] + apron) * f + off)) + 1);
                     t.dataLo[a] = std::min(d0, n[a] - 1);
                     t.dataCount[a] = std::max<std::int64_t>(1, d1 - t.dataLo[a] + 1);
                     t.levelDims[a] = n[a];
@@ -294,7 +318,9 @@ struct Renderer::State {
             for (std::int64_t y = c0[1]; y <= c1[1]; ++y)
                 for (std::int64_t x = c0[0]; x <= c1[0]; ++x) {
                     const std::size_t i = std::size_t((z * grid[1] + y) * grid[0] + x) * 2;
-                    if (st[i] <= st[i + 1] && (options.mode == RenderMode::Mip || table->anyAlpha(st[i], st[i + 1])))
+                    if (st[i] <= st[i + 1] &&
+                        (options.mode == RenderMode::Mip ||
+                         table->anyAlpha(st[i] * valueScale - skipMargin, st[i + 1] * valueScale + skipMargin)))
                         return false;
                 }
         return true;
@@ -367,6 +393,14 @@ RenderResult Renderer::render(const CameraOptions& cameraOptions)
     }
     stats.bricksTotal = plan.bricksTotal;
     stats.bricksOutsideView = plan.bricksOutsideView;
+    if (m->apron > 0) // --preintegrate: level-0 bricks hold their segments' ends (assignLevels widens the others)
+        for (BrickTask& t : plan.bricks)
+            for (std::size_t a = 0; a < 3; ++a) {
+                const std::int64_t lo = std::max<std::int64_t>(0, t.lo[a] - m->apron);
+                const std::int64_t hi = std::min<std::int64_t>(m->geometry.dims[a] - 1, t.hi[a] + m->apron);
+                t.dataLo[a] = lo;
+                t.dataCount[a] = hi - lo + 1;
+            }
     m->assignLevels(plan, camera, stats);
     if (m->transport.size() > 1) { // this rank maps only its bricks (same plan on every rank)
         const std::vector<int> owner = assignBricks(plan, m->transport.size(), m->options.assign);
@@ -409,6 +443,9 @@ RenderResult Renderer::render(const CameraOptions& cameraOptions)
         ctx.rays = m->rays.data();
     }
     ctx.grid = {float(m->dt), float(m->dt)};
+    ctx.jitter = m->options.jitter;
+    if (m->preint) ctx.preint = m->preint->view();
+    ctx.skipMargin = m->skipMargin;
     ctx.tf = m->table->view();
     ctx.table = m->table.get();
     ctx.invUnit = float(1.0 / m->unit);
@@ -420,6 +457,7 @@ RenderResult Renderer::render(const CameraOptions& cameraOptions)
 
     m->brickCache.configure(m->levels.size(), std::size_t(plan.bricksTotal), m->options.brickCacheBytes);
     BrickSource source(m->levels, plan.bricks, m->brickRanges, m->brickCache);
+    source.setValueScale(m->valueScale);
     if (m->opaqueU.size() != std::size_t(W) * std::size_t(H)) m->opaqueU = std::vector<std::atomic<float>>(std::size_t(W) * std::size_t(H));
     for (auto& o : m->opaqueU) o.store(std::numeric_limits<float>::infinity(), std::memory_order_relaxed);
     ctx.opaqueU = m->opaqueU.data();
@@ -460,6 +498,7 @@ RenderResult Renderer::render(const CameraOptions& cameraOptions)
         stats.io.cacheMisses += now.cacheMisses - ioBefore[k].cacheMisses;
     }
     stats.samples = counters.samples.load();
+    stats.nonFiniteVoxels = source.nonFiniteVoxels();
     stats.fragments = std::int64_t(stats.mapReduce.valuesEmitted);
     stats.bytesAssembled = source.bytesRead();
     stats.wallMs = double(trace::nowNs() - t0) * 1e-6;
@@ -476,7 +515,7 @@ void Renderer::mergeRankStats(RenderStats& stats)
     StatsWriter w;
     w.put(RankTotals{stats.bricksRead, stats.bricksCast, stats.bricksEmpty - stats.bricksSkippedByStats, stats.bricksOccluded,
                      stats.samples, stats.fragments, stats.bytesAssembled, stats.io.bytesRead, stats.io.bytesDecoded,
-                     stats.io.cacheHits, stats.io.cacheMisses});
+                     stats.io.cacheHits, stats.io.cacheMisses, stats.nonFiniteVoxels});
     w.put(std::uint64_t(mr.valuesKept));
     w.put(std::uint64_t(mr.valuesSent));
     w.put(std::uint64_t(mr.valuesReceived));
@@ -540,6 +579,7 @@ void Renderer::mergeRankStats(RenderStats& stats)
         sum.bricksOccluded += t.bricksOccluded;
         sum.samples += t.samples;
         sum.fragments += t.fragments;
+        sum.nonFiniteVoxels += t.nonFiniteVoxels;
         sum.bytesAssembled += t.bytesAssembled;
         sum.bytesRead += t.bytesRead;
         sum.bytesDecoded += t.bytesDecoded;
@@ -553,6 +593,7 @@ void Renderer::mergeRankStats(RenderStats& stats)
     stats.bricksOccluded = sum.bricksOccluded;
     stats.samples = sum.samples;
     stats.fragments = sum.fragments;
+    stats.nonFiniteVoxels = sum.nonFiniteVoxels;
     stats.bytesAssembled = sum.bytesAssembled;
     stats.io.bytesRead = sum.bytesRead;
     stats.io.bytesDecoded = sum.bytesDecoded;

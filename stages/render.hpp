@@ -45,6 +45,13 @@ struct RenderOptions {
     std::size_t brickCacheBytes = 0; ///< assembled bricks kept across frames (0: none)
     double lodPixels = 1;  ///< auto: the coarsest level whose voxels cover at most this many pixels
     bool reference = false; ///< CLI: render with stages::renderReference (stages/reference.hpp) instead
+    /// Per-pixel offset of the sample grid (hd::jitteredGrid): wood-grain bands at coarse
+    /// steps become noise. Off: every ray's first segment is one full step.
+    bool jitter = false;
+    /// DVR: interior segments from the pre-integrated transfer function (gpu/hd/preintegration.hpp),
+    /// which keeps narrow opacity spikes at coarse steps. Widens the apron to ceil(step / 2)
+    /// voxels and turns macrocell skipping off (bricks are still skipped).
+    bool preintegrate = false;
     /// Record trace spans during render() (stats.stages comes from them). Off only to measure
     /// what tracing costs (voxstream profile --overhead): stats.stages is then empty.
     bool recordSpans = true;
@@ -90,6 +97,7 @@ struct RenderStats {
     storage::VolumeSource::IoCounters io;     ///< of the source(s), this frame
     std::int64_t samples = 0;
     std::int64_t fragments = 0;
+    std::int64_t nonFiniteVoxels = 0; ///< NaN/Inf voxels in the level-0 bricks read (rendered transparent)
     std::uint64_t bytesAssembled = 0; ///< float voxels copied into bricks (0 when viewed in place)
     std::pair<double, double> valueRange{0, 0}; ///< what the TF was mapped over
     double wallMs = 0;

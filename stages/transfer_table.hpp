@@ -7,6 +7,7 @@
 #include <cmath>
 #include <vector>
 
+#include "gpu/hd/preintegration.hpp"
 #include "gpu/hd/raycast.hpp"
 #include "stages/transfer_function.hpp"
 
@@ -47,6 +48,22 @@ private:
     std::vector<float> m_alphaUnit;
     int m_size;
     double m_lo, m_hi, m_scale;
+};
+
+/// The pre-integrated transfer function (hd::PreintTable) of a TransferTable, for interior
+/// segments of one full step (the table's stepOverUnit = dt / unit): size x size entries over
+/// the same value range. Built once per renderer (about 20 ms at size 256 on two cores).
+class PreintegratedTable {
+public:
+    static constexpr int kDefaultSize = 512;
+    PreintegratedTable(const TransferTable& table, double stepOverUnit, int size = kDefaultSize);
+
+    hd::PreintTable view() const noexcept { return {m_rgba.data(), m_size, m_lo, m_scale}; }
+
+private:
+    std::vector<float> m_rgba;
+    int m_size;
+    float m_lo, m_scale;
 };
 
 } // namespace vx::stages

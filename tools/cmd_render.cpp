@@ -92,6 +92,7 @@ nlohmann::json statsJson(const RenderArgs& a, const stages::RenderStats& s, cons
                     {"cache_misses", s.io.cacheMisses}}},
             {"samples", s.samples},
             {"fragments", s.fragments},
+            {"non_finite_voxels", s.nonFiniteVoxels},
             {"bytes_assembled", s.bytesAssembled},
             {"wall_ms", s.wallMs},
             {"mapreduce", {{"map_phase_ms", m.mapPhaseMs}, {"exchange_ms", m.exchangeMs}, {"sort_ms", m.sortMs},
@@ -168,6 +169,10 @@ int runRender(const RenderArgs& a)
         frameMs.push_back(result.stats.wallMs);
     }
     if (transport.rank() == 0) {
+        // Once per run, on rank 0 (stats are summed over ranks there), not once per brick.
+        if (result.stats.nonFiniteVoxels > 0)
+            std::fprintf(stderr, "voxstream render: note: %lld NaN/Inf voxels in the bricks read, rendered transparent\n",
+                         (long long)result.stats.nonFiniteVoxels);
         stages::writeImage(a.output, result.image, {float(bg[0]), float(bg[1]), float(bg[2])});
         if (!a.statsPath.empty()) {
             const std::string tmp = a.statsPath + ".tmp";

@@ -25,6 +25,8 @@ void addRenderOptions(CLI::App* cmd, const std::shared_ptr<RenderArgs>& args)
     cmd->add_option("--azimuth", args->azimuth, "degrees about the view-up, as ParaView's camera")->capture_default_str();
     cmd->add_option("--elevation", args->elevation, "degrees about the camera's right axis, as ParaView's camera")->capture_default_str();
     cmd->add_option("--zoom", args->zoom, "zoom factor (> 1 magnifies)")->capture_default_str();
+    cmd->add_option("--dolly", args->dolly, "move the camera toward the focal point (distance / dolly; large values put it inside the volume)")
+        ->capture_default_str();
     cmd->add_flag("--ortho", args->ortho, "parallel projection (parallel scale = bounding-sphere radius)");
     cmd->add_option("--tf", args->tf, "transfer function: grayscale, viridis, cool-warm, ... or a ParaView preset .json")->capture_default_str();
     cmd->add_option("--tf-range", args->tfRange, "LO,HI data values the transfer function spans (default: the data's range)");
@@ -48,6 +50,9 @@ void addRenderOptions(CLI::App* cmd, const std::shared_ptr<RenderArgs>& args)
     cmd->add_option("--assign", args->assign, "bricks among ranks: kd (k-d split of the brick grid) or round-robin")
         ->capture_default_str();
     cmd->add_option("--batch", args->batch, "fragment batch size sent to another rank (bytes, K/M/G)")->capture_default_str();
+    cmd->add_flag("--jitter", args->jitter, "offset each pixel's sample grid by a hash of the pixel (banding at coarse steps becomes noise)");
+    cmd->add_flag("--preintegrate", args->preintegrate,
+                  "DVR: pre-integrated transfer function (keeps narrow opacity spikes at coarse steps)");
     cmd->add_flag("--no-empty-skip", args->noEmptySkip, "cast every brick and sample, even where the TF is transparent (same image, slower)");
 }
 
@@ -70,6 +75,7 @@ PreparedRender prepareRender(const RenderArgs& a, int rank, const char* command)
     o.camera.azimuth = a.azimuth;
     o.camera.elevation = a.elevation;
     o.camera.zoom = a.zoom;
+    o.camera.dolly = a.dolly;
     o.camera.parallel = a.ortho;
     o.transferFunction = stages::loadTransferFunction(a.tf);
     if (!a.tfRange.empty()) {
@@ -83,6 +89,8 @@ PreparedRender prepareRender(const RenderArgs& a, int rank, const char* command)
     o.slots = a.slots;
     o.skipEmpty = !a.noEmptySkip;
     o.reference = a.reference;
+    o.jitter = a.jitter;
+    o.preintegrate = a.preintegrate;
     if (!a.spacing.empty()) o.spacing = storage::parseVec3(a.spacing, "--spacing", true);
     if (!a.origin.empty()) o.origin = storage::parseVec3(a.origin, "--origin", false);
     p.background = storage::parseVec3(a.background, "--background", false);

@@ -22,7 +22,7 @@ struct RenderArgs {
     std::string input, output;
     std::string dims, dtype, spacing, origin;
     int width = 512, height = 512;
-    double azimuth = 0, elevation = 0, zoom = 1;
+    double azimuth = 0, elevation = 0, zoom = 1, dolly = 1;
     bool ortho = false;
     std::string tf = "cool-warm", tfRange;
     double opacityUnit = 0;
@@ -38,6 +38,7 @@ struct RenderArgs {
     int frames = 1;
     bool noEmptySkip = false;
     bool reference = false; ///< render --reference (stages/reference.hpp)
+    bool jitter = false, preintegrate = false;
     bool brickGiven = false;
     std::string lod = "auto";
     double lodPixels = 1;

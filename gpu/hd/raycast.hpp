@@ -30,6 +30,14 @@
 
 namespace vx::hd {
 
+/// True for a finite value: NaN and +-Inf give NaN here. Samples that touch a NaN or an
+/// infinite voxel (trilinear weights of 0 included: inf * 0 is NaN) are transparent.
+template <class T>
+VX_HD_INLINE bool finiteValue(T v)
+{
+    return v - v == T(0);
+}
+
 /// Camera rays in world space. right/up/forward are orthonormal; pixel is the size of one
 /// pixel at unit distance (perspective) or in world units (parallel projection).
 template <class T>
@@ -134,6 +142,34 @@ struct SegmentGrid {
     /// Index of the segment containing u (not clamped to the ray's count).
     VX_HD_INLINE int segmentAt(T u) const { return u < first ? 0 : 1 + int(std::floor((u - first) / dt)); }
 };
+
+/// 32-bit integer hash of a pixel (two rounds of the "lowbias32" mixer): deterministic, the
+/// same on every brick, rank, thread and backend, and free of visible structure.
+VX_HD_INLINE std::uint32_t pixelHash(std::uint32_t x, std::uint32_t y)
+{
+    std::uint32_t h = x * 0x9E3779B1u ^ (y + 0x632BE5ABu) * 0x85EBCA77u;
+    for (int round = 0; round < 2; ++round) {
+        h ^= h >> 16;
+        h *= 0x7FEB352Du;
+        h ^= h >> 15;
+        h *= 0x846CA68Bu;
+        h ^= h >> 16;
+    }
+    return h;
+}
+
+/// The sample grid of pixel (px, py) with --jitter: segment 0 ends at first = dt * f, f in
+/// (0, 1] from the pixel's hash (24 bits: f is exact in float, so first never exceeds dt and
+/// never reaches 0). A function of the pixel alone, so every brick cuts the ray at the same
+/// points and seams stay invisible; neighbouring pixels get unrelated offsets, which turns the
+/// wood-grain bands of a coarse step into noise. Without jitter the grid is {dt, dt}.
+template <class T>
+VX_HD_INLINE SegmentGrid<T> jitteredGrid(T dt, int px, int py)
+{
+    const std::uint32_t h = pixelHash(std::uint32_t(px), std::uint32_t(py));
+    const T f = T((h >> 8) + 1u) * T(1.0 / 16777216.0);
+    return {dt, dt * f};
+}
 
 /// The region of the volume a brick owns, in voxel index space.
 template <class T>
@@ -345,7 +381,7 @@ VX_HD_INLINE bool dvrEndSegment(const RaySetup<T>& r, const SegmentGrid<T>& g, i
     const T v = sample(r.at(T(0.5) * (u0 + u1)));
     T rgb[3] = {T(0), T(0), T(0)};
     T alpha = T(0);
-    if (v == v) { // NaN: transparent
+    if (finiteValue(v)) { // NaN, +-Inf: transparent
         T aStep, aUnit;
         tf.classify(v, rgb, aStep, aUnit);
         alpha = aUnit >= T(1) ? T(1) : T(1) - std::pow(T(1) - aUnit, (u1 - u0) * invUnit);
@@ -397,7 +433,7 @@ VX_HD_INLINE int marchDvr(const RaySetup<T>& ray, const SegmentGrid<T>& grid, in
         }
         const T v = sample(p);
         ++evaluated;
-        if (!(v == v)) continue;
+        if (!finiteValue(v)) continue;
         T c[4];
         tf.classifyStep(v, c);
         const T w = tr * c[3];
@@ -419,15 +455,15 @@ VX_HD_INLINE int marchDvr(const RaySetup<T>& ray, const SegmentGrid<T>& grid, in
     return stopped;
 }
 
-/// Maximum over the owned sample points [a, b] (NaN skipped). Returns false if every sample
-/// was NaN.
+/// Maximum over the owned sample points [a, b] (NaN and +-Inf skipped). Returns false if
+/// every sample was.
 template <class T, class Sampler, class PointU>
 VX_HD_INLINE bool marchMip(const RaySetup<T>& r, int a, int b, const Sampler& sample, PointU pointU, T& best)
 {
     bool any = false;
     for (int i = a; i <= b; ++i) {
         const T v = sample(r.at(pointU(i)));
-        if (!(v == v)) continue;
+        if (!finiteValue(v)) continue;
         if (!any || v > best) best = v;
         any = true;
     }
