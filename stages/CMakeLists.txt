@@ -6,6 +6,7 @@ add_library(vx_stages STATIC
   transfer_table.cpp
   render.cpp
   reference.cpp
+  max_error.cpp
 )
 target_include_directories(vx_stages PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(vx_stages

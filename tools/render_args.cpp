@@ -5,6 +5,7 @@
 #include <cstdio>
 
 #include "pipeline/error.hpp"
+#include "stages/max_error.hpp"
 #include "stages/transfer_function.hpp"
 #include "storage/brick_store.hpp"
 #include "storage/dtype.hpp"
@@ -53,6 +54,8 @@ void addRenderOptions(CLI::App* cmd, const std::shared_ptr<RenderArgs>& args)
     cmd->add_flag("--jitter", args->jitter, "offset each pixel's sample grid by a hash of the pixel (banding at coarse steps becomes noise)");
     cmd->add_flag("--preintegrate", args->preintegrate,
                   "DVR: pre-integrated transfer function (keeps narrow opacity spikes at coarse steps)");
+    cmd->add_option("--max-error", args->maxError,
+                    "choose the cheapest --step and --lod whose p99 error vs the reference stays under E (1 = full scale; 0.0039 = 1/255)");
     cmd->add_flag("--no-empty-skip", args->noEmptySkip, "cast every brick and sample, even where the TF is transparent (same image, slower)");
 }
 
@@ -131,6 +134,16 @@ PreparedRender prepareRender(const RenderArgs& a, int rank, const char* command)
         p.volume->setCacheCapacity(std::size_t(std::max<std::uint64_t>(memory / 4, 64ull << 20)));
         if (p.store)
             for (std::size_t k = 1; k < p.store->levels.size(); ++k) p.store->levels[k]->setCacheCapacity(std::size_t(memory / 16));
+    }
+    if (a.maxError != 0) {
+        if (a.reference) throw InputError("--max-error and --reference exclude each other");
+        if (!(a.maxError > 0 && a.maxError <= 1)) throw InputError("--max-error must be in (0, 1] (e.g. 0.0039 for 1/255)");
+        // Every rank calibrates alike (deterministic renders), so they agree without talking.
+        const stages::MaxErrorChoice choice = stages::chooseForMaxError(*p.volume, o, a.maxError);
+        o.step = choice.step;
+        o.ert = choice.ert;
+        if (o.store) o.lod = choice.lod;
+        if (rank == 0) std::fprintf(stderr, "voxstream %s: --max-error %g: %s\n", command, a.maxError, stages::describe(choice).c_str());
     }
     return p;
 }

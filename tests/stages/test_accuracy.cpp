@@ -11,6 +11,7 @@
 #include "render_helpers.hpp"
 #include "pipeline/error.hpp"
 #include "pipeline/transport.hpp"
+#include "stages/max_error.hpp"
 #include "stages/reference.hpp"
 #include "stages/render.hpp"
 
@@ -173,4 +174,40 @@ TEST_CASE("compareImages: metrics of a known difference; shapes must match")
     CHECK(heat.rgba[3] == 1.0f);
     CHECK(heat.rgba[0] == 1.0f); // the largest error: white
     CHECK(heat.rgba[4 * 1 + 0] == 0.0f);
+}
+
+TEST_CASE("--max-error: the chosen step keeps the full frame's p99 error under E on three scenes")
+{
+    //! Calibrated on a 48x48 frame, checked on the 96x96 frame against the reference, for
+    //! E = 1/255 and 4/255; a looser bound never costs more samples per ray.
+    for (auto kind : {storage::SyntheticKind::MarschnerLobb, storage::SyntheticKind::Supernova, storage::SyntheticKind::Shells}) {
+        const auto volume = test::MemoryVolume::synthetic(kind, {40, 40, 40});
+        stages::RenderOptions o;
+        o.camera.width = o.camera.height = 96;
+        o.camera.azimuth = 30;
+        o.camera.elevation = 20;
+        stages::RenderOptions ro = o;
+        ro.step = stages::maxErrorSteps().back();
+        const auto ref = stages::renderReference(volume, ro).image;
+        double previousStep = 0;
+        for (double E : {1.0 / 255, 4.0 / 255}) {
+            CAPTURE(int(kind));
+            CAPTURE(E * 255);
+            const stages::MaxErrorChoice c = stages::chooseForMaxError(volume, o, E, 48);
+            stages::RenderOptions chosen = o;
+            chosen.step = c.step;
+            chosen.ert = c.ert;
+            const auto e = stages::compareImages(renderWith(volume, chosen), ref);
+            MESSAGE("scene " << int(kind) << ", E " << E * 255 << "/255: " << stages::describe(c) << "; full frame p99 "
+                             << e.p99 * 255 << "/255, max " << e.maxAbs * 255 << "/255");
+            CHECK(c.met);
+            CHECK(e.p99 <= E);
+            CHECK(c.step >= previousStep);
+            previousStep = c.step;
+        }
+    }
+    stages::RenderOptions o;
+    const auto volume = test::MemoryVolume::constant({8, 8, 8}, 1.0f);
+    CHECK_THROWS_AS(stages::chooseForMaxError(volume, o, 0), InputError);
+    CHECK_THROWS_AS(stages::chooseForMaxError(volume, o, 2), InputError);
 }
