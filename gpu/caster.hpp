@@ -117,11 +117,17 @@ public:
     /// @throw vx::gpu::CudaError if enqueueing fails (then callbacks are not called).
     virtual void submit(BatchResources& batch, const std::vector<BrickDesc>& bricks, const std::vector<unsigned char>& cellFlags,
                         BatchCallbacks callbacks) = 0;
-    /// --reduce-on gpu, after every batch of the frame completed: DVR composites into rgba
-    /// (premultiplied, width * height * 4); MIP writes value/hit per pixel into
-    /// mipValue/mipHit. Returns false when the fragment buffer overflowed: the frame must be
-    /// rendered again (the buffer has grown to fit).
-    virtual bool finishFrame(float* rgba, float* mipValue, std::uint8_t* mipHit) = 0;
+    /// --reduce-on gpu, after every batch of the frame completed. DVR: rgba, premultiplied,
+    /// width * height * 4 floats; MIP: mipBits, one per pixel (decodeMipBits). Both point into
+    /// pinned memory valid until the next frame (the caller copies in parallel). complete is
+    /// false when the fragment buffer overflowed: the frame must be rendered again (the
+    /// buffer has grown to fit).
+    struct Reduced {
+        bool complete = true;
+        const float* rgba = nullptr;
+        const std::uint32_t* mipBits = nullptr;
+    };
+    virtual Reduced finishFrame() = 0;
     virtual CasterCounters counters() const = 0;
     virtual std::string describe() const = 0;
 };
@@ -148,6 +154,15 @@ inline void packBrick(const float* src, long strideY, long strideZ, const int di
             out[dims[0]] = row[dims[0] - 1];
         }
     }
+}
+
+/// A pixel's MIP maximum from Caster::Reduced::mipBits: false when no sample reached it.
+inline bool decodeMipBits(std::uint32_t bits, float& value)
+{
+    if (bits == 0) return false;
+    const std::uint32_t u = (bits & 0x80000000u) ? (bits & 0x7FFFFFFFu) : ~bits; // inverse of the kernel's order-preserving map
+    std::memcpy(&value, &u, sizeof value);
+    return true;
 }
 
 /// @throw vx::Error in a build without CUDA or when the device cannot be used.

@@ -291,7 +291,12 @@ public:
         }
         const std::uint64_t t2 = trace::nowNs();
 
-        out.results.assign(m_partition.ownedCount(me), reducer.identity()); // reuses capacity
+        // Results of a run that reduced nothing stay identity: skip refilling them (per pixel
+        // at 2048^2 that is 64 MiB a frame when a GPU composites on the device).
+        const bool anyValues = !m_store.batches().empty();
+        if (anyValues || !m_resultsIdentity || out.results.size() != m_partition.ownedCount(me))
+            out.results.assign(m_partition.ownedCount(me), reducer.identity()); // reuses capacity
+        m_resultsIdentity = !anyValues;
         sortAndReduce(reducer, out.results, out.stats);
 
         MapReduceStats& s = out.stats;
@@ -366,8 +371,9 @@ private:
             }
             m_batches.clear();
             if (m_counts.size() != ownedKeys) m_counts = std::vector<std::atomic<std::uint32_t>>(ownedKeys);
-            else
+            else if (m_dirty) // counts stay zero through a run that received nothing (a GPU reduced on the device)
                 for (auto& c : m_counts) c.store(0, std::memory_order_relaxed);
+            m_dirty = false;
         }
         void ingest(std::span<const Value> values, const KeyPartition& partition, int me)
         {
@@ -389,6 +395,7 @@ private:
             batch.assign(values.begin(), values.end());
             std::lock_guard lock(m_mutex);
             m_batches.push_back(std::move(batch));
+            m_dirty = true;
         }
         std::vector<std::vector<Value>>& batches() noexcept { return m_batches; }
         std::vector<std::atomic<std::uint32_t>>& counts() noexcept { return m_counts; }
@@ -398,6 +405,7 @@ private:
         std::vector<std::vector<Value>> m_batches;
         std::vector<std::vector<Value>> m_free;
         std::vector<std::atomic<std::uint32_t>> m_counts;
+        bool m_dirty = false; ///< counts hold something (set under m_mutex; read between runs)
     };
 
     void route(std::span<const Value> values, std::atomic<std::size_t>& kept, std::atomic<std::size_t>& sent)
@@ -498,6 +506,7 @@ private:
     Store m_store;
     std::atomic<std::size_t> m_received{0};
     MapReduceOutput<Result> m_output;
+    bool m_resultsIdentity = false; ///< m_output.results hold identity only
     std::vector<Value> m_sorted;
     std::vector<std::uint64_t> m_offsets;
     std::vector<std::atomic<std::uint64_t>> m_cursor;

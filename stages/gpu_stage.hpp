@@ -96,7 +96,7 @@ public:
                 const BrickTask& t = m_bricks[i];
                 const BrickSlot* assembled = nullptr;
                 if (nextRead < reads.size() && reads[nextRead] == i) assembled = &slot.host[nextRead++];
-                const BrickRange& r = m_ranges[std::size_t(t.level)][std::size_t(t.id)];
+                BrickRange& r = m_ranges[std::size_t(t.level)][std::size_t(t.id)];
                 VX_CHECK(r.known);
                 const bool empty = !r.anyFinite || (m_mode == RenderMode::Dvr && m_ctx.skipEmpty && !m_ctx.table->anyAlpha(r.lo, r.hi));
                 if (empty) {
@@ -132,7 +132,7 @@ private:
         return {int(t.dataCount[0]), int(t.dataCount[1]), int(t.dataCount[2])};
     }
 
-    gpu::BrickDesc describe(const BrickTask& t, const BrickRange& r, std::vector<unsigned char>& flags) const
+    gpu::BrickDesc describe(const BrickTask& t, BrickRange& r, std::vector<unsigned char>& flags) const
     {
         gpu::BrickDesc d;
         d.key = keyOf(t);
@@ -146,18 +146,21 @@ private:
         d.px0 = t.px0, d.py0 = t.py0, d.px1 = t.px1, d.py1 = t.py1;
         d.nearT = float(t.nearT);
         if (m_mode == RenderMode::Dvr && m_ctx.skipEmpty) {
-            // This frame's transfer function decides which macrocells are empty (DvrMapper).
-            const std::size_t cells = r.macroLoHi.size() / 2, first = flags.size();
-            std::size_t empty = 0;
-            flags.resize(first + cells);
-            for (std::size_t i = 0; i < cells; ++i) {
-                const float lo = r.macroLoHi[2 * i], hi = r.macroLoHi[2 * i + 1];
-                flags[first + i] = !(lo <= hi) || !m_ctx.table->anyAlpha(lo, hi);
-                empty += flags[first + i];
+            // This frame's transfer function decides which macrocells are empty (DvrMapper);
+            // it is the renderer's for its lifetime, so the flags are worked out once.
+            if (!r.cellsKnown) {
+                const std::size_t cells = r.macroLoHi.size() / 2;
+                r.emptyCells.resize(cells);
+                r.emptyCellCount = 0;
+                for (std::size_t i = 0; i < cells; ++i) {
+                    const float lo = r.macroLoHi[2 * i], hi = r.macroLoHi[2 * i + 1];
+                    r.emptyCells[i] = !(lo <= hi) || !m_ctx.table->anyAlpha(lo - m_ctx.skipMargin, hi + m_ctx.skipMargin);
+                    r.emptyCellCount += r.emptyCells[i];
+                }
+                r.cellsKnown = true;
             }
-            if (empty == 0) {
-                flags.resize(first); // nothing to skip: the plain loop is faster
-            } else {
+            if (r.emptyCellCount > 0) { // else nothing to skip: the plain loop is faster
+                flags.insert(flags.end(), r.emptyCells.begin(), r.emptyCells.end());
                 d.cells[0] = r.mx, d.cells[1] = r.my, d.cells[2] = r.mz;
             }
         }

@@ -72,6 +72,11 @@ struct BrickRange {
     int mx = 0, my = 0, mz = 0;       ///< macrocells per axis
     std::vector<float> macroLoHi;     ///< per macrocell (x fastest): lo, hi (+inf, -inf if no finite voxel)
     std::int64_t nonFinite = 0;       ///< NaN/Inf voxels the brick owns (level 0; each voxel has one owner)
+    /// CUDA backend: macrocell flags under the renderer's transfer function (fixed for its
+    /// lifetime), kept so that resident frames do not recompute them.
+    std::vector<unsigned char> emptyCells;
+    std::size_t emptyCellCount = 0;
+    bool cellsKnown = false;
 };
 
 /// One brick's voxels (owned box plus apron) as float32, x fastest, and their finite range.

@@ -9,6 +9,7 @@
 #include <cstdlib>
 #include <chrono>
 #include <numeric>
+#include <type_traits>
 #include <thread>
 
 #include <tbb/info.h>
@@ -16,7 +17,9 @@
 
 #include "pipeline/error.hpp"
 #include "pipeline/mapreduce.hpp"
+#include "gpu/device.hpp"
 #include "stages/frame_plan.hpp"
+#include "stages/gpu_stage.hpp"
 #include "stages/mappers.hpp"
 #include "stages/transfer_table.hpp"
 
@@ -219,6 +222,17 @@ struct Renderer::State {
     std::vector<hd::RaySetup<float>> rays; ///< per pixel, recomputed each frame
     std::vector<std::atomic<float>> opaqueU; ///< per pixel, reset each frame (FrameContext::opaqueU)
 
+    // ---- CUDA backend ----
+    using GpuDvrJob = pipeline::MapReduce<GpuBrickSource, GpuMapper<hd::DvrFragment>, OverReducer>;
+    using GpuMipJob = pipeline::MapReduce<GpuBrickSource, GpuMapper<hd::MipFragment>, MaxReducer>;
+    bool useCuda = false;
+    bool reduceOnGpu = false;
+    int device = 0;
+    std::unique_ptr<gpu::Caster> caster; ///< made by the first frame (it needs the brick grid)
+    std::unique_ptr<GpuDvrJob> gpuDvr;
+    std::unique_ptr<GpuMipJob> gpuMip;
+    std::vector<unsigned char> residentFlags;
+
     State(const storage::VolumeSource& v, const RenderOptions& o, pipeline::Transport& t)
         : volume(v), options(o), transport(t), geometry(geometryOf(v.info(), o))
     {
@@ -260,6 +274,64 @@ struct Renderer::State {
         if (!(o.lodPixels > 0) || !std::isfinite(o.lodPixels)) throw InputError("--lod-pixels must be a positive number");
         if (o.batchBytes < 64 || o.batchBytes > (std::size_t(1) << 30)) throw InputError("--batch must be in [64, 1G] bytes");
         testHook = testHookFor(t.rank());
+        chooseBackend();
+    }
+
+    /// --backend: auto takes CUDA when this build has it and a device is visible; asking for
+    /// CUDA where there is none is an error, never a silent fallback.
+    void chooseBackend()
+    {
+        using B = RenderOptions::Backend;
+        if (options.streams < 1 || options.streams > 64) throw InputError("--streams must be in [1, 64]");
+        std::string why;
+        if (options.backend == B::Cpu) {
+            if (options.reduceOn == RenderOptions::ReduceOn::Gpu) throw InputError("--reduce-on gpu needs --backend cuda");
+            return;
+        }
+        if (!gpu::builtWithCuda()) {
+            if (options.backend == B::Cuda) throw InputError("--backend cuda: this voxstream was built without CUDA (VOXSTREAM_CUDA=OFF)");
+            return;
+        }
+        const std::vector<gpu::DeviceInfo> devices = gpu::cudaDevices(&why);
+        if (devices.empty()) {
+            if (options.backend == B::Cuda) throw InputError("--backend cuda: no usable CUDA device (" + why + ")");
+            return;
+        }
+        if (options.reference) return; // the reference is a CPU path by definition
+        useCuda = true;
+        // Under mpirun each rank takes the GPU of its local rank index.
+        int local = 0;
+        for (const char* name : {"OMPI_COMM_WORLD_LOCAL_RANK", "MPI_LOCALRANKID", "SLURM_LOCALID", "PMIX_LOCAL_RANK"})
+            if (const char* v = std::getenv(name); v && *v) {
+                local = std::atoi(v);
+                break;
+            }
+        device = options.gpuDevice >= 0 ? options.gpuDevice : local % int(devices.size());
+        if (device >= int(devices.size()))
+            throw InputError("--device " + std::to_string(device) + ": " + std::to_string(devices.size()) + " CUDA device(s) visible");
+        using R = RenderOptions::ReduceOn;
+        if (options.reduceOn == R::Gpu && transport.size() > 1)
+            throw InputError("--reduce-on gpu composites one rank's fragments on its GPU: use --reduce-on cpu with several ranks");
+        // Measured crossover (tools/bench/gpu): compositing on the device wins at every
+        // fragment count of one frame, so auto takes it whenever fragments need not travel.
+        reduceOnGpu = options.reduceOn == R::Gpu || (options.reduceOn == R::Auto && transport.size() == 1);
+    }
+
+    void ensureCaster(const FramePlan& plan)
+    {
+        if (caster) return;
+        gpu::CasterConfig c;
+        c.device = device;
+        c.streams = options.streams;
+        c.memoryBytes = options.gpuMemoryBytes;
+        c.reduceOnGpu = reduceOnGpu;
+        c.expectedBricks = plan.bricksTotal;
+        c.batchSlots = int(config().slots);
+        // Level 0 holds brickSize + 1 voxels per axis (plus the pre-integration apron); a
+        // coarser level at most half of it plus rounding and its own one-voxel apron.
+        const int b = options.brickSize, most = std::max(b + 1 + 2 * apron, (b + 1) / 2 + 4 + apron);
+        for (int a = 0; a < 3; ++a) c.maxBrickDims[a] = int(std::min<std::int64_t>(most, geometry.dims[std::size_t(a)]));
+        caster = gpu::makeCudaCaster(c);
     }
 
     /// Level of detail for each brick, its data box at that level, and skipping by the
@@ -330,18 +402,22 @@ struct Renderer::State {
     {
         pipeline::MapReduceConfig cfg;
         const std::size_t threads = std::size_t(std::max(1, tbb::info::default_concurrency()));
-        cfg.slots = options.slots ? options.slots : 2 * threads + 2;
+        // CUDA: two batches per stream, one being loaded and one on the device, plus two.
+        cfg.slots = options.slots ? options.slots : (useCuda ? 2 * std::size_t(options.streams) + 2 : 2 * threads + 2);
         cfg.loadConcurrency = 2; // HDF5 reads serialize inside; raw reads and conversion overlap
         cfg.batchBytes = options.batchBytes;
         return cfg;
     }
 
-    template <class Job, class Mapper, class Reducer, class Stitch>
-    pipeline::MapReduceStats runFrame(std::unique_ptr<Job>& job, BrickSource& source, Mapper& mapper,
+    template <class Job, class Source, class Mapper, class Reducer, class Stitch>
+    pipeline::MapReduceStats runFrame(std::unique_ptr<Job>& job, Source& source, Mapper& mapper,
                                       const Reducer& reducer, Stitch&& stitch)
     {
         if (!job) job = std::make_unique<Job>(config(), *partition, transport);
         const auto& out = job->run(source, mapper, reducer);
+        if constexpr (std::is_null_pointer_v<std::decay_t<Stitch>>) {
+            return out.stats; // the results stay where they are (a GPU composited the image)
+        } else {
         trace::ScopedSpan span("stitch");
         const auto stitchAll = [&](int rank, const typename Reducer::Result* results, std::size_t n) {
             tbb::parallel_for(tbb::blocked_range<std::size_t>(0, n, 4096), [&](const tbb::blocked_range<std::size_t>& r) {
@@ -361,6 +437,7 @@ struct Renderer::State {
             stitchAll(int(rank), results.data(), n);
         }
         return out.stats;
+        }
     }
 };
 
@@ -428,7 +505,7 @@ RenderResult Renderer::render(const CameraOptions& cameraOptions)
     FrameContext ctx;
     const hd::VolumeFrame<double> vf = m->geometry.frame();
     ctx.volume = {hd::Vec3f::from(vf.origin), hd::Vec3f::from(vf.invSpacing), hd::Vec3f::from(vf.extent)};
-    {
+    if (!m->useCuda) { // (the CUDA backend makes its ray table on the device)
         // Every brick a ray crosses needs the same entry point and length: compute them once.
         trace::ScopedSpan span("rays");
         m->rays.resize(std::size_t(W) * std::size_t(H));
@@ -461,13 +538,94 @@ RenderResult Renderer::render(const CameraOptions& cameraOptions)
     if (m->opaqueU.size() != std::size_t(W) * std::size_t(H)) m->opaqueU = std::vector<std::atomic<float>>(std::size_t(W) * std::size_t(H));
     for (auto& o : m->opaqueU) o.store(std::numeric_limits<float>::infinity(), std::memory_order_relaxed);
     ctx.opaqueU = m->opaqueU.data();
-    if (m->options.mode == RenderMode::Dvr && m->options.skipEmpty) source.setOcclusion(&ctx);
+    if (m->options.mode == RenderMode::Dvr && m->options.skipEmpty && !m->useCuda) source.setOcclusion(&ctx);
     MapperCounters counters;
     if (m->transport.rank() == 0) result.image = ImageRGBA(W, H);
     float* pixels = result.image.rgba.data();
     const TransferTable& table = *m->table;
 
-    if (m->options.mode == RenderMode::Dvr) {
+    if (m->useCuda) {
+        if (m->options.jitter || m->options.preintegrate)
+            throw InputError("--jitter and --preintegrate are CPU-only for now: use --backend cpu");
+        m->ensureCaster(plan);
+        stats.backend = "cuda";
+        stats.device = m->caster->describe();
+        gpu::FrameSetup frame;
+        frame.mode = m->options.mode == RenderMode::Dvr ? gpu::CastMode::Dvr : gpu::CastMode::Mip;
+        frame.rays = camera.rayGen<float>();
+        frame.volume = ctx.volume;
+        frame.grid = ctx.grid;
+        frame.tf = ctx.tf;
+        frame.invUnit = ctx.invUnit;
+        frame.stopT = ctx.stopT;
+        frame.macroCell = kMacroCell;
+        for (const BrickTask& t : plan.bricks) frame.fragmentBound += std::uint64_t(t.footprintPixels());
+        const auto stitchDvr = [&](pipeline::Key key, const PixelRgba& p) {
+            float* px = pixels + std::size_t(key) * 4;
+            px[0] = p.r, px[1] = p.g, px[2] = p.b, px[3] = p.a;
+        };
+        const auto stitchMip = [&](pipeline::Key key, const PixelMax& p) {
+            if (!p.hit) return;
+            const auto rgb = table.color(p.value);
+            float* px = pixels + std::size_t(key) * 4;
+            px[0] = rgb[0], px[1] = rgb[1], px[2] = rgb[2], px[3] = 1.0f;
+        };
+        // Reduce on the device: a frame whose fragments overflow the buffer is cast again
+        // into the grown buffer (only ever the first frames).
+        for (int attempt = 0;; ++attempt) {
+            {
+                trace::ScopedSpan span("rays");
+                m->caster->beginFrame(frame);
+            }
+            counters.bricksCast = 0;
+            counters.bricksEmpty = 0;
+            m->residentFlags.assign(plan.bricks.size(), 0);
+            GpuBrickSource gpuSource(source, plan.bricks, m->brickRanges, *m->caster, ctx, m->options.mode, plan.bricksTotal,
+                                     m->residentFlags, counters);
+            bool complete = true;
+            if (m->options.mode == RenderMode::Dvr) {
+                GpuMapper<hd::DvrFragment> mapper(*m->caster, plan.bricks, m->reduceOnGpu);
+                if (m->reduceOnGpu) {
+                    stats.mapReduce = m->runFrame(m->gpuDvr, gpuSource, mapper, OverReducer{}, nullptr);
+                    const gpu::Caster::Reduced reduced = m->caster->finishFrame();
+                    complete = reduced.complete;
+                    if (complete && pixels) {
+                        trace::ScopedSpan span("stitch");
+                        const std::size_t n = std::size_t(W) * std::size_t(H) * 4;
+                        tbb::parallel_for(tbb::blocked_range<std::size_t>(0, n, 1 << 16), [&](const tbb::blocked_range<std::size_t>& r) {
+                            std::memcpy(pixels + r.begin(), reduced.rgba + r.begin(), (r.end() - r.begin()) * sizeof(float));
+                        });
+                    }
+                } else {
+                    stats.mapReduce = m->runFrame(m->gpuDvr, gpuSource, mapper, OverReducer{}, stitchDvr);
+                }
+            } else {
+                GpuMapper<hd::MipFragment> mapper(*m->caster, plan.bricks, m->reduceOnGpu);
+                if (m->reduceOnGpu) {
+                    stats.mapReduce = m->runFrame(m->gpuMip, gpuSource, mapper, MaxReducer{}, nullptr);
+                    const gpu::Caster::Reduced reduced = m->caster->finishFrame();
+                    if (pixels) {
+                        trace::ScopedSpan span("stitch");
+                        tbb::parallel_for(std::size_t(0), std::size_t(W) * std::size_t(H), [&](std::size_t k) {
+                            float v;
+                            if (gpu::decodeMipBits(reduced.mipBits[k], v)) stitchMip(pipeline::Key(k), PixelMax{v, 1});
+                        });
+                    }
+                } else {
+                    stats.mapReduce = m->runFrame(m->gpuMip, gpuSource, mapper, MaxReducer{}, stitchMip);
+                }
+            }
+            if (complete) break;
+            VX_CHECK(attempt == 0); // the buffer grew to what the frame needs
+        }
+        const gpu::CasterCounters gc = m->caster->counters();
+        stats.bricksResident = gc.bricksResident;
+        stats.bricksUploaded = gc.bricksUploaded;
+        stats.bytesUploaded = gc.bytesUploaded;
+        stats.bricksRead -= std::int64_t(std::count(m->residentFlags.begin(), m->residentFlags.end(), 1));
+        counters.samples = gc.samples;
+        if (m->reduceOnGpu) stats.mapReduce.valuesEmitted = std::size_t(gc.fragments);
+    } else if (m->options.mode == RenderMode::Dvr) {
         DvrMapper inner(ctx, counters);
         HookedMapper<DvrMapper> mapper{inner, m->testHook};
         stats.mapReduce = m->runFrame(m->dvr, source, mapper, OverReducer{}, [&](pipeline::Key key, const PixelRgba& p) {

@@ -52,6 +52,16 @@ struct RenderOptions {
     /// which keeps narrow opacity spikes at coarse steps. Widens the apron to ceil(step / 2)
     /// voxels and turns macrocell skipping off (bricks are still skipped).
     bool preintegrate = false;
+    // ---- backend: where bricks are cast ----
+    enum class Backend { Auto, Cpu, Cuda };
+    /// Auto: CUDA when built with it and a device is visible (the CLI's default). The library
+    /// defaults to the CPU so that code asking for nothing gets the same bits everywhere.
+    Backend backend = Backend::Cpu;
+    int streams = 4;                 ///< CUDA streams the brick batches rotate over
+    std::size_t gpuMemoryBytes = 0;  ///< device memory the caster may use (0: 80% of free)
+    enum class ReduceOn { Auto, Cpu, Gpu };
+    ReduceOn reduceOn = ReduceOn::Auto; ///< CUDA: composite on the device (one rank) or on the host
+    int gpuDevice = -1;                 ///< -1: the local rank index modulo the visible devices
     /// Record trace spans during render() (stats.stages comes from them). Off only to measure
     /// what tracing costs (voxstream profile --overhead): stats.stages is then empty.
     bool recordSpans = true;
@@ -100,6 +110,11 @@ struct RenderStats {
     std::int64_t nonFiniteVoxels = 0; ///< NaN/Inf voxels in the level-0 bricks read (rendered transparent)
     std::uint64_t bytesAssembled = 0; ///< float voxels copied into bricks (0 when viewed in place)
     std::pair<double, double> valueRange{0, 0}; ///< what the TF was mapped over
+    std::string backend = "cpu";        ///< "cpu" or "cuda"
+    std::string device;                 ///< CUDA: which device, streams, atlas, reduce
+    std::int64_t bricksResident = 0;    ///< CUDA: already in the GPU atlas (not read, not uploaded)
+    std::int64_t bricksUploaded = 0;    ///< CUDA: copied to the GPU this frame
+    std::uint64_t bytesUploaded = 0;
     double wallMs = 0;
     pipeline::MapReduceStats mapReduce;
     std::vector<pipeline::trace::StageSummary> stages;

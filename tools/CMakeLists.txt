@@ -11,3 +11,10 @@ add_executable(voxstream
 target_link_libraries(voxstream PRIVATE vx_stages vx_storage vx_pipeline CLI11::CLI11
   nlohmann_json::nlohmann_json vx_warnings vx_flags)
 target_compile_definitions(voxstream PRIVATE VOXSTREAM_VERSION="${PROJECT_VERSION}")
+
+if(VOXSTREAM_CUDA)
+  # The card's ceilings for the GPU benchmark (tools/bench/gpu runs it on the GPU machine).
+  add_executable(gpu-ceilings bench/gpu_ceilings.cu)
+  target_include_directories(gpu-ceilings PRIVATE ${PROJECT_SOURCE_DIR})
+  target_link_libraries(gpu-ceilings PRIVATE vx_pipeline CUDA::cudart_static)
+endif()

@@ -169,6 +169,9 @@ nlohmann::json frameJson(const FrameRecord& f)
             {"bytes_decoded", s.io.bytesDecoded},
             {"bytes_assembled", s.bytesAssembled},
             {"bytes_sent", s.mapReduce.bytesSent},
+            {"bricks_resident", s.bricksResident},
+            {"bricks_uploaded", s.bricksUploaded},
+            {"bytes_uploaded", s.bytesUploaded},
             {"span_counts", f.spanCounts}};
 }
 
@@ -284,7 +287,7 @@ int runProfile(const ProfileArgs& p)
 
     // ---- figures (rank 0; totals over ranks where RenderStats sums them) ----
     std::vector<double> frameMs;
-    std::uint64_t bytesRead = 0, bytesDecoded = 0, bytesAssembled = 0, bytesSent = 0;
+    std::uint64_t bytesRead = 0, bytesDecoded = 0, bytesAssembled = 0, bytesSent = 0, bytesUploaded = 0;
     std::int64_t samples = 0, fragments = 0;
     for (const FrameRecord& f : frames) {
         frameMs.push_back(f.frameMs);
@@ -292,6 +295,7 @@ int runProfile(const ProfileArgs& p)
         bytesRead += s.io.bytesRead;
         bytesDecoded += s.io.bytesDecoded;
         bytesAssembled += s.bytesAssembled;
+        bytesUploaded += s.bytesUploaded;
         samples += s.samples;
         fragments += s.fragments;
         if (s.ranks.empty()) bytesSent += s.mapReduce.bytesSent;
@@ -324,6 +328,8 @@ int runProfile(const ProfileArgs& p)
         {"threads", a.threads},
         {"ranks", ranks},
         {"transport", pipeline::describeTransport(&transport)},
+        {"backend", frames.empty() ? std::string("cpu") : frames.front().stats.backend},
+        {"device", frames.empty() ? std::string() : frames.front().stats.device},
         {"resident", prepared.resident},
         {"orbit_deg", p.orbit},
         {"frames", a.frames},
@@ -337,7 +343,7 @@ int runProfile(const ProfileArgs& p)
         {"samples_per_s", framesMs > 0 ? double(samples) / (framesMs * 1e-3) : 0.0},
         {"samples", samples},
         {"fragments_per_frame", double(fragments) / a.frames},
-        {"bytes", {{"read", bytesRead}, {"decoded", bytesDecoded}, {"assembled", bytesAssembled}, {"uploaded", 0}, {"sent", bytesSent}}},
+        {"bytes", {{"read", bytesRead}, {"decoded", bytesDecoded}, {"assembled", bytesAssembled}, {"uploaded", bytesUploaded}, {"sent", bytesSent}}},
         {"busy_ms", busyMs},
         {"overlap_ratio", framesMs > 0 ? busyMs / (framesMs * ranks) : 0.0},
         {"thread_busy_ms", unionMs},

@@ -94,6 +94,9 @@ nlohmann::json statsJson(const RenderArgs& a, const stages::RenderStats& s, cons
             {"fragments", s.fragments},
             {"non_finite_voxels", s.nonFiniteVoxels},
             {"bytes_assembled", s.bytesAssembled},
+            {"backend", s.backend},
+            {"device", s.device},
+            {"gpu", {{"bricks_resident", s.bricksResident}, {"bricks_uploaded", s.bricksUploaded}, {"bytes_uploaded", s.bytesUploaded}}},
             {"wall_ms", s.wallMs},
             {"mapreduce", {{"map_phase_ms", m.mapPhaseMs}, {"exchange_ms", m.exchangeMs}, {"sort_ms", m.sortMs},
                            {"reduce_ms", m.reduceMs}, {"values_emitted", m.valuesEmitted}, {"values_kept", m.valuesKept},
@@ -122,6 +125,9 @@ void printSummary(const RenderArgs& a, const stages::RenderStats& s)
     std::fprintf(stderr, "io: %.1f MB read from the file, %.1f MB decoded, chunk cache %llu hits / %llu misses\n",
                  double(s.io.bytesRead) * 1e-6, double(s.io.bytesDecoded) * 1e-6, (unsigned long long)s.io.cacheHits,
                  (unsigned long long)s.io.cacheMisses);
+    if (s.backend == "cuda")
+        std::fprintf(stderr, "backend: %s; bricks %lld resident on the GPU, %lld uploaded (%.1f MB)\n", s.device.c_str(),
+                     (long long)s.bricksResident, (long long)s.bricksUploaded, double(s.bytesUploaded) * 1e-6);
     if (s.bricksPerLevel.size() > 1) {
         std::fprintf(stderr, "levels of detail:");
         for (std::size_t k = 0; k < s.bricksPerLevel.size(); ++k) std::fprintf(stderr, " L%zu=%lld", k, (long long)s.bricksPerLevel[k]);

@@ -56,6 +56,14 @@ void addRenderOptions(CLI::App* cmd, const std::shared_ptr<RenderArgs>& args)
                   "DVR: pre-integrated transfer function (keeps narrow opacity spikes at coarse steps)");
     cmd->add_option("--max-error", args->maxError,
                     "choose the cheapest --step and --lod whose p99 error vs the reference stays under E (1 = full scale; 0.0039 = 1/255)");
+    cmd->add_option("--backend", args->backend, "where bricks are cast: auto (CUDA when a GPU is visible), cpu or cuda")
+        ->capture_default_str();
+    cmd->add_option("--streams", args->streams, "CUDA streams that brick batches rotate over")->capture_default_str();
+    cmd->add_option("--gpu-memory", args->gpuMemory, "device memory the CUDA backend may use (bytes, K/M/G; 0: 80% of free)")
+        ->capture_default_str();
+    cmd->add_option("--reduce-on", args->reduceOn, "CUDA: composite fragments on the gpu or the cpu (auto: gpu with one rank)")
+        ->capture_default_str();
+    cmd->add_option("--device", args->device, "CUDA device index (default: the local rank index modulo the devices)");
     cmd->add_flag("--no-empty-skip", args->noEmptySkip, "cast every brick and sample, even where the TF is transparent (same image, slower)");
 }
 
@@ -104,6 +112,18 @@ PreparedRender prepareRender(const RenderArgs& a, int rank, const char* command)
     else if (a.assign == "round-robin") o.assign = stages::RenderOptions::BrickAssign::RoundRobin;
     else throw InputError("--assign must be kd or round-robin, got '" + a.assign + "'");
     o.batchBytes = std::size_t(parseBytes(a.batch, "--batch"));
+    if (a.backend == "auto") o.backend = stages::RenderOptions::Backend::Auto;
+    else if (a.backend == "cpu") o.backend = stages::RenderOptions::Backend::Cpu;
+    else if (a.backend == "cuda") o.backend = stages::RenderOptions::Backend::Cuda;
+    else throw InputError("--backend must be auto, cpu or cuda, got '" + a.backend + "'");
+    if (a.reduceOn == "auto") o.reduceOn = stages::RenderOptions::ReduceOn::Auto;
+    else if (a.reduceOn == "cpu") o.reduceOn = stages::RenderOptions::ReduceOn::Cpu;
+    else if (a.reduceOn == "gpu") o.reduceOn = stages::RenderOptions::ReduceOn::Gpu;
+    else throw InputError("--reduce-on must be auto, cpu or gpu, got '" + a.reduceOn + "'");
+    o.streams = a.streams;
+    o.gpuMemoryBytes = std::size_t(parseBytes(a.gpuMemory, "--gpu-memory"));
+    if (a.device < -1) throw InputError("--device must be a device index");
+    o.gpuDevice = a.device;
 
     if (a.frames < 1 || a.frames > 100000) throw InputError("--frames must be in [1, 100000]");
     const std::uint64_t memory = parseBytes(a.memory, "--memory");

@@ -44,6 +44,10 @@ struct RenderArgs {
     std::string lod = "auto";
     double lodPixels = 1;
     std::string memory = "1G";
+    // backend (CUDA)
+    std::string backend = "auto", reduceOn = "auto", gpuMemory = "0";
+    int streams = 4;
+    int device = -1;
     // ranks (MPI)
     std::string partition = "round-robin", assign = "kd", batch = "1M";
 };

@@ -611,6 +611,7 @@ public:
         try {
             VX_CUDA_CHECK(cudaSetDevice(m_config.device));
             cudaStream_t s = m_streams[std::size_t(batch.stream)];
+            const std::uint64_t tStart = trace::enabled() ? trace::nowNs() : 0;
             // Tables: bricks, tiles, macrocell flags, one upload.
             std::size_t tiles = 0, footprint = 0;
             for (const BrickDesc& d : bricks) {
@@ -679,6 +680,7 @@ public:
                     for (int x = d.px0; x < d.px1; x += kTileW) devTiles[tile++] = {int(i), x, y};
             }
             VX_CHECK(tile == tiles && cellsAt == tableBytes);
+            const std::uint64_t tTables = tStart ? trace::nowNs() : 0;
             VX_CUDA_CHECK(cudaMemcpyAsync(batch.tableDevice.data(), batch.tableHost.data(), tableBytes, cudaMemcpyHostToDevice, s));
             VX_CUDA_CHECK(cudaEventRecord(batch.uploaded.get(), s));
 
@@ -720,6 +722,10 @@ public:
                                               cudaMemcpyDeviceToHost, s));
             VX_CUDA_CHECK(cudaEventRecord(batch.done.get(), s));
             m_bricksResident.fetch_add(std::int64_t(bricks.size()) - batch.uploads, std::memory_order_relaxed);
+            if (tStart) { // host time of the two halves of a submit: tables (and upload calls), then enqueueing
+                trace::record("tables", tStart, tTables, -1, tableBytes);
+                trace::record("enqueue", tTables, trace::nowNs());
+            }
         } catch (...) {
             // The caller gets the error and no callbacks: give back every pin it handed over.
             for (int slot : batch.slotsUploaded) m_atlas.forget(slot);
@@ -738,7 +744,7 @@ public:
         m_queueCv.notify_one();
     }
 
-    bool finishFrame(float* rgba, float* mipValue, std::uint8_t* mipHit) override
+    Reduced finishFrame() override
     {
         NvtxRange nvtx("reduce");
         VX_CHECK(m_config.reduceOnGpu);
@@ -753,24 +759,18 @@ public:
         m_samples = std::int64_t(m_frameCountersHost.data()[1]);
         m_fragments = std::int64_t(count);
         trace::ScopedSpan span("reduce", -1, count * sizeof(hd::DvrFragment));
+        Reduced out;
         if (m_frame.mode == CastMode::Mip) {
             m_mipHost.reserve(pixels);
             VX_CUDA_CHECK(cudaMemcpyAsync(m_mipHost.data(), m_mipMax.data(), pixels * sizeof(unsigned), cudaMemcpyDeviceToHost, s));
             VX_CUDA_CHECK(cudaStreamSynchronize(s));
-            for (unsigned k = 0; k < pixels; ++k) {
-                const unsigned bits = m_mipHost.data()[k];
-                mipHit[k] = bits != 0;
-                if (!bits) continue;
-                const unsigned u = (bits & 0x80000000u) ? (bits & 0x7FFFFFFFu) : ~bits;
-                float v;
-                std::memcpy(&v, &u, sizeof v);
-                mipValue[k] = v;
-            }
-            return true;
+            out.mipBits = m_mipHost.data();
+            return out;
         }
         if (count > m_frameFragments.size()) {
             m_fragmentsNeeded = std::size_t(double(count) * 1.2);
-            return false;
+            out.complete = false;
+            return out;
         }
         std::size_t tempBytes = 0;
         VX_CUDA_CHECK(cub::DeviceScan::ExclusiveSum(nullptr, tempBytes, m_pixelCounts.data(), m_pixelOffsets.data(), int(pixels), s));
@@ -789,8 +789,8 @@ public:
         m_imageHost.reserve(pixels);
         VX_CUDA_CHECK(cudaMemcpyAsync(m_imageHost.data(), m_image.data(), pixels * sizeof(float4), cudaMemcpyDeviceToHost, s));
         VX_CUDA_CHECK(cudaStreamSynchronize(s));
-        std::memcpy(rgba, m_imageHost.data(), pixels * sizeof(float4));
-        return true;
+        out.rgba = reinterpret_cast<const float*>(m_imageHost.data());
+        return out;
     }
 
     CasterCounters counters() const override

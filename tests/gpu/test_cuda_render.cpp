@@ -1,0 +1,216 @@
+// The CUDA backend against the CPU backend and against itself. Label `gpu`: without a
+// device (or in a build without CUDA) the executable reports skipped (exit 77), not passed.
+#define DOCTEST_CONFIG_IMPLEMENT
+#define DOCTEST_CONFIG_NO_POSIX_SIGNALS // our handler prints a backtrace (the GPU machine has no gdb)
+#include <doctest/doctest.h>
+
+#include <csignal>
+#include <execinfo.h>
+#include <unistd.h>
+
+#include <algorithm>
+#include <cmath>
+#include <cstdio>
+#include <string>
+
+#include "gpu/device.hpp"
+#include "pipeline/transport.hpp"
+#include "stages/camera.hpp"
+#include "stages/render.hpp"
+#include "../stages/memory_volume.hpp"
+#include "../stages/render_helpers.hpp"
+
+using namespace vx;
+using test::constantTf;
+using test::grayRamp;
+using test::maxAbsDiff;
+
+namespace {
+
+stages::RenderOptions cuda(stages::RenderOptions o, stages::RenderOptions::ReduceOn reduce = stages::RenderOptions::ReduceOn::Gpu)
+{
+    o.backend = stages::RenderOptions::Backend::Cuda;
+    o.reduceOn = reduce;
+    return o;
+}
+
+stages::RenderOptions oblique(stages::RenderMode mode)
+{
+    stages::RenderOptions o;
+    o.mode = mode;
+    o.camera.width = 96;
+    o.camera.height = 96;
+    o.camera.azimuth = 31;
+    o.camera.elevation = 23;
+    o.ert = 1.0;
+    o.transferFunction = grayRamp();
+    o.opacityUnit = 4.0;
+    return o;
+}
+
+double coverage(const stages::ImageRGBA& img)
+{
+    double c = 0;
+    for (std::size_t i = 3; i < img.rgba.size(); i += 4) c += img.rgba[i] > 0;
+    return c;
+}
+
+} // namespace
+
+TEST_CASE("CUDA images match the CPU backend on the brick-invariance scenes")
+{
+    //! Same sample grid and ownership; the texture unit's 9-bit weights are the only difference (README: measured).
+    const auto volume = test::MemoryVolume::synthetic(storage::SyntheticKind::MarschnerLobb, {97, 97, 97});
+    for (auto mode : {stages::RenderMode::Dvr, stages::RenderMode::Mip})
+        for (int brick : {16, 32, 64, 4096}) {
+            CAPTURE(int(mode));
+            CAPTURE(brick);
+            stages::RenderOptions o = oblique(mode);
+            o.brickSize = brick;
+            const auto cpu = test::renderWith(volume, o);
+            REQUIRE(coverage(cpu) > 2000);
+            for (auto reduce : {stages::RenderOptions::ReduceOn::Gpu, stages::RenderOptions::ReduceOn::Cpu}) {
+                const double d = maxAbsDiff(test::renderWith(volume, cuda(o, reduce)), cpu);
+                MESSAGE("mode " << int(mode) << " brick " << brick << " reduce " << int(reduce) << ": max |cuda - cpu| = " << d);
+                CHECK(d <= 2e-3);
+            }
+        }
+}
+
+TEST_CASE("brick size does not change the CUDA image")
+{
+    //! Global sample grid + half-open ownership hold on the device: within 1e-4 of one brick.
+    const auto volume = test::MemoryVolume::synthetic(storage::SyntheticKind::MarschnerLobb, {97, 97, 97});
+    for (auto mode : {stages::RenderMode::Dvr, stages::RenderMode::Mip}) {
+        stages::RenderOptions o = cuda(oblique(mode));
+        o.brickSize = 4096;
+        const auto one = test::renderWith(volume, o);
+        for (int brick : {8, 16, 32, 64}) {
+            CAPTURE(brick);
+            o.brickSize = brick;
+            CHECK(maxAbsDiff(test::renderWith(volume, o), one) <= 1e-4);
+        }
+    }
+}
+
+TEST_CASE("a homogeneous medium composites exactly on the GPU for any step")
+{
+    //! 1 - (1 - a)^(L / unit) within 1e-4 whatever the step and brick size.
+    const storage::Index3 dims{20, 16, 12};
+    const storage::Vec3d spacing{1.0, 1.0, 1.5};
+    const auto volume = test::MemoryVolume::constant(dims, 0.5f, spacing);
+    const double a = 0.05, L = double(dims[2] - 1) * spacing[2];
+    const double expected = 1.0 - std::pow(1.0 - a, L);
+    for (double step : {0.1, 0.37, 1.0, 2.5})
+        for (int brick : {4, 64}) {
+            CAPTURE(step);
+            CAPTURE(brick);
+            stages::RenderOptions o;
+            o.camera.width = 48;
+            o.camera.height = 40;
+            o.camera.parallel = true;
+            o.transferFunction = constantTf(0.2, 0.4, 0.6, a);
+            o.tfRange = std::make_pair(0.0, 1.0);
+            o.opacityUnit = 1.0;
+            o.step = step;
+            o.ert = 1.0;
+            o.brickSize = brick;
+            const auto img = test::renderWith(volume, cuda(o));
+            // Coverage from the same camera, in double (as the CPU test): rays through the x/y extent hit.
+            const stages::Camera cam({{0, 0, 0}, {19, 15, 16.5}}, o.camera);
+            const auto g = cam.rayGen<double>();
+            int inside = 0;
+            for (int y = 0; y < o.camera.height; ++y)
+                for (int x = 0; x < o.camera.width; ++x) {
+                    hd::Vec3d org, dir;
+                    g.ray(x, y, org, dir);
+                    const float* p = &img.rgba[std::size_t(4 * (y * o.camera.width + x))];
+                    const double mx = std::min(org.x, 19.0 - org.x), my = std::min(org.y, 15.0 - org.y);
+                    if (std::abs(mx) < 1e-3 || std::abs(my) < 1e-3) continue; // on the silhouette
+                    if (mx > 0 && my > 0) {
+                        ++inside;
+                        CHECK(std::abs(p[3] - expected) < 1e-4);
+                        CHECK(std::abs(p[0] - 0.2 * expected) < 1e-4);
+                        CHECK(std::abs(p[2] - 0.6 * expected) < 1e-4);
+                    } else {
+                        CHECK(p[3] == 0.0f);
+                    }
+                }
+            CHECK(inside > 300);
+        }
+}
+
+TEST_CASE("resident bricks: later frames upload nothing and repeat the image")
+{
+    //! The GPU atlas is an LRU cache across frames; a frame from it equals the first.
+    const auto volume = test::MemoryVolume::synthetic(storage::SyntheticKind::Supernova, {80, 72, 64});
+    stages::RenderOptions o = cuda(oblique(stages::RenderMode::Dvr));
+    o.brickSize = 16;
+    o.ert = 0.99;
+    pipeline::LocalTransport t;
+    stages::Renderer r(volume, o, t);
+    const auto first = r.render(o.camera);
+    CHECK(first.stats.bricksUploaded > 0);
+    CHECK(first.stats.backend == "cuda");
+    const auto second = r.render(o.camera);
+    CHECK(second.stats.bricksUploaded == 0);
+    CHECK(second.stats.bricksResident == second.stats.bricksCast);
+    CHECK(maxAbsDiff(first.image, second.image) == 0.0);
+}
+
+TEST_CASE("a GPU memory budget smaller than the volume streams bricks through the atlas")
+{
+    //! Eviction within a frame (pins keep in-flight bricks) gives the same image as a roomy atlas.
+    const auto volume = test::MemoryVolume::synthetic(storage::SyntheticKind::MarschnerLobb, {97, 97, 97});
+    stages::RenderOptions o = cuda(oblique(stages::RenderMode::Dvr));
+    o.brickSize = 8; // 1728 bricks of 10^3 texels (4 KB each)
+    const auto roomy = test::renderWith(volume, o);
+    o.gpuMemoryBytes = std::size_t(1) << 20; // about 190 slots
+    pipeline::LocalTransport t;
+    stages::Renderer r(volume, o, t);
+    const auto tight = r.render(o.camera);
+    CHECK(maxAbsDiff(tight.image, roomy) <= 1e-6);
+    const auto again = r.render(o.camera);
+    CHECK(again.stats.bricksUploaded > 0); // did not fit: streamed again
+    CHECK(maxAbsDiff(again.image, roomy) <= 1e-6);
+}
+
+TEST_CASE("early termination and empty-space skipping on the GPU change no more than on the CPU")
+{
+    //! ert 0.99 stays within 1 - ert of ert 1; skipping changes nothing.
+    const auto volume = test::MemoryVolume::synthetic(storage::SyntheticKind::Supernova, {80, 72, 64});
+    stages::RenderOptions o = cuda(oblique(stages::RenderMode::Dvr));
+    o.transferFunction = stages::loadTransferFunction("cool-warm");
+    o.opacityUnit.reset();
+    o.brickSize = 16;
+    const auto full = test::renderWith(volume, o);
+    o.skipEmpty = false;
+    CHECK(maxAbsDiff(test::renderWith(volume, o), full) <= 1e-6);
+    o.skipEmpty = true;
+    o.ert = 0.99;
+    CHECK(maxAbsDiff(test::renderWith(volume, o), full) <= 0.01 + 1e-5);
+}
+
+int main(int argc, char** argv)
+{
+    std::string why;
+    if (!gpu::builtWithCuda() || gpu::cudaDevices(&why).empty()) {
+        std::printf("test_gpu: SKIPPED: no CUDA device (%s)\n", why.empty() ? "built without CUDA" : why.c_str());
+        return 77; // CTest SKIP_RETURN_CODE
+    }
+    // A crash prints the frames (binary+offset: addr2line -e test_gpu on the build machine).
+    const auto onCrash = [](int sig) {
+        void* frames[64];
+        const int n = backtrace(frames, 64);
+        const char msg[] = "test_gpu: fatal signal, backtrace:\n";
+        (void)!write(2, msg, sizeof msg - 1);
+        backtrace_symbols_fd(frames, n, 2);
+        std::signal(sig, SIG_DFL);
+        std::raise(sig);
+    };
+    std::signal(SIGSEGV, onCrash);
+    std::signal(SIGABRT, onCrash);
+    std::signal(SIGBUS, onCrash);
+    doctest::Context context(argc, argv);
+    return context.run();
+}
