@@ -644,6 +644,12 @@ std::vector<Quad> readQuads(const json& preset, const char* key, const std::stri
         }
         quads[i / 4][i % 4] = v;
     }
+    // Positions are normalized by their span (normalizeX): it must be a finite number, or the
+    // last point would land at inf / inf = NaN (tests/hostile: x from -1e308 to 1e308).
+    if (!std::isfinite(quads.back()[0] - quads.front()[0])) {
+        fail(label, std::string(key) + " spans " + formatNumber(quads.front()[0]) + " .. " +
+                        formatNumber(quads.back()[0]) + ", too wide a range to normalize");
+    }
     for (std::size_t p = 1; p < quads.size(); ++p) {
         if (quads[p][0] < quads[p - 1][0]) {
             fail(label, std::string(key) + " is not sorted by x: point " + std::to_string(p) + " has x = " +

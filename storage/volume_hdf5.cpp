@@ -31,6 +31,7 @@ namespace {
 constexpr H5Z_filter_t kZstdFilterId = 32015; // registered id of the zstd HDF5 filter plugin
 constexpr std::size_t kReadCacheBytes = 64u << 20;
 constexpr std::size_t kWriteCacheMaxBytes = 256u << 20;
+constexpr std::uint64_t kMaxChunkBytes = 256u << 20; ///< largest chunk read (see readLayout)
 
 std::size_t nextPrime(std::size_t n)
 {
@@ -388,9 +389,13 @@ void Hdf5VolumeSource::readLayout()
                                      "x" + std::to_string(chunk[0]) + " is not valid");
                 }
                 bytes *= c; // both factors <= 2^32 here: the product fits in 64 bits
-                if (bytes > 0xFFFFFFFFull) {
+                // A chunk is the unit of reading, decoding and caching: one above 256 MiB would
+                // be allocated (and zero-filled, when never written) for every brick that
+                // touches it, beyond any --memory budget. HDF5 itself allows up to 4 GiB.
+                if (bytes > kMaxChunkBytes) {
                     throw InputError(name + ": chunk shape " + std::to_string(chunk[2]) + "x" + std::to_string(chunk[1]) +
-                                     "x" + std::to_string(chunk[0]) + " holds more than 4 GiB (HDF5's limit)");
+                                     "x" + std::to_string(chunk[0]) +
+                                     " holds more than 256 MiB (rechunk it, e.g. h5repack -l CHUNK=64x64x64)");
                 }
             }
             m_info.chunk = Index3{static_cast<std::int64_t>(chunk[2]), static_cast<std::int64_t>(chunk[1]),
@@ -457,6 +462,10 @@ void Hdf5VolumeSource::read(const Index3& lo, const Index3& count, std::span<flo
             throw InputError(name + ": cannot decode: HDF5 has no " + m_missingFilter +
                              " filter (set HDF5_PLUGIN_PATH to the plugin folder)");
         }
+        // As in loadChunk: unless HDF5 reports an I/O error (with its errno), the file is corrupt.
+        if (std::string_view(e.what()).find("errno") == std::string_view::npos) {
+            throw InputError(std::string(e.what()) + " (corrupt file?)");
+        }
         throw;
     }
 }
@@ -490,7 +499,17 @@ void Hdf5VolumeSource::loadChunk(const Index3& ci, std::uint64_t key, ChunkCache
         // Stored bytes beyond what the chunk decodes to, plus compressors' worst-case growth
         // (zstd and deflate add well under 1%, and HDF5 stores a chunk its filters expanded
         // unfiltered), mean a corrupt chunk index.
-        stored = h5::datasetReadChunk(m_dset.get(), offset, raw, mask, bytes + bytes / 8 + (64u << 10), m_info.name);
+        try {
+            stored = h5::datasetReadChunk(m_dset.get(), offset, raw, mask, bytes + bytes / 8 + (64u << 10), m_info.name);
+        } catch (const InputError&) {
+            throw;
+        } catch (const Error& e) {
+            // HDF5 failing to read the chunk index or a chunk of a file it opened: a checksum
+            // or address that does not hold is a corrupt file. Only an I/O error (HDF5 quotes
+            // the errno) is a failure of the system.
+            if (std::string_view(e.what()).find("errno") != std::string_view::npos) throw;
+            throw InputError(std::string(e.what()) + " (corrupt file?)");
+        }
         span.setBytes(raw.size());
     }
     if (!stored) {

@@ -648,7 +648,7 @@ private:
     }
 
     /// Runs inflate without output space until the member ends, which checks its CRC (gzip)
-    /// or Adler-32 (zlib) trailer. Gives up quietly when more data follows the payload.
+    /// or Adler-32 (zlib) trailer; more data than the payload is an error too.
     void verifyTrailer()
     {
         const std::int64_t at = m_pos;
@@ -666,7 +666,11 @@ private:
             } else if (rc == Z_DATA_ERROR || rc == Z_NEED_DICT) {
                 throwCorrupt(at);
             } else if (rc == Z_BUF_ERROR && m_z.avail_in > 0) {
-                break; // wants output space: the data goes on past what the header describes
+                // Wants output space: the stream holds more than the header describes. Corrupt
+                // bytes decode so (a flipped gzip member passed unnoticed, tests/hostile), and
+                // so do wrong sizes: either way the voxels read are not the file's.
+                throw InputError(m_what + ": gzip data holds more than the " + std::to_string(m_total) +
+                                 " bytes the header describes (corrupt, or wrong sizes/type?)");
             } else if (rc != Z_OK && rc != Z_BUF_ERROR) {
                 throw Error(m_what + ": inflate failed (zlib " + std::to_string(rc) + ")");
             }
@@ -906,7 +910,12 @@ NrrdVolumeSource::NrrdVolumeSource(const fs::path& headerPath, const std::string
     const fs::path dataPath = h.dataFile ? *h.dataFile : headerPath;
     m_dataName = dataPath.string();
     std::int64_t fileSize = 0;
-    m_fd = openRegular(dataPath, fileSize);
+    try {
+        m_fd = openRegular(dataPath, fileSize);
+    } catch (const InputError& e) {
+        if (!h.dataFile) throw;
+        throw InputError(std::string(e.what()) + " (the data file " + h.what + " names)");
+    }
     std::int64_t start = h.dataFile ? 0 : h.headerEnd;
     start = skipLines(m_fd.get(), start, h.lineSkip, fileSize, m_dataName);
     const std::string described = " for " + dimsText(m_info.dims) + " " + std::string(dtypeName(m_info.dtype)) +

@@ -272,25 +272,27 @@ RawVolumeSource::RawVolumeSource(const std::string& spec, const OpenOptions& opt
     checkedVoxelCount(m_info.dims, DType::F64, dimsFrom); // float buffers sized from dims must fit too
     checkGeometry(m_info, sidecar ? sidecar->path.string() : m_rawName);
 
+    // A raw file a sidecar names is named with the sidecar: that is where the mistake may be.
+    const std::string namedBy = sidecar ? " (the raw file " + sidecar->path.string() + " names)" : std::string();
     m_fd = Fd(::open(rawPath.c_str(), O_RDONLY | O_CLOEXEC));
     if (m_fd.get() < 0) {
         if (errno == ENOENT) {
-            throw InputError(m_rawName + ": no such file");
+            throw InputError(m_rawName + ": no such file" + namedBy);
         }
-        throw InputError(m_rawName + ": cannot open (" + errnoText() + ")");
+        throw InputError(m_rawName + ": cannot open (" + errnoText() + ")" + namedBy);
     }
     struct stat st {};
     if (::fstat(m_fd.get(), &st) != 0) {
         throw Error(m_rawName + ": stat failed: " + errnoText());
     }
     if (!S_ISREG(st.st_mode)) {
-        throw InputError(m_rawName + ": not a regular file");
+        throw InputError(m_rawName + ": not a regular file" + namedBy);
     }
     const std::int64_t expected = count * static_cast<std::int64_t>(dtypeSize(m_info.dtype));
     if (static_cast<std::int64_t>(st.st_size) != expected) {
         throw InputError(m_rawName + ": size " + std::to_string(st.st_size) + " bytes, expected " +
                          std::to_string(expected) + " for " + dimsText(m_info.dims) + " " +
-                         std::string(dtypeName(m_info.dtype)));
+                         std::string(dtypeName(m_info.dtype)) + namedBy);
     }
 }
 

@@ -10,10 +10,18 @@ function(vx_add_doctest name)
   endif()
 endfunction()
 
+# The fuzz preset builds only the fuzz targets (clang, libFuzzer; see tests/fuzz).
+option(VOXSTREAM_FUZZ "Build the libFuzzer targets of tests/fuzz (clang) instead of the other tests" OFF)
+add_subdirectory(fuzz) # every build: the fuzz corpora replayed as tests (label fuzz)
+if(VOXSTREAM_FUZZ)
+  return()
+endif()
+
 add_subdirectory(pipeline)
 add_subdirectory(storage)
 add_subdirectory(stages)
 add_subdirectory(cli)
+add_subdirectory(hostile) # hostile input files through the binary (label hostile)
 if(VOXSTREAM_MPI)
   add_subdirectory(mpi) # MPI tests: mpirun at 1..4 ranks (label mpi)
 endif()

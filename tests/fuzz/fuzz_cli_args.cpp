@@ -48,8 +48,8 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
     fuzz::expectOnlyInputErrors([&] {
         const storage::Index3 d = storage::parseIndex3(dimsText, "--dims");
         for (std::int64_t v : d) VX_FUZZ_EXPECT(v >= 1 && v <= storage::kMaxVolumeAxis);
-        // The plan below visits every brick: keep the volume small, the values as parsed.
-        for (int a = 0; a < 3; ++a) dims[std::size_t(a)] = 1 + (d[std::size_t(a)] - 1) % 64;
+        // The plan below visits every brick (up to 16^3 of one voxel): keep the volume small.
+        for (int a = 0; a < 3; ++a) dims[std::size_t(a)] = 1 + (d[std::size_t(a)] - 1) % 16;
     });
     fuzz::expectOnlyInputErrors([&] {
         spacing = storage::parseVec3(spacingText, "--spacing", true);
@@ -73,7 +73,7 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
     options.elevation = anyDouble(in);
     options.zoom = in.ConsumeBool() ? in.ConsumeFloatingPointInRange(0.01, 100.0) : anyDouble(in);
     options.parallel = in.ConsumeBool();
-    const int brick = in.ConsumeIntegralInRange(1, 64);
+    const int brick = in.ConsumeIntegralInRange(1, 16);
     fuzz::expectOnlyInputErrors([&] {
         const stages::VolumeGeometry g{dims, spacing, origin};
         const stages::Camera camera(g.bounds(), options);

@@ -1,0 +1,7 @@
+# Hostile input files (tests/hostile/test_hostile.py generates them) through the binary:
+# one-line errors, exit status 2, no crash, hang or output. CI also runs this label under the
+# asan preset (.ci/run).
+add_test(NAME hostile_inputs
+  COMMAND ${VOXSTREAM_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/test_hostile.py $<TARGET_FILE:voxstream>
+          ${CMAKE_CURRENT_BINARY_DIR}/scratch --summary ${CMAKE_CURRENT_BINARY_DIR}/hostile_summary.json)
+set_tests_properties(hostile_inputs PROPERTIES LABELS "hostile" TIMEOUT 2400)
