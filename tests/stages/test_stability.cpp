@@ -180,6 +180,30 @@ TEST_CASE("--preintegrate and --jitter leave brick seams invisible (brick 8 vs o
     }
 }
 
+TEST_CASE("empty-space skipping changes no pixel with --preintegrate or --jitter")
+{
+    //! Pre-integrated segments span two values: a brick is transparent only when the table
+    //! cells around its value range are, and macrocells are not skipped at all.
+    const auto volume = test::MemoryVolume::synthetic(storage::SyntheticKind::Supernova, {40, 40, 40});
+    for (int mode = 0; mode < 2; ++mode) {
+        CAPTURE(mode);
+        stages::RenderOptions o;
+        o.camera.width = o.camera.height = 48;
+        o.camera.azimuth = 30;
+        o.camera.elevation = 20;
+        o.tfRange = std::make_pair(0.35, 1.0); // values below 0.35 are transparent
+        o.step = 2;
+        o.brickSize = 8;
+        o.preintegrate = mode == 0;
+        o.jitter = mode == 1;
+        pipeline::LocalTransport t;
+        const auto skipped = stages::render(volume, o, t);
+        CHECK(skipped.stats.bricksEmpty > 0);
+        o.skipEmpty = false;
+        CHECK(test::maxAbsDiff(renderWith(volume, o), skipped.image) == 0);
+    }
+}
+
 TEST_CASE("--jitter turns wood-grain bands into noise")
 {
     //! A sphere through a surface-like transfer function, step 2, viewed down z: without
