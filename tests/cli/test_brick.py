@@ -6,9 +6,11 @@ must leave nothing behind (SIGINT, SIGTERM, a file-size limit, bad options), plu
 usage: test_brick.py VOXSTREAM_BINARY SCRATCH_DIR
 """
 import os
+import random
 import resource
 import signal
 import subprocess
+import sys
 import time
 import unittest
 import xml.etree.ElementTree as ET
@@ -296,6 +298,72 @@ class Failures(unittest.TestCase):
             f.write("partial")
         run("brick", f"{self.small}:/v", "-o", target)
         self.assertEqual(leftovers(target), ["stale.h5", "stale.xdmf"])
+
+    def test_sigkill_at_random_points_loses_nothing(self):
+        # SIGKILL cannot be caught: whatever the writer was doing stops there. A store already
+        # at the target must survive intact, no partial store may appear at the target name,
+        # and the next run must remove the dead run's temporary.
+        target = path("killed.h5")
+        run("brick", self.big, "-o", target, "--memory", "32M")
+
+        def levels():  # every level decoded from its raw chunks (no HDF5 zstd plugin needed)
+            with h5py.File(target, "r") as f:
+                n = int(f.attrs["levels"])
+            return [read_level(target, k)[0] for k in range(n)]
+        reference = levels()
+        rng = random.Random(int(os.environ.get("VX_KILL_SEED", "8")))
+        kills, lost = 0, 0
+        for attempt in range(6):
+            with self.subTest(attempt=attempt):
+                p = subprocess.Popen([vxtest.BIN, "brick", self.big, "-o", target, "--memory", "32M", "--zstd", "9"],
+                                     stderr=subprocess.DEVNULL)
+                # Anywhere from start-up (before the temporary exists) to well into the writing.
+                time.sleep(rng.uniform(0.0, 2.5))
+                if p.poll() is None:
+                    p.kill()
+                    kills += 1
+                p.wait(timeout=30)
+                names = leftovers(target)
+                self.assertIn("killed.h5", names)
+                try:
+                    now = levels()
+                    same = len(now) == len(reference) and all(np.array_equal(a, b) for a, b in zip(now, reference))
+                except (OSError, KeyError, AssertionError):
+                    same = False
+                lost += 0 if same else 1
+                self.assertTrue(same, "the store at the target changed")
+                temporaries = [n for n in names if n.startswith(".killed.h5.tmp-")]
+                self.assertLessEqual(len(temporaries), 1, names)
+                if temporaries:
+                    self.assertEqual(temporaries, [f".killed.h5.tmp-{p.pid}"])
+        # The next run recognizes the dead runs' temporaries (their pids are gone) and removes them.
+        run("brick", f"{self.small}:/v", "-o", target)
+        self.assertEqual(leftovers(target), ["killed.h5", "killed.xdmf"])
+        print(f"\nbrick: {kills} runs killed with SIGKILL at random points, outputs lost: {lost}", file=sys.stderr)
+        self.assertGreaterEqual(kills, 3, "too few runs were still running when killed")
+
+    def test_sigkill_with_no_earlier_store_leaves_no_file_at_the_target(self):
+        target = path("fresh.h5")
+        rng = random.Random(int(os.environ.get("VX_KILL_SEED", "8")) + 1)
+        kills = 0
+        for attempt in range(4):
+            with self.subTest(attempt=attempt):
+                p = subprocess.Popen([vxtest.BIN, "brick", self.big, "-o", target, "--memory", "32M", "--zstd", "9"],
+                                     stderr=subprocess.DEVNULL)
+                time.sleep(rng.uniform(0.0, 2.5))
+                killed = p.poll() is None
+                p.kill()
+                p.wait(timeout=30)
+                if killed:
+                    kills += 1
+                    self.assertNotIn("fresh.h5", leftovers(target))
+                    self.assertNotIn("fresh.xdmf", leftovers(target))
+                elif os.path.exists(target):
+                    os.remove(target)
+                    os.remove(path("fresh.xdmf"))
+        run("brick", f"{self.small}:/v", "-o", target)
+        self.assertEqual(leftovers(target), ["fresh.h5", "fresh.xdmf"])
+        print(f"\nbrick: {kills} runs to a new target killed with SIGKILL, none left a file at it", file=sys.stderr)
 
     def test_peak_memory_stays_within_budget(self):
         # --memory 32M on a 216 MiB volume: peak RSS <= --memory + 128 MiB, raw and HDF5 input.
