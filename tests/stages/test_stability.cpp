@@ -355,6 +355,9 @@ TEST_CASE("NaN and +-Inf voxels are transparent and counted once")
         CHECK(e.nonFinite == 0);
         CHECK(e.p99 <= 1 * k255);
         CHECK(e.maxAbs <= 4 * k255);
+        o.packets = false; // the AVX2 packets test finiteness as the scalar loop does: same bits
+        CHECK(test::maxAbsDiff(renderWith(volume, o), r.image) == 0);
+        o.packets = true;
         o.mode = stages::RenderMode::Mip;
         CHECK(allFinite(renderWith(volume, o)));
         o.mode = stages::RenderMode::Dvr;
