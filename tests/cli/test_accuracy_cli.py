@@ -53,6 +53,17 @@ class AccuracyCliTest(unittest.TestCase):
         p = run("profile", self.ml, "--frames", "2", "--max-error", str(4 / 255), *self.view)
         self.assertIn("--max-error", p.stderr)
 
+    def test_max_error_on_a_store_chooses_a_level_too(self):
+        store = path("sn.h5")
+        run("make", "supernova", "-o", store, "--store", "--dims", "48,48,48", "--chunk", "16")
+        ref = path("sn_ref.npy")
+        run("render", store, "-o", ref, "--reference", "--step", "0.125", *self.view)
+        out = path("sn_auto.npy")
+        p = run("render", store, "-o", out, "--max-error", str(4 / 255), *self.view)
+        line = [l for l in p.stderr.splitlines() if "--max-error" in l][0]
+        self.assertRegex(line, r"chose step [0-9.]+, lod [0-2], ert")
+        self.assertLessEqual(compare(out, ref)["p99_abs"], 4 / 255)
+
     def test_bad_values_are_one_line_input_errors(self):
         for args in (["--max-error=-0.01"], ["--max-error", "2"], ["--max-error", "0.01", "--reference"], ["--dolly", "0"]):
             p = run("render", self.ml, "-o", path("bad.npy"), *args, check=False)
