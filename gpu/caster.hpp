@@ -29,6 +29,7 @@
 #include <vector>
 
 #include "gpu/hd/fragment.hpp"
+#include "gpu/hd/preintegration.hpp"
 #include "gpu/hd/raycast.hpp"
 
 namespace vx::gpu {
@@ -54,6 +55,8 @@ struct FrameSetup {
     hd::TfTable tf{};                 ///< host pointers; copied to the device
     float invUnit = 1, stopT = 0;
     int macroCell = 8;                ///< voxel cells per macrocell edge (BrickDesc::cells)
+    bool jitter = false;              ///< per-pixel grids: hd::jitteredGrid(grid.dt, x, y)
+    hd::PreintTable preint{nullptr, 0, 0, 0}; ///< host table; rgba != nullptr: pre-integrated DVR
     std::uint64_t fragmentBound = 0;  ///< at most this many fragments this frame (sum of footprints)
 };
 

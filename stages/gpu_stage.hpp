@@ -98,7 +98,8 @@ public:
                 if (nextRead < reads.size() && reads[nextRead] == i) assembled = &slot.host[nextRead++];
                 BrickRange& r = m_ranges[std::size_t(t.level)][std::size_t(t.id)];
                 VX_CHECK(r.known);
-                const bool empty = !r.anyFinite || (m_mode == RenderMode::Dvr && m_ctx.skipEmpty && !m_ctx.table->anyAlpha(r.lo, r.hi));
+                const bool empty = !r.anyFinite || (m_mode == RenderMode::Dvr && m_ctx.skipEmpty &&
+                                                    !m_ctx.table->anyAlpha(r.lo - m_ctx.skipMargin, r.hi + m_ctx.skipMargin));
                 if (empty) {
                     m_counters.bricksEmpty.fetch_add(1, std::memory_order_relaxed);
                     if (m_resident[i]) slot.unused.push_back(keyOf(t));
@@ -145,7 +146,8 @@ private:
         d.levelExtent = {float(t.levelDims[0] - 1), float(t.levelDims[1] - 1), float(t.levelDims[2] - 1)};
         d.px0 = t.px0, d.py0 = t.py0, d.px1 = t.px1, d.py1 = t.py1;
         d.nearT = float(t.nearT);
-        if (m_mode == RenderMode::Dvr && m_ctx.skipEmpty) {
+        // (pre-integrated segments reach into neighbouring cells: no macrocell skipping, as on the CPU)
+        if (m_mode == RenderMode::Dvr && m_ctx.skipEmpty && m_ctx.preint.rgba == nullptr) {
             // This frame's transfer function decides which macrocells are empty (DvrMapper);
             // it is the renderer's for its lifetime, so the flags are worked out once.
             if (!r.cellsKnown) {

@@ -545,8 +545,6 @@ RenderResult Renderer::render(const CameraOptions& cameraOptions)
     const TransferTable& table = *m->table;
 
     if (m->useCuda) {
-        if (m->options.jitter || m->options.preintegrate)
-            throw InputError("--jitter and --preintegrate are CPU-only for now: use --backend cpu");
         m->ensureCaster(plan);
         stats.backend = "cuda";
         stats.device = m->caster->describe();
@@ -559,6 +557,8 @@ RenderResult Renderer::render(const CameraOptions& cameraOptions)
         frame.invUnit = ctx.invUnit;
         frame.stopT = ctx.stopT;
         frame.macroCell = kMacroCell;
+        frame.jitter = ctx.jitter;
+        frame.preint = ctx.preint;
         for (const BrickTask& t : plan.bricks) frame.fragmentBound += std::uint64_t(t.footprintPixels());
         const auto stitchDvr = [&](pipeline::Key key, const PixelRgba& p) {
             float* px = pixels + std::size_t(key) * 4;

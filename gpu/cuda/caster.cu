@@ -67,6 +67,13 @@ struct FrameConst {
     hd::TfTable tf;    ///< device pointers
     float invUnit, stopT;
     int width, macroCell;
+    int jitter;
+    hd::PreintTable preint; ///< device table; rgba == nullptr: the midpoint rule
+
+    __device__ __forceinline__ hd::SegmentGrid<float> gridAt(int x, int y) const
+    {
+        return jitter ? hd::jitteredGrid(grid.dt, x, y) : grid;
+    }
 };
 
 struct Output {
@@ -164,8 +171,8 @@ __global__ void __launch_bounds__(kTileThreads) castDvr(FrameConst f, const DevB
         const float nearT = b.nearT - 0.5f * f.grid.dt;
         const float stopU = __uint_as_float(__ldcg(f.opaqueU + key));
         if (ray.length > 0.0f && !(ray.tEnter + stopU < nearT)) {
-            const int n = f.grid.count(ray.length);
-            const hd::SegmentGrid<float> g = f.grid;
+            const hd::SegmentGrid<float> g = f.gridAt(x, y);
+            const int n = g.count(ray.length);
             const auto mid = [&](int i) { return 0.5f * (g.start(i) + g.end(i, n, ray.length)); };
             int a, last;
             if (hd::ownedRange(b.box, ray, g, n, mid, a, last) && !(stopU < mid(a))) {
@@ -175,10 +182,14 @@ __global__ void __launch_bounds__(kTileThreads) castDvr(FrameConst f, const DevB
                 const TexSampler tex{atlases.tex[b.atlas], b.texOffset};
                 int stopped;
                 if (b.level == 0) {
-                    stopped = hd::marchDvr(ray, g, n, a, last, tex, f.tf, f.invUnit, f.stopT, acc, taken, &cells);
+                    stopped = f.preint.rgba
+                                  ? hd::marchDvrPreintegrated(ray, g, n, a, last, tex, f.tf, f.preint, f.invUnit, f.stopT, acc, taken)
+                                  : hd::marchDvr(ray, g, n, a, last, tex, f.tf, f.invUnit, f.stopT, acc, taken, &cells);
                 } else {
                     const TexScaledSampler scaled{tex, b.scale, b.offset, b.levelExtent};
-                    stopped = hd::marchDvr(ray, g, n, a, last, scaled, f.tf, f.invUnit, f.stopT, acc, taken, &cells);
+                    stopped = f.preint.rgba
+                                  ? hd::marchDvrPreintegrated(ray, g, n, a, last, scaled, f.tf, f.preint, f.invUnit, f.stopT, acc, taken)
+                                  : hd::marchDvr(ray, g, n, a, last, scaled, f.tf, f.invUnit, f.stopT, acc, taken, &cells);
                 }
                 if (stopped >= 0) atomicMin(f.opaqueU + key, __float_as_uint(mid(stopped)));
                 if (acc[3] < 1.0f) {
@@ -205,7 +216,7 @@ __global__ void __launch_bounds__(kTileThreads) castMip(FrameConst f, const DevB
         const unsigned key = unsigned(y) * unsigned(f.width) + unsigned(x);
         const hd::RaySetup<float> ray = f.rays[key];
         if (ray.length > 0.0f) {
-            const hd::SegmentGrid<float> g = f.grid;
+            const hd::SegmentGrid<float> g = f.gridAt(x, y);
             const int n = g.count(ray.length);
             const auto point = [&](int i) { return i >= n ? ray.length : g.start(i); };
             int a, last;
@@ -569,6 +580,13 @@ public:
         VX_CUDA_CHECK(cudaMemcpyAsync(m_tfStep.data(), frame.tf.rgbaStep, std::size_t(frame.tf.size) * 4 * sizeof(float), cudaMemcpyHostToDevice, s));
         VX_CUDA_CHECK(cudaMemcpyAsync(m_tfUnit.data(), frame.tf.alphaUnit, std::size_t(frame.tf.size) * sizeof(float), cudaMemcpyHostToDevice, s));
         VX_CUDA_CHECK(cudaMemsetAsync(m_frameCounters.data(), 0, 2 * sizeof(unsigned long long), s));
+        if (frame.preint.rgba && (frame.preint.rgba != m_preintSource || m_preint.size() < std::size_t(frame.preint.size) * frame.preint.size * 4)) {
+            // The renderer's table, fixed for its lifetime: uploaded once.
+            const std::size_t floats = std::size_t(frame.preint.size) * std::size_t(frame.preint.size) * 4;
+            m_preint.reserve(floats);
+            VX_CUDA_CHECK(cudaMemcpyAsync(m_preint.data(), frame.preint.rgba, floats * sizeof(float), cudaMemcpyHostToDevice, s));
+            m_preintSource = frame.preint.rgba;
+        }
         if (m_config.reduceOnGpu) {
             if (frame.mode == CastMode::Dvr) {
                 // Upper bound (footprints) unless it would crowd out the atlas; an overflow
@@ -821,6 +839,9 @@ private:
         f.stopT = m_frame.stopT;
         f.width = m_frame.rays.width;
         f.macroCell = m_frame.macroCell;
+        f.jitter = m_frame.jitter ? 1 : 0;
+        f.preint = m_frame.preint;
+        f.preint.rgba = m_frame.preint.rgba ? m_preint.data() : nullptr;
         return f;
     }
 
@@ -925,7 +946,8 @@ private:
 
     DeviceBuffer<hd::RaySetup<float>> m_rays;
     DeviceBuffer<unsigned> m_opaque;
-    DeviceBuffer<float> m_tfStep, m_tfUnit;
+    DeviceBuffer<float> m_tfStep, m_tfUnit, m_preint;
+    const float* m_preintSource = nullptr;
     DeviceBuffer<unsigned long long> m_frameCounters;
     PinnedBuffer<unsigned long long> m_frameCountersHost;
     DeviceBuffer<hd::DvrFragment> m_frameFragments, m_sortedFragments;

@@ -181,6 +181,30 @@ class BadInput(unittest.TestCase):
         self.assertEqual(p.returncode, 2)
         self.assertFalse(os.path.exists(path("x.tiff")))
 
+    def test_cuda_backend_without_a_device_is_an_error_not_a_fallback(self):
+        # CI has no GPU (and may be a build without CUDA): --backend cuda must say so.
+        p = run("render", f"{self.h5}:/vol", "--backend", "cuda", "-o", path("z.png"), check=False)
+        if p.returncode == 0:
+            self.skipTest("a CUDA device is visible here")
+        self.assertEqual(p.returncode, 2, p.stderr)
+        lines = [l for l in p.stderr.splitlines() if l.strip()]
+        self.assertEqual(len(lines), 1, p.stderr)
+        self.assertIn("--backend cuda", lines[0])
+        self.assertFalse(os.path.exists(path("z.png")))
+
+    def test_backend_and_gpu_options_are_checked(self):
+        self.expect_error(f"{self.h5}:/vol", "--backend", "opencl", mention="--backend")
+        self.expect_error(f"{self.h5}:/vol", "--reduce-on", "disk", mention="--reduce-on")
+        self.expect_error(f"{self.h5}:/vol", "--backend", "cpu", "--reduce-on", "gpu", mention="--reduce-on gpu")
+        self.expect_error(f"{self.h5}:/vol", "--streams", 0, mention="--streams")
+        self.expect_error(f"{self.h5}:/vol", "--gpu-memory", "lots", mention="--gpu-memory")
+
+    def test_auto_backend_renders_on_a_machine_without_a_gpu(self):
+        p = run("render", f"{self.h5}:/vol", "-o", path("auto.npy"), "--stats", path("auto.json"))
+        with open(path("auto.json")) as f:
+            stats = json.load(f)
+        self.assertIn(stats["backend"], ("cpu", "cuda"))
+
     def test_bad_input_exits_with_status_2(self):
         p = run("render", path("nope.h5") + ":/vol", "-o", path("y.png"), check=False)
         self.assertEqual(p.returncode, 2)

@@ -191,6 +191,24 @@ TEST_CASE("early termination and empty-space skipping on the GPU change no more 
     CHECK(maxAbsDiff(test::renderWith(volume, o), full) <= 0.01 + 1e-5);
 }
 
+TEST_CASE("--jitter and --preintegrate on the GPU match the CPU backend")
+{
+    //! Same hd functions (jitteredGrid, marchDvrPreintegrated) in the kernel: within the texture unit's rounding.
+    const auto volume = test::MemoryVolume::synthetic(storage::SyntheticKind::MarschnerLobb, {97, 97, 97});
+    for (int variant = 0; variant < 3; ++variant) {
+        CAPTURE(variant);
+        stages::RenderOptions o = oblique(stages::RenderMode::Dvr);
+        o.step = 2.0;
+        o.brickSize = 32;
+        o.jitter = variant != 1;
+        o.preintegrate = variant != 0;
+        const auto cpu = test::renderWith(volume, o);
+        const double d = maxAbsDiff(test::renderWith(volume, cuda(o)), cpu);
+        MESSAGE("jitter " << o.jitter << " preintegrate " << o.preintegrate << ": max |cuda - cpu| = " << d);
+        CHECK(d <= 2e-3);
+    }
+}
+
 int main(int argc, char** argv)
 {
     std::string why;
