@@ -5,6 +5,20 @@
 #  - VOXSTREAM_FUZZ=ON (the fuzz preset, clang): fuzz_<target> is the libFuzzer binary,
 #    with ASan and UBSan; tools/fuzz runs each for a bounded time.
 set(VX_FUZZ_TARGETS transfer_function nrrd_header raw_sidecar store_metadata chunk_decode cli_args)
+# Targets that split their input with libFuzzer's FuzzedDataProvider.h (a header of clang's,
+# Debian package libclang-rt-14-dev), which g++ builds find here.
+set(_vx_fdp_targets store_metadata chunk_decode cli_args)
+file(GLOB _vx_clang_includes /usr/lib/llvm-*/lib/clang/*/include /usr/lib/clang/*/include)
+find_path(VOXSTREAM_FUZZED_DATA_PROVIDER_DIR fuzzer/FuzzedDataProvider.h HINTS ${_vx_clang_includes})
+if(VOXSTREAM_FUZZED_DATA_PROVIDER_DIR)
+  # The header alone, copied: that folder also holds clang's own stddef.h, immintrin.h, ...
+  configure_file(${VOXSTREAM_FUZZED_DATA_PROVIDER_DIR}/fuzzer/FuzzedDataProvider.h
+                 ${CMAKE_CURRENT_BINARY_DIR}/fdp/fuzzer/FuzzedDataProvider.h COPYONLY)
+else()
+  message(STATUS "voxstream: fuzzer/FuzzedDataProvider.h not found (libclang-rt-14-dev): "
+                 "no replay tests for ${_vx_fdp_targets}")
+  list(REMOVE_ITEM VX_FUZZ_TARGETS ${_vx_fdp_targets})
+endif()
 
 # The few stages sources the targets need (TF, transfer table, camera, frame plan), compiled
 # here so that a fuzz build need not build the renderer or the GPU library.
@@ -22,6 +36,9 @@ foreach(t IN LISTS VX_FUZZ_TARGETS)
   set(regressions ${CMAKE_CURRENT_SOURCE_DIR}/regressions/${t})
   add_executable(fuzz_replay_${t} fuzz_main.cpp fuzz_${t}.cpp)
   target_link_libraries(fuzz_replay_${t} PRIVATE vx_fuzz_stages vx_storage vx_warnings vx_flags)
+  if(t IN_LIST _vx_fdp_targets)
+    target_include_directories(fuzz_replay_${t} SYSTEM PRIVATE ${CMAKE_CURRENT_BINARY_DIR}/fdp)
+  endif()
   add_test(NAME fuzz_${t} COMMAND fuzz_replay_${t} ${corpus} ${regressions})
   set_tests_properties(fuzz_${t} PROPERTIES LABELS "fuzz" TIMEOUT 300)
   if(VOXSTREAM_FUZZ)
