@@ -27,6 +27,7 @@
 #include "pipeline/trace.hpp"
 #include "stages/frame_plan.hpp"
 #include "stages/transfer_table.hpp"
+#include "storage/progress.hpp"
 #include "storage/volume.hpp"
 
 namespace vx::stages {
@@ -153,16 +154,19 @@ public:
     /// Multiplies every voxel by s (a power of two, so exactly) as it is assembled; the
     /// renderer sets it when the value span would overflow float arithmetic.
     void setValueScale(float s) noexcept { m_valueScale = s; }
+    /// Counts each loaded (or occluded) brick's voxel bytes on a progress bar (long renders).
+    void setProgress(storage::ProgressBar* bar) noexcept { m_progress = bar; }
 
     void load(const Item& t, Slot& slot)
     {
+        const storage::Index3& c = t.dataCount;
+        const std::size_t n = std::size_t(c[0] * c[1] * c[2]);
+        if (m_progress) m_progress->add(n * sizeof(float));
         slot.occluded = m_occlusion && occluded(t, *m_occlusion);
         if (slot.occluded) {
             m_occluded.fetch_add(1, std::memory_order_relaxed);
             return;
         }
-        const storage::Index3& c = t.dataCount;
-        const std::size_t n = std::size_t(c[0] * c[1] * c[2]);
         const storage::VolumeSource& volume = *m_levels[std::size_t(t.level)];
         slot.strideY = long(c[0]);
         slot.strideZ = long(c[0] * c[1]);
@@ -286,6 +290,7 @@ private:
     std::atomic<std::int64_t> m_cacheHits{0};
     std::atomic<std::int64_t> m_nonFinite{0};
     const FrameContext* m_occlusion = nullptr;
+    storage::ProgressBar* m_progress = nullptr;
     float m_valueScale = 1.0f;
     BrickCache& m_cache;
 };

@@ -534,6 +534,15 @@ RenderResult Renderer::render(const CameraOptions& cameraOptions)
 
     m->brickCache.configure(m->levels.size(), std::size_t(plan.bricksTotal), m->options.brickCacheBytes);
     BrickSource source(m->levels, plan.bricks, m->brickRanges, m->brickCache);
+    std::unique_ptr<storage::ProgressBar> progress;
+    if (m->options.progress && m->transport.rank() == 0) {
+        std::uint64_t voxelBytes = 0;
+        for (const BrickTask& t : plan.bricks) voxelBytes += std::uint64_t(t.dataCount[0] * t.dataCount[1] * t.dataCount[2]) * 4;
+        if (voxelBytes > (std::uint64_t(256) << 20)) {
+            progress = std::make_unique<storage::ProgressBar>("render", voxelBytes, true);
+            source.setProgress(progress.get());
+        }
+    }
     source.setValueScale(m->valueScale);
     if (m->opaqueU.size() != std::size_t(W) * std::size_t(H)) m->opaqueU = std::vector<std::atomic<float>>(std::size_t(W) * std::size_t(H));
     for (auto& o : m->opaqueU) o.store(std::numeric_limits<float>::infinity(), std::memory_order_relaxed);
@@ -642,6 +651,7 @@ RenderResult Renderer::render(const CameraOptions& cameraOptions)
             px[0] = rgb[0], px[1] = rgb[1], px[2] = rgb[2], px[3] = 1.0f;
         });
     }
+    if (progress) progress->finish();
     stats.bricksCast = counters.bricksCast.load();
     stats.bricksOccluded = source.occludedBricks();
     stats.bricksFromCache = source.cachedBricks();

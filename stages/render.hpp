@@ -62,6 +62,8 @@ struct RenderOptions {
     enum class ReduceOn { Auto, Cpu, Gpu };
     ReduceOn reduceOn = ReduceOn::Auto; ///< CUDA: composite on the device (one rank) or on the host
     int gpuDevice = -1;                 ///< -1: the local rank index modulo the visible devices
+    /// A progress bar on stderr (rank 0) for frames that load over 256 MiB of voxels.
+    bool progress = false;
     /// Record trace spans during render() (stats.stages comes from them). Off only to measure
     /// what tracing costs (voxstream profile --overhead): stats.stages is then empty.
     bool recordSpans = true;

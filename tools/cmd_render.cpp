@@ -16,6 +16,7 @@
 #include "pipeline/launch.hpp"
 #include "pipeline/transport.hpp"
 #include "stages/image_io.hpp"
+#include "storage/progress.hpp"
 #include "stages/reference.hpp"
 #include "stages/render.hpp"
 #include "stages/transfer_function.hpp"
@@ -162,6 +163,7 @@ int runRender(const RenderArgs& a)
     pipeline::Transport& transport = pipeline::processTransport();
     checkOutput(a.output, a.input);
     PreparedRender prepared = prepareRender(a, transport.rank(), "render");
+    prepared.options.progress = a.progress || storage::ProgressBar::stderrIsTerminal();
     const stages::RenderOptions& o = prepared.options;
     const bool resident = prepared.resident;
     const auto& bg = prepared.background;
@@ -208,6 +210,7 @@ Runner addRender(CLI::App& app)
     cmd->add_option("--stats", args->statsPath, "write render statistics as JSON");
     cmd->add_option("--frames", args->frames, "render the frame N times (timing; the last image is written)")->capture_default_str();
     cmd->add_flag("-v,--verbose", args->verbose, "print a per-stage summary on stderr");
+    cmd->add_flag("--progress", args->progress, "progress bar for frames of over 256 MiB of voxels even when stderr is not a terminal");
     cmd->add_flag("--reference", args->reference, "ground truth: double precision, one brick, step / 8, exact TF, no early termination, LOD or skipping");
     return [args] { return runRender(*args); };
 }

@@ -35,6 +35,7 @@ struct RenderArgs {
     std::size_t slots = 0;
     std::string statsPath;
     bool verbose = false;
+    bool progress = false; ///< render: --progress (a bar even when stderr is not a terminal)
     int frames = 1;
     bool noEmptySkip = false;
     bool reference = false; ///< render --reference (stages/reference.hpp)

@@ -205,6 +205,18 @@ class BadInput(unittest.TestCase):
             stats = json.load(f)
         self.assertIn(stats["backend"], ("cpu", "cuda"))
 
+    def test_progress_bar_on_long_renders(self):
+        # Over 256 MiB of float voxels: --progress draws the bar (a terminal gets it unasked).
+        big = path("progress.h5")
+        run("make", "sphere", "-o", f"{big}:/v", "--dims", "408,408,408", "--dtype", "u8")
+        p = run("render", f"{big}:/v", "-o", path("progress.png"), "--width", 32, "--height", 32, "--step", 4,
+                "--progress", "--backend", "cpu")
+        self.assertIn("render [", p.stderr)
+        self.assertIn("100%", p.stderr)
+        q = run("render", f"{big}:/v", "-o", path("quiet.png"), "--width", 32, "--height", 32, "--step", 4, "--backend", "cpu")
+        self.assertNotIn("render [", q.stderr)  # stderr is a pipe here
+        os.remove(big)
+
     def test_bad_input_exits_with_status_2(self):
         p = run("render", path("nope.h5") + ":/vol", "-o", path("y.png"), check=False)
         self.assertEqual(p.returncode, 2)
