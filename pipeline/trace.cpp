@@ -63,6 +63,18 @@ double percentile(std::vector<double>& sorted, double q)
 
 } // namespace
 
+namespace detail {
+std::atomic<RangePush> g_rangePush{nullptr};
+std::atomic<RangePop> g_rangePop{nullptr};
+} // namespace detail
+
+void setRangeHooks(RangePush push, RangePop pop) noexcept
+{
+    // Pop first and push last, so that a span never sees a push without its pop.
+    detail::g_rangePop.store(pop, std::memory_order_relaxed);
+    detail::g_rangePush.store(push, std::memory_order_relaxed);
+}
+
 void setEnabled(bool on) noexcept { g_enabled.store(on, std::memory_order_relaxed); }
 bool enabled() noexcept { return g_enabled.load(std::memory_order_relaxed); }
 void setRank(int rank) noexcept { g_rank.store(rank, std::memory_order_relaxed); }

@@ -7,6 +7,7 @@
 /// span is being recorded (between frames), which is how the pipeline uses them.
 #pragma once
 
+#include <atomic>
 #include <chrono>
 #include <cstdint>
 #include <string>
@@ -52,16 +53,28 @@ void recordOnTrack(std::uint32_t track, const char* stage, std::uint64_t startNs
 std::vector<Span> collect();
 void clear();
 
+/// Ranges for an external profiler around every ScopedSpan (CUDA builds install NVTX push
+/// and pop, so Nsight Systems shows the same spans). pipeline/ stays free of CUDA.
+using RangePush = void (*)(const char* name);
+using RangePop = void (*)();
+void setRangeHooks(RangePush push, RangePop pop) noexcept;
+namespace detail {
+extern std::atomic<RangePush> g_rangePush;
+extern std::atomic<RangePop> g_rangePop;
+} // namespace detail
+
 /// Records [construction, destruction) as one span of `stage`.
 class ScopedSpan {
 public:
     explicit ScopedSpan(const char* stage, std::int64_t item = -1, std::uint64_t bytes = 0) noexcept
         : m_stage(stage), m_item(item), m_bytes(bytes), m_start(enabled() ? nowNs() : 0)
     {
+        if (RangePush push = detail::g_rangePush.load(std::memory_order_relaxed)) push(stage);
     }
     ~ScopedSpan()
     {
         if (m_start != 0) record(m_stage, m_start, nowNs(), m_item, m_bytes);
+        if (RangePop pop = detail::g_rangePop.load(std::memory_order_relaxed)) pop();
     }
     void setBytes(std::uint64_t bytes) noexcept { m_bytes = bytes; }
     ScopedSpan(const ScopedSpan&) = delete;

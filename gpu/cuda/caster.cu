@@ -38,6 +38,12 @@ struct NvtxRange {
     ~NvtxRange() { nvtxRangePop(); }
 };
 
+// Every pipeline span (read, decode, assemble, submit, partition, sort, reduce, ...) is also an
+// NVTX range in CUDA builds, for Nsight Systems; NVTX costs a branch when no tool listens.
+void nvtxPush(const char* name) { nvtxRangePushA(name); }
+void nvtxPop() { nvtxRangePop(); }
+const bool kNvtxHooked = (trace::setRangeHooks(nvtxPush, nvtxPop), true);
+
 // ---- what the kernels read: flat, pointer-free except device addresses ----
 
 struct DevBrick {
