@@ -4,4 +4,6 @@
 add_test(NAME hostile_inputs
   COMMAND ${VOXSTREAM_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/test_hostile.py $<TARGET_FILE:voxstream>
           ${CMAKE_CURRENT_BINARY_DIR}/scratch --summary ${CMAKE_CURRENT_BINARY_DIR}/hostile_summary.json)
-set_tests_properties(hostile_inputs PROPERTIES LABELS "hostile" TIMEOUT 2400)
+# Under sanitizers: oneTBB's cancelled-graph cleanup trips UBSan's vptr check (ubsan.supp says why).
+set_tests_properties(hostile_inputs PROPERTIES LABELS "hostile" TIMEOUT 2400
+  ENVIRONMENT "UBSAN_OPTIONS=suppressions=${CMAKE_CURRENT_SOURCE_DIR}/ubsan.supp:print_stacktrace=1:halt_on_error=1")
