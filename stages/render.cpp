@@ -544,9 +544,11 @@ RenderResult Renderer::render(const CameraOptions& cameraOptions)
         }
     }
     source.setValueScale(m->valueScale);
-    if (m->opaqueU.size() != std::size_t(W) * std::size_t(H)) m->opaqueU = std::vector<std::atomic<float>>(std::size_t(W) * std::size_t(H));
-    for (auto& o : m->opaqueU) o.store(std::numeric_limits<float>::infinity(), std::memory_order_relaxed);
-    ctx.opaqueU = m->opaqueU.data();
+    if (!m->useCuda) { // (the CUDA backend keeps its own on the device)
+        if (m->opaqueU.size() != std::size_t(W) * std::size_t(H)) m->opaqueU = std::vector<std::atomic<float>>(std::size_t(W) * std::size_t(H));
+        for (auto& o : m->opaqueU) o.store(std::numeric_limits<float>::infinity(), std::memory_order_relaxed);
+        ctx.opaqueU = m->opaqueU.data();
+    }
     if (m->options.mode == RenderMode::Dvr && m->options.skipEmpty && !m->useCuda) source.setOcclusion(&ctx);
     MapperCounters counters;
     if (m->transport.rank() == 0) result.image = ImageRGBA(W, H);

@@ -22,6 +22,7 @@ add_subdirectory(storage)
 add_subdirectory(stages)
 add_subdirectory(cli)
 add_subdirectory(hostile) # hostile input files through the binary (label hostile)
+add_subdirectory(gpu) # CUDA backend (label gpu): skipped without a device
 if(VOXSTREAM_MPI)
   add_subdirectory(mpi) # MPI tests: mpirun at 1..4 ranks (label mpi)
 endif()

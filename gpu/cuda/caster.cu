@@ -48,7 +48,7 @@ const bool kNvtxHooked = (trace::setRangeHooks(nvtxPush, nvtxPop), true);
 
 struct DevBrick {
     hd::BrickBox<float> box;
-    hd::Vec3f texOffset; ///< atlas slot origin + 0.5 - dataLo: level index -> texel coordinate
+    hd::Vec3f texOrigin; ///< atlas slot origin + 0.5 (texel centres)
     hd::Vec3f dataLo;
     hd::Vec3f scale, offset, levelExtent;
     int level, atlas;
@@ -90,13 +90,19 @@ struct Output {
     unsigned* mipMax;      ///< reduce on GPU, MIP: order-preserving bits of the max + 1 (0: none)
 };
 
-/// Trilinear sample through the texture unit (9-bit interpolation weights: see README).
+/// Trilinear sample through the texture unit. Its interpolation weights have 8 fractional
+/// bits, taken from the texel coordinate, whose rounding would depend on where the brick sits
+/// in the atlas: the brick-local position (exact: p minus an integer) is snapped to 1/256 of a
+/// voxel first, so the sum with the slot origin is exact and every brick, slot and frame gets
+/// the same weights, hence the same sample (brick invariance, skipping, eviction: bit for bit).
+/// The snap moves a sample by at most 1/512 voxel, the unit's own resolution.
 struct TexSampler {
     cudaTextureObject_t tex;
-    hd::Vec3f off;
+    hd::Vec3f lo, origin;
+    __device__ __forceinline__ static float snap(float v) { return rintf(v * 256.0f) * (1.0f / 256.0f); }
     __device__ __forceinline__ float operator()(const hd::Vec3<float>& p) const
     {
-        return tex3D<float>(tex, p.x + off.x, p.y + off.y, p.z + off.z);
+        return tex3D<float>(tex, snap(p.x - lo.x) + origin.x, snap(p.y - lo.y) + origin.y, snap(p.z - lo.z) + origin.z);
     }
 };
 
@@ -185,7 +191,7 @@ __global__ void __launch_bounds__(kTileThreads) castDvr(FrameConst f, const DevB
                 const hd::MacroCells cells{b.cellsAt >= 0 ? cellFlags + b.cellsAt : nullptr, b.mx, b.my, b.mz, f.macroCell,
                                            b.dataLo, b.scale, b.offset};
                 float acc[4] = {0.0f, 0.0f, 0.0f, 1.0f};
-                const TexSampler tex{atlases.tex[b.atlas], b.texOffset};
+                const TexSampler tex{atlases.tex[b.atlas], b.dataLo, b.texOrigin};
                 int stopped;
                 if (b.level == 0) {
                     stopped = f.preint.rgba
@@ -229,7 +235,7 @@ __global__ void __launch_bounds__(kTileThreads) castMip(FrameConst f, const DevB
             if (hd::ownedRange(b.box, ray, g, n + 1, point, a, last)) {
                 taken = last - a + 1;
                 float best = 0.0f;
-                const TexSampler tex{atlases.tex[b.atlas], b.texOffset};
+                const TexSampler tex{atlases.tex[b.atlas], b.dataLo, b.texOrigin};
                 bool any;
                 if (b.level == 0) {
                     any = hd::marchMip(ray, a, last, tex, point, best);
@@ -687,7 +693,7 @@ public:
                 DevBrick& b = devBricks[i];
                 b.box = d.box;
                 b.dataLo = d.dataLo;
-                b.texOffset = {float(at.x) + 0.5f - d.dataLo.x, float(at.y) + 0.5f - d.dataLo.y, float(at.z) + 0.5f - d.dataLo.z};
+                b.texOrigin = {float(at.x) + 0.5f, float(at.y) + 0.5f, float(at.z) + 0.5f};
                 b.scale = d.scale;
                 b.offset = d.offset;
                 b.levelExtent = d.levelExtent;
