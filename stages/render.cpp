@@ -54,6 +54,12 @@ void validate(const RenderOptions& o, const VolumeGeometry& g, double dt)
     if (o.opacityUnit && (!(*o.opacityUnit > 0) || !std::isfinite(*o.opacityUnit)))
         throw InputError("--opacity-unit must be a positive number");
     if (o.brickSize < 1 || o.brickSize > 4096) throw InputError("--brick must be in [1, 4096]");
+    // Every frame plans one task per brick: bound them before planning allocates.
+    double bricks = 1;
+    for (std::size_t a = 0; a < 3; ++a) bricks *= std::max(1.0, std::ceil(double(g.dims[a] - 1) / double(o.brickSize)));
+    if (bricks > double(1 << 22))
+        throw InputError("--brick " + std::to_string(o.brickSize) + " cuts this volume into " + std::to_string(std::int64_t(bricks)) +
+                         " bricks; at most 4194304 (use a larger --brick)");
     if (o.tfRange && !(o.tfRange->first < o.tfRange->second && std::isfinite(o.tfRange->first) && std::isfinite(o.tfRange->second)))
         throw InputError("--tf-range needs LO < HI, both finite");
     // Segment indices are 32-bit and DvrFragment::seq keeps its top bit for a flag: bound the

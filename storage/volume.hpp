@@ -41,6 +41,9 @@ struct VolumeInfo {
     std::optional<std::pair<double, double>> valueRange; ///< from an attribute/sidecar, if stored
     std::string name;                                   ///< what the user named: "f.h5:/density"
     std::string readPath;                               ///< how read() gets voxels, for info/notes
+    /// Every file the volume reads besides the one named (a raw file behind its sidecar, the
+    /// sidecar beside a raw file, a detached NRRD data file): outputs must not overwrite them.
+    std::vector<std::string> files;
 
     std::int64_t voxelCount() const noexcept { return dims[0] * dims[1] * dims[2]; }
 };

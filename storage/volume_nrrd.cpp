@@ -909,6 +909,7 @@ NrrdVolumeSource::NrrdVolumeSource(const fs::path& headerPath, const std::string
 
     const fs::path dataPath = h.dataFile ? *h.dataFile : headerPath;
     m_dataName = dataPath.string();
+    m_info.files = {headerPath.string(), m_dataName};
     std::int64_t fileSize = 0;
     try {
         m_fd = openRegular(dataPath, fileSize);

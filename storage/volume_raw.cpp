@@ -249,6 +249,8 @@ RawVolumeSource::RawVolumeSource(const std::string& spec, const OpenOptions& opt
         sidecar = findSidecar(path);
     }
     m_rawName = rawPath.string();
+    m_info.files.push_back(m_rawName);
+    if (sidecar) m_info.files.push_back(sidecar->path.string());
 
     std::optional<Index3> dims = options.dims ? options.dims : (sidecar ? sidecar->dims : std::nullopt);
     std::optional<DType> dtype = options.dtype ? options.dtype : (sidecar ? sidecar->dtype : std::nullopt);

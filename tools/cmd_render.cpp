@@ -163,6 +163,13 @@ int runRender(const RenderArgs& a)
     pipeline::Transport& transport = pipeline::processTransport();
     checkOutput(a.output, a.input);
     PreparedRender prepared = prepareRender(a, transport.rank(), "render");
+    {
+        // A sidecar or a detached NRRD header names other files: the output may be one of them.
+        std::error_code ec;
+        for (const std::string& f : prepared.volume->info().files)
+            if (fs::exists(a.output, ec) && fs::equivalent(fs::path(a.output), fs::path(f), ec))
+                throw InputError(a.output + ": refusing to overwrite " + f + ", which the input " + a.input + " reads");
+    }
     prepared.options.progress = a.progress || storage::ProgressBar::stderrIsTerminal();
     const stages::RenderOptions& o = prepared.options;
     const bool resident = prepared.resident;

@@ -2,6 +2,7 @@
 #include "tools/render_args.hpp"
 
 #include <algorithm>
+#include <charconv>
 #include <cstdio>
 
 #include "pipeline/error.hpp"
@@ -138,9 +139,14 @@ PreparedRender prepareRender(const RenderArgs& a, int rank, const char* command)
     }
     if (rank == 0 && p.volume->info().readPath.find("slower") != std::string::npos)
         std::fprintf(stderr, "voxstream %s: note: %s: read through %s\n", command, a.input.c_str(), p.volume->info().readPath.c_str());
-    o.lod = a.lod == "auto" ? -1 : int(parseDoubles<1>(a.lod, "--lod")[0]);
-    if (a.lod != "auto" && (o.lod < 0 || std::to_string(o.lod) != a.lod))
-        throw InputError("--lod must be auto or a level number, got '" + a.lod + "'");
+    o.lod = -1;
+    if (a.lod != "auto") { // an integer, parsed as one: a double cast to int is undefined past INT_MAX
+        int level = -1;
+        const auto [end, err] = std::from_chars(a.lod.data(), a.lod.data() + a.lod.size(), level);
+        if (err != std::errc() || end != a.lod.data() + a.lod.size() || level < 0 || level > 64)
+            throw InputError("--lod must be auto or a level number, got '" + a.lod + "'");
+        o.lod = level;
+    }
     o.lodPixels = a.lodPixels;
     // Hold the volume in memory (as assembled bricks) when it fits half the budget: later
     // frames then read no file.

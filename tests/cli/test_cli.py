@@ -217,6 +217,20 @@ class BadInput(unittest.TestCase):
         self.assertNotIn("render [", q.stderr)  # stderr is a pipe here
         os.remove(big)
 
+    def test_output_never_overwrites_a_file_the_input_reads(self):
+        # A raw volume whose data file is named like an image, opened through its sidecar.
+        raw = path("looks_like.png")
+        run("make", "sphere", "-o", raw, "--dims", "8,8,8", "--dtype", "u8")
+        before = open(raw, "rb").read()
+        p = run("render", raw + ".json", "-o", raw, check=False)
+        self.assertEqual(p.returncode, 2, p.stderr)
+        self.assertIn("refusing to overwrite", p.stderr)
+        self.assertEqual(open(raw, "rb").read(), before)
+
+    def test_lod_must_be_an_integer_level(self):
+        for bad in ("1e10", "-1", "2.5", "99999999999"):
+            self.expect_error(f"{self.h5}:/vol", "--lod", bad, mention="--lod")
+
     def test_bad_input_exits_with_status_2(self):
         p = run("render", path("nope.h5") + ":/vol", "-o", path("y.png"), check=False)
         self.assertEqual(p.returncode, 2)
