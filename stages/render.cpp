@@ -560,6 +560,16 @@ RenderResult Renderer::render(const CameraOptions& cameraOptions)
     if (m->transport.rank() == 0) result.image = ImageRGBA(W, H);
     float* pixels = result.image.rgba.data();
     const TransferTable& table = *m->table;
+    const auto stitchDvr = [&](pipeline::Key key, const PixelRgba& p) {
+        float* px = pixels + std::size_t(key) * 4;
+        px[0] = p.r, px[1] = p.g, px[2] = p.b, px[3] = p.a;
+    };
+    const auto stitchMip = [&](pipeline::Key key, const PixelMax& p) {
+        if (!p.hit) return;
+        const auto rgb = table.color(p.value);
+        float* px = pixels + std::size_t(key) * 4;
+        px[0] = rgb[0], px[1] = rgb[1], px[2] = rgb[2], px[3] = 1.0f;
+    };
 
     if (m->useCuda) {
         m->ensureCaster(plan);
@@ -577,16 +587,6 @@ RenderResult Renderer::render(const CameraOptions& cameraOptions)
         frame.jitter = ctx.jitter;
         frame.preint = ctx.preint;
         for (const BrickTask& t : plan.bricks) frame.fragmentBound += std::uint64_t(t.footprintPixels());
-        const auto stitchDvr = [&](pipeline::Key key, const PixelRgba& p) {
-            float* px = pixels + std::size_t(key) * 4;
-            px[0] = p.r, px[1] = p.g, px[2] = p.b, px[3] = p.a;
-        };
-        const auto stitchMip = [&](pipeline::Key key, const PixelMax& p) {
-            if (!p.hit) return;
-            const auto rgb = table.color(p.value);
-            float* px = pixels + std::size_t(key) * 4;
-            px[0] = rgb[0], px[1] = rgb[1], px[2] = rgb[2], px[3] = 1.0f;
-        };
         // Reduce on the device: a frame whose fragments overflow the buffer is cast again
         // into the grown buffer (only ever the first frames).
         for (int attempt = 0;; ++attempt) {
@@ -645,19 +645,11 @@ RenderResult Renderer::render(const CameraOptions& cameraOptions)
     } else if (m->options.mode == RenderMode::Dvr) {
         DvrMapper inner(ctx, counters);
         HookedMapper<DvrMapper> mapper{inner, m->testHook};
-        stats.mapReduce = m->runFrame(m->dvr, source, mapper, OverReducer{}, [&](pipeline::Key key, const PixelRgba& p) {
-            float* px = pixels + std::size_t(key) * 4;
-            px[0] = p.r, px[1] = p.g, px[2] = p.b, px[3] = p.a;
-        });
+        stats.mapReduce = m->runFrame(m->dvr, source, mapper, OverReducer{}, stitchDvr);
     } else {
         MipMapper inner(ctx, counters);
         HookedMapper<MipMapper> mapper{inner, m->testHook};
-        stats.mapReduce = m->runFrame(m->mip, source, mapper, MaxReducer{}, [&](pipeline::Key key, const PixelMax& p) {
-            if (!p.hit) return;
-            const auto rgb = table.color(p.value);
-            float* px = pixels + std::size_t(key) * 4;
-            px[0] = rgb[0], px[1] = rgb[1], px[2] = rgb[2], px[3] = 1.0f;
-        });
+        stats.mapReduce = m->runFrame(m->mip, source, mapper, MaxReducer{}, stitchMip);
     }
     if (progress) progress->finish();
     stats.bricksCast = counters.bricksCast.load();
