@@ -98,7 +98,6 @@ struct CasterCounters {
     std::uint64_t bytesUploaded = 0;
     std::int64_t bricksUploaded = 0;
     std::int64_t bricksResident = 0; ///< batches' bricks found in the atlas
-    std::size_t atlasSlots = 0, atlasBytes = 0, fragmentBytes = 0;
 };
 
 class Caster {

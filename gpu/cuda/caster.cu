@@ -22,6 +22,7 @@
 #include "gpu/caster.hpp"
 #include "gpu/cuda/buffers.hpp"
 #include "gpu/cuda/check.hpp"
+#include "gpu/cuda/texture.hpp"
 #include "pipeline/trace.hpp"
 
 namespace vx::gpu {
@@ -192,17 +193,11 @@ __global__ void __launch_bounds__(kTileThreads) castDvr(FrameConst f, const DevB
                                            b.dataLo, b.scale, b.offset};
                 float acc[4] = {0.0f, 0.0f, 0.0f, 1.0f};
                 const TexSampler tex{atlases.tex[b.atlas], b.dataLo, b.texOrigin};
-                int stopped;
-                if (b.level == 0) {
-                    stopped = f.preint.rgba
-                                  ? hd::marchDvrPreintegrated(ray, g, n, a, last, tex, f.tf, f.preint, f.invUnit, f.stopT, acc, taken)
-                                  : hd::marchDvr(ray, g, n, a, last, tex, f.tf, f.invUnit, f.stopT, acc, taken, &cells);
-                } else {
-                    const TexScaledSampler scaled{tex, b.scale, b.offset, b.levelExtent};
-                    stopped = f.preint.rgba
-                                  ? hd::marchDvrPreintegrated(ray, g, n, a, last, scaled, f.tf, f.preint, f.invUnit, f.stopT, acc, taken)
-                                  : hd::marchDvr(ray, g, n, a, last, scaled, f.tf, f.invUnit, f.stopT, acc, taken, &cells);
-                }
+                const auto march = [&](const auto& sample) {
+                    return f.preint.rgba ? hd::marchDvrPreintegrated(ray, g, n, a, last, sample, f.tf, f.preint, f.invUnit, f.stopT, acc, taken)
+                                         : hd::marchDvr(ray, g, n, a, last, sample, f.tf, f.invUnit, f.stopT, acc, taken, &cells);
+                };
+                const int stopped = b.level == 0 ? march(tex) : march(TexScaledSampler{tex, b.scale, b.offset, b.levelExtent});
                 if (stopped >= 0) atomicMin(f.opaqueU + key, __float_as_uint(mid(stopped)));
                 if (acc[3] < 1.0f) {
                     valid = true;
@@ -236,13 +231,8 @@ __global__ void __launch_bounds__(kTileThreads) castMip(FrameConst f, const DevB
                 taken = last - a + 1;
                 float best = 0.0f;
                 const TexSampler tex{atlases.tex[b.atlas], b.dataLo, b.texOrigin};
-                bool any;
-                if (b.level == 0) {
-                    any = hd::marchMip(ray, a, last, tex, point, best);
-                } else {
-                    const TexScaledSampler scaled{tex, b.scale, b.offset, b.levelExtent};
-                    any = hd::marchMip(ray, a, last, scaled, point, best);
-                }
+                const bool any = b.level == 0 ? hd::marchMip(ray, a, last, tex, point, best)
+                                              : hd::marchMip(ray, a, last, TexScaledSampler{tex, b.scale, b.offset, b.levelExtent}, point, best);
                 if (any) {
                     valid = true;
                     frag = {key, best};
@@ -329,16 +319,7 @@ public:
             const int gz = std::min(maxPerAxis, ceilDiv(int(n), g * g));
             cudaArray_t array = nullptr;
             VX_CUDA_CHECK(cudaMalloc3DArray(&array, &format, make_cudaExtent(std::size_t(g * dims[0]), std::size_t(g * dims[1]), std::size_t(gz * dims[2]))));
-            cudaResourceDesc res{};
-            res.resType = cudaResourceTypeArray;
-            res.res.array.array = array;
-            cudaTextureDesc td{};
-            for (auto& m : td.addressMode) m = cudaAddressModeClamp;
-            td.filterMode = cudaFilterModeLinear;
-            td.readMode = cudaReadModeElementType;
-            td.normalizedCoords = 0;
-            cudaTextureObject_t tex = 0;
-            VX_CUDA_CHECK(cudaCreateTextureObject(&tex, &res, &td, nullptr));
+            const cudaTextureObject_t tex = linearTexture(array);
             const int index = int(m_arrays.size());
             m_arrays.push_back(array);
             m_textures.push_back(tex);
@@ -831,9 +812,6 @@ public:
         c.bytesUploaded = m_bytesUploaded.load();
         c.bricksUploaded = m_bricksUploaded.load();
         c.bricksResident = m_bricksResident.load();
-        c.atlasSlots = m_atlas.slots();
-        c.atlasBytes = m_atlas.bytes();
-        c.fragmentBytes = m_frameFragments.bytes() + m_sortedFragments.bytes();
         return c;
     }
 

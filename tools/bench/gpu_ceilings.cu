@@ -11,6 +11,7 @@
 #include <cuda_runtime.h>
 
 #include "gpu/cuda/check.hpp"
+#include "gpu/cuda/texture.hpp"
 
 namespace {
 
@@ -110,15 +111,7 @@ int main(int argc, char** argv)
                 p.kind = cudaMemcpyDeviceToDevice;
                 VX_CUDA_CHECK(cudaMemcpy3D(&p));
             }
-            cudaResourceDesc res{};
-            res.resType = cudaResourceTypeArray;
-            res.res.array.array = array;
-            cudaTextureDesc td{};
-            for (auto& m : td.addressMode) m = cudaAddressModeClamp;
-            td.filterMode = cudaFilterModeLinear;
-            td.readMode = cudaReadModeElementType;
-            cudaTextureObject_t tex = 0;
-            VX_CUDA_CHECK(cudaCreateTextureObject(&tex, &res, &td, nullptr));
+            const cudaTextureObject_t tex = vx::gpu::linearTexture(array); // the renderer's own setup
             unsigned long long* samples = nullptr;
             VX_CUDA_CHECK(cudaMalloc(&samples, sizeof *samples));
             for (int w : {512, 2048}) {
