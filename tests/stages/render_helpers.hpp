@@ -4,7 +4,10 @@
 #include <algorithm>
 #include <cmath>
 
+#include <doctest/doctest.h>
+
 #include "pipeline/transport.hpp"
+#include "stages/camera.hpp"
 #include "stages/render.hpp"
 
 namespace vx::test {
@@ -40,6 +43,36 @@ inline double maxAbsDiff(const stages::ImageRGBA& a, const stages::ImageRGBA& b)
     double m = 0;
     for (std::size_t i = 0; i < a.rgba.size(); ++i) m = std::max(m, double(std::abs(a.rgba[i] - b.rgba[i])));
     return m;
+}
+
+/// The homogeneous-medium check shared by the CPU and CUDA tests: a parallel view of a box
+/// whose x/y extent starts at the origin, camera as rendered. Coverage comes from the same
+/// camera in double: pixels whose ray passes inside the x/y extent must be rgb * expected and
+/// expected in alpha within tol, the others exactly 0; rays within 1e-3 of the silhouette are
+/// left out. Returns the covered pixels checked.
+inline int checkHomogeneousImage(const stages::ImageRGBA& img, const stages::CameraOptions& camera, const stages::Bounds& bounds,
+                                 const double rgb[3], double expected, double tol)
+{
+    const stages::Camera cam(bounds, camera);
+    const auto g = cam.rayGen<double>();
+    const double ex = bounds.hi.x, ey = bounds.hi.y;
+    int covered = 0;
+    for (int y = 0; y < camera.height; ++y)
+        for (int x = 0; x < camera.width; ++x) {
+            hd::Vec3d org, dir;
+            g.ray(x, y, org, dir);
+            const float* p = &img.rgba[std::size_t(4 * (y * camera.width + x))];
+            const double mx = std::min(org.x, ex - org.x), my = std::min(org.y, ey - org.y);
+            if (std::abs(mx) < 1e-3 || std::abs(my) < 1e-3) continue; // on the silhouette
+            if (mx > 0 && my > 0) {
+                ++covered;
+                CHECK(std::abs(p[3] - expected) < tol);
+                for (int c = 0; c < 3; ++c) CHECK(std::abs(p[c] - rgb[c] * expected) < tol);
+            } else {
+                for (int c = 0; c < 4; ++c) CHECK(p[c] == 0.0f);
+            }
+        }
+    return covered;
 }
 
 } // namespace vx::test

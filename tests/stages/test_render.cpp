@@ -39,32 +39,8 @@ TEST_CASE("a homogeneous medium composites exactly for any step")
             o.step = step;
             o.ert = 1.0;
             o.brickSize = brick;
-            const auto img = renderWith(volume, o);
-            // Coverage from the same camera, in double: rays through the x/y extent hit.
-            const stages::Camera cam({{0, 0, 0}, {19, 15, 16.5}}, o.camera);
-            const auto g = cam.rayGen<double>();
-            int covered = 0;
-            for (int y = 0; y < o.camera.height; ++y)
-                for (int x = 0; x < o.camera.width; ++x) {
-                    hd::Vec3d org, dir;
-                    g.ray(x, y, org, dir);
-                    const float* p = &img.rgba[std::size_t(4 * (y * o.camera.width + x))];
-                    const double mx = std::min(org.x, 19.0 - org.x), my = std::min(org.y, 15.0 - org.y);
-                    if (std::abs(mx) < 1e-3 || std::abs(my) < 1e-3) continue; // on the silhouette
-                    if (mx > 0 && my > 0) {
-                        ++covered;
-                        CHECK(std::abs(p[3] - expected) < 1e-5);
-                        CHECK(std::abs(p[0] - 0.2 * expected) < 1e-5);
-                        CHECK(std::abs(p[1] - 0.4 * expected) < 1e-5);
-                        CHECK(std::abs(p[2] - 0.6 * expected) < 1e-5);
-                    } else {
-                        CHECK(p[0] == 0.0f);
-                        CHECK(p[1] == 0.0f);
-                        CHECK(p[2] == 0.0f);
-                        CHECK(p[3] == 0.0f);
-                    }
-                }
-            CHECK(covered > 300);
+            const double rgb[3] = {0.2, 0.4, 0.6};
+            CHECK(test::checkHomogeneousImage(renderWith(volume, o), o.camera, {{0, 0, 0}, {19, 15, 16.5}}, rgb, expected, 1e-5) > 300);
         }
 }
 
