@@ -238,6 +238,23 @@ struct Renderer::State {
     std::unique_ptr<GpuDvrJob> gpuDvr;
     std::unique_ptr<GpuMipJob> gpuMip;
     std::vector<unsigned char> residentFlags;
+    ImageRGBA spareImage; ///< Renderer::recycle
+
+    /// The frame's image, zeroed unless `overwritten` (every pixel is about to be written).
+    ImageRGBA frameImage(int W, int H, bool overwritten)
+    {
+        if (spareImage.width != W || spareImage.height != H) {
+            spareImage = {};
+            return ImageRGBA(W, H);
+        }
+        ImageRGBA image = std::move(spareImage);
+        spareImage = {};
+        if (!overwritten)
+            tbb::parallel_for(tbb::blocked_range<std::size_t>(0, image.rgba.size(), 1 << 16), [&](const tbb::blocked_range<std::size_t>& r) {
+                std::fill(image.rgba.begin() + std::ptrdiff_t(r.begin()), image.rgba.begin() + std::ptrdiff_t(r.end()), 0.0f);
+            });
+        return image;
+    }
 
     State(const storage::VolumeSource& v, const RenderOptions& o, pipeline::Transport& t)
         : volume(v), options(o), transport(t), geometry(geometryOf(v.info(), o))
@@ -281,6 +298,14 @@ struct Renderer::State {
         if (o.batchBytes < 64 || o.batchBytes > (std::size_t(1) << 30)) throw InputError("--batch must be in [64, 1G] bytes");
         testHook = testHookFor(t.rank());
         chooseBackend();
+        // The CUDA context, streams and the atlas are set up here, not in the first frame:
+        // that frame then times what it streams (profile reports this as setup_ms).
+        if (useCuda) {
+            std::int64_t bricks = 1;
+            for (std::size_t a = 0; a < 3; ++a)
+                bricks *= std::max<std::int64_t>(1, (geometry.dims[a] - 1 + o.brickSize - 1) / o.brickSize);
+            ensureCaster(bricks);
+        }
     }
 
     /// --backend: auto takes CUDA when this build has it and a device is visible; asking for
@@ -323,7 +348,7 @@ struct Renderer::State {
         reduceOnGpu = options.reduceOn == R::Gpu || (options.reduceOn == R::Auto && transport.size() == 1);
     }
 
-    void ensureCaster(const FramePlan& plan)
+    void ensureCaster(std::int64_t bricksTotal)
     {
         if (caster) return;
         gpu::CasterConfig c;
@@ -331,7 +356,7 @@ struct Renderer::State {
         c.streams = options.streams;
         c.memoryBytes = options.gpuMemoryBytes;
         c.reduceOnGpu = reduceOnGpu;
-        c.expectedBricks = plan.bricksTotal;
+        c.expectedBricks = bricksTotal;
         c.batchSlots = int(config().slots);
         // Level 0 holds brickSize + 1 voxels per axis (plus the pre-integration apron); a
         // coarser level at most half of it plus rounding and its own one-voxel apron.
@@ -454,6 +479,11 @@ Renderer::Renderer(const storage::VolumeSource& volume, const RenderOptions& opt
 
 Renderer::~Renderer() = default;
 
+void Renderer::recycle(ImageRGBA&& image)
+{
+    if (image.rgba.size() == std::size_t(image.width) * std::size_t(image.height) * 4) m->spareImage = std::move(image);
+}
+
 RenderResult Renderer::render(const CameraOptions& cameraOptions)
 {
     validateCamera(cameraOptions);
@@ -557,7 +587,8 @@ RenderResult Renderer::render(const CameraOptions& cameraOptions)
     }
     if (m->options.mode == RenderMode::Dvr && m->options.skipEmpty && !m->useCuda) source.setOcclusion(&ctx);
     MapperCounters counters;
-    if (m->transport.rank() == 0) result.image = ImageRGBA(W, H);
+    if (m->transport.rank() == 0) // the GPU's composite covers every pixel
+        result.image = m->frameImage(W, H, m->useCuda && m->reduceOnGpu && m->options.mode == RenderMode::Dvr);
     float* pixels = result.image.rgba.data();
     const TransferTable& table = *m->table;
     const auto stitchDvr = [&](pipeline::Key key, const PixelRgba& p) {
@@ -572,7 +603,7 @@ RenderResult Renderer::render(const CameraOptions& cameraOptions)
     };
 
     if (m->useCuda) {
-        m->ensureCaster(plan);
+        m->ensureCaster(plan.bricksTotal);
         stats.backend = "cuda";
         stats.device = m->caster->describe();
         gpu::FrameSetup frame;

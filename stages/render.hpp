@@ -144,6 +144,11 @@ public:
     /// One frame. Every rank calls it; the image is gathered to rank 0.
     RenderResult render(const CameraOptions& camera);
 
+    /// Hands a finished frame's image back for the next frame to fill. A 2048x2048 frame is
+    /// 64 MiB: a fresh one is a new mapping whose first touch faults every page, which costs
+    /// more than the GPU's whole frame (frame loops such as profile recycle it).
+    void recycle(ImageRGBA&& image);
+
 private:
     void mergeRankStats(RenderStats& stats); ///< gather to rank 0 (every rank calls it)
     struct State;

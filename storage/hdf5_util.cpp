@@ -237,15 +237,16 @@ void datasetWrite(hid_t dset, hid_t memType, hid_t memSpace, hid_t fileSpace, co
     check(H5Dwrite(dset, memType, memSpace, fileSpace, H5P_DEFAULT, buf), "H5Dwrite", context);
 }
 
-bool datasetReadChunk(hid_t dset, const std::vector<hsize_t>& offset, std::vector<std::byte>& raw,
-                      std::uint32_t& filterMask, std::size_t maxBytes, std::string_view context)
+ChunkLocation datasetChunkLocation(hid_t dset, const std::vector<hsize_t>& offset, std::size_t maxBytes,
+                                   std::string_view context)
 {
     Lock lock;
     unsigned mask = 0;
     haddr_t address = HADDR_UNDEF;
     hsize_t size = 0;
     check(H5Dget_chunk_info_by_coord(dset, offset.data(), &mask, &address, &size), "H5Dget_chunk_info_by_coord", context);
-    if (address == HADDR_UNDEF || size == 0) return false;
+    ChunkLocation loc;
+    if (address == HADDR_UNDEF || size == 0) return loc;
     const auto where = [&] {
         std::string at = std::string(context) + ": chunk at (";
         for (std::size_t i = offset.size(); i-- > 0;) at += std::to_string(offset[i]) + (i > 0 ? ", " : ")");
@@ -266,13 +267,20 @@ bool datasetReadChunk(hid_t dset, const std::vector<hsize_t>& offset, std::vecto
         throw InputError(where() + ": stored at bytes " + std::to_string(address) + ".." + std::to_string(address + size) +
                          ", past the end of the file (" + std::to_string(fileSize) + " bytes): truncated or corrupt");
     }
-    // Callers pass a buffer they reuse: resize() only grows it the first times (a fresh
-    // buffer would be zero-filled and faulted in page by page while the lock is held).
-    raw.resize(static_cast<std::size_t>(size));
-    std::uint32_t filters = 0;
-    check(H5Dread_chunk(dset, H5P_DEFAULT, offset.data(), &filters, raw.data()), "H5Dread_chunk", context);
-    filterMask = filters;
-    return true;
+    loc.stored = true;
+    loc.fileOffset = address;
+    loc.size = std::size_t(size);
+    loc.filterMask = mask;
+    return loc;
+}
+
+std::uint64_t fileBaseOffset(hid_t file, std::string_view context)
+{
+    Lock lock;
+    Id fcpl = checkId(H5Fget_create_plist(file), "H5Fget_create_plist", context);
+    hsize_t userblock = 0;
+    check(H5Pget_userblock(fcpl.get(), &userblock), "H5Pget_userblock", context);
+    return userblock;
 }
 
 // ---- dataspaces ----

@@ -189,8 +189,10 @@ nlohmann::json measureOverhead(const storage::VolumeSource& volume, stages::Rend
         cam.azimuth += orbit * f;
         transport.barrier();
         const std::uint64_t t0 = trace::nowNs();
-        r.render(cam);
-        return double(trace::nowNs() - t0) * 1e-6;
+        stages::RenderResult result = r.render(cam);
+        const double ms = double(trace::nowNs() - t0) * 1e-6;
+        r.recycle(std::move(result.image));
+        return ms;
     };
     frame(on, 0); // warm-up: caches and buffers for both
     frame(off, 0);
@@ -248,7 +250,9 @@ int runProfile(const ProfileArgs& p)
     // the frame spans below land in the same buffers.
     trace::setEnabled(true);
     trace::setRank(rank); // spans say their rank: pid in the merged trace
-    stages::Renderer renderer(*prepared.volume, o, transport);
+    const std::uint64_t setupStart = trace::nowNs();
+    stages::Renderer renderer(*prepared.volume, o, transport); // value range; CUDA context, streams, atlas
+    const double setupMs = double(trace::nowNs() - setupStart) * 1e-6;
     const bool progress = rank == 0 && !p.quiet && isatty(STDERR_FILENO);
     std::vector<trace::Span> spans;
     std::vector<FrameRecord> frames;
@@ -270,6 +274,7 @@ int runProfile(const ProfileArgs& p)
         for (const trace::Span& s : frameSpans) ++rec.spanCounts[s.stage];
         spans.insert(spans.end(), frameSpans.begin(), frameSpans.end());
         rec.stats = std::move(result.stats);
+        renderer.recycle(std::move(result.image)); // as an interactive viewer would reuse its frame buffer
         frames.push_back(std::move(rec));
         if (progress) std::fprintf(stderr, "\rprofile: frame %d/%d (%.1f ms)   ", f + 1, a.frames, frames.back().frameMs);
     }
@@ -337,6 +342,7 @@ int runProfile(const ProfileArgs& p)
         {"frame_ms", frameMs},
         {"median_frame_ms", medianMs},
         {"frames_total_ms", framesMs},
+        {"setup_ms", setupMs},
         {"loop_wall_ms", loopWallMs},
         {"frames_per_s", loopWallMs > 0 ? 1e3 * a.frames / loopWallMs : 0.0},
         {"voxels_per_s", medianMs > 0 ? voxels / (medianMs * 1e-3) : 0.0},
@@ -406,8 +412,8 @@ int runProfile(const ProfileArgs& p)
                         (unsigned long long)st["count"].get<std::uint64_t>(), st["total_ms"].get<double>(),
                         st["mean_ms"].get<double>(), st["p50_ms"].get<double>(), st["p95_ms"].get<double>(),
                         st["mb_per_s"].get<double>());
-        std::printf("frames: median %.2f ms, total %.1f ms (loop wall %.1f ms), %.2f frames/s\n", medianMs, framesMs, loopWallMs,
-                    out["frames_per_s"].get<double>());
+        std::printf("frames: median %.2f ms, first %.2f ms, total %.1f ms (loop wall %.1f ms), %.2f frames/s; set-up %.1f ms\n", medianMs,
+                    frameMs.empty() ? 0.0 : frameMs.front(), framesMs, loopWallMs, out["frames_per_s"].get<double>(), setupMs);
         std::printf("throughput: %.1f Mvoxels/s (dataset voxels / median frame), %.1f Msamples/s, %.0f fragments/frame\n",
                     out["voxels_per_s"].get<double>() * 1e-6, out["samples_per_s"].get<double>() * 1e-6,
                     out["fragments_per_frame"].get<double>());

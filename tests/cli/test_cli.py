@@ -85,6 +85,23 @@ class Render(unittest.TestCase):
             self.assertGreater(alpha[:20].sum(), 10 * alpha[20:].sum() + 1e-3)
         np.testing.assert_array_equal(images[0], images[1])
 
+    def test_chunked_hdf5_with_a_userblock_reads_the_same(self):
+        # Chunks are read with pread at HDF5's address plus the userblock: a file with one
+        # (h5py userblock_size) must give the same image as the same data without it.
+        import h5py
+        z, y, x = np.indices((20, 18, 22))
+        vol = np.sin(x * 0.4) * np.cos(y * 0.3) + z * 0.05
+        images = []
+        for name, kw in (("plain.h5", {}), ("ub.h5", {"userblock_size": 1024})):
+            h5 = path(name)
+            with h5py.File(h5, "w", **kw) as f:
+                f.create_dataset("v", data=vol.astype(np.float32), chunks=(8, 8, 8), compression="gzip", shuffle=True)
+            out = path(name + ".npy")
+            run("render", f"{h5}:/v", "-o", out, "--width", 32, "--height", 32, "--brick", 8, "--memory", 0)
+            images.append(np.load(out))
+        self.assertGreater(images[0][..., 3].max(), 0.1)
+        np.testing.assert_array_equal(images[0], images[1])
+
     def test_stats_json(self):
         stats = path("stats.json")
         run("render", f"{self.h5}:/density", "-o", path("s.png"), "--width", 32, "--height", 32,

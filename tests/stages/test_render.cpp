@@ -208,3 +208,32 @@ TEST_CASE("eight-ray packets give the scalar loop's image bit for bit")
         CHECK(maxAbsDiff(renderWith(volume, o), scalar) == 0.0);
     }
 }
+
+TEST_CASE("a recycled frame image gives the same next frame as a fresh one")
+{
+    //! Renderer::recycle hands the last image back to be filled again: nothing of the old frame
+    //! may show through (MIP and DVR leave uncovered pixels untouched, so the image is cleared).
+    const auto volume = test::MemoryVolume::constant({9, 9, 9}, 0.7f);
+    for (const auto mode : {stages::RenderMode::Dvr, stages::RenderMode::Mip}) {
+        CAPTURE(int(mode));
+        stages::RenderOptions o;
+        o.mode = mode;
+        o.camera.width = o.camera.height = 29;
+        o.transferFunction = grayRamp();
+        o.tfRange = std::make_pair(0.0, 1.0);
+        o.brickSize = 4;
+        pipeline::LocalTransport t;
+        stages::Renderer fresh(volume, o, t), reused(volume, o, t);
+        stages::CameraOptions near = o.camera, far = o.camera;
+        near.zoom = 3; // covers every pixel: the image to recycle is full
+        far.azimuth = 40;
+        far.zoom = 0.5;
+        stages::RenderResult first = reused.render(near);
+        REQUIRE(std::count(first.image.rgba.begin(), first.image.rgba.end(), 0.0f) == 0);
+        reused.recycle(std::move(first.image));
+        const stages::ImageRGBA again = reused.render(far).image;
+        const stages::ImageRGBA expected = fresh.render(far).image;
+        CHECK(std::count(expected.rgba.begin(), expected.rgba.end(), 0.0f) > 0);
+        CHECK(maxAbsDiff(again, expected) == 0.0);
+    }
+}
