@@ -1,11 +1,16 @@
 /// @file stages/dvr_packet.hpp
-/// @brief The CPU backend's DVR inner loop for eight rays at once (AVX2 gathers), doing the
+/// @brief The CPU backend's DVR inner loop for eight rays at once (AVX2), doing the
 ///        same arithmetic as hd::marchDvr's interior loop, lane by lane, in the same order:
 ///        a pixel gets the same bits from either. Host compilers only (g++ with AVX2).
 ///
 /// Each lane keeps its own segment index, so lanes skip empty macrocells, stop early and
 /// finish independently; a lane that is done just idles until the packet is done. The end
 /// segments of a ray (partial lengths, pow) stay scalar, in hd::marchDvr's code.
+///
+/// Memory access: AVX2 gathers are slow on the CPUs measured (AMD EPYC, Zen 5): per lane,
+/// the trilinear corners are four 64-bit loads (x and x + 1 of four rows) and the two
+/// transfer-function entries one 256-bit load, each turned into lanes by one 8x8 transpose
+/// (1.3-1.5x faster frames than 16 gathers per sample). Macrocell look-ups are vectorized too.
 #pragma once
 
 #if defined(__AVX2__)
@@ -30,6 +35,24 @@ struct PacketLane {
 };
 
 #if defined(VX_HAVE_DVR_PACKET)
+
+/// In-register transpose of eight rows of eight floats: afterwards m[c] holds element c of
+/// every row (row l in lane l).
+inline void transpose8(__m256 m[8])
+{
+    const __m256 t0 = _mm256_unpacklo_ps(m[0], m[1]), t1 = _mm256_unpackhi_ps(m[0], m[1]);
+    const __m256 t2 = _mm256_unpacklo_ps(m[2], m[3]), t3 = _mm256_unpackhi_ps(m[2], m[3]);
+    const __m256 t4 = _mm256_unpacklo_ps(m[4], m[5]), t5 = _mm256_unpackhi_ps(m[4], m[5]);
+    const __m256 t6 = _mm256_unpacklo_ps(m[6], m[7]), t7 = _mm256_unpackhi_ps(m[6], m[7]);
+    const __m256 s0 = _mm256_shuffle_ps(t0, t2, 0x44), s1 = _mm256_shuffle_ps(t0, t2, 0xEE);
+    const __m256 s2 = _mm256_shuffle_ps(t1, t3, 0x44), s3 = _mm256_shuffle_ps(t1, t3, 0xEE);
+    const __m256 s4 = _mm256_shuffle_ps(t4, t6, 0x44), s5 = _mm256_shuffle_ps(t4, t6, 0xEE);
+    const __m256 s6 = _mm256_shuffle_ps(t5, t7, 0x44), s7 = _mm256_shuffle_ps(t5, t7, 0xEE);
+    m[0] = _mm256_permute2f128_ps(s0, s4, 0x20), m[4] = _mm256_permute2f128_ps(s0, s4, 0x31);
+    m[1] = _mm256_permute2f128_ps(s1, s5, 0x20), m[5] = _mm256_permute2f128_ps(s1, s5, 0x31);
+    m[2] = _mm256_permute2f128_ps(s2, s6, 0x20), m[6] = _mm256_permute2f128_ps(s2, s6, 0x31);
+    m[3] = _mm256_permute2f128_ps(s3, s7, 0x20), m[7] = _mm256_permute2f128_ps(s3, s7, 0x31);
+}
 
 /// Marches the interior segments of up to eight lanes; cells.empty == nullptr: no skipping.
 /// Returns the number of samples evaluated; each lane's next/stopped/acc are updated.
@@ -72,59 +95,82 @@ inline long marchPacket(PacketLane* lanes, int count, const hd::SegmentGrid<floa
     const __m256i tcap = _mm256_set1_epi32(tf.size - 2);
     const __m256 vstopT = _mm256_set1_ps(stopT);
     const float* data = view.data;
+    const bool pairs = sx == 1; // x-neighbours adjacent in memory (not a one-voxel-wide brick)
     const float* table = tf.rgbaStep;
     long taken = 0;
 
+    // Macrocell look-up of all lanes at once (hd::MacroCells::emptyAt, same operations).
+    const bool skipping = cells.empty != nullptr;
+    const __m256 cellSize = _mm256_set1_ps(float(cells.size));
+    const __m256 big = _mm256_set1_ps(1e30f);
+    const __m256 ddirs[3] = {vdx, vdy, vdz};
+    const __m256 dinvs[3] = {_mm256_load_ps(ix_), _mm256_load_ps(iy_), _mm256_load_ps(iz_)};
+    const auto lookUp = [&](__m256 u, const __m256 p[3], __m256& exitU) {
+        const int ns[3] = {cells.nx, cells.ny, cells.nz};
+        __m256i ci[3];
+        __m256 exit = big;
+        for (int ax = 0; ax < 3; ++ax) {
+            const __m256 sc = _mm256_set1_ps(cells.scale[ax]), of = _mm256_set1_ps(cells.offset[ax]), lo = _mm256_set1_ps(cells.lo[ax]);
+            const __m256 local = _mm256_div_ps(_mm256_sub_ps(_mm256_add_ps(_mm256_mul_ps(p[ax], sc), of), lo), cellSize);
+            __m256i c = _mm256_cvttps_epi32(_mm256_floor_ps(local));
+            c = _mm256_max_epi32(zero, _mm256_min_epi32(c, _mm256_set1_epi32(ns[ax] - 1)));
+            ci[ax] = c;
+            const __m256 pos = _mm256_cmp_ps(ddirs[ax], _mm256_setzero_ps(), _CMP_GT_OQ);
+            const __m256i face = _mm256_add_epi32(c, _mm256_and_si256(one, _mm256_castps_si256(pos)));
+            const __m256 far = _mm256_div_ps(
+                _mm256_sub_ps(_mm256_add_ps(lo, _mm256_cvtepi32_ps(_mm256_mullo_epi32(face, _mm256_set1_epi32(cells.size)))), of), sc);
+            const __m256 cand = _mm256_min_ps(_mm256_add_ps(u, _mm256_mul_ps(_mm256_sub_ps(far, p[ax]), dinvs[ax])), exit);
+            exit = _mm256_blendv_ps(exit, cand, _mm256_cmp_ps(ddirs[ax], _mm256_setzero_ps(), _CMP_NEQ_OQ));
+        }
+        exitU = exit;
+        const __m256i cell = _mm256_add_epi32(
+            _mm256_mullo_epi32(_mm256_add_epi32(_mm256_mullo_epi32(ci[2], _mm256_set1_epi32(cells.ny)), ci[1]), _mm256_set1_epi32(cells.nx)), ci[0]);
+        alignas(32) std::int32_t ids[8];
+        _mm256_store_si256(reinterpret_cast<__m256i*>(ids), cell);
+        int m = 0;
+        for (int l = 0; l < 8; ++l) m |= (cells.empty[ids[l]] != 0) << l;
+        const __m256i bits = _mm256_setr_epi32(1, 2, 4, 8, 16, 32, 64, 128);
+        return _mm256_castsi256_ps(_mm256_cmpeq_epi32(_mm256_and_si256(_mm256_set1_epi32(m), bits), bits));
+    };
+    const __m256 skipBias = _mm256_set1_ps(1e-4f * g.dt), skipCap = _mm256_set1_ps(2e9f);
+
     for (;;) {
         if (_mm256_movemask_epi8(done) == -1) break;
-        const __m256 active = _mm256_castsi256_ps(_mm256_xor_si256(done, _mm256_set1_epi32(-1)));
-        const __m256 u = _mm256_add_ps(first, _mm256_mul_ps(_mm256_sub_ps(_mm256_cvtepi32_ps(vi), half), dt));
-        const __m256 px = _mm256_add_ps(vex, _mm256_mul_ps(vdx, u));
-        const __m256 py = _mm256_add_ps(vey, _mm256_mul_ps(vdy, u));
-        const __m256 pz = _mm256_add_ps(vez, _mm256_mul_ps(vdz, u));
-        __m256 sampling = active;
-        if (cells.empty != nullptr) {
-            // Lanes past their checkAt look their macrocell up, as hd::marchDvr does.
-            const __m256 look = _mm256_and_ps(active, _mm256_cmp_ps(u, checkAt, _CMP_GE_OQ));
-            const int lookMask = _mm256_movemask_ps(look);
-            if (lookMask) {
-                alignas(32) float pu[8], ppx[8], ppy[8], ppz[8];
-                _mm256_store_ps(pu, u);
-                _mm256_store_ps(ppx, px);
-                _mm256_store_ps(ppy, py);
-                _mm256_store_ps(ppz, pz);
-                alignas(32) float exitU[8], isEmpty[8];
-                _mm256_store_ps(exitU, checkAt);
-                for (int l = 0; l < 8; ++l) {
-                    isEmpty[l] = 0;
-                    if (!((lookMask >> l) & 1)) continue;
-                    hd::RaySetup<float> r;
-                    r.dir = {dx[l], dy[l], dz[l]};
-                    r.invDir = {ix_[l], iy_[l], iz_[l]};
-                    float e;
-                    const bool empty = cells.emptyAt(r, hd::Vec3f{ppx[l], ppy[l], ppz[l]}, pu[l], e);
-                    exitU[l] = e;
-                    isEmpty[l] = empty ? 1.0f : 0.0f;
-                }
-                const __m256 vexit = _mm256_load_ps(exitU);
-                const __m256 emptyLanes = _mm256_and_ps(look, _mm256_cmp_ps(_mm256_load_ps(isEmpty), _mm256_setzero_ps(), _CMP_NEQ_OQ));
+        __m256 active = _mm256_castsi256_ps(_mm256_xor_si256(done, _mm256_set1_epi32(-1)));
+        __m256 u = _mm256_add_ps(first, _mm256_mul_ps(_mm256_sub_ps(_mm256_cvtepi32_ps(vi), half), dt));
+        __m256 px = _mm256_add_ps(vex, _mm256_mul_ps(vdx, u));
+        __m256 py = _mm256_add_ps(vey, _mm256_mul_ps(vdy, u));
+        __m256 pz = _mm256_add_ps(vez, _mm256_mul_ps(vdz, u));
+        if (skipping) {
+            // Lanes past their checkAt look their macrocell up, as hd::marchDvr does; a lane in
+            // an empty cell jumps past it and looks again at once, so that it samples in this
+            // iteration all the same (its samples and their order are hd::marchDvr's).
+            __m256 look = _mm256_and_ps(active, _mm256_cmp_ps(u, checkAt, _CMP_GE_OQ));
+            while (_mm256_movemask_ps(look)) {
+                const __m256 p[3] = {px, py, pz};
+                __m256 exitU;
+                const __m256 emptyHere = lookUp(u, p, exitU);
+                const __m256 emptyLanes = _mm256_and_ps(look, emptyHere);
                 // Non-empty lanes that looked: the next look-up is at the cell's exit.
-                checkAt = _mm256_blendv_ps(checkAt, vexit, _mm256_andnot_ps(emptyLanes, look));
-                if (_mm256_movemask_ps(emptyLanes)) {
-                    alignas(32) std::int32_t iv[8];
-                    _mm256_store_si256(reinterpret_cast<__m256i*>(iv), vi);
-                    const int em = _mm256_movemask_ps(emptyLanes);
-                    for (int l = 0; l < 8; ++l) {
-                        if (!((em >> l) & 1)) continue;
-                        const float next = std::ceil((exitU[l] - 1e-4f * g.dt - g.first) / g.dt + 0.5f);
-                        const int j = next > 2e9f ? last[l] + 1 : int(next);
-                        iv[l] = j > iv[l] + 1 ? j : iv[l] + 1;
-                    }
-                    vi = _mm256_load_si256(reinterpret_cast<const __m256i*>(iv));
-                    sampling = _mm256_andnot_ps(emptyLanes, active);
-                }
+                checkAt = _mm256_blendv_ps(checkAt, exitU, _mm256_andnot_ps(emptyHere, look));
+                if (!_mm256_movemask_ps(emptyLanes)) break;
+                // First sample at or past the exit, less a hair; at least the next one.
+                const __m256 next = _mm256_ceil_ps(_mm256_add_ps(_mm256_div_ps(_mm256_sub_ps(_mm256_sub_ps(exitU, skipBias), first), dt), half));
+                __m256i j = _mm256_cvttps_epi32(next);
+                j = _mm256_castps_si256(_mm256_blendv_ps(_mm256_castsi256_ps(j), _mm256_castsi256_ps(_mm256_add_epi32(vlast, one)),
+                                                         _mm256_cmp_ps(next, skipCap, _CMP_GT_OQ)));
+                const __m256i skipped = _mm256_max_epi32(j, _mm256_add_epi32(vi, one));
+                vi = _mm256_castps_si256(_mm256_blendv_ps(_mm256_castsi256_ps(vi), _mm256_castsi256_ps(skipped), emptyLanes));
+                done = _mm256_or_si256(done, _mm256_cmpgt_epi32(vi, vlast));
+                active = _mm256_castsi256_ps(_mm256_xor_si256(done, _mm256_set1_epi32(-1)));
+                u = _mm256_add_ps(first, _mm256_mul_ps(_mm256_sub_ps(_mm256_cvtepi32_ps(vi), half), dt));
+                px = _mm256_add_ps(vex, _mm256_mul_ps(vdx, u));
+                py = _mm256_add_ps(vey, _mm256_mul_ps(vdy, u));
+                pz = _mm256_add_ps(vez, _mm256_mul_ps(vdz, u));
+                look = _mm256_and_ps(_mm256_and_ps(emptyLanes, active), _mm256_cmp_ps(u, checkAt, _CMP_GE_OQ));
             }
         }
+        const __m256 sampling = active;
         const int sampleMask = _mm256_movemask_ps(sampling);
         if (sampleMask) {
             taken += __builtin_popcount(unsigned(sampleMask));
@@ -139,9 +185,28 @@ inline long marchPacket(PacketLane* lanes, int count, const hd::SegmentGrid<floa
             __m256i base = _mm256_add_epi32(_mm256_add_epi32(_mm256_mullo_epi32(zi, vsz), _mm256_mullo_epi32(yi, vsy)), xi);
             // Idle lanes read voxel 0 of the brick (always valid) and are masked out below.
             base = _mm256_and_si256(base, _mm256_castps_si256(sampling));
-            const auto at = [&](int offset) { return _mm256_i32gather_ps(data + offset, base, 4); };
-            const __m256 v000 = at(0), v100 = at(sx), v010 = at(sy), v110 = at(sy + sx);
-            const __m256 v001 = at(sz), v101 = at(sz + sx), v011 = at(sz + sy), v111 = at(sz + sy + sx);
+            __m256 vox[8]; // v000 v100 v010 v110 v001 v101 v011 v111
+            if (pairs) {
+                // Scalar loads beat gathers here: per lane the x-neighbours (x, x + 1) of the
+                // four rows, 64 bits each, then one transpose.
+                alignas(32) std::int32_t bi[8];
+                _mm256_store_si256(reinterpret_cast<__m256i*>(bi), base);
+                for (int l = 0; l < 8; ++l) {
+                    const float* q = data + bi[l];
+                    const __m128 lo = _mm_loadh_pi(_mm_castsi128_ps(_mm_loadl_epi64(reinterpret_cast<const __m128i*>(q))),
+                                                   reinterpret_cast<const __m64*>(q + sy));
+                    const __m128 hi = _mm_loadh_pi(_mm_castsi128_ps(_mm_loadl_epi64(reinterpret_cast<const __m128i*>(q + sz))),
+                                                   reinterpret_cast<const __m64*>(q + sz + sy));
+                    vox[l] = _mm256_insertf128_ps(_mm256_castps128_ps256(lo), hi, 1);
+                }
+                transpose8(vox);
+            } else {
+                const auto at = [&](int offset) { return _mm256_i32gather_ps(data + offset, base, 4); };
+                vox[0] = at(0), vox[1] = at(sx), vox[2] = at(sy), vox[3] = at(sy + sx);
+                vox[4] = at(sz), vox[5] = at(sz + sx), vox[6] = at(sz + sy), vox[7] = at(sz + sy + sx);
+            }
+            const __m256 v000 = vox[0], v100 = vox[1], v010 = vox[2], v110 = vox[3];
+            const __m256 v001 = vox[4], v101 = vox[5], v011 = vox[6], v111 = vox[7];
             const auto lerp = [](__m256 a, __m256 b, __m256 w) { return _mm256_add_ps(a, _mm256_mul_ps(_mm256_sub_ps(b, a), w)); };
             const __m256 c00 = lerp(v000, v100, fx), c10 = lerp(v010, v110, fx);
             const __m256 c01 = lerp(v001, v101, fx), c11 = lerp(v011, v111, fx);
@@ -154,9 +219,13 @@ inline long marchPacket(PacketLane* lanes, int count, const hd::SegmentGrid<floa
             f = _mm256_and_ps(f, use);
             __m256i ti = _mm256_min_epi32(_mm256_cvttps_epi32(f), tcap);
             const __m256 w = _mm256_sub_ps(f, _mm256_cvtepi32_ps(ti));
-            const __m256i e = _mm256_slli_epi32(ti, 2);
-            const auto entry = [&](int c) { return lerp(_mm256_i32gather_ps(table + c, e, 4), _mm256_i32gather_ps(table + c + 4, e, 4), w); };
-            const __m256 r = entry(0), gg = entry(1), b = entry(2), a = entry(3);
+            // Entries i and i + 1 are eight consecutive floats: one load per lane, one transpose.
+            alignas(32) std::int32_t tis[8];
+            _mm256_store_si256(reinterpret_cast<__m256i*>(tis), ti);
+            __m256 ent[8];
+            for (int l = 0; l < 8; ++l) ent[l] = _mm256_loadu_ps(table + 4 * tis[l]);
+            transpose8(ent);
+            const __m256 r = lerp(ent[0], ent[4], w), gg = lerp(ent[1], ent[5], w), b = lerp(ent[2], ent[6], w), a = lerp(ent[3], ent[7], w);
             const __m256 wt = _mm256_and_ps(_mm256_mul_ps(vtr, a), use);
             vcr = _mm256_add_ps(vcr, _mm256_mul_ps(wt, r));
             vcg = _mm256_add_ps(vcg, _mm256_mul_ps(wt, gg));
