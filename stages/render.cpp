@@ -298,12 +298,17 @@ struct Renderer::State {
         if (o.batchBytes < 64 || o.batchBytes > (std::size_t(1) << 30)) throw InputError("--batch must be in [64, 1G] bytes");
         testHook = testHookFor(t.rank());
         chooseBackend();
+        if (useCuda && options.brickAuto) {
+            const int chunk = options.store ? options.store->chunk : 0;
+            options.brickSize = chunk > 0 ? chunk * std::max(1, (128 + chunk / 2) / chunk) : 128;
+            validate(options, geometry, dt);
+        }
         // The CUDA context, streams and the atlas are set up here, not in the first frame:
         // that frame then times what it streams (profile reports this as setup_ms).
         if (useCuda) {
             std::int64_t bricks = 1;
             for (std::size_t a = 0; a < 3; ++a)
-                bricks *= std::max<std::int64_t>(1, (geometry.dims[a] - 1 + o.brickSize - 1) / o.brickSize);
+                bricks *= std::max<std::int64_t>(1, (geometry.dims[a] - 1 + options.brickSize - 1) / options.brickSize);
             ensureCaster(bricks);
         }
     }
@@ -370,7 +375,8 @@ struct Renderer::State {
     void assignLevels(FramePlan& plan, const Camera& camera, RenderStats& stats) const
     {
         const storage::OpenedStore* store = options.store;
-        const bool statsUsable = store && options.brickSize == store->chunk && options.skipEmpty;
+        // Statistics cover whole chunks (and their high-side apron): usable for bricks of whole chunks.
+        const bool statsUsable = store && options.brickSize % store->chunk == 0 && options.skipEmpty;
         const double s0 = geometry.minSpacing();
         std::vector<BrickTask> kept;
         kept.reserve(plan.bricks.size());
@@ -504,6 +510,7 @@ RenderResult Renderer::render(const CameraOptions& cameraOptions)
         trace::ScopedSpan span("plan");
         plan = planFrame(m->geometry, m->options.brickSize, camera);
     }
+    stats.brickSize = m->options.brickSize;
     stats.bricksTotal = plan.bricksTotal;
     stats.bricksOutsideView = plan.bricksOutsideView;
     if (m->apron > 0) // --preintegrate: level-0 bricks hold their segments' ends (assignLevels widens the others)

@@ -329,7 +329,7 @@ int runProfile(const ProfileArgs& p)
         {"height", a.height},
         {"mode", a.mode},
         {"step", a.step},
-        {"brick", o.brickSize},
+        {"brick", frames.empty() ? o.brickSize : frames.front().stats.brickSize},
         {"threads", a.threads},
         {"ranks", ranks},
         {"transport", pipeline::describeTransport(&transport)},
@@ -405,7 +405,7 @@ int runProfile(const ProfileArgs& p)
     // ---- the table ----
     if (!p.quiet) {
         std::printf("%s: %d frames, %dx%d %s, brick %d, %d rank%s, orbit %g deg/frame\n", a.input.c_str(), a.frames, a.width,
-                    a.height, a.mode.c_str(), o.brickSize, ranks, ranks == 1 ? "" : "s", p.orbit);
+                    a.height, a.mode.c_str(), frames.empty() ? o.brickSize : frames.front().stats.brickSize, ranks, ranks == 1 ? "" : "s", p.orbit);
         std::printf("%-10s %8s %10s %9s %9s %9s %10s\n", "stage", "count", "total ms", "mean ms", "p50 ms", "p95 ms", "MB/s");
         for (const auto& st : stagesJson)
             std::printf("%-10s %8llu %10.2f %9.3f %9.3f %9.3f %10.1f\n", st["stage"].get<std::string>().c_str(),

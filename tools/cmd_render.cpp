@@ -84,7 +84,7 @@ nlohmann::json statsJson(const RenderArgs& a, const stages::RenderStats& s, cons
             {"height", a.height},
             {"mode", a.mode},
             {"step", a.step},
-            {"brick", a.brick},
+            {"brick", s.brickSize},
             {"value_range", {s.valueRange.first, s.valueRange.second}},
             {"bricks", {{"total", s.bricksTotal}, {"cast", s.bricksCast}, {"empty", s.bricksEmpty},
                         {"skipped_by_stats", s.bricksSkippedByStats}, {"occluded", s.bricksOccluded}, {"from_cache", s.bricksFromCache}, {"outside_view", s.bricksOutsideView},

@@ -13,6 +13,24 @@
 #include "tools/cli_util.hpp"
 
 namespace vx::cli {
+namespace {
+
+/// Chunk bytes that must stay cached for every chunk to be decoded once per frame. Bricks go
+/// front to back, and a brick's high-side apron reaches into the next chunk along each axis;
+/// the brick that owns that chunk comes about one slab of bricks earlier or later. So: two
+/// slabs of chunks across the largest face of the chunk grid, plus the loads in flight.
+std::uint64_t chunkReuseBytes(const storage::VolumeInfo& info)
+{
+    if (!info.chunk) return 0;
+    const storage::Index3& c = *info.chunk;
+    std::uint64_t g[3];
+    for (std::size_t a = 0; a < 3; ++a) g[a] = std::uint64_t((info.dims[a] + c[a] - 1) / std::max<std::int64_t>(c[a], 1));
+    const std::uint64_t face = std::max({g[0] * g[1], g[1] * g[2], g[0] * g[2]});
+    const std::uint64_t chunkBytes = std::uint64_t(c[0] * c[1] * c[2]) * storage::dtypeSize(info.dtype);
+    return chunkBytes * (2 * face + 256);
+}
+
+} // namespace
 
 void addRenderOptions(CLI::App* cmd, const std::shared_ptr<RenderArgs>& args)
 {
@@ -38,7 +56,7 @@ void addRenderOptions(CLI::App* cmd, const std::shared_ptr<RenderArgs>& args)
     cmd->add_option("--ert", args->ert, "early ray termination opacity; 1 disables it")->capture_default_str();
     cmd->add_option_function<int>(
            "--brick", [args](int v) { args->brick = v, args->brickGiven = true; },
-           "voxels per brick edge (default 64; a brick store's chunk size)");
+           "voxels per brick edge (default: 64 on the CPU, 128 on CUDA; for a brick store its chunk, on CUDA the chunk's multiple nearest 128)");
     cmd->add_option("--lod", args->lod, "level of detail of a brick store: auto (per brick) or a level number (0 = full)")
         ->capture_default_str();
     cmd->add_option("--lod-pixels", args->lodPixels, "auto LOD: the coarsest level whose voxels cover at most this many pixels")
@@ -98,6 +116,7 @@ PreparedRender prepareRender(const RenderArgs& a, int rank, const char* command)
     o.step = a.step;
     o.ert = a.ert;
     o.brickSize = a.brick;
+    o.brickAuto = !a.brickGiven;
     o.slots = a.slots;
     o.skipEmpty = !a.noEmptySkip;
     o.reference = a.reference;
@@ -152,15 +171,24 @@ PreparedRender prepareRender(const RenderArgs& a, int rank, const char* command)
     // frames then read no file.
     // Otherwise bricks stream through a chunk cache of a quarter of it.
     p.resident = std::uint64_t(p.volume->info().voxelCount()) * sizeof(float) <= memory / 2;
-    if (p.resident) {
-        o.brickCacheBytes = std::size_t(memory / 2); // bricks assembled once, kept for every frame
-    } else {
-        // A quarter of the budget, but room for the chunks that bricks in flight share
-        // (a brick's apron reaches into 7 neighbouring chunks).
-        p.volume->setCacheCapacity(std::size_t(std::max<std::uint64_t>(memory / 4, 64ull << 20)));
-        if (p.store)
-            for (std::size_t k = 1; k < p.store->levels.size(); ++k) p.store->levels[k]->setCacheCapacity(std::size_t(memory / 16));
-    }
+    // Chunk caches: room for the reuse window (chunkReuseBytes) where the budget allows, so
+    // that chunks decode once a frame (the first frame, for a resident volume); at least a
+    // quarter of the budget (a sixteenth per coarser level) when streaming.
+    const auto cacheFor = [&](const storage::VolumeInfo& info, std::uint64_t least, std::uint64_t most) {
+        return std::size_t(std::max<std::uint64_t>({least, std::min(chunkReuseBytes(info), most), 64ull << 20}));
+    };
+    const std::uint64_t room = p.resident ? memory / 2 : memory * 3 / 4; // (resident: half holds the bricks)
+    const std::size_t level0 = cacheFor(p.volume->info(), p.resident ? 0 : memory / 4, room);
+    p.volume->setCacheCapacity(level0);
+    if (p.resident) o.brickCacheBytes = std::size_t(memory / 2); // bricks assembled once, kept for every frame
+    if (p.store)
+        for (std::size_t k = 1; k < p.store->levels.size(); ++k)
+            p.store->levels[k]->setCacheCapacity(cacheFor(p.store->levels[k]->info(), p.resident ? 0 : memory / 16, room / 4));
+    if (rank == 0 && chunkReuseBytes(p.volume->info()) > level0)
+        std::fprintf(stderr, "voxstream %s: note: %s: a %llu MiB chunk cache (from --memory) is under the %llu MiB that decodes "
+                     "each chunk once a frame; chunks at brick faces decode again (raise --memory)\n",
+                     command, a.input.c_str(), (unsigned long long)(level0 >> 20),
+                     (unsigned long long)(chunkReuseBytes(p.volume->info()) >> 20));
     if (a.maxError != 0) {
         if (a.reference) throw InputError("--max-error and --reference exclude each other");
         if (!(a.maxError > 0 && a.maxError <= 1)) throw InputError("--max-error must be in (0, 1] (e.g. 0.0039 for 1/255)");
