@@ -4,8 +4,10 @@
 ///        a pixel gets the same bits from either. Host compilers only (g++ with AVX2).
 ///
 /// Each lane keeps its own segment index, so lanes skip empty macrocells, stop early and
-/// finish independently; a lane that is done just idles until the packet is done. The end
-/// segments of a ray (partial lengths, pow) stay scalar, in hd::marchDvr's code.
+/// finish independently; a lane that is done runs on, masked, until the packet is done (no
+/// address depends on an earlier sample's result, so samples overlap in the pipeline; the
+/// corners of a sample whose cells are all the previous sample's are not loaded again). The
+/// end segments of a ray (partial lengths, pow) stay scalar, in hd::marchDvr's code.
 ///
 /// Memory access: AVX2 gathers are slow on the CPUs measured (AMD EPYC, Zen 5): per lane,
 /// the trilinear corners are four 64-bit loads (x and x + 1 of four rows) and the two
@@ -133,7 +135,17 @@ inline long marchPacket(PacketLane* lanes, int count, const hd::SegmentGrid<floa
         return _mm256_castsi256_ps(_mm256_cmpeq_epi32(_mm256_and_si256(_mm256_set1_epi32(m), bits), bits));
     };
     const __m256 skipBias = _mm256_set1_ps(1e-4f * g.dt), skipCap = _mm256_set1_ps(2e9f);
+    __m256 vox[8] = {};                      // the last sample's trilinear corners, per lane
+    __m256i voxBase = _mm256_set1_epi32(-1); // their base offsets (none yet: offsets are >= 0)
 
+    // Every lane's index runs on, done or not (so that no address depends on an earlier
+    // sample's result, only the accumulators do); viOut keeps the index at which it got done.
+    __m256i viOut = vi;
+    const __m256i vlast1 = _mm256_add_epi32(vlast, one);
+    const auto finish = [&](__m256i now) {
+        viOut = _mm256_blendv_epi8(viOut, vi, _mm256_andnot_si256(done, now));
+        done = _mm256_or_si256(done, now);
+    };
     for (;;) {
         if (_mm256_movemask_epi8(done) == -1) break;
         __m256 active = _mm256_castsi256_ps(_mm256_xor_si256(done, _mm256_set1_epi32(-1)));
@@ -145,7 +157,10 @@ inline long marchPacket(PacketLane* lanes, int count, const hd::SegmentGrid<floa
             // Lanes past their checkAt look their macrocell up, as hd::marchDvr does; a lane in
             // an empty cell jumps past it and looks again at once, so that it samples in this
             // iteration all the same (its samples and their order are hd::marchDvr's).
-            __m256 look = _mm256_and_ps(active, _mm256_cmp_ps(u, checkAt, _CMP_GE_OQ));
+            // Lanes past their last segment look no more (a lane that stopped at ert still
+            // does: its index only feeds addresses, and it stays in the brick's cells).
+            const auto inRange = [&] { return _mm256_castsi256_ps(_mm256_cmpgt_epi32(vlast1, vi)); };
+            __m256 look = _mm256_and_ps(inRange(), _mm256_cmp_ps(u, checkAt, _CMP_GE_OQ));
             while (_mm256_movemask_ps(look)) {
                 const __m256 p[3] = {px, py, pz};
                 __m256 exitU;
@@ -161,13 +176,13 @@ inline long marchPacket(PacketLane* lanes, int count, const hd::SegmentGrid<floa
                                                          _mm256_cmp_ps(next, skipCap, _CMP_GT_OQ)));
                 const __m256i skipped = _mm256_max_epi32(j, _mm256_add_epi32(vi, one));
                 vi = _mm256_castps_si256(_mm256_blendv_ps(_mm256_castsi256_ps(vi), _mm256_castsi256_ps(skipped), emptyLanes));
-                done = _mm256_or_si256(done, _mm256_cmpgt_epi32(vi, vlast));
+                finish(_mm256_cmpgt_epi32(vi, vlast));
                 active = _mm256_castsi256_ps(_mm256_xor_si256(done, _mm256_set1_epi32(-1)));
                 u = _mm256_add_ps(first, _mm256_mul_ps(_mm256_sub_ps(_mm256_cvtepi32_ps(vi), half), dt));
                 px = _mm256_add_ps(vex, _mm256_mul_ps(vdx, u));
                 py = _mm256_add_ps(vey, _mm256_mul_ps(vdy, u));
                 pz = _mm256_add_ps(vez, _mm256_mul_ps(vdz, u));
-                look = _mm256_and_ps(_mm256_and_ps(emptyLanes, active), _mm256_cmp_ps(u, checkAt, _CMP_GE_OQ));
+                look = _mm256_and_ps(_mm256_and_ps(emptyLanes, inRange()), _mm256_cmp_ps(u, checkAt, _CMP_GE_OQ));
             }
         }
         const __m256 sampling = active;
@@ -183,10 +198,17 @@ inline long marchPacket(PacketLane* lanes, int count, const hd::SegmentGrid<floa
             const __m256 fx = _mm256_sub_ps(x, _mm256_cvtepi32_ps(xi)), fy = _mm256_sub_ps(y, _mm256_cvtepi32_ps(yi)),
                          fz = _mm256_sub_ps(z, _mm256_cvtepi32_ps(zi));
             __m256i base = _mm256_add_epi32(_mm256_add_epi32(_mm256_mullo_epi32(zi, vsz), _mm256_mullo_epi32(yi, vsy)), xi);
-            // Idle lanes read voxel 0 of the brick (always valid) and are masked out below.
-            base = _mm256_and_si256(base, _mm256_castps_si256(sampling));
-            __m256 vox[8]; // v000 v100 v010 v110 v001 v101 v011 v111
-            if (pairs) {
+            // Lanes that are done sample on (inside the brick: the cell indices are clamped)
+            // and are masked out below; not masking their addresses keeps the loads of the
+            // next sample independent of this one's result.
+            // v000 v100 v010 v110 v001 v101 v011 v111 of every lane; kept across samples: when
+            // no lane changed cell (a step of half a voxel stays in one cell about every other
+            // sample) the corners are those of the previous sample, not loaded again.
+            const bool sameCells = _mm256_movemask_epi8(_mm256_cmpeq_epi32(base, voxBase)) == -1;
+            voxBase = base;
+            if (sameCells) {
+                // vox[] still holds these corners
+            } else if (pairs) {
                 // Scalar loads beat gathers here: per lane the x-neighbours (x, x + 1) of the
                 // four rows, 64 bits each, then one transpose.
                 alignas(32) std::int32_t bi[8];
@@ -216,7 +238,7 @@ inline long marchPacket(PacketLane* lanes, int count, const hd::SegmentGrid<floa
             const __m256 use = _mm256_and_ps(sampling, _mm256_cmp_ps(_mm256_sub_ps(v, v), _mm256_setzero_ps(), _CMP_EQ_OQ));
             __m256 f = _mm256_mul_ps(_mm256_sub_ps(v, tlo), tscale);
             f = _mm256_min_ps(_mm256_max_ps(f, _mm256_setzero_ps()), tmax);
-            f = _mm256_and_ps(f, use);
+            // NaN v: max gives its second operand, 0; +-Inf are clamped: a valid entry always.
             __m256i ti = _mm256_min_epi32(_mm256_cvttps_epi32(f), tcap);
             const __m256 w = _mm256_sub_ps(f, _mm256_cvtepi32_ps(ti));
             // Entries i and i + 1 are eight consecutive floats: one load per lane, one transpose.
@@ -233,13 +255,12 @@ inline long marchPacket(PacketLane* lanes, int count, const hd::SegmentGrid<floa
             vtr = _mm256_blendv_ps(vtr, _mm256_sub_ps(vtr, wt), use);
             const __m256i stopNow = _mm256_castps_si256(_mm256_and_ps(use, _mm256_cmp_ps(vtr, vstopT, _CMP_LE_OQ)));
             vstop = _mm256_blendv_epi8(vstop, vi, stopNow);
-            done = _mm256_or_si256(done, stopNow);
-            vi = _mm256_add_epi32(vi, _mm256_and_si256(one, _mm256_castps_si256(sampling)));
+            vi = _mm256_add_epi32(vi, one);
+            finish(_mm256_or_si256(stopNow, _mm256_cmpgt_epi32(vi, vlast)));
         }
-        done = _mm256_or_si256(done, _mm256_cmpgt_epi32(vi, vlast));
     }
     alignas(32) std::int32_t outI[8], outStop[8];
-    _mm256_store_si256(reinterpret_cast<__m256i*>(outI), vi);
+    _mm256_store_si256(reinterpret_cast<__m256i*>(outI), viOut);
     _mm256_store_si256(reinterpret_cast<__m256i*>(outStop), vstop);
     _mm256_store_ps(cr, vcr);
     _mm256_store_ps(cg, vcg);
