@@ -22,6 +22,7 @@
 
 #include <cmath>
 #include <cstdint>
+#include <vector>
 
 #include "gpu/hd/raycast.hpp"
 
@@ -34,6 +35,33 @@ struct PacketLane {
     int last = -1;         ///< last interior segment it may take (inclusive)
     int stopped = -1;      ///< segment where it reached ert, or -1
     float acc[4] = {0, 0, 0, 1}; ///< premultiplied rgb, transmittance
+};
+
+/// Transfer-function entries for marchPacket: per entry i < size - 1 eight floats, 32-byte
+/// aligned (one aligned load, never split across cache lines): rgbaStep[i] and
+/// rgbaStep[i + 1] - rgbaStep[i] (the difference hd::TfTable::classifyStep computes).
+class PacketTable {
+public:
+    explicit PacketTable(const hd::TfTable& tf)
+    {
+        const int n = tf.rgbaStep && tf.size > 1 ? tf.size - 1 : 0;
+        m_store.assign(std::size_t(n) * 8 + 8, 0.0f);
+        const std::size_t misalign = (reinterpret_cast<std::uintptr_t>(m_store.data()) / sizeof(float)) % 8;
+        m_data = m_store.data() + (misalign ? 8 - misalign : 0);
+        for (int i = 0; i < n; ++i)
+            for (int c = 0; c < 4; ++c) {
+                const float e0 = tf.rgbaStep[4 * i + c], e1 = tf.rgbaStep[4 * i + 4 + c];
+                m_data[8 * i + c] = e0;
+                m_data[8 * i + 4 + c] = e1 - e0;
+            }
+    }
+    PacketTable(const PacketTable&) = delete; // m_data points into m_store
+    PacketTable& operator=(const PacketTable&) = delete;
+    const float* data() const noexcept { return m_data; }
+
+private:
+    std::vector<float> m_store;
+    float* m_data = nullptr;
 };
 
 #if defined(VX_HAVE_DVR_PACKET)
@@ -57,10 +85,11 @@ inline void transpose8(__m256 m[8])
 }
 
 /// Marches the interior segments of up to eight lanes; cells.empty == nullptr: no skipping.
+/// tfPairs: PacketTable(tf).data().
 /// Returns the number of samples evaluated; each lane's next/stopped/acc are updated.
 /// The brick's voxel offsets must fit in int32 (see packetFits).
 inline long marchPacket(PacketLane* lanes, int count, const hd::SegmentGrid<float>& g, const hd::BrickView& view,
-                        const hd::TfTable& tf, float stopT, const hd::MacroCells& cells)
+                        const hd::TfTable& tf, const float* tfPairs, float stopT, const hd::MacroCells& cells)
 {
     alignas(32) float ex[8], ey[8], ez[8], dx[8], dy[8], dz[8], ix_[8], iy_[8], iz_[8];
     alignas(32) std::int32_t idx[8], last[8];
@@ -98,12 +127,22 @@ inline long marchPacket(PacketLane* lanes, int count, const hd::SegmentGrid<floa
     const __m256 vstopT = _mm256_set1_ps(stopT);
     const float* data = view.data;
     const bool pairs = sx == 1; // x-neighbours adjacent in memory (not a one-voxel-wide brick)
-    const float* table = tf.rgbaStep;
+    const float* table = tfPairs;
     long taken = 0;
 
     // Macrocell look-up of all lanes at once (hd::MacroCells::emptyAt, same operations).
     const bool skipping = cells.empty != nullptr;
     const __m256 cellSize = _mm256_set1_ps(float(cells.size));
+    // x / d for a power of two d is x * (1 / d) exactly (both round the same real number),
+    // and a multiply is cheaper: the cell size and the level scales are powers of two.
+    const auto pow2 = [](float d) {
+        int e;
+        return d != 0 && std::isfinite(d) && std::frexp(d, &e) == 0.5f && std::isnormal(1.0f / d);
+    };
+    const bool cellPow2 = pow2(float(cells.size));
+    const __m256 cellInv = _mm256_set1_ps(1.0f / float(cells.size));
+    const bool scalePow2 = pow2(cells.scale[0]) && pow2(cells.scale[1]) && pow2(cells.scale[2]);
+    const auto quot = [](__m256 x, __m256 d, bool exact, __m256 inv) { return exact ? _mm256_mul_ps(x, inv) : _mm256_div_ps(x, d); };
     const __m256 big = _mm256_set1_ps(1e30f);
     const __m256 ddirs[3] = {vdx, vdy, vdz};
     const __m256 dinvs[3] = {_mm256_load_ps(ix_), _mm256_load_ps(iy_), _mm256_load_ps(iz_)};
@@ -113,14 +152,15 @@ inline long marchPacket(PacketLane* lanes, int count, const hd::SegmentGrid<floa
         __m256 exit = big;
         for (int ax = 0; ax < 3; ++ax) {
             const __m256 sc = _mm256_set1_ps(cells.scale[ax]), of = _mm256_set1_ps(cells.offset[ax]), lo = _mm256_set1_ps(cells.lo[ax]);
-            const __m256 local = _mm256_div_ps(_mm256_sub_ps(_mm256_add_ps(_mm256_mul_ps(p[ax], sc), of), lo), cellSize);
+            const __m256 local = quot(_mm256_sub_ps(_mm256_add_ps(_mm256_mul_ps(p[ax], sc), of), lo), cellSize, cellPow2, cellInv);
             __m256i c = _mm256_cvttps_epi32(_mm256_floor_ps(local));
             c = _mm256_max_epi32(zero, _mm256_min_epi32(c, _mm256_set1_epi32(ns[ax] - 1)));
             ci[ax] = c;
             const __m256 pos = _mm256_cmp_ps(ddirs[ax], _mm256_setzero_ps(), _CMP_GT_OQ);
             const __m256i face = _mm256_add_epi32(c, _mm256_and_si256(one, _mm256_castps_si256(pos)));
-            const __m256 far = _mm256_div_ps(
-                _mm256_sub_ps(_mm256_add_ps(lo, _mm256_cvtepi32_ps(_mm256_mullo_epi32(face, _mm256_set1_epi32(cells.size)))), of), sc);
+            const __m256 far = quot(
+                _mm256_sub_ps(_mm256_add_ps(lo, _mm256_cvtepi32_ps(_mm256_mullo_epi32(face, _mm256_set1_epi32(cells.size)))), of), sc,
+                scalePow2, _mm256_set1_ps(1.0f / cells.scale[ax]));
             const __m256 cand = _mm256_min_ps(_mm256_add_ps(u, _mm256_mul_ps(_mm256_sub_ps(far, p[ax]), dinvs[ax])), exit);
             exit = _mm256_blendv_ps(exit, cand, _mm256_cmp_ps(ddirs[ax], _mm256_setzero_ps(), _CMP_NEQ_OQ));
         }
@@ -245,9 +285,12 @@ inline long marchPacket(PacketLane* lanes, int count, const hd::SegmentGrid<floa
             alignas(32) std::int32_t tis[8];
             _mm256_store_si256(reinterpret_cast<__m256i*>(tis), ti);
             __m256 ent[8];
-            for (int l = 0; l < 8; ++l) ent[l] = _mm256_loadu_ps(table + 4 * tis[l]);
+            for (int l = 0; l < 8; ++l) ent[l] = _mm256_load_ps(table + 8 * tis[l]);
             transpose8(ent);
-            const __m256 r = lerp(ent[0], ent[4], w), gg = lerp(ent[1], ent[5], w), b = lerp(ent[2], ent[6], w), a = lerp(ent[3], ent[7], w);
+            // a + (b - a) w with b - a from the table (the same float as computed here)
+            const auto lerpD = [](__m256 e, __m256 d, __m256 t) { return _mm256_add_ps(e, _mm256_mul_ps(d, t)); };
+            const __m256 r = lerpD(ent[0], ent[4], w), gg = lerpD(ent[1], ent[5], w), b = lerpD(ent[2], ent[6], w),
+                         a = lerpD(ent[3], ent[7], w);
             const __m256 wt = _mm256_and_ps(_mm256_mul_ps(vtr, a), use);
             vcr = _mm256_add_ps(vcr, _mm256_mul_ps(wt, r));
             vcg = _mm256_add_ps(vcg, _mm256_mul_ps(wt, gg));

@@ -394,7 +394,8 @@ public:
     using Value = hd::DvrFragment;
 
     /// ctx.opaqueU must hold width * height entries, all +inf at the start of the frame.
-    DvrMapper(const FrameContext& ctx, MapperCounters& counters) : m_ctx(ctx), m_counters(counters), m_opaqueU(ctx.opaqueU)
+    DvrMapper(const FrameContext& ctx, MapperCounters& counters)
+        : m_ctx(ctx), m_counters(counters), m_opaqueU(ctx.opaqueU), m_packetTable(ctx.tf)
     {
         VX_CHECK(m_opaqueU != nullptr);
     }
@@ -502,7 +503,7 @@ private:
 #if defined(VX_HAVE_DVR_PACKET)
                     if (packets) {
                         if constexpr (std::is_same_v<Sampler, hd::BrickView>) {
-                            samples += marchPacket(lanes, lanesHere, c.grid, view, c.tf, c.stopT, cells);
+                            samples += marchPacket(lanes, lanesHere, c.grid, view, c.tf, m_packetTable.data(), c.stopT, cells);
                         }
                         for (int l = 0; l < lanesHere; ++l) {
                             PacketLane& lane = lanes[l];
@@ -522,9 +523,12 @@ private:
                             const int n = ns[l];
                             const hd::SegmentGrid<float>& grid = grids[l];
                             const float u = 0.5f * (grid.start(lane.stopped) + grid.end(lane.stopped, n, lane.ray->length));
+                            // A plain store, not a compare-exchange loop (a locked instruction per
+                            // stopped ray): a race with another brick may keep the larger of two
+                            // values, which culls less but still only what lies behind a
+                            // terminated fragment, so the image is the same.
                             std::atomic<float>& opaque = m_opaqueU[key];
-                            float prev = opaque.load(std::memory_order_relaxed);
-                            while (u < prev && !opaque.compare_exchange_weak(prev, u, std::memory_order_relaxed)) {}
+                            if (u < opaque.load(std::memory_order_relaxed)) opaque.store(u, std::memory_order_relaxed);
                         }
                         if (!(lane.acc[3] < 1.0f)) continue; // nothing absorbed: no fragment
                         const std::uint32_t seq = std::uint32_t(as[l]) | (lane.stopped >= 0 ? kTerminated : 0u);
@@ -543,6 +547,7 @@ private:
     const FrameContext& m_ctx;
     MapperCounters& m_counters;
     std::atomic<float>* m_opaqueU; ///< FrameContext::opaqueU
+    PacketTable m_packetTable;     ///< ctx.tf for the packet loop
 };
 
 /// Premultiplied RGBA of one pixel.
