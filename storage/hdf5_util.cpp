@@ -237,16 +237,13 @@ void datasetWrite(hid_t dset, hid_t memType, hid_t memSpace, hid_t fileSpace, co
     check(H5Dwrite(dset, memType, memSpace, fileSpace, H5P_DEFAULT, buf), "H5Dwrite", context);
 }
 
-ChunkLocation datasetChunkLocation(hid_t dset, const std::vector<hsize_t>& offset, std::size_t maxBytes,
-                                   std::string_view context)
+bool datasetReadChunk(hid_t dset, const std::vector<hsize_t>& offset, std::vector<std::byte>& raw,
+                      std::uint32_t& filterMask, std::size_t maxBytes, std::string_view context)
 {
     Lock lock;
-    unsigned mask = 0;
-    haddr_t address = HADDR_UNDEF;
     hsize_t size = 0;
-    check(H5Dget_chunk_info_by_coord(dset, offset.data(), &mask, &address, &size), "H5Dget_chunk_info_by_coord", context);
-    ChunkLocation loc;
-    if (address == HADDR_UNDEF || size == 0) return loc;
+    check(H5Dget_chunk_storage_size(dset, offset.data(), &size), "H5Dget_chunk_storage_size", context);
+    if (size == 0) return false;
     const auto where = [&] {
         std::string at = std::string(context) + ": chunk at (";
         for (std::size_t i = offset.size(); i-- > 0;) at += std::to_string(offset[i]) + (i > 0 ? ", " : ")");
@@ -256,31 +253,25 @@ ChunkLocation datasetChunkLocation(hid_t dset, const std::vector<hsize_t>& offse
         throw InputError(where() + ": the chunk index says " + std::to_string(size) + " stored bytes, more than its " +
                          std::to_string(maxBytes) + " may take (corrupt file)");
     }
-    // The index is part of the file: a chunk placed past the end of it is a truncated or
-    // corrupt file, reported as such rather than as whatever the read would fail with.
+    // The index is part of the file: a chunk larger than the file is a truncated or corrupt
+    // file, reported as such rather than as whatever the read would fail with (a chunk placed
+    // past the end fails in H5Dread_chunk, which the caller reports as corrupt).
     const hid_t file = H5Iget_file_id(dset);
     hsize_t fileSize = 0;
     const herr_t sized = file < 0 ? herr_t(-1) : H5Fget_filesize(file, &fileSize);
     if (file >= 0) H5Idec_ref(file); // only fails for an id that is not ours, which this is
     check(sized, "H5Fget_filesize", context);
-    if (address > fileSize || size > fileSize - address) {
-        throw InputError(where() + ": stored at bytes " + std::to_string(address) + ".." + std::to_string(address + size) +
-                         ", past the end of the file (" + std::to_string(fileSize) + " bytes): truncated or corrupt");
+    if (size > fileSize) {
+        throw InputError(where() + ": the chunk index says " + std::to_string(size) + " stored bytes, more than the file's " +
+                         std::to_string(fileSize) + ": truncated or corrupt");
     }
-    loc.stored = true;
-    loc.fileOffset = address;
-    loc.size = std::size_t(size);
-    loc.filterMask = mask;
-    return loc;
-}
-
-std::uint64_t fileBaseOffset(hid_t file, std::string_view context)
-{
-    Lock lock;
-    Id fcpl = checkId(H5Fget_create_plist(file), "H5Fget_create_plist", context);
-    hsize_t userblock = 0;
-    check(H5Pget_userblock(fcpl.get(), &userblock), "H5Pget_userblock", context);
-    return userblock;
+    // Callers pass a buffer they reuse: resize() only grows it the first times (a fresh
+    // buffer would be zero-filled and faulted in page by page while the lock is held).
+    raw.resize(static_cast<std::size_t>(size));
+    std::uint32_t filters = 0;
+    check(H5Dread_chunk(dset, H5P_DEFAULT, offset.data(), &filters, raw.data()), "H5Dread_chunk", context);
+    filterMask = filters;
+    return true;
 }
 
 // ---- dataspaces ----

@@ -92,24 +92,15 @@ void datasetRead(hid_t dset, hid_t memType, hid_t memSpace, hid_t fileSpace, voi
 void datasetWrite(hid_t dset, hid_t memType, hid_t memSpace, hid_t fileSpace, const void* buf,
                   std::string_view context);
 
-/// Where the chunk whose first element is at offset (dataset order, z y x) is stored.
-struct ChunkLocation {
-    bool stored = false;        ///< false: never written (all fill value)
-    std::uint64_t fileOffset = 0; ///< byte offset in the file (HDF5's address plus the userblock)
-    std::size_t size = 0;       ///< stored (still filtered) bytes
-    std::uint32_t filterMask = 0;
-};
-
-/// The chunk index lookup (H5Dget_chunk_info_by_coord) under the storage lock; the caller
-/// then reads the bytes with pread, outside it, so that reads of many threads overlap
-/// (H5Dread_chunk would hold the one HDF5 lock for the whole copy). The index is checked
-/// before it is trusted: a stored size above maxBytes, or a chunk reaching past the end of the
-/// file, is a vx::InputError naming the chunk.
-ChunkLocation datasetChunkLocation(hid_t dset, const std::vector<hsize_t>& offset, std::size_t maxBytes,
-                                   std::string_view context);
-
-/// Bytes before HDF5's address 0 in a file (its userblock; 0 for most files).
-std::uint64_t fileBaseOffset(hid_t file, std::string_view context);
+/// Raw bytes of the chunk whose first element is at offset (dataset order, z y x) as stored:
+/// still compressed, with the chunk's filter mask (H5Dget_chunk_storage_size + H5Dread_chunk
+/// under one lock: both find the chunk through the chunk index; H5Dget_chunk_info_by_coord,
+/// which also gives the address, walks every chunk in HDF5 1.10 (1.1 ms a call at 32768
+/// chunks), so it is never used per chunk). Returns false for a chunk never written (all fill
+/// value). The stored size is checked before anything is allocated: above maxBytes, or beyond
+/// the file's size, is a vx::InputError naming the chunk (corrupt file).
+bool datasetReadChunk(hid_t dset, const std::vector<hsize_t>& offset, std::vector<std::byte>& raw,
+                      std::uint32_t& filterMask, std::size_t maxBytes, std::string_view context);
 
 // ---- dataspaces ----
 Id spaceCreateSimple(const std::vector<hsize_t>& dims, std::string_view context);

@@ -1,6 +1,5 @@
 // HDF5 back-end: a 3-D numeric dataset read through hyperslabs (HDF5 converts to float32),
 // and a chunked dataset written slab by slab under a temporary name.
-#include <fcntl.h>
 #include <unistd.h>
 
 #include <algorithm>
@@ -21,7 +20,6 @@
 #include "storage/codec.hpp"
 #include "storage/dtype.hpp"
 #include "storage/hdf5_util.hpp"
-#include "storage/posix_file.hpp"
 #include "storage/volume_detail.hpp"
 
 namespace vx::storage::detail {
@@ -216,8 +214,6 @@ private:
     std::string m_missingFilter; ///< a filter HDF5 cannot apply here; reads will fail
     h5::Id m_file;
     h5::Id m_dset;
-    posix::Fd m_fd;             ///< the same file, for lock-free chunk reads
-    std::uint64_t m_fileBase = 0; ///< userblock bytes before HDF5's address 0
     std::vector<FilterStep> m_pipeline;
     bool m_fastPath = false;
     bool m_nativeOrder = true; ///< stored little-endian (or one byte): chunk bytes convert as they are
@@ -277,11 +273,6 @@ void Hdf5VolumeSource::openFile(const std::string& file)
     } catch (const Error& e) {
         throw InputError(std::string(e.what()));
     }
-    // Chunk bytes are read with pread on a descriptor of our own (HDF5's sec2 driver keeps
-    // the file as one plain file): no lock, so the reads of every thread overlap.
-    m_fileBase = h5::fileBaseOffset(m_file.get(), m_info.name);
-    m_fd = posix::Fd(::open(file.c_str(), O_RDONLY | O_CLOEXEC));
-    if (m_fd.get() < 0) throw InputError(file + ": cannot open (" + std::strerror(errno) + ")");
 }
 
 void Hdf5VolumeSource::checkPath(const std::string& dataset)
@@ -499,18 +490,17 @@ void Hdf5VolumeSource::loadChunk(const Index3& ci, std::uint64_t key, ChunkCache
     const Index3& C = *m_info.chunk;
     const std::size_t elem = dtypeSize(m_info.dtype);
     const std::size_t bytes = std::size_t(C[0] * C[1] * C[2]) * elem;
-    thread_local std::vector<std::byte> raw; // reused across chunks (resize below)
+    thread_local std::vector<std::byte> raw; // reused: see h5::datasetReadChunk
     std::uint32_t mask = 0;
     const std::vector<hsize_t> offset{hsize_t(ci[2] * C[2]), hsize_t(ci[1] * C[1]), hsize_t(ci[0] * C[0])};
     bool stored = false;
     {
         pipeline::trace::ScopedSpan span("read", std::int64_t(key), 0);
-        h5::ChunkLocation loc;
         // Stored bytes beyond what the chunk decodes to, plus compressors' worst-case growth
         // (zstd and deflate add well under 1%, and HDF5 stores a chunk its filters expanded
         // unfiltered), mean a corrupt chunk index.
         try {
-            loc = h5::datasetChunkLocation(m_dset.get(), offset, bytes + bytes / 8 + (64u << 10), m_info.name);
+            stored = h5::datasetReadChunk(m_dset.get(), offset, raw, mask, bytes + bytes / 8 + (64u << 10), m_info.name);
         } catch (const InputError&) {
             throw;
         } catch (const Error& e) {
@@ -519,14 +509,6 @@ void Hdf5VolumeSource::loadChunk(const Index3& ci, std::uint64_t key, ChunkCache
             // the errno) is a failure of the system.
             if (std::string_view(e.what()).find("errno") != std::string_view::npos) throw;
             throw InputError(std::string(e.what()) + " (corrupt file?)");
-        }
-        stored = loc.stored;
-        if (stored) {
-            // A reused buffer: resize() only grows it the first times (a fresh one would be
-            // zero-filled and faulted in page by page). A short read is a truncated file.
-            raw.resize(loc.size);
-            mask = loc.filterMask;
-            posix::preadAll(m_fd.get(), raw.data(), loc.size, std::int64_t(m_fileBase + loc.fileOffset), m_info.name);
         }
         span.setBytes(raw.size());
     }
