@@ -30,14 +30,18 @@ hd::VolumeFrame<double> VolumeGeometry::frame() const
 
 double VolumeGeometry::minSpacing() const { return std::min({spacing[0], spacing[1], spacing[2]}); }
 
+storage::Index3 brickGrid(const VolumeGeometry& volume, int brickSize)
+{
+    storage::Index3 grid{};
+    for (std::size_t a = 0; a < 3; ++a) grid[a] = std::max<std::int64_t>(1, (volume.dims[a] - 1 + brickSize - 1) / brickSize);
+    return grid;
+}
+
 FramePlan planFrame(const VolumeGeometry& volume, int brickSize, const Camera& camera)
 {
     if (brickSize < 1) throw InputError("--brick must be at least 1");
     FramePlan plan;
-    for (int a = 0; a < 3; ++a) {
-        const std::int64_t cells = volume.dims[std::size_t(a)] - 1;
-        plan.grid[std::size_t(a)] = std::max<std::int64_t>(1, (cells + brickSize - 1) / brickSize);
-    }
+    plan.grid = brickGrid(volume, brickSize);
     plan.bricksTotal = plan.grid[0] * plan.grid[1] * plan.grid[2];
     const int W = camera.width(), H = camera.height();
     for (std::int64_t bz = 0; bz < plan.grid[2]; ++bz)

@@ -56,4 +56,7 @@ struct FramePlan {
 /// @throw vx::InputError for brickSize < 1.
 FramePlan planFrame(const VolumeGeometry& volume, int brickSize, const Camera& camera);
 
+/// Bricks per axis of brickSize voxel cells (at least one; the last one takes the remainder).
+storage::Index3 brickGrid(const VolumeGeometry& volume, int brickSize);
+
 } // namespace vx::stages

@@ -234,7 +234,7 @@ struct Renderer::State {
     bool useCuda = false;
     bool reduceOnGpu = false;
     int device = 0;
-    std::unique_ptr<gpu::Caster> caster; ///< made by the first frame (it needs the brick grid)
+    std::unique_ptr<gpu::Caster> caster; ///< made with the renderer (useCuda)
     std::unique_ptr<GpuDvrJob> gpuDvr;
     std::unique_ptr<GpuMipJob> gpuMip;
     std::vector<unsigned char> residentFlags;
@@ -306,10 +306,8 @@ struct Renderer::State {
         // The CUDA context, streams and the atlas are set up here, not in the first frame:
         // that frame then times what it streams (profile reports this as setup_ms).
         if (useCuda) {
-            std::int64_t bricks = 1;
-            for (std::size_t a = 0; a < 3; ++a)
-                bricks *= std::max<std::int64_t>(1, (geometry.dims[a] - 1 + options.brickSize - 1) / options.brickSize);
-            ensureCaster(bricks);
+            const storage::Index3 grid = brickGrid(geometry, options.brickSize); // (validated: at most 4M bricks)
+            makeCaster(grid[0] * grid[1] * grid[2]);
         }
     }
 
@@ -353,9 +351,8 @@ struct Renderer::State {
         reduceOnGpu = options.reduceOn == R::Gpu || (options.reduceOn == R::Auto && transport.size() == 1);
     }
 
-    void ensureCaster(std::int64_t bricksTotal)
+    void makeCaster(std::int64_t bricksTotal)
     {
-        if (caster) return;
         gpu::CasterConfig c;
         c.device = device;
         c.streams = options.streams;
@@ -610,7 +607,6 @@ RenderResult Renderer::render(const CameraOptions& cameraOptions)
     };
 
     if (m->useCuda) {
-        m->ensureCaster(plan.bricksTotal);
         stats.backend = "cuda";
         stats.device = m->caster->describe();
         gpu::FrameSetup frame;
