@@ -84,6 +84,17 @@ inline void transpose8(__m256 m[8])
     m[3] = _mm256_permute2f128_ps(s3, s7, 0x20), m[7] = _mm256_permute2f128_ps(s3, s7, 0x31);
 }
 
+/// Two 4x4 transposes, one per 128-bit half: r[k] holds row k in its low half and row
+/// k + 4 in its high half; afterwards r[c] holds element c of rows 0-3 (low) and 4-7 (high),
+/// that is of every row in lane order.
+inline void transpose4x2(__m256 r[4])
+{
+    const __m256 t0 = _mm256_unpacklo_ps(r[0], r[1]), t1 = _mm256_unpackhi_ps(r[0], r[1]);
+    const __m256 t2 = _mm256_unpacklo_ps(r[2], r[3]), t3 = _mm256_unpackhi_ps(r[2], r[3]);
+    r[0] = _mm256_shuffle_ps(t0, t2, 0x44), r[1] = _mm256_shuffle_ps(t0, t2, 0xEE);
+    r[2] = _mm256_shuffle_ps(t1, t3, 0x44), r[3] = _mm256_shuffle_ps(t1, t3, 0xEE);
+}
+
 /// Marches the interior segments of up to eight lanes; cells.empty == nullptr: no skipping.
 /// tfPairs: PacketTable(tf).data().
 /// Returns the number of samples evaluated; each lane's next/stopped/acc are updated.
@@ -177,9 +188,6 @@ inline long marchPacket(PacketLane* lanes, int count, const hd::SegmentGrid<floa
     const __m256 skipBias = _mm256_set1_ps(1e-4f * g.dt), skipCap = _mm256_set1_ps(2e9f);
     __m256 vox[8] = {};                      // the last sample's trilinear corners, per lane
     __m256i voxBase = _mm256_set1_epi32(-1); // their base offsets (none yet: offsets are >= 0)
-    bool haveVox = false;                    // vox[] holds the corners at voxBase (pairs loads)
-    // z-slice neighbours (not used for one-slice-thick bricks, sz 0)
-    const __m256i vszUp = _mm256_set1_epi32(sz), vszDown = _mm256_set1_epi32(-sz);
 
     // Every lane's index runs on, done or not (so that no address depends on an earlier
     // sample's result, only the accumulators do); viOut keeps the index at which it got done.
@@ -247,57 +255,28 @@ inline long marchPacket(PacketLane* lanes, int count, const hd::SegmentGrid<floa
             // v000 v100 v010 v110 v001 v101 v011 v111 of every lane; kept across samples: when
             // no lane changed cell (a step of half a voxel stays in one cell about every other
             // sample) the corners are those of the previous sample, not loaded again.
-            const __m256i delta = _mm256_sub_epi32(base, voxBase);
-            const __m256i stay = _mm256_cmpeq_epi32(delta, zero);
-            const bool sameCells = _mm256_movemask_epi8(stay) == -1;
-            // Every lane in its last cell or in the one a z-slice on (up) or back (down): half
-            // of the corners are the last sample's other plane, only the new plane is loaded.
-            const __m256i up = _mm256_cmpeq_epi32(delta, vszUp), down = _mm256_cmpeq_epi32(delta, vszDown);
-            const bool shiftUp = haveVox && sz != 0 && _mm256_movemask_epi8(_mm256_or_si256(stay, up)) == -1;
-            const bool shiftDown = haveVox && sz != 0 && !shiftUp && _mm256_movemask_epi8(_mm256_or_si256(stay, down)) == -1;
+            const bool sameCells = _mm256_movemask_epi8(_mm256_cmpeq_epi32(base, voxBase)) == -1;
             voxBase = base;
             if (sameCells) {
                 // vox[] still holds these corners
-            } else if (pairs && (shiftUp || shiftDown)) {
-                // Lanes that stayed reload the plane they have (the same floats).
-                alignas(32) std::int32_t bi[8];
-                _mm256_store_si256(reinterpret_cast<__m256i*>(bi), base);
-                const float* plane = data + (shiftUp ? sz : 0);
-                const auto row = [&](int l) {
-                    const float* q = plane + bi[l];
-                    return _mm_loadh_pi(_mm_castsi128_ps(_mm_loadl_epi64(reinterpret_cast<const __m128i*>(q))),
-                                        reinterpret_cast<const __m64*>(q + sy));
-                };
-                // Lane l in the low half, lane l + 4 in the high half: a 4x4 transpose per half
-                // leaves lanes in order.
-                __m256 rw[4];
-                for (int l = 0; l < 4; ++l) rw[l] = _mm256_insertf128_ps(_mm256_castps128_ps256(row(l)), row(l + 4), 1);
-                const __m256 t0 = _mm256_unpacklo_ps(rw[0], rw[1]), t1 = _mm256_unpackhi_ps(rw[0], rw[1]);
-                const __m256 t2 = _mm256_unpacklo_ps(rw[2], rw[3]), t3 = _mm256_unpackhi_ps(rw[2], rw[3]);
-                const __m256 c[4] = {_mm256_shuffle_ps(t0, t2, 0x44), _mm256_shuffle_ps(t0, t2, 0xEE), _mm256_shuffle_ps(t1, t3, 0x44),
-                                     _mm256_shuffle_ps(t1, t3, 0xEE)};
-                if (shiftUp) {
-                    const __m256 m = _mm256_castsi256_ps(up);
-                    for (int k = 0; k < 4; ++k) vox[k] = _mm256_blendv_ps(vox[k], vox[k + 4], m), vox[k + 4] = c[k];
-                } else {
-                    const __m256 m = _mm256_castsi256_ps(down);
-                    for (int k = 0; k < 4; ++k) vox[k + 4] = _mm256_blendv_ps(vox[k + 4], vox[k], m), vox[k] = c[k];
-                }
             } else if (pairs) {
                 // Scalar loads beat gathers here: per lane the x-neighbours (x, x + 1) of the
                 // four rows, 64 bits each, then one transpose.
                 alignas(32) std::int32_t bi[8];
                 _mm256_store_si256(reinterpret_cast<__m256i*>(bi), base);
-                for (int l = 0; l < 8; ++l) {
-                    const float* q = data + bi[l];
-                    const __m128 lo = _mm_loadh_pi(_mm_castsi128_ps(_mm_loadl_epi64(reinterpret_cast<const __m128i*>(q))),
-                                                   reinterpret_cast<const __m64*>(q + sy));
-                    const __m128 hi = _mm_loadh_pi(_mm_castsi128_ps(_mm_loadl_epi64(reinterpret_cast<const __m128i*>(q + sz))),
-                                                   reinterpret_cast<const __m64*>(q + sz + sy));
-                    vox[l] = _mm256_insertf128_ps(_mm256_castps128_ps256(lo), hi, 1);
+                // Rows (x, x + 1 at y and y + 1) per lane and plane, lanes l and l + 4 in one
+                // register: two 4x4 transposes per plane, no lane-crossing shuffles.
+                const auto row = [&](int l, int plane) {
+                    const float* q = data + bi[l] + plane;
+                    return _mm_loadh_pi(_mm_castsi128_ps(_mm_loadl_epi64(reinterpret_cast<const __m128i*>(q))),
+                                        reinterpret_cast<const __m64*>(q + sy));
+                };
+                for (int l = 0; l < 4; ++l) {
+                    vox[l] = _mm256_insertf128_ps(_mm256_castps128_ps256(row(l, 0)), row(l + 4, 0), 1);
+                    vox[l + 4] = _mm256_insertf128_ps(_mm256_castps128_ps256(row(l, sz)), row(l + 4, sz), 1);
                 }
-                transpose8(vox);
-                haveVox = true;
+                transpose4x2(vox);
+                transpose4x2(vox + 4);
             } else {
                 const auto at = [&](int offset) { return _mm256_i32gather_ps(data + offset, base, 4); };
                 vox[0] = at(0), vox[1] = at(sx), vox[2] = at(sy), vox[3] = at(sy + sx);
