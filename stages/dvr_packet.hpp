@@ -11,8 +11,9 @@
 ///
 /// Memory access: AVX2 gathers are slow on the CPUs measured (AMD EPYC, Zen 5): per lane,
 /// the trilinear corners are four 64-bit loads (x and x + 1 of four rows) and the two
-/// transfer-function entries one 256-bit load, each turned into lanes by one 8x8 transpose
-/// (1.3-1.5x faster frames than 16 gathers per sample). Macrocell look-ups are vectorized too.
+/// transfer-function entries one 256-bit load, turned into lanes by two 4x4 transposes per
+/// plane (corners) and one 8x8 transpose (entries): 1.3-1.5x faster frames than 16 gathers
+/// per sample. Macrocell look-ups are vectorized too.
 #pragma once
 
 #if defined(__AVX2__)
