@@ -96,29 +96,8 @@ TEST_CASE("brick size does not change the CUDA image")
 TEST_CASE("a homogeneous medium composites exactly on the GPU for any step")
 {
     //! 1 - (1 - a)^(L / unit) within 1e-4 whatever the step and brick size.
-    const storage::Index3 dims{20, 16, 12};
-    const storage::Vec3d spacing{1.0, 1.0, 1.5};
-    const auto volume = test::MemoryVolume::constant(dims, 0.5f, spacing);
-    const double a = 0.05, L = double(dims[2] - 1) * spacing[2];
-    const double expected = 1.0 - std::pow(1.0 - a, L);
-    for (double step : {0.1, 0.37, 1.0, 2.5})
-        for (int brick : {4, 64}) {
-            CAPTURE(step);
-            CAPTURE(brick);
-            stages::RenderOptions o;
-            o.camera.width = 48;
-            o.camera.height = 40;
-            o.camera.parallel = true;
-            o.transferFunction = constantTf(0.2, 0.4, 0.6, a);
-            o.tfRange = std::make_pair(0.0, 1.0);
-            o.opacityUnit = 1.0;
-            o.step = step;
-            o.ert = 1.0;
-            o.brickSize = brick;
-            const double rgb[3] = {0.2, 0.4, 0.6};
-            CHECK(test::checkHomogeneousImage(test::renderWith(volume, cuda(o)), o.camera, {{0, 0, 0}, {19, 15, 16.5}}, rgb, expected,
-                                              1e-4) > 300);
-        }
+    test::checkHomogeneousMedium(
+        [](const storage::VolumeSource& v, const stages::RenderOptions& o) { return test::renderWith(v, cuda(o)); }, 1e-4);
 }
 
 TEST_CASE("resident bricks: later frames upload nothing and repeat the image")

@@ -19,29 +19,7 @@ using test::renderWith;
 TEST_CASE("a homogeneous medium composites exactly for any step")
 {
     //! Partial end segments weighted by their true length make 1 - (1 - a)^(L / unit) exact.
-    const storage::Index3 dims{20, 16, 12};
-    const storage::Vec3d spacing{1.0, 1.0, 1.5};
-    const auto volume = test::MemoryVolume::constant(dims, 0.5f, spacing);
-    const double a = 0.05, unit = 1.0;
-    const double L = double(dims[2] - 1) * spacing[2];
-    const double expected = 1.0 - std::pow(1.0 - a, L / unit);
-    for (double step : {0.1, 0.37, 1.0, 2.5})
-        for (int brick : {4, 64}) {
-            CAPTURE(step);
-            CAPTURE(brick);
-            stages::RenderOptions o;
-            o.camera.width = 48;
-            o.camera.height = 40;
-            o.camera.parallel = true;
-            o.transferFunction = constantTf(0.2, 0.4, 0.6, a);
-            o.tfRange = std::make_pair(0.0, 1.0);
-            o.opacityUnit = unit;
-            o.step = step;
-            o.ert = 1.0;
-            o.brickSize = brick;
-            const double rgb[3] = {0.2, 0.4, 0.6};
-            CHECK(test::checkHomogeneousImage(renderWith(volume, o), o.camera, {{0, 0, 0}, {19, 15, 16.5}}, rgb, expected, 1e-5) > 300);
-        }
+    test::checkHomogeneousMedium([](const storage::VolumeSource& v, const stages::RenderOptions& o) { return renderWith(v, o); }, 1e-5);
 }
 
 TEST_CASE("brick size does not change the image")
