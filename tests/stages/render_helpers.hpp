@@ -76,36 +76,46 @@ inline int checkHomogeneousImage(const stages::ImageRGBA& img, const stages::Cam
     return covered;
 }
 
-/// The homogeneous-medium test both backends run: a constant 20x16x12 volume of spacing
-/// (1, 1, 1.5), a constant TF of opacity a = 0.05 per unit length, a parallel 48x40 view down z,
-/// no early termination, steps 0.1, 0.37, 1 and 2.5, bricks of 4 and 64. Every covered pixel
-/// must be 1 - (1 - a)^(L / unit) within tol (checkHomogeneousImage). render(volume, options)
-/// renders one frame (the CUDA test sets its backend there).
+/// The homogeneous-medium scene: a constant 20x16x12 volume of spacing (1, 1, 1.5) under a
+/// constant TF of opacity a = 0.05 per unit length, seen down z in a parallel view; every ray
+/// inside the x/y extent crosses L = 16.5 of it, so a covered pixel is 1 - (1 - a)^L in alpha
+/// and rgb times that in color.
+struct HomogeneousMedium {
+    static constexpr double a = 0.05, unit = 1.0;
+    MemoryVolume volume = MemoryVolume::constant({20, 16, 12}, 0.5f, {1.0, 1.0, 1.5});
+    stages::Bounds bounds{{0, 0, 0}, {19, 15, 16.5}};
+    double rgb[3] = {0.2, 0.4, 0.6};
+    double expected = 1.0 - std::pow(1.0 - a, 16.5 / unit);
+
+    stages::RenderOptions options(double step, int width, int height) const
+    {
+        stages::RenderOptions o;
+        o.camera.width = width;
+        o.camera.height = height;
+        o.camera.parallel = true;
+        o.transferFunction = constantTf(rgb[0], rgb[1], rgb[2], a);
+        o.tfRange = std::make_pair(0.0, 1.0);
+        o.opacityUnit = unit;
+        o.step = step;
+        o.ert = 1.0;
+        return o;
+    }
+};
+
+/// The homogeneous-medium test both backends run: steps 0.1, 0.37, 1 and 2.5, bricks of 4 and
+/// 64, 48x40 pixels; every covered pixel within tol (checkHomogeneousImage).
+/// render(volume, options) renders one frame (the CUDA test sets its backend there).
 template <class Render>
 void checkHomogeneousMedium(Render&& render, double tol)
 {
-    const storage::Index3 dims{20, 16, 12};
-    const storage::Vec3d spacing{1.0, 1.0, 1.5};
-    const auto volume = MemoryVolume::constant(dims, 0.5f, spacing);
-    const double a = 0.05, unit = 1.0;
-    const double L = double(dims[2] - 1) * spacing[2];
-    const double expected = 1.0 - std::pow(1.0 - a, L / unit);
+    const HomogeneousMedium scene;
     for (double step : {0.1, 0.37, 1.0, 2.5})
         for (int brick : {4, 64}) {
             CAPTURE(step);
             CAPTURE(brick);
-            stages::RenderOptions o;
-            o.camera.width = 48;
-            o.camera.height = 40;
-            o.camera.parallel = true;
-            o.transferFunction = constantTf(0.2, 0.4, 0.6, a);
-            o.tfRange = std::make_pair(0.0, 1.0);
-            o.opacityUnit = unit;
-            o.step = step;
-            o.ert = 1.0;
+            stages::RenderOptions o = scene.options(step, 48, 40);
             o.brickSize = brick;
-            const double rgb[3] = {0.2, 0.4, 0.6};
-            CHECK(checkHomogeneousImage(render(volume, o), o.camera, {{0, 0, 0}, {19, 15, 16.5}}, rgb, expected, tol) > 300);
+            CHECK(checkHomogeneousImage(render(scene.volume, o), o.camera, scene.bounds, scene.rgb, scene.expected, tol) > 300);
         }
 }
 

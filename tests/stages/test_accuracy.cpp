@@ -34,27 +34,17 @@ double slope(const std::vector<double>& x, const std::vector<double>& y)
 
 TEST_CASE("reference: a homogeneous medium composites to 1 - (1 - a)^(L / unit) within 1e-12")
 {
-    const storage::Index3 dims{20, 16, 12};
-    const storage::Vec3d spacing{1.0, 1.0, 1.5};
-    const auto volume = test::MemoryVolume::constant(dims, 0.5f, spacing);
-    const double a = 0.05, unit = 1.0;
-    const double L = double(dims[2] - 1) * spacing[2];
-    const double expected = 1.0 - std::pow(1.0 - a, L / unit);
+    const test::HomogeneousMedium scene;
+    const auto& volume = scene.volume;
+    const double expected = scene.expected;
     for (double step : {0.1, 0.37, 1.0, 2.5}) {
         CAPTURE(step);
-        stages::RenderOptions o;
-        o.camera.width = 24;
-        o.camera.height = 20;
-        o.camera.parallel = true;
-        o.transferFunction = constantTf(0.2, 0.4, 0.6, a);
-        o.tfRange = std::make_pair(0.0, 1.0);
-        o.opacityUnit = unit;
-        o.step = step;
+        const stages::RenderOptions o = scene.options(step, 24, 20);
         // The image is float: check it within float rounding, and the double composite the
         // reference computes within 1e-12.
         const auto img = stages::renderReference(volume, o).image;
         const auto exact = stages::renderReferenceDouble(volume, o);
-        const stages::Camera cam({{0, 0, 0}, {19, 15, 16.5}}, o.camera);
+        const stages::Camera cam(scene.bounds, o.camera);
         const auto g = cam.rayGen<double>();
         int checked = 0;
         double worst = 0;
@@ -65,8 +55,8 @@ TEST_CASE("reference: a homogeneous medium composites to 1 - (1 - a)^(L / unit) 
                 if (!(org.x > 0 && org.x < 19 && org.y > 0 && org.y < 15)) continue;
                 ++checked;
                 const std::size_t i = (std::size_t(y) * 24 + std::size_t(x)) * 4;
-                worst = std::max({worst, std::abs(exact.rgba[i + 3] - expected), std::abs(exact.rgba[i] - 0.2 * expected),
-                                  std::abs(exact.rgba[i + 2] - 0.6 * expected)});
+                worst = std::max({worst, std::abs(exact.rgba[i + 3] - expected), std::abs(exact.rgba[i] - scene.rgb[0] * expected),
+                                  std::abs(exact.rgba[i + 2] - scene.rgb[2] * expected)});
                 CHECK(std::abs(double(img.rgba[i + 3]) - expected) <= 1e-7);
             }
         CHECK(checked > 100);
