@@ -58,6 +58,9 @@ struct FrameSetup {
     bool jitter = false;              ///< per-pixel grids: hd::jitteredGrid(grid.dt, x, y)
     hd::PreintTable preint{nullptr, 0, 0, 0}; ///< host table; rgba != nullptr: pre-integrated DVR
     std::uint64_t fragmentBound = 0;  ///< at most this many fragments this frame (sum of footprints)
+    /// DVR: batches that upload bricks also bring back the frame's stop distances
+    /// (Caster::stopDistances), so that the host leaves bricks behind terminated rays unread.
+    bool occlusionSnapshots = false;
 };
 
 /// One brick of a batch: where it lies, where it samples, what it covers on screen.
@@ -130,6 +133,14 @@ public:
         const std::uint32_t* mipBits = nullptr;
     };
     virtual Reduced finishFrame() = 0;
+    /// With FrameSetup::occlusionSnapshots: per pixel (y * width + x), the ray distance at
+    /// which some fragment of this frame reached ert (ray entry + u; +inf: none yet; -inf: the
+    /// ray misses the volume), as of a completed batch; nullptr until the frame's first such
+    /// batch completed. Pinned memory that later batches' copies overwrite while the host
+    /// reads it (read each entry with a relaxed atomic load): every value is an upper bound of
+    /// this frame's final one, so a brick whose near distance lies behind them all for its
+    /// whole footprint would only give fragments the reducer drops.
+    virtual float* stopDistances() = 0;
     virtual CasterCounters counters() const = 0;
     virtual std::string describe() const = 0;
 };

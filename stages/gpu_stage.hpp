@@ -9,6 +9,7 @@
 /// Caster::finishFrame() delivers the image.
 #pragma once
 
+#include <atomic>
 #include <cstdint>
 #include <memory>
 #include <span>
@@ -34,6 +35,7 @@ struct GpuBatchSlot {
     std::vector<unsigned char> cellFlags;
     std::vector<BrickSlot> host;                    ///< assembled bricks to upload
     std::vector<std::int64_t> unused;               ///< resident bricks found empty: unpinned at once
+    std::vector<unsigned char> occluded;            ///< per batch brick: not resident and behind stopped rays: unread
 };
 
 class GpuBrickSource {
@@ -71,17 +73,30 @@ public:
         return true;
     }
 
+    /// Occlusion culling for DVR (the CPU backend's, with the device's stop distances): a
+    /// brick to upload that lies behind the stopped rays of its whole footprint is not read.
+    void setOcclusion(bool on) noexcept { m_occlusion = on; }
+    std::int64_t occludedBricks() const noexcept { return m_occluded.load(); }
+
     void load(const Item& item, Slot& slot)
     {
         if (!slot.resources) slot.resources = m_caster.newBatch();
         slot.bricks.clear();
         slot.cellFlags.clear();
         slot.unused.clear();
+        slot.occluded.assign(item.count, 0);
         try {
-            // Read and assemble what is not on the GPU (or whose ranges are not known yet).
+            // Read and assemble what is not on the GPU (or whose ranges are not known yet),
+            // unless it is occluded. (Resident bricks cost no read: the kernel drops their rays.)
+            float* stops = m_occlusion ? m_caster.stopDistances() : nullptr;
             std::vector<std::size_t> reads;
             for (std::size_t i = item.first; i < item.first + item.count; ++i) {
                 const BrickTask& t = m_bricks[i];
+                if (!m_resident[i] && stops && occluded(t, stops)) {
+                    slot.occluded[i - item.first] = 1;
+                    m_occluded.fetch_add(1, std::memory_order_relaxed);
+                    continue;
+                }
                 if (!m_resident[i] || !m_ranges[std::size_t(t.level)][std::size_t(t.id)].known) reads.push_back(i);
             }
             if (slot.host.size() < reads.size()) slot.host.resize(reads.size());
@@ -89,10 +104,11 @@ public:
 
             std::size_t floats = 0;
             for (std::size_t i = item.first; i < item.first + item.count; ++i)
-                if (!m_resident[i]) floats += gpu::stagingFloats(dimsOf(m_bricks[i]).data());
+                if (!m_resident[i] && !slot.occluded[i - item.first]) floats += gpu::stagingFloats(dimsOf(m_bricks[i]).data());
             float* staging = floats ? slot.resources->staging(floats) : nullptr;
             std::size_t at = 0, nextRead = 0;
             for (std::size_t i = item.first; i < item.first + item.count; ++i) {
+                if (slot.occluded[i - item.first]) continue;
                 const BrickTask& t = m_bricks[i];
                 const BrickSlot* assembled = nullptr;
                 if (nextRead < reads.size() && reads[nextRead] == i) assembled = &slot.host[nextRead++];
@@ -128,6 +144,19 @@ public:
     }
 
 private:
+    /// Every ray of the footprint stopped in front of the brick (half a step of margin, as the
+    /// kernel's per-pixel test, which then skips each of them).
+    bool occluded(const BrickTask& t, float* stops) const
+    {
+        const float nearT = float(t.nearT) - 0.5f * m_ctx.grid.dt;
+        for (int y = t.py0; y < t.py1; ++y)
+            for (int x = t.px0; x < t.px1; ++x) {
+                float& s = stops[std::size_t(y) * std::size_t(m_ctx.width) + std::size_t(x)];
+                if (!(std::atomic_ref<float>(s).load(std::memory_order_relaxed) < nearT)) return false;
+            }
+        return true;
+    }
+
     static std::array<int, 3> dimsOf(const BrickTask& t)
     {
         return {int(t.dataCount[0]), int(t.dataCount[1]), int(t.dataCount[2])};
@@ -179,6 +208,8 @@ private:
     std::vector<unsigned char>& m_resident;
     MapperCounters& m_counters;
     std::size_t m_next = 0;
+    bool m_occlusion = false;
+    std::atomic<std::int64_t> m_occluded{0};
 };
 
 /// Hands each batch to the caster; its fragments come back on the completion thread.

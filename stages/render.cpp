@@ -621,6 +621,9 @@ RenderResult Renderer::render(const CameraOptions& cameraOptions)
         frame.jitter = ctx.jitter;
         frame.preint = ctx.preint;
         for (const BrickTask& t : plan.bricks) frame.fragmentBound += std::uint64_t(t.footprintPixels());
+        const bool cull = m->options.mode == RenderMode::Dvr && m->options.skipEmpty; // as the CPU's occlusion
+        frame.occlusionSnapshots = cull;
+        std::int64_t occluded = 0;
         // Reduce on the device: a frame whose fragments overflow the buffer is cast again
         // into the grown buffer (only ever the first frames).
         for (int attempt = 0;; ++attempt) {
@@ -633,6 +636,7 @@ RenderResult Renderer::render(const CameraOptions& cameraOptions)
             m->residentFlags.assign(plan.bricks.size(), 0);
             GpuBrickSource gpuSource(source, plan.bricks, m->brickRanges, *m->caster, ctx, m->options.mode, plan.bricksTotal,
                                      m->residentFlags, counters);
+            gpuSource.setOcclusion(cull);
             bool complete = true;
             if (m->options.mode == RenderMode::Dvr) {
                 GpuMapper<hd::DvrFragment> mapper(*m->caster, plan.bricks, m->reduceOnGpu);
@@ -666,9 +670,12 @@ RenderResult Renderer::render(const CameraOptions& cameraOptions)
                     stats.mapReduce = m->runFrame(m->gpuMip, gpuSource, mapper, MaxReducer{}, stitchMip);
                 }
             }
+            occluded = gpuSource.occludedBricks();
             if (complete) break;
             VX_CHECK(attempt == 0); // the buffer grew to what the frame needs
         }
+        stats.bricksRead -= occluded;
+        stats.bricksOccluded = occluded;
         const gpu::CasterCounters gc = m->caster->counters();
         stats.bricksResident = gc.bricksResident;
         stats.bricksUploaded = gc.bricksUploaded;
@@ -687,10 +694,10 @@ RenderResult Renderer::render(const CameraOptions& cameraOptions)
     }
     if (progress) progress->finish();
     stats.bricksCast = counters.bricksCast.load();
-    stats.bricksOccluded = source.occludedBricks();
+    stats.bricksOccluded += source.occludedBricks();
     stats.bricksFromCache = source.cachedBricks();
     stats.brickCacheBytes = m->brickCache.bytes();
-    stats.bricksRead -= stats.bricksOccluded;
+    stats.bricksRead -= source.occludedBricks();
     stats.bricksEmpty = counters.bricksEmpty.load() + stats.bricksSkippedByStats;
     for (std::size_t k = 0; k < m->levels.size(); ++k) {
         const auto now = m->levels[k]->ioCounters();

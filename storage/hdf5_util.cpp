@@ -3,6 +3,7 @@
 #include <iostream>
 
 #include "pipeline/error.hpp"
+#include "pipeline/trace.hpp"
 
 namespace vx::storage::h5 {
 
@@ -240,7 +241,11 @@ void datasetWrite(hid_t dset, hid_t memType, hid_t memSpace, hid_t fileSpace, co
 bool datasetReadChunk(hid_t dset, const std::vector<hsize_t>& offset, std::vector<std::byte>& raw,
                       std::uint32_t& filterMask, std::size_t maxBytes, std::string_view context)
 {
+    // The wait for the one HDF5 lock, as its own span: the caller's "read" span less this is
+    // the time under the lock, which serializes every chunk read of the process.
+    const std::uint64_t waitStart = pipeline::trace::enabled() ? pipeline::trace::nowNs() : 0;
     Lock lock;
+    if (waitStart) pipeline::trace::record("h5-lock-wait", waitStart, pipeline::trace::nowNs());
     hsize_t size = 0;
     check(H5Dget_chunk_storage_size(dset, offset.data(), &size), "H5Dget_chunk_storage_size", context);
     if (size == 0) return false;

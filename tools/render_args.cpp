@@ -83,7 +83,7 @@ void addRenderOptions(CLI::App* cmd, const std::shared_ptr<RenderArgs>& args)
     cmd->add_option("--reduce-on", args->reduceOn, "CUDA: composite fragments on the gpu or the cpu (auto: gpu with one rank)")
         ->capture_default_str();
     cmd->add_option("--device", args->device, "CUDA device index (default: the local rank index modulo the devices)");
-    cmd->add_flag("--no-empty-skip", args->noEmptySkip, "cast every brick and sample, even where the TF is transparent (same image, slower)");
+    cmd->add_flag("--no-empty-skip", args->noEmptySkip, "cast every brick and sample, even where the TF is transparent or behind terminated rays (same image, slower)");
 }
 
 PreparedRender prepareRender(const RenderArgs& a, int rank, const char* command)

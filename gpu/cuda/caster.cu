@@ -167,6 +167,16 @@ __global__ void makeRays(hd::RayGen<float> gen, hd::VolumeFrame<float> vf, hd::R
     opaqueU[i] = __float_as_uint(INFINITY);
 }
 
+/// Caster::stopDistances: where each pixel's ray stopped (ray entry + u), for the host.
+__global__ void snapshotStops(const hd::RaySetup<float>* rays, const unsigned* opaqueU, int pixels, float* stops)
+{
+    const int i = blockIdx.x * blockDim.x + threadIdx.x;
+    if (i >= pixels) return;
+    const hd::RaySetup<float> r = rays[i];
+    // (the same float sum as castDvr's depth test, so the host's test implies the kernel's)
+    stops[i] = r.length > 0.0f ? r.tEnter + __uint_as_float(__ldcg(opaqueU + i)) : -INFINITY;
+}
+
 template <bool kReduceOnGpu>
 __global__ void __launch_bounds__(kTileThreads) castDvr(FrameConst f, const DevBrick* bricks, const Tile* tiles,
                                                           const unsigned char* cellFlags, Atlases atlases, Output out)
@@ -474,6 +484,7 @@ public:
     std::uint64_t uploadBytes = 0;
     std::int64_t uploads = 0;
     std::int64_t id = 0;
+    bool snapshot = false; ///< brings back the stop distances (Caster::stopDistances)
 };
 
 class CudaCaster final : public Caster {
@@ -598,6 +609,11 @@ public:
                 m_mipMax.reserve(pixels);
                 VX_CUDA_CHECK(cudaMemsetAsync(m_mipMax.data(), 0, pixels * sizeof(unsigned), s));
             }
+        }
+        m_stopsValid.store(false);
+        if (frame.occlusionSnapshots && frame.mode == CastMode::Dvr) {
+            m_stops.reserve(pixels);
+            m_stopsHost.reserve(pixels);
         }
         makeRays<<<unsigned(ceilDiv(int(pixels), 256)), 256, 0, s>>>(frame.rays, frame.volume, m_rays.data(), m_opaque.data());
         VX_CUDA_CHECK_LAUNCH("makeRays");
@@ -728,6 +744,16 @@ public:
                 VX_CUDA_CHECK_LAUNCH(dvr ? "castDvr" : "castMip");
             }
             VX_CUDA_CHECK(cudaEventRecord(batch.cast.get(), s));
+            // Only batches that upload: the host reads bricks only for those (resident frames copy nothing).
+            batch.snapshot = dvr && m_frame.occlusionSnapshots && batch.uploads > 0;
+            if (batch.snapshot) {
+                // Streams share one device snapshot: an entry is written whole, and every value
+                // any copy sees is one of this frame's upper bounds (Caster::stopDistances).
+                const int pixels = m_frame.rays.width * m_frame.rays.height;
+                snapshotStops<<<unsigned(ceilDiv(pixels, 256)), 256, 0, s>>>(m_rays.data(), m_opaque.data(), pixels, m_stops.data());
+                VX_CUDA_CHECK_LAUNCH("snapshotStops");
+                copyAsync(m_stopsHost, m_stops, std::size_t(pixels), s);
+            }
             if (!m_config.reduceOnGpu)
                 VX_CUDA_CHECK(cudaMemcpyAsync(batch.countersHost.data(), batch.countersDevice.data(), 2 * sizeof(unsigned long long),
                                               cudaMemcpyDeviceToHost, s));
@@ -804,6 +830,8 @@ public:
         return out;
     }
 
+    float* stopDistances() override { return m_stopsValid.load() ? m_stopsHost.data() : nullptr; }
+
     CasterCounters counters() const override
     {
         CasterCounters c;
@@ -866,6 +894,7 @@ private:
                     VX_CUDA_CHECK(cudaEventSynchronize(batch->copied.get()));
                     if (count > 0 && batch->callbacks.sink) batch->callbacks.sink(batch->fragmentsHost.data(), count);
                 }
+                if (batch->snapshot) m_stopsValid.store(true); // its copy is done (before batch->done)
                 m_bytesUploaded.fetch_add(batch->uploadBytes, std::memory_order_relaxed);
                 m_bricksUploaded.fetch_add(batch->uploads, std::memory_order_relaxed);
                 if (trace::enabled()) recordSpans(*batch, count);
@@ -936,6 +965,9 @@ private:
 
     DeviceBuffer<hd::RaySetup<float>> m_rays;
     DeviceBuffer<unsigned> m_opaque;
+    DeviceBuffer<float> m_stops; ///< snapshots of ray entry + m_opaque (Caster::stopDistances)
+    PinnedBuffer<float> m_stopsHost;
+    std::atomic<bool> m_stopsValid{false};
     DeviceBuffer<float> m_tfStep, m_tfUnit, m_preint;
     const float* m_preintSource = nullptr;
     DeviceBuffer<unsigned long long> m_frameCounters;

@@ -169,6 +169,33 @@ TEST_CASE("--jitter and --preintegrate on the GPU match the CPU backend")
     }
 }
 
+TEST_CASE("occlusion culling on the GPU leaves bricks behind stopped rays unread and changes no pixel")
+{
+    //! The device's stop distances come back with each uploading batch; bricks behind them are never read.
+    const auto volume = test::MemoryVolume::synthetic(storage::SyntheticKind::MarschnerLobb, {97, 97, 97});
+    stages::RenderOptions o = oblique(stages::RenderMode::Dvr);
+    o.opacityUnit.reset(); // opaque: rays stop within the first bricks
+    o.ert = 0.998;
+    o.brickSize = 16;
+    o.slots = 2; // batches wait for earlier ones, whose snapshots have then landed
+    const auto cpu = test::renderWith(volume, o);
+    for (auto reduce : {stages::RenderOptions::ReduceOn::Gpu, stages::RenderOptions::ReduceOn::Cpu}) {
+        CAPTURE(int(reduce));
+        stages::RenderOptions c = cuda(o, reduce);
+        pipeline::LocalTransport t;
+        const auto culled = stages::render(volume, c, t);
+        MESSAGE("reduce " << int(reduce) << ": " << culled.stats.bricksOccluded << " of " << culled.stats.bricksTotal
+                          << " bricks occluded, " << culled.stats.bricksRead << " read");
+        CHECK(culled.stats.bricksOccluded > culled.stats.bricksTotal / 4);
+        CHECK(culled.stats.bricksRead + culled.stats.bricksOccluded <= culled.stats.bricksTotal);
+        c.skipEmpty = false; // no skipping, no culling: every brick read and cast
+        const auto all = stages::render(volume, c, t);
+        CHECK(all.stats.bricksOccluded == 0);
+        CHECK(maxAbsDiff(culled.image, all.image) <= 1e-6);
+        CHECK(maxAbsDiff(culled.image, cpu) <= 2e-3);
+    }
+}
+
 int main(int argc, char** argv)
 {
     std::string why;
