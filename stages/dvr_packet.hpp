@@ -14,6 +14,10 @@
 /// transfer-function entries one 256-bit load, turned into lanes by two 4x4 transposes per
 /// plane (corners) and one 8x8 transpose (entries): 1.3-1.5x faster frames than 16 gathers
 /// per sample. Macrocell look-ups are vectorized too.
+///
+/// Where the CPU has AVX-512, marchJobs16 (stages/dvr_packet_avx512.cpp, chosen at run time)
+/// runs sixteen lanes over a tile's rays: a lane whose ray is done takes the next one, and the
+/// next sample's corners are loaded before the current one is classified.
 #pragma once
 
 #if defined(__AVX2__)
@@ -336,6 +340,54 @@ inline long marchPacket(PacketLane* lanes, int count, const hd::SegmentGrid<floa
 }
 
 #endif
+
+/// The rays of one pixel tile that have interior segments to march, structure of arrays (the
+/// 16-lane loop loads them with expand): job j is one ray. Each array is padded by 16 entries
+/// so that vector loads at any job index stay inside it.
+struct PacketJobs {
+    static constexpr int kCapacity = 256;
+    static constexpr int kPadded = kCapacity + 16;
+    int count = 0;
+    const hd::RaySetup<float>* ray[kCapacity];
+    alignas(64) float ex[kPadded], ey[kPadded], ez[kPadded];
+    alignas(64) float dx[kPadded], dy[kPadded], dz[kPadded];
+    alignas(64) float ix[kPadded], iy[kPadded], iz[kPadded];
+    alignas(64) std::int32_t next[kPadded]; ///< in: first interior segment; out: where the ray got done
+    alignas(64) std::int32_t last[kPadded]; ///< last interior segment it may take (inclusive)
+    alignas(64) std::int32_t stopped[kPadded]; ///< out: segment where it reached ert, or -1
+    alignas(64) float acc[4][kPadded]; ///< premultiplied rgb, transmittance (in and out)
+
+    /// Adds a ray whose interior segments [next, last] are to be marched (next <= last).
+    void add(const hd::RaySetup<float>& r, int nextSeg, int lastSeg, const float a[4])
+    {
+        const int j = count++;
+        ray[j] = &r;
+        ex[j] = r.enter.x, ey[j] = r.enter.y, ez[j] = r.enter.z;
+        dx[j] = r.dir.x, dy[j] = r.dir.y, dz[j] = r.dir.z;
+        ix[j] = r.invDir.x, iy[j] = r.invDir.y, iz[j] = r.invDir.z;
+        next[j] = nextSeg, last[j] = lastSeg, stopped[j] = -1;
+        for (int c = 0; c < 4; ++c) acc[c][j] = a[c];
+    }
+};
+
+#if defined(VX_HAVE_DVR_PACKET16)
+/// Free lanes at which marchJobs16 hands finished rays back and takes new ones.
+inline constexpr int kJobsRefill = 4;
+
+/// Marches every job of `jobs` (marchPacket's arithmetic, same bits) sixteen lanes at a time
+/// with AVX-512 (stages/dvr_packet_avx512.cpp): a lane whose ray is done takes the next job,
+/// so lanes stay busy however long each ray runs. Call it only where packetLanes() is 16.
+/// Returns the number of samples evaluated; next/stopped/acc of each job are updated.
+long marchJobs16(PacketJobs& jobs, const hd::SegmentGrid<float>& g, const hd::BrickView& view, const hd::TfTable& tf,
+                 const float* tfPairs, float stopT, const hd::MacroCells& cells);
+#endif
+
+/// Lanes per packet of the CPU DVR loop: 16 where marchJobs16 is built and the CPU has
+/// AVX-512 F, VL, DQ and BW, else 8 (the AVX2 marchPacket). Thread-safe.
+int packetLanes() noexcept;
+/// Tests: run the 8-lane loop (lanes < 16) or the widest the CPU supports; returns
+/// the lanes now in use. Not for use while a frame renders.
+int setPacketLanes(int lanes) noexcept;
 
 /// Whether a brick's voxel offsets fit the 32-bit gather indices.
 inline bool packetFits(const hd::BrickView& v)

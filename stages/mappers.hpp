@@ -452,46 +452,125 @@ private:
             packets = c.packets && !c.jitter && c.preint.rgba == nullptr && packetFits(view);
 #endif
         const bool preintegrated = c.preint.rgba != nullptr;
-        const int width = packets ? 8 : 1;
+        const int lanesWide = packets ? packetLanes() : 0;
         tbb::parallel_for(tbb::blocked_range2d<int>(t.py0, t.py1, 8, t.px0, t.px1, 32), [&](const tbb::blocked_range2d<int>& r) {
             std::array<Value, 256> local;
             std::size_t count = 0;
             long samples = 0;
-            PacketLane lanes[8];
-            std::uint32_t keys[8];
-            int as[8], bs[8], ns[8];
-            hd::SegmentGrid<float> grids[8];
+            // The tile's rays in chunks: set up (and the first segment) per pixel, then the
+            // interior segments of all of them at once (packets of consecutive jobs, so that
+            // pixels with nothing to march take no lane), then the last segment and the
+            // fragment per pixel.
+            struct Pixel {
+                const hd::RaySetup<float>* ray; // nullptr: nothing to emit
+                std::uint32_t key;
+                int a, b, n, job; // job: index in jobs, -1 if none
+                hd::SegmentGrid<float> grid;
+                PacketLane lane;
+            };
+            constexpr int kChunk = PacketJobs::kCapacity;
+            std::array<Pixel, kChunk> pixels;
+            int pixelCount = 0;
+            PacketJobs jobs; // about 19 KB; only count is initialized
+            const auto flush = [&] {
+                if (jobs.count) {
+#if defined(VX_HAVE_DVR_PACKET)
+                    if constexpr (std::is_same_v<Sampler, hd::BrickView>) {
+#  if defined(VX_HAVE_DVR_PACKET16)
+                        if (lanesWide == 16) {
+                            samples += marchJobs16(jobs, c.grid, view, c.tf, m_packetTable.data(), c.stopT, cells);
+                        } else
+#  endif
+                        {
+                            PacketLane lanes[8];
+                            for (int j0 = 0; j0 < jobs.count; j0 += 8) {
+                                const int n = std::min(8, jobs.count - j0);
+                                for (int l = 0; l < n; ++l) {
+                                    const int j = j0 + l;
+                                    lanes[l] = PacketLane{jobs.ray[j], jobs.next[j], jobs.last[j], -1,
+                                                          {jobs.acc[0][j], jobs.acc[1][j], jobs.acc[2][j], jobs.acc[3][j]}};
+                                }
+                                samples += marchPacket(lanes, n, c.grid, view, c.tf, m_packetTable.data(), c.stopT, cells);
+                                for (int l = 0; l < n; ++l) {
+                                    const int j = j0 + l;
+                                    jobs.next[j] = lanes[l].next, jobs.stopped[j] = lanes[l].stopped;
+                                    for (int k = 0; k < 4; ++k) jobs.acc[k][j] = lanes[l].acc[k];
+                                }
+                            }
+                        }
+                    }
+#endif
+                    for (int p = 0; p < pixelCount; ++p) {
+                        Pixel& px = pixels[p];
+                        if (px.job < 0) continue;
+                        const int j = px.job;
+                        px.lane.next = jobs.next[j];
+                        px.lane.stopped = jobs.stopped[j];
+                        for (int k = 0; k < 4; ++k) px.lane.acc[k] = jobs.acc[k][j];
+                    }
+                    jobs.count = 0;
+                }
+                for (int p = 0; p < pixelCount; ++p) {
+                    Pixel& px = pixels[p];
+                    PacketLane& lane = px.lane;
+                    if (!px.ray) continue;
+                    if (packets) {
+                        const int i = lane.next, n = px.n;
+                        if (lane.stopped < 0 && i <= px.b && i == n - 1 && i > 0) {
+                            ++samples;
+                            if (hd::dvrEndSegment(*px.ray, c.grid, n, i, view, c.tf, c.invUnit, c.stopT, lane.acc)) lane.stopped = i;
+                        }
+                    }
+                    const std::uint32_t key = px.key;
+                    if (lane.stopped >= 0) {
+                        const int n = px.n;
+                        const hd::SegmentGrid<float>& grid = px.grid;
+                        const float u = 0.5f * (grid.start(lane.stopped) + grid.end(lane.stopped, n, px.ray->length));
+                        // A plain store, not a compare-exchange loop (a locked instruction per
+                        // stopped ray): a race with another brick may keep the larger of two
+                        // values, which culls less but still only what lies behind a
+                        // terminated fragment, so the image is the same.
+                        std::atomic<float>& opaque = m_opaqueU[key];
+                        if (u < opaque.load(std::memory_order_relaxed)) opaque.store(u, std::memory_order_relaxed);
+                    }
+                    if (!(lane.acc[3] < 1.0f)) continue; // nothing absorbed: no fragment
+                    const std::uint32_t seq = std::uint32_t(px.a) | (lane.stopped >= 0 ? kTerminated : 0u);
+                    local[count++] = Value{key, seq, lane.acc[0], lane.acc[1], lane.acc[2], 1.0f - lane.acc[3]};
+                    if (count == local.size()) {
+                        out.emit(std::span<const Value>(local.data(), count));
+                        count = 0;
+                    }
+                }
+                pixelCount = 0;
+            };
             for (int y = r.rows().begin(); y != r.rows().end(); ++y)
-                for (int x0 = r.cols().begin(); x0 < r.cols().end(); x0 += width) {
-                    const int lanesHere = std::min(width, r.cols().end() - x0);
-                    for (int l = 0; l < lanesHere; ++l) {
-                        PacketLane& lane = lanes[l];
-                        lane = PacketLane{};
-                        const std::uint32_t key = std::uint32_t(y) * std::uint32_t(c.width) + std::uint32_t(x0 + l);
-                        keys[l] = key;
-                        const hd::RaySetup<float>& ray = c.rays[key];
-                        if (!(ray.length > 0)) continue;
-                        const float stopU = m_opaqueU[key].load(std::memory_order_relaxed);
-                        if (ray.tEnter + stopU < nearT) continue; // the whole brick is behind an opaque fragment
-                        const hd::SegmentGrid<float> grid = c.gridAt(x0 + l, y);
-                        grids[l] = grid;
-                        const int n = grid.count(ray.length);
-                        const auto mid = [&](int i) { return 0.5f * (grid.start(i) + grid.end(i, n, ray.length)); };
-                        int a, b;
-                        if (!hd::ownedRange(box, ray, grid, n, mid, a, b)) continue;
-                        if (stopU < mid(a)) continue; // starts behind a fragment that reached ert
-                        lane.ray = &ray;
-                        as[l] = a, bs[l] = b, ns[l] = n;
-                        if (preintegrated) {
-                            lane.stopped = hd::marchDvrPreintegrated(ray, grid, n, a, b, view, c.tf, c.preint, c.invUnit, c.stopT,
-                                                                     lane.acc, samples);
-                            continue;
-                        }
-                        if (!packets) {
-                            lane.stopped = hd::marchDvr(ray, grid, n, a, b, view, c.tf, c.invUnit, c.stopT, lane.acc, samples, &cells);
-                            continue;
-                        }
-                        // hd::marchDvr in three parts: first segment, interior (packet), last.
+                for (int x = r.cols().begin(); x < r.cols().end(); ++x) {
+                    const std::uint32_t key = std::uint32_t(y) * std::uint32_t(c.width) + std::uint32_t(x);
+                    const hd::RaySetup<float>& ray = c.rays[key];
+                    if (!(ray.length > 0)) continue;
+                    const float stopU = m_opaqueU[key].load(std::memory_order_relaxed);
+                    if (ray.tEnter + stopU < nearT) continue; // the whole brick is behind an opaque fragment
+                    const hd::SegmentGrid<float> grid = c.gridAt(x, y);
+                    const int n = grid.count(ray.length);
+                    const auto mid = [&](int i) { return 0.5f * (grid.start(i) + grid.end(i, n, ray.length)); };
+                    int a, b;
+                    if (!hd::ownedRange(box, ray, grid, n, mid, a, b)) continue;
+                    if (stopU < mid(a)) continue; // starts behind a fragment that reached ert
+                    Pixel& px = pixels[pixelCount++];
+                    px.ray = &ray;
+                    px.key = key;
+                    px.a = a, px.b = b, px.n = n, px.job = -1;
+                    px.grid = grid;
+                    PacketLane& lane = px.lane;
+                    lane = PacketLane{};
+                    lane.ray = &ray;
+                    if (preintegrated) {
+                        lane.stopped = hd::marchDvrPreintegrated(ray, grid, n, a, b, view, c.tf, c.preint, c.invUnit, c.stopT,
+                                                                 lane.acc, samples);
+                    } else if (!packets) {
+                        lane.stopped = hd::marchDvr(ray, grid, n, a, b, view, c.tf, c.invUnit, c.stopT, lane.acc, samples, &cells);
+                    } else {
+                        // hd::marchDvr in three parts: first segment, interior (packets), last.
                         lane.next = a;
                         if (a == 0) {
                             ++samples;
@@ -499,46 +578,14 @@ private:
                             lane.next = 1;
                         }
                         lane.last = std::min(b, n - 2);
-                    }
-#if defined(VX_HAVE_DVR_PACKET)
-                    if (packets) {
-                        if constexpr (std::is_same_v<Sampler, hd::BrickView>) {
-                            samples += marchPacket(lanes, lanesHere, c.grid, view, c.tf, m_packetTable.data(), c.stopT, cells);
-                        }
-                        for (int l = 0; l < lanesHere; ++l) {
-                            PacketLane& lane = lanes[l];
-                            const int i = lane.next, n = ns[l];
-                            if (lane.ray && lane.stopped < 0 && i <= bs[l] && i == n - 1 && i > 0) {
-                                ++samples;
-                                if (hd::dvrEndSegment(*lane.ray, c.grid, n, i, view, c.tf, c.invUnit, c.stopT, lane.acc)) lane.stopped = i;
-                            }
+                        if (lane.stopped < 0 && lane.next <= lane.last) {
+                            px.job = jobs.count;
+                            jobs.add(ray, lane.next, lane.last, lane.acc);
                         }
                     }
-#endif
-                    for (int l = 0; l < lanesHere; ++l) {
-                        const PacketLane& lane = lanes[l];
-                        if (!lane.ray) continue;
-                        const std::uint32_t key = keys[l];
-                        if (lane.stopped >= 0) {
-                            const int n = ns[l];
-                            const hd::SegmentGrid<float>& grid = grids[l];
-                            const float u = 0.5f * (grid.start(lane.stopped) + grid.end(lane.stopped, n, lane.ray->length));
-                            // A plain store, not a compare-exchange loop (a locked instruction per
-                            // stopped ray): a race with another brick may keep the larger of two
-                            // values, which culls less but still only what lies behind a
-                            // terminated fragment, so the image is the same.
-                            std::atomic<float>& opaque = m_opaqueU[key];
-                            if (u < opaque.load(std::memory_order_relaxed)) opaque.store(u, std::memory_order_relaxed);
-                        }
-                        if (!(lane.acc[3] < 1.0f)) continue; // nothing absorbed: no fragment
-                        const std::uint32_t seq = std::uint32_t(as[l]) | (lane.stopped >= 0 ? kTerminated : 0u);
-                        local[count++] = Value{key, seq, lane.acc[0], lane.acc[1], lane.acc[2], 1.0f - lane.acc[3]};
-                        if (count == local.size()) {
-                            out.emit(std::span<const Value>(local.data(), count));
-                            count = 0;
-                        }
-                    }
+                    if (pixelCount == kChunk) flush();
                 }
+            flush();
             out.emit(std::span<const Value>(local.data(), count));
             m_counters.samples.fetch_add(samples, std::memory_order_relaxed);
         });

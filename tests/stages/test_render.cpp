@@ -7,6 +7,7 @@
 #include "memory_volume.hpp"
 #include "render_helpers.hpp"
 #include "pipeline/transport.hpp"
+#include "stages/dvr_packet.hpp"
 #include "stages/render.hpp"
 
 using namespace vx;
@@ -163,13 +164,18 @@ TEST_CASE("empty-space skipping changes no pixel")
     }
 }
 
-TEST_CASE("eight-ray packets give the scalar loop's image bit for bit")
+TEST_CASE("eight- and sixteen-lane packets give the scalar loop's image bit for bit")
 {
-    //! The AVX2 packet loop repeats hd::marchDvr's arithmetic lane by lane: same bits, with skipping and early termination.
+    //! The AVX2 and AVX-512 packet loops repeat hd::marchDvr's arithmetic lane by lane: same
+    //! bits, with skipping, early termination and (sixteen lanes) lanes that take new rays.
     const auto volume = test::MemoryVolume::synthetic(storage::SyntheticKind::Supernova, {81, 81, 81});
     stages::TransferFunction tf = grayRamp();
     tf.opacity = {{0, 0}, {0.2, 0}, {1, 1}};
-    for (double ert : {1.0, 0.95}) {
+    const int widest = stages::setPacketLanes(16);
+    for (const auto& [ert, lanes] : {std::pair{1.0, 8}, std::pair{0.95, 8}, std::pair{1.0, 16}, std::pair{0.95, 16}}) {
+        if (stages::setPacketLanes(lanes) != lanes) continue; // no AVX-512 here
+        CAPTURE(ert);
+        CAPTURE(lanes);
         stages::RenderOptions o;
         o.camera.width = 70;
         o.camera.height = 61;
@@ -185,6 +191,8 @@ TEST_CASE("eight-ray packets give the scalar loop's image bit for bit")
         o.packets = true;
         CHECK(maxAbsDiff(renderWith(volume, o), scalar) == 0.0);
     }
+    stages::setPacketLanes(widest);
+    MESSAGE("widest packet: " << widest << " lanes");
 }
 
 TEST_CASE("a recycled frame image gives the same next frame as a fresh one")

@@ -1,0 +1,327 @@
+/// @file stages/dvr_packet_avx512.cpp
+/// @brief marchJobs16: stages::marchPacket's loop on sixteen lanes with AVX-512 (F, VL, DQ,
+///        BW), the same arithmetic lane by lane, so a pixel gets hd::marchDvr's bits.
+///        Compiled alone with AVX-512 enabled (stages/CMakeLists.txt) and called only where
+///        the CPU has it (packetLanes()); host compilers only.
+///
+/// Lanes do not wait for each other: a lane whose ray is done hands it back and takes the
+/// next job (once kJobsRefill lanes are free: fewer hand-overs), which keeps about 93% of the
+/// lanes busy on the benchmark scenes against 54% for sixteen fixed rays (75% for eight).
+/// Corners are loaded per lane and row as one 64-bit masked broadcast (no shuffle uop) and
+/// deinterleaved by two-source permutes; 64-bit gathers measured slower.
+///
+/// Only intrinsics and data members of the shared structs are used here, and every helper is
+/// internal: no inline function of a shared header is instantiated with AVX-512 code, which
+/// the linker could otherwise pick for the AVX2 callers.
+#include "stages/dvr_packet.hpp"
+
+#if defined(VX_HAVE_DVR_PACKET16)
+
+// GCC 12 warns about the intrinsics' own _mm512_undefined_*() once inlined (GCC PR 105593).
+#if defined(__GNUC__) && !defined(__clang__)
+#  pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
+#endif
+#include <immintrin.h>
+
+#include <cstring>
+
+namespace vx::stages {
+namespace {
+
+inline __m512 floorPs(__m512 x) { return _mm512_roundscale_ps(x, _MM_FROUND_TO_NEG_INF | _MM_FROUND_NO_EXC); }
+inline __m512 ceilPs(__m512 x) { return _mm512_roundscale_ps(x, _MM_FROUND_TO_POS_INF | _MM_FROUND_NO_EXC); }
+inline __m512 lerp(__m512 a, __m512 b, __m512 w) { return _mm512_add_ps(a, _mm512_mul_ps(_mm512_sub_ps(b, a), w)); }
+
+bool isPow2(float d)
+{
+    int e;
+    return d != 0 && std::isfinite(d) && std::frexp(d, &e) == 0.5f && std::isnormal(1.0f / d);
+}
+
+/// Eight rows of eight floats in each 256-bit half of m[0..7] (row l low, row l + 8 high)
+/// -> m[c] holds element c of rows 0-15 in lane order.
+inline void transpose8x2(__m512 m[8])
+{
+    const __m512 t0 = _mm512_unpacklo_ps(m[0], m[1]), t1 = _mm512_unpackhi_ps(m[0], m[1]);
+    const __m512 t2 = _mm512_unpacklo_ps(m[2], m[3]), t3 = _mm512_unpackhi_ps(m[2], m[3]);
+    const __m512 t4 = _mm512_unpacklo_ps(m[4], m[5]), t5 = _mm512_unpackhi_ps(m[4], m[5]);
+    const __m512 t6 = _mm512_unpacklo_ps(m[6], m[7]), t7 = _mm512_unpackhi_ps(m[6], m[7]);
+    const __m512 s0 = _mm512_shuffle_ps(t0, t2, 0x44), s1 = _mm512_shuffle_ps(t0, t2, 0xEE);
+    const __m512 s2 = _mm512_shuffle_ps(t1, t3, 0x44), s3 = _mm512_shuffle_ps(t1, t3, 0xEE);
+    const __m512 s4 = _mm512_shuffle_ps(t4, t6, 0x44), s5 = _mm512_shuffle_ps(t4, t6, 0xEE);
+    const __m512 s6 = _mm512_shuffle_ps(t5, t7, 0x44), s7 = _mm512_shuffle_ps(t5, t7, 0xEE);
+    // 128-bit blocks: out0 = a0 b0 a2 b2, out1 = a1 b1 a3 b3 (per 256-bit half: rows 0-3, 4-7)
+    const __m512i lo = _mm512_setr_epi32(0, 1, 2, 3, 16, 17, 18, 19, 8, 9, 10, 11, 24, 25, 26, 27);
+    const __m512i hi = _mm512_setr_epi32(4, 5, 6, 7, 20, 21, 22, 23, 12, 13, 14, 15, 28, 29, 30, 31);
+    m[0] = _mm512_permutex2var_ps(s0, lo, s4), m[4] = _mm512_permutex2var_ps(s0, hi, s4);
+    m[1] = _mm512_permutex2var_ps(s1, lo, s5), m[5] = _mm512_permutex2var_ps(s1, hi, s5);
+    m[2] = _mm512_permutex2var_ps(s2, lo, s6), m[6] = _mm512_permutex2var_ps(s2, hi, s6);
+    m[3] = _mm512_permutex2var_ps(s3, lo, s7), m[7] = _mm512_permutex2var_ps(s3, hi, s7);
+}
+
+} // namespace
+
+long marchJobs16(PacketJobs& jobs, const hd::SegmentGrid<float>& g, const hd::BrickView& view, const hd::TfTable& tf,
+                 const float* tfPairs, float stopT, const hd::MacroCells& cells)
+{
+    const int jobCount = jobs.count;
+    // Per-lane ray state; a lane with no job (or a finished one) is set in `done`.
+    __m512 vex = _mm512_setzero_ps(), vey = vex, vez = vex, vdx = vex, vdy = vex, vdz = vex;
+    __m512 dinvs[3] = {vex, vex, vex};
+    __m512i vi = _mm512_setzero_si512(), vlast = _mm512_set1_epi32(-1), jobId = vi;
+    __m512 vcr = vex, vcg = vex, vcb = vex, vtr = _mm512_set1_ps(1.0f);
+    __m512i vstop = _mm512_set1_epi32(-1);
+    __mmask16 done = 0xFFFF, live = 0;
+    __m512 checkAt = _mm512_set1_ps(-1.0f);
+    int nextJob = 0;
+
+    const __m512 first = _mm512_set1_ps(g.first), dt = _mm512_set1_ps(g.dt), half = _mm512_set1_ps(0.5f);
+    const __m512 lox = _mm512_set1_ps(view.lo.x), loy = _mm512_set1_ps(view.lo.y), loz = _mm512_set1_ps(view.lo.z);
+    const __m512i zero = _mm512_setzero_si512(), one = _mm512_set1_epi32(1), minusOne = _mm512_set1_epi32(-1);
+    const __m512i mx = _mm512_set1_epi32(view.nx > 1 ? view.nx - 2 : 0), my = _mm512_set1_epi32(view.ny > 1 ? view.ny - 2 : 0),
+                  mz = _mm512_set1_epi32(view.nz > 1 ? view.nz - 2 : 0);
+    const int sx = view.nx > 1 ? 1 : 0, sy = view.ny > 1 ? int(view.strideY) : 0, sz = view.nz > 1 ? int(view.strideZ) : 0;
+    const __m512i vsy = _mm512_set1_epi32(int(view.strideY)), vsz = _mm512_set1_epi32(int(view.strideZ));
+    const __m512 tlo = _mm512_set1_ps(tf.lo), tscale = _mm512_set1_ps(tf.scale);
+    const __m512 tmax = _mm512_set1_ps(float(tf.size - 1));
+    const __m512i tcap = _mm512_set1_epi32(tf.size - 2);
+    const __m512 vstopT = _mm512_set1_ps(stopT);
+    const float* data = view.data;
+    const bool pairs = sx == 1;
+    const float* table = tfPairs;
+    long taken = 0;
+
+    // Macrocell look-up of all lanes at once (hd::MacroCells::emptyAt, same operations; see
+    // marchPacket for the power-of-two quotients).
+    const bool skipping = cells.empty != nullptr;
+    const __m512 cellSize = _mm512_set1_ps(float(cells.size));
+    const bool cellPow2 = isPow2(float(cells.size));
+    const __m512 cellInv = _mm512_set1_ps(1.0f / float(cells.size));
+    const bool scalePow2 = isPow2(cells.scale[0]) && isPow2(cells.scale[1]) && isPow2(cells.scale[2]);
+    const __m512 big = _mm512_set1_ps(1e30f);
+    const int ns[3] = {cells.nx, cells.ny, cells.nz};
+    struct Look {
+        __mmask16 empty;
+        __m512 exitU;
+    };
+    const auto lookUp = [&](__m512 u, const __m512 p[3]) __attribute__((always_inline)) {
+        const __m512 ddirs[3] = {vdx, vdy, vdz};
+        __m512i ci[3];
+        __m512 exit = big;
+        for (int ax = 0; ax < 3; ++ax) {
+            const __m512 sc = _mm512_set1_ps(cells.scale[ax]), of = _mm512_set1_ps(cells.offset[ax]), lo = _mm512_set1_ps(cells.lo[ax]);
+            const __m512 num = _mm512_sub_ps(_mm512_add_ps(_mm512_mul_ps(p[ax], sc), of), lo);
+            const __m512 local = cellPow2 ? _mm512_mul_ps(num, cellInv) : _mm512_div_ps(num, cellSize);
+            __m512i c = _mm512_cvttps_epi32(floorPs(local));
+            c = _mm512_max_epi32(zero, _mm512_min_epi32(c, _mm512_set1_epi32(ns[ax] - 1)));
+            ci[ax] = c;
+            const __mmask16 pos = _mm512_cmp_ps_mask(ddirs[ax], _mm512_setzero_ps(), _CMP_GT_OQ);
+            const __m512i face = _mm512_mask_add_epi32(c, pos, c, one);
+            const __m512 fnum = _mm512_sub_ps(_mm512_add_ps(lo, _mm512_cvtepi32_ps(_mm512_mullo_epi32(face, _mm512_set1_epi32(cells.size)))), of);
+            const __m512 far = scalePow2 ? _mm512_mul_ps(fnum, _mm512_set1_ps(1.0f / cells.scale[ax])) : _mm512_div_ps(fnum, sc);
+            const __m512 cand = _mm512_min_ps(_mm512_add_ps(u, _mm512_mul_ps(_mm512_sub_ps(far, p[ax]), dinvs[ax])), exit);
+            exit = _mm512_mask_mov_ps(exit, _mm512_cmp_ps_mask(ddirs[ax], _mm512_setzero_ps(), _CMP_NEQ_OQ), cand);
+        }
+        const __m512i cell = _mm512_add_epi32(
+            _mm512_mullo_epi32(_mm512_add_epi32(_mm512_mullo_epi32(ci[2], _mm512_set1_epi32(cells.ny)), ci[1]), _mm512_set1_epi32(cells.nx)), ci[0]);
+        alignas(64) std::int32_t ids[16];
+        _mm512_store_si512(ids, cell);
+        unsigned m = 0;
+        for (int l = 0; l < 16; ++l) m |= unsigned(cells.empty[ids[l]] != 0) << l;
+        return Look{__mmask16(m), exit};
+    };
+    const __m512 skipBias = _mm512_set1_ps(1e-4f * g.dt), skipCap = _mm512_set1_ps(2e9f);
+    // The last sample's corners (v000 v100 v010 v110 v001 v101 v011 v111) and their base offsets.
+    __m512 vox[8] = {};
+    __m512i voxBase = minusOne;
+    // Rows of (x, x + 1) pairs as 64-bit elements, lanes 0-7 and 8-15: row r = (y, z) offsets
+    // 0, sy, sz, sz + sy; deinterleaved into vox by one two-source permute per corner.
+    const __m512i evens = _mm512_setr_epi32(0, 2, 4, 6, 8, 10, 12, 14, 16, 18, 20, 22, 24, 26, 28, 30);
+    const __m512i odds = _mm512_setr_epi32(1, 3, 5, 7, 9, 11, 13, 15, 17, 19, 21, 23, 25, 27, 29, 31);
+    const __m512i iota = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
+    const int rowOff[4] = {0, sy, sz, sz + sy};
+
+    struct Cell {
+        __m512 fx, fy, fz;
+        __m512i base;
+    };
+    // The cell of each lane's sample (clamped into the brick) and the weights in it.
+    const auto cellOf = [&](__m512 px, __m512 py, __m512 pz) __attribute__((always_inline)) {
+        const __m512 x = _mm512_sub_ps(px, lox), y = _mm512_sub_ps(py, loy), z = _mm512_sub_ps(pz, loz);
+        __m512i xi = _mm512_cvttps_epi32(floorPs(x)), yi = _mm512_cvttps_epi32(floorPs(y)), zi = _mm512_cvttps_epi32(floorPs(z));
+        xi = _mm512_max_epi32(zero, _mm512_min_epi32(xi, mx));
+        yi = _mm512_max_epi32(zero, _mm512_min_epi32(yi, my));
+        zi = _mm512_max_epi32(zero, _mm512_min_epi32(zi, mz));
+        return Cell{_mm512_sub_ps(x, _mm512_cvtepi32_ps(xi)), _mm512_sub_ps(y, _mm512_cvtepi32_ps(yi)), _mm512_sub_ps(z, _mm512_cvtepi32_ps(zi)),
+                    _mm512_add_epi32(_mm512_add_epi32(_mm512_mullo_epi32(zi, vsz), _mm512_mullo_epi32(yi, vsy)), xi)};
+    };
+    // vox = v000 v100 v010 v110 v001 v101 v011 v111 of every lane's cell.
+    const auto loadCorners = [&](__m512i base) __attribute__((always_inline)) {
+        if (pairs) {
+            // Per lane and row one 64-bit load (x, x + 1), merged into its element by a masked
+            // broadcast (no shuffle); AVX-512 gathers are slower here.
+            alignas(64) std::int32_t bi[16];
+            _mm512_store_si512(bi, base);
+            __m512i rows[8];
+            for (int r = 0; r < 8; ++r) rows[r] = _mm512_setzero_si512();
+            for (int l = 0; l < 8; ++l) {
+                const float* q0 = data + bi[l];
+                const float* q1 = data + bi[l + 8];
+                for (int r = 0; r < 4; ++r) {
+                    long long a, b;
+                    std::memcpy(&a, q0 + rowOff[r], 8);
+                    std::memcpy(&b, q1 + rowOff[r], 8);
+                    rows[2 * r] = _mm512_mask_set1_epi64(rows[2 * r], __mmask8(1u << l), a);
+                    rows[2 * r + 1] = _mm512_mask_set1_epi64(rows[2 * r + 1], __mmask8(1u << l), b);
+                }
+            }
+            for (int r = 0; r < 4; ++r) {
+                vox[2 * r] = _mm512_permutex2var_ps(_mm512_castsi512_ps(rows[2 * r]), evens, _mm512_castsi512_ps(rows[2 * r + 1]));
+                vox[2 * r + 1] = _mm512_permutex2var_ps(_mm512_castsi512_ps(rows[2 * r]), odds, _mm512_castsi512_ps(rows[2 * r + 1]));
+            }
+        } else {
+            const auto at = [&](int offset) { return _mm512_i32gather_ps(base, data + offset, 4); };
+            vox[0] = at(0), vox[1] = at(sx), vox[2] = at(sy), vox[3] = at(sy + sx);
+            vox[4] = at(sz), vox[5] = at(sz + sx), vox[6] = at(sz + sy), vox[7] = at(sz + sy + sx);
+        }
+    };
+
+    __m512i viOut = vi;
+    for (;;) {
+        if (__builtin_popcount(unsigned(done)) >= kJobsRefill || done == 0xFFFF) {
+            // Hand finished lanes back, then give free lanes the next jobs (in job order).
+            const unsigned out = done & live;
+            if (out) {
+                alignas(64) std::int32_t id[16], nx[16], st[16];
+                alignas(64) float acc[4][16];
+                _mm512_store_si512(id, jobId);
+                _mm512_store_si512(nx, viOut);
+                _mm512_store_si512(st, vstop);
+                _mm512_store_ps(acc[0], vcr);
+                _mm512_store_ps(acc[1], vcg);
+                _mm512_store_ps(acc[2], vcb);
+                _mm512_store_ps(acc[3], vtr);
+                for (unsigned m = out; m; m &= m - 1) {
+                    const int l = __builtin_ctz(m), j = id[l];
+                    jobs.next[j] = nx[l];
+                    jobs.stopped[j] = st[l];
+                    for (int c = 0; c < 4; ++c) jobs.acc[c][j] = acc[c][l];
+                }
+                live = __mmask16(live & ~out);
+            }
+            if (nextJob < jobCount) {
+                const int free = __builtin_popcount(unsigned(done));
+                const int k = free < jobCount - nextJob ? free : jobCount - nextJob;
+                const __mmask16 in = __mmask16(_pdep_u32((1u << k) - 1u, done));
+                const auto take = [&](__m512 v, const float* a) { return _mm512_mask_expand_ps(v, in, _mm512_loadu_ps(a + nextJob)); };
+                const auto takeI = [&](__m512i v, const std::int32_t* a) {
+                    return _mm512_mask_expand_epi32(v, in, _mm512_loadu_si512(a + nextJob));
+                };
+                vex = take(vex, jobs.ex), vey = take(vey, jobs.ey), vez = take(vez, jobs.ez);
+                vdx = take(vdx, jobs.dx), vdy = take(vdy, jobs.dy), vdz = take(vdz, jobs.dz);
+                dinvs[0] = take(dinvs[0], jobs.ix), dinvs[1] = take(dinvs[1], jobs.iy), dinvs[2] = take(dinvs[2], jobs.iz);
+                vcr = take(vcr, jobs.acc[0]), vcg = take(vcg, jobs.acc[1]), vcb = take(vcb, jobs.acc[2]), vtr = take(vtr, jobs.acc[3]);
+                vi = takeI(vi, jobs.next), vlast = takeI(vlast, jobs.last);
+                jobId = _mm512_mask_expand_epi32(jobId, in, _mm512_add_epi32(iota, _mm512_set1_epi32(nextJob)));
+                vstop = _mm512_mask_mov_epi32(vstop, in, minusOne);
+                voxBase = _mm512_mask_mov_epi32(voxBase, in, minusOne);
+                checkAt = _mm512_mask_mov_ps(checkAt, in, _mm512_set1_ps(-1.0f));
+                viOut = _mm512_mask_mov_epi32(viOut, in, vi);
+                nextJob += k;
+                live = __mmask16(live | in);
+                done = __mmask16((done & ~in) | (in & _mm512_cmpgt_epi32_mask(vi, vlast)));
+            }
+            if (done == 0xFFFF) break;
+        }
+        __mmask16 active = __mmask16(~done);
+        __m512 u = _mm512_add_ps(first, _mm512_mul_ps(_mm512_sub_ps(_mm512_cvtepi32_ps(vi), half), dt));
+        __m512 px = _mm512_add_ps(vex, _mm512_mul_ps(vdx, u));
+        __m512 py = _mm512_add_ps(vey, _mm512_mul_ps(vdy, u));
+        __m512 pz = _mm512_add_ps(vez, _mm512_mul_ps(vdz, u));
+        if (skipping) {
+            // As in marchPacket: lanes past their checkAt look their macrocell up; a lane in
+            // an empty cell jumps past it and looks again at once.
+            __mmask16 look = _mm512_cmple_epi32_mask(vi, vlast) & _mm512_cmp_ps_mask(u, checkAt, _CMP_GE_OQ);
+            while (look) {
+                const __m512 p[3] = {px, py, pz};
+                const Look lk = lookUp(u, p);
+                const __mmask16 emptyLanes = look & lk.empty;
+                checkAt = _mm512_mask_mov_ps(checkAt, __mmask16(look & ~lk.empty), lk.exitU);
+                if (!emptyLanes) break;
+                const __m512 next =
+                    ceilPs(_mm512_add_ps(_mm512_div_ps(_mm512_sub_ps(_mm512_sub_ps(lk.exitU, skipBias), first), dt), half));
+                __m512i j = _mm512_cvttps_epi32(next);
+                j = _mm512_mask_mov_epi32(j, _mm512_cmp_ps_mask(next, skipCap, _CMP_GT_OQ), _mm512_add_epi32(vlast, one));
+                const __m512i skipped = _mm512_max_epi32(j, _mm512_add_epi32(vi, one));
+                vi = _mm512_mask_mov_epi32(vi, emptyLanes, skipped);
+                const __mmask16 now = _mm512_cmpgt_epi32_mask(vi, vlast);
+                viOut = _mm512_mask_mov_epi32(viOut, __mmask16(now & ~done), vi);
+                done |= now;
+                active = __mmask16(~done);
+                u = _mm512_add_ps(first, _mm512_mul_ps(_mm512_sub_ps(_mm512_cvtepi32_ps(vi), half), dt));
+                px = _mm512_add_ps(vex, _mm512_mul_ps(vdx, u));
+                py = _mm512_add_ps(vey, _mm512_mul_ps(vdy, u));
+                pz = _mm512_add_ps(vez, _mm512_mul_ps(vdz, u));
+                look = emptyLanes & _mm512_cmple_epi32_mask(vi, vlast) & _mm512_cmp_ps_mask(u, checkAt, _CMP_GE_OQ);
+            }
+        }
+        const __mmask16 sampling = active;
+        if (!sampling) continue;
+        taken += __builtin_popcount(unsigned(sampling));
+        const Cell cell = cellOf(px, py, pz);
+        if (_mm512_cmpneq_epi32_mask(cell.base, voxBase)) {
+            // Not the corners loaded ahead (the first sample, a skip or a new job)
+            loadCorners(cell.base);
+            voxBase = cell.base;
+        }
+        const __m512 fx = cell.fx, fy = cell.fy, fz = cell.fz;
+        // vox: v000 v100 v010 v110 v001 v101 v011 v111
+        const __m512 c00 = lerp(vox[0], vox[1], fx), c10 = lerp(vox[2], vox[3], fx);
+        const __m512 c01 = lerp(vox[4], vox[5], fx), c11 = lerp(vox[6], vox[7], fx);
+        const __m512 c0 = lerp(c00, c10, fy), c1 = lerp(c01, c11, fy);
+        const __m512 v = lerp(c0, c1, fz);
+        {
+            // The next sample's corners, loaded before this sample is classified so that the
+            // loads overlap the classification (software pipelining; no address depends on a
+            // result). A skip or a new job makes the next iteration load its own.
+            const __m512 un = _mm512_add_ps(first, _mm512_mul_ps(_mm512_sub_ps(_mm512_cvtepi32_ps(_mm512_add_epi32(vi, one)), half), dt));
+            const Cell nextCell = cellOf(_mm512_add_ps(vex, _mm512_mul_ps(vdx, un)), _mm512_add_ps(vey, _mm512_mul_ps(vdy, un)),
+                                         _mm512_add_ps(vez, _mm512_mul_ps(vdz, un)));
+            if (_mm512_cmpneq_epi32_mask(nextCell.base, voxBase)) {
+                loadCorners(nextCell.base);
+                voxBase = nextCell.base;
+            }
+        }
+        // NaN, +-Inf: transparent (v - v is 0 only for a finite v, as hd::finiteValue)
+        const __mmask16 use = sampling & _mm512_cmp_ps_mask(_mm512_sub_ps(v, v), _mm512_setzero_ps(), _CMP_EQ_OQ);
+        __m512 f = _mm512_mul_ps(_mm512_sub_ps(v, tlo), tscale);
+        f = _mm512_min_ps(_mm512_max_ps(f, _mm512_setzero_ps()), tmax);
+        const __m512i ti = _mm512_min_epi32(_mm512_cvttps_epi32(f), tcap);
+        const __m512 w = _mm512_sub_ps(f, _mm512_cvtepi32_ps(ti));
+        alignas(64) std::int32_t tis[16];
+        _mm512_store_si512(tis, ti);
+        __m512 ent[8];
+        for (int l = 0; l < 8; ++l)
+            ent[l] = _mm512_insertf32x8(_mm512_castps256_ps512(_mm256_load_ps(table + 8 * tis[l])), _mm256_load_ps(table + 8 * tis[l + 8]), 1);
+        transpose8x2(ent);
+        const auto lerpD = [](__m512 e, __m512 d, __m512 t) { return _mm512_add_ps(e, _mm512_mul_ps(d, t)); };
+        const __m512 r = lerpD(ent[0], ent[4], w), gg = lerpD(ent[1], ent[5], w), b = lerpD(ent[2], ent[6], w),
+                     a = lerpD(ent[3], ent[7], w);
+        const __m512 wt = _mm512_maskz_mul_ps(use, vtr, a);
+        vcr = _mm512_add_ps(vcr, _mm512_mul_ps(wt, r));
+        vcg = _mm512_add_ps(vcg, _mm512_mul_ps(wt, gg));
+        vcb = _mm512_add_ps(vcb, _mm512_mul_ps(wt, b));
+        vtr = _mm512_mask_sub_ps(vtr, use, vtr, wt);
+        const __mmask16 stopNow = use & _mm512_cmp_ps_mask(vtr, vstopT, _CMP_LE_OQ);
+        vstop = _mm512_mask_mov_epi32(vstop, stopNow, vi);
+        vi = _mm512_add_epi32(vi, one);
+        const __mmask16 now = stopNow | _mm512_cmpgt_epi32_mask(vi, vlast);
+        viOut = _mm512_mask_mov_epi32(viOut, __mmask16(now & ~done), vi);
+        done |= now;
+    }
+    return taken;
+}
+
+} // namespace vx::stages
+
+#endif
