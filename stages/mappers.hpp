@@ -452,7 +452,7 @@ private:
             packets = c.packets && !c.jitter && c.preint.rgba == nullptr && packetFits(view);
 #endif
         const bool preintegrated = c.preint.rgba != nullptr;
-        const int lanesWide = packets ? packetLanes() : 0;
+        [[maybe_unused]] const int lanesWide = packets ? packetLanes() : 0; // 16: marchJobs16
         tbb::parallel_for(tbb::blocked_range2d<int>(t.py0, t.py1, 8, t.px0, t.px1, 32), [&](const tbb::blocked_range2d<int>& r) {
             std::array<Value, 256> local;
             std::size_t count = 0;
