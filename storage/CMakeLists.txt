@@ -1,6 +1,7 @@
 add_library(vx_storage STATIC
   dtype.cpp
   hdf5_util.cpp
+  chunk_index.cpp
   volume_hdf5.cpp
   volume_raw.cpp
   volume_open.cpp

@@ -43,6 +43,19 @@ herr_t collectError(unsigned /*n*/, const H5E_error2_t* err, void* data)
     return 0;
 }
 
+/// True when some entry of this thread's HDF5 error stack has exactly this description
+/// (the stack is left as it is).
+bool errorStackHas(std::string_view desc)
+{
+    std::vector<std::string> entries;
+    H5Ewalk2(H5E_DEFAULT, H5E_WALK_DOWNWARD, collectError, &entries); // failure: no entries, false
+    for (const std::string& e : entries) {
+        const std::size_t at = e.find("(): ");
+        if (at != std::string::npos && std::string_view(e).substr(at + 4) == desc) return true;
+    }
+    return false;
+}
+
 } // namespace
 
 std::recursive_mutex& storageMutex()
@@ -247,7 +260,15 @@ bool datasetReadChunk(hid_t dset, const std::vector<hsize_t>& offset, std::vecto
     Lock lock;
     if (waitStart) pipeline::trace::record("h5-lock-wait", waitStart, pipeline::trace::nowNs());
     hsize_t size = 0;
-    check(H5Dget_chunk_storage_size(dset, offset.data(), &size), "H5Dget_chunk_storage_size", context);
+    if (H5Dget_chunk_storage_size(dset, offset.data(), &size) < 0) {
+        // HDF5 1.10 fails for a chunk never written (later versions give 0): that chunk is
+        // the fill value, not an error.
+        if (errorStackHas("chunk storage is not allocated")) {
+            H5Eclear2(H5E_DEFAULT);
+            return false;
+        }
+        check(herr_t(-1), "H5Dget_chunk_storage_size", context);
+    }
     if (size == 0) return false;
     const auto where = [&] {
         std::string at = std::string(context) + ": chunk at (";

@@ -1,10 +1,12 @@
 // HDF5 back-end: a 3-D numeric dataset read through hyperslabs (HDF5 converts to float32),
 // and a chunked dataset written slab by slab under a temporary name.
+#include <fcntl.h>
 #include <unistd.h>
 
 #include <algorithm>
 #include <cerrno>
 #include <cstdio>
+#include <cstdlib>
 #include <cstring>
 #include <filesystem>
 #include <atomic>
@@ -17,9 +19,11 @@
 #include "pipeline/error.hpp"
 #include "pipeline/trace.hpp"
 #include "storage/chunk_cache.hpp"
+#include "storage/chunk_index.hpp"
 #include "storage/codec.hpp"
 #include "storage/dtype.hpp"
 #include "storage/hdf5_util.hpp"
+#include "storage/posix_file.hpp"
 #include "storage/volume_detail.hpp"
 
 namespace vx::storage::detail {
@@ -32,6 +36,14 @@ constexpr H5Z_filter_t kZstdFilterId = 32015; // registered id of the zstd HDF5 
 constexpr std::size_t kReadCacheBytes = 64u << 20;
 constexpr std::size_t kWriteCacheMaxBytes = 256u << 20;
 constexpr std::uint64_t kMaxChunkBytes = 256u << 20; ///< largest chunk read (see readLayout)
+/// Set (to anything but "0") to read every chunk through H5Dread_chunk under the HDF5 lock,
+/// as for datasets whose chunk index voxstream does not read itself (tests compare the two).
+constexpr const char* kLockedChunkReadsEnv = "VOXSTREAM_H5_LOCKED_CHUNK_READS";
+
+/// Stored bytes beyond what a chunk decodes to, plus compressors' worst-case growth (zstd and
+/// deflate add well under 1%, and HDF5 stores a chunk its filters expanded unfiltered), mean
+/// a corrupt chunk index.
+std::size_t maxStoredBytes(std::size_t chunkBytes) { return chunkBytes + chunkBytes / 8 + (64u << 10); }
 
 std::size_t nextPrime(std::size_t n)
 {
@@ -208,6 +220,9 @@ private:
     void readShapeAndType();
     void readLayout();
     void readAttributes();
+    /// Builds m_chunkTable from the file's own chunk index when it is one voxstream reads
+    /// (h5::readChunkTable); otherwise leaves it empty: chunks then go through H5Dread_chunk.
+    void readChunkIndex(const std::string& file);
 
     VolumeInfo m_info;
     std::string m_dataset;
@@ -216,6 +231,9 @@ private:
     h5::Id m_dset;
     std::vector<FilterStep> m_pipeline;
     bool m_fastPath = false;
+    /// Set: chunk linear index -> place in the file, read with pread on m_fd, no HDF5 call.
+    std::vector<h5::ChunkLocation> m_chunkTable;
+    posix::Fd m_fd;
     bool m_nativeOrder = true; ///< stored little-endian (or one byte): chunk bytes convert as they are
     std::size_t m_cacheBytes = std::size_t(256) << 20;
     mutable std::once_flag m_cacheOnce;
@@ -245,6 +263,37 @@ Hdf5VolumeSource::Hdf5VolumeSource(const std::string& file, const std::string& d
         h5::plistSetChunkCache(dapl.get(), chunkCacheSlots(cacheBytes, chunkBytes), cacheBytes, 0.75, name);
         m_dset = h5::datasetOpen(m_file.get(), dataset, dapl.get(), name);
     }
+    if (m_fastPath) {
+        readChunkIndex(file);
+    }
+}
+
+void Hdf5VolumeSource::readChunkIndex(const std::string& file)
+{
+    if (const char* v = std::getenv(kLockedChunkReadsEnv); v && *v && std::string_view(v) != "0") {
+        return;
+    }
+    posix::Fd fd(::open(file.c_str(), O_RDONLY | O_CLOEXEC));
+    if (fd.get() < 0) {
+        return; // HDF5 opened it, so this is rare (descriptors exhausted); H5Dread_chunk still works
+    }
+    const Index3& C = *m_info.chunk;
+    const Index3& d = m_info.dims;
+    h5::ChunkIndexExpect expect;
+    expect.dims = {hsize_t(d[2]), hsize_t(d[1]), hsize_t(d[0])};
+    expect.chunk = {hsize_t(C[2]), hsize_t(C[1]), hsize_t(C[0])};
+    expect.elementSize = dtypeSize(m_info.dtype);
+    expect.filtered = !m_pipeline.empty();
+    expect.maxStoredBytes = maxStoredBytes(std::size_t(C[0] * C[1] * C[2]) * expect.elementSize);
+    // Quietly: whatever readChunkTable does not take, H5Dread_chunk reads correctly (and
+    // reports a corrupt index as it always did).
+    std::optional<h5::ChunkTable> table = h5::readChunkTable(m_dset.get(), fd.get(), expect);
+    if (!table) {
+        return;
+    }
+    m_chunkTable = std::move(table->chunks);
+    m_fd = std::move(fd);
+    m_info.readPath = "chunks decoded by voxstream, read without the HDF5 lock";
 }
 
 void Hdf5VolumeSource::openFile(const std::string& file)
@@ -492,15 +541,30 @@ void Hdf5VolumeSource::loadChunk(const Index3& ci, std::uint64_t key, ChunkCache
     const std::size_t bytes = std::size_t(C[0] * C[1] * C[2]) * elem;
     thread_local std::vector<std::byte> raw; // reused: see h5::datasetReadChunk
     std::uint32_t mask = 0;
-    const std::vector<hsize_t> offset{hsize_t(ci[2] * C[2]), hsize_t(ci[1] * C[1]), hsize_t(ci[0] * C[0])};
     bool stored = false;
-    {
+    const auto where = [&] {
+        return m_info.name + ": chunk at (" + std::to_string(ci[0] * C[0]) + ", " + std::to_string(ci[1] * C[1]) + ", " +
+               std::to_string(ci[2] * C[2]) + ")";
+    };
+    if (!m_chunkTable.empty()) {
+        // The chunk's place came from the file's index at open: a plain pread, no HDF5 call,
+        // no lock, so reads of different chunks run in parallel.
         pipeline::trace::ScopedSpan span("read", std::int64_t(key), 0);
-        // Stored bytes beyond what the chunk decodes to, plus compressors' worst-case growth
-        // (zstd and deflate add well under 1%, and HDF5 stores a chunk its filters expanded
-        // unfiltered), mean a corrupt chunk index.
+        const h5::ChunkLocation& at = m_chunkTable[std::size_t(key)];
+        stored = at.size != 0;
+        if (stored) {
+            raw.resize(at.size); // reused buffer: grows only the first times
+            posix::preadAll(m_fd.get(), raw.data(), at.size, std::int64_t(at.address), where());
+            mask = at.filterMask;
+        } else {
+            raw.clear();
+        }
+        span.setBytes(raw.size());
+    } else {
+        pipeline::trace::ScopedSpan span("read", std::int64_t(key), 0);
+        const std::vector<hsize_t> offset{hsize_t(ci[2] * C[2]), hsize_t(ci[1] * C[1]), hsize_t(ci[0] * C[0])};
         try {
-            stored = h5::datasetReadChunk(m_dset.get(), offset, raw, mask, bytes + bytes / 8 + (64u << 10), m_info.name);
+            stored = h5::datasetReadChunk(m_dset.get(), offset, raw, mask, maxStoredBytes(bytes), m_info.name);
         } catch (const InputError&) {
             throw;
         } catch (const Error& e) {
@@ -526,8 +590,7 @@ void Hdf5VolumeSource::loadChunk(const Index3& ci, std::uint64_t key, ChunkCache
             decodeChunk(raw, m_pipeline, mask, elem, bytes, decoded);
         }
     } catch (const InputError& e) {
-        throw InputError(m_info.name + ": chunk at (" + std::to_string(ci[0] * C[0]) + ", " + std::to_string(ci[1] * C[1]) +
-                         ", " + std::to_string(ci[2] * C[2]) + "): " + e.what());
+        throw InputError(where() + ": " + e.what());
     }
     m_bytesDecoded.fetch_add(bytes, std::memory_order_relaxed);
 }
