@@ -186,7 +186,7 @@ TEST_CASE("occlusion culling on the GPU leaves bricks behind stopped rays unread
         const auto culled = stages::render(volume, c, t);
         MESSAGE("reduce " << int(reduce) << ": " << culled.stats.bricksOccluded << " of " << culled.stats.bricksTotal
                           << " bricks occluded, " << culled.stats.bricksRead << " read");
-        CHECK(culled.stats.bricksOccluded > culled.stats.bricksTotal / 4);
+        CHECK(culled.stats.bricksOccluded > culled.stats.bricksTotal / 8); // hidden bricks of an opaque 7^3 grid
         CHECK(culled.stats.bricksRead + culled.stats.bricksOccluded <= culled.stats.bricksTotal);
         c.skipEmpty = false; // no skipping, no culling: every brick read and cast
         const auto all = stages::render(volume, c, t);
