@@ -25,6 +25,7 @@
 #  include <immintrin.h>
 #endif
 
+#include <atomic>
 #include <cmath>
 #include <cstdint>
 #include <vector>
@@ -380,6 +381,22 @@ inline constexpr int kJobsRefill = 4;
 /// Returns the number of samples evaluated; next/stopped/acc of each job are updated.
 long marchJobs16(PacketJobs& jobs, const hd::SegmentGrid<float>& g, const hd::BrickView& view, const hd::TfTable& tf,
                  const float* tfPairs, float stopT, const hd::MacroCells& cells);
+
+/// Set-up of up to sixteen consecutive pixels of one image row against one brick, done by
+/// setupRow16: which rays the brick takes and their segment range [a, b] of n segments.
+struct RowSetup16 {
+    std::uint32_t take = 0;   ///< bit l: lane l is cast, with a[l], b[l], n[l]
+    std::uint32_t scalar = 0; ///< bit l: undecided, the caller runs the scalar set-up
+    alignas(64) std::int32_t a[16], b[16], n[16];
+};
+
+/// DvrMapper::cast's per-pixel set-up (the !(length > 0) and depth tests, SegmentGrid::count,
+/// hd::ownedRange, the opaque test at mid(a)) for rays[0, count), count <= 16, with the grid g
+/// of every pixel (no jitter): the same float operations per lane in the same order, so the
+/// same decisions and indices. ownedRange's trimming loops look at four candidates per end;
+/// lanes that need more come back in `scalar`. opaqueU[l] is rays[l]'s pixel. AVX-512 only.
+void setupRow16(const hd::RaySetup<float>* rays, const std::atomic<float>* opaqueU, int count, float nearT,
+                const hd::BrickBox<float>& box, const hd::SegmentGrid<float>& g, RowSetup16& out);
 #endif
 
 /// Lanes per packet of the CPU DVR loop: 16 where marchJobs16 is built and the CPU has

@@ -28,6 +28,7 @@
 #endif
 #include <immintrin.h>
 
+#include <cstddef>
 #include <cstdint>
 #include <cstring>
 
@@ -356,6 +357,145 @@ long marchJobs16(PacketJobs& jobs, const hd::SegmentGrid<float>& g, const hd::Br
         done |= now;
     }
     return taken;
+}
+
+namespace {
+
+/// The ray fields setupRow16 reads, sixteen lanes (gathered from consecutive RaySetups).
+struct RayLanes {
+    __m512 enter[3], dir[3], extent[3];
+    __m512 length;
+};
+
+/// hd::clampv(v, lo, hi) per lane: v < lo ? lo : (v > hi ? hi : v).
+inline __m512 clampPs(__m512 v, __m512 lo, __m512 hi)
+{
+    const __m512 r = _mm512_mask_mov_ps(v, _mm512_cmp_ps_mask(v, hi, _CMP_GT_OQ), hi);
+    return _mm512_mask_mov_ps(r, _mm512_cmp_ps_mask(v, lo, _CMP_LT_OQ), lo);
+}
+
+/// 0.5 * (grid.start(i) + grid.end(i, n, length)) per lane (float(i) is exact here).
+inline __m512 midPs(__m512i i, __m512i n, __m512 length, __m512 first, __m512 dt)
+{
+    const __m512i one = _mm512_set1_epi32(1);
+    const __m512 s = _mm512_add_ps(first, _mm512_mul_ps(_mm512_cvtepi32_ps(_mm512_sub_epi32(i, one)), dt));
+    const __m512 start = _mm512_mask_mov_ps(s, _mm512_cmpeq_epi32_mask(i, _mm512_setzero_si512()), _mm512_setzero_ps());
+    const __m512 e = _mm512_add_ps(first, _mm512_mul_ps(_mm512_cvtepi32_ps(i), dt));
+    const __m512 end = _mm512_mask_mov_ps(e, _mm512_cmpge_epi32_mask(_mm512_add_epi32(i, one), n), length);
+    return _mm512_mul_ps(_mm512_set1_ps(0.5f), _mm512_add_ps(start, end));
+}
+
+/// box.owns(ray.at(u)) per lane, for the lanes of m.
+inline __mmask16 ownsAt(__mmask16 m, const RayLanes& r, __m512 u, const hd::BrickBox<float>& box)
+{
+    for (int a = 0; a < 3 && m; ++a) {
+        const __m512 v = clampPs(_mm512_add_ps(r.enter[a], _mm512_mul_ps(r.dir[a], u)), _mm512_setzero_ps(), r.extent[a]);
+        m = _mm512_mask_cmp_ps_mask(m, v, _mm512_set1_ps(box.lo[a]), _CMP_NLT_UQ);
+        if ((box.closedHi >> a) & 1)
+            m = _mm512_mask_cmp_ps_mask(m, v, _mm512_set1_ps(box.hi[a]), _CMP_NGT_UQ);
+        else
+            m = _mm512_mask_cmp_ps_mask(m, v, _mm512_set1_ps(box.hi[a]), _CMP_LT_OQ);
+    }
+    return m;
+}
+
+/// hd::SegmentGrid::segmentAt per lane.
+inline __m512i segmentAtPs(__m512 u, __m512 first, __m512 dt)
+{
+    const __m512i s = _mm512_add_epi32(_mm512_set1_epi32(1), _mm512_cvttps_epi32(floorPs(_mm512_div_ps(_mm512_sub_ps(u, first), dt))));
+    return _mm512_mask_mov_epi32(s, _mm512_cmp_ps_mask(u, first, _CMP_LT_OQ), _mm512_setzero_si512());
+}
+
+} // namespace
+
+void setupRow16(const hd::RaySetup<float>* rays, const std::atomic<float>* opaqueU, int count, float nearT,
+                const hd::BrickBox<float>& box, const hd::SegmentGrid<float>& g, RowSetup16& out)
+{
+    static_assert(sizeof(hd::RaySetup<float>) == 14 * sizeof(float), "RaySetup<float>: 14 packed floats");
+    static_assert(sizeof(std::atomic<float>) == sizeof(float), "atomic<float> is a plain float");
+    constexpr int kWindow = 4; // candidates per end of ownedRange's trimming loops
+    const __mmask16 live = count >= 16 ? __mmask16(0xFFFF) : __mmask16((1u << count) - 1);
+    const float* base = reinterpret_cast<const float*>(rays);
+    const __m512i idx = _mm512_mullo_epi32(_mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15),
+                                           _mm512_set1_epi32(14));
+    const auto field = [&](std::size_t offset) {
+        return _mm512_mask_i32gather_ps(_mm512_setzero_ps(), live, idx, base + offset / sizeof(float), 4);
+    };
+    const __m512 zero = _mm512_setzero_ps(), first = _mm512_set1_ps(g.first), dt = _mm512_set1_ps(g.dt);
+    RayLanes r;
+    r.length = field(offsetof(hd::RaySetup<float>, length));
+    // if (!(ray.length > 0)) continue; if (ray.tEnter + stopU < nearT) continue;
+    __mmask16 m = _mm512_mask_cmp_ps_mask(live, r.length, zero, _CMP_GT_OQ);
+    out.take = out.scalar = 0;
+    if (!m) return;
+    // Relaxed loads of the atomics (plain 32-bit loads on x86, as in the scalar code).
+    const __m512 stopU = _mm512_maskz_loadu_ps(live, reinterpret_cast<const float*>(opaqueU));
+    const __m512 tEnter = field(offsetof(hd::RaySetup<float>, tEnter));
+    m = _mm512_mask_cmp_ps_mask(m, _mm512_add_ps(tEnter, stopU), _mm512_set1_ps(nearT), _CMP_NLT_UQ);
+    if (!m) return;
+    // n = grid.count(length); length > 0 on every lane of m.
+    const __m512 L = r.length;
+    __m512i n = _mm512_add_epi32(_mm512_set1_epi32(1), _mm512_cvttps_epi32(ceilPs(_mm512_div_ps(_mm512_sub_ps(L, first), dt))));
+    n = _mm512_mask_mov_epi32(n, _mm512_cmp_ps_mask(L, first, _CMP_LE_OQ), _mm512_set1_epi32(1));
+    // hd::ownedRange: the candidate interval.
+    const float eps = 1e-3f;
+    __m512 ua = zero, ub = L;
+    for (int a = 0; a < 3; ++a) {
+        const std::size_t o = sizeof(float) * std::size_t(a);
+        r.enter[a] = field(offsetof(hd::RaySetup<float>, enter) + o);
+        r.dir[a] = field(offsetof(hd::RaySetup<float>, dir) + o);
+        r.extent[a] = field(offsetof(hd::RaySetup<float>, extent) + o);
+        const __m512 inv = field(offsetof(hd::RaySetup<float>, invDir) + o);
+        const __m512 lo = _mm512_set1_ps(box.lo[a] - eps), hi = _mm512_set1_ps(box.hi[a] + eps);
+        const __mmask16 flat = _mm512_mask_cmp_ps_mask(m, r.dir[a], zero, _CMP_EQ_OQ);
+        if (flat) {
+            const __m512 v = clampPs(r.enter[a], zero, r.extent[a]);
+            const __mmask16 out0 = _mm512_mask_cmp_ps_mask(flat, v, lo, _CMP_LT_OQ) | _mm512_mask_cmp_ps_mask(flat, v, hi, _CMP_GT_OQ);
+            m &= __mmask16(~out0);
+        }
+        const __mmask16 slope = m & __mmask16(~flat);
+        __m512 ta = _mm512_mul_ps(_mm512_sub_ps(lo, r.enter[a]), inv), tb = _mm512_mul_ps(_mm512_sub_ps(hi, r.enter[a]), inv);
+        const __mmask16 swap = _mm512_cmp_ps_mask(ta, tb, _CMP_GT_OQ);
+        const __m512 t0 = _mm512_mask_mov_ps(ta, swap, tb), t1 = _mm512_mask_mov_ps(tb, swap, ta);
+        ua = _mm512_mask_mov_ps(ua, _mm512_mask_cmp_ps_mask(slope, ua, t0, _CMP_LT_OQ), t0); // maxv(ua, ta)
+        ub = _mm512_mask_mov_ps(ub, _mm512_mask_cmp_ps_mask(slope, t1, ub, _CMP_LT_OQ), t1); // minv(ub, tb)
+    }
+    m = _mm512_mask_cmp_ps_mask(m, ub, ua, _CMP_NLT_UQ); // if (ub < ua) return false
+    if (!m) return;
+    const __m512i two = _mm512_set1_epi32(2), one = _mm512_set1_epi32(1);
+    const __m512i a0 = _mm512_max_epi32(_mm512_sub_epi32(segmentAtPs(ua, first, dt), two), _mm512_setzero_si512());
+    const __m512i b0 = _mm512_min_epi32(_mm512_add_epi32(segmentAtPs(ub, first, dt), two), _mm512_sub_epi32(n, one));
+    // while (a <= b && !owns(a)) ++a;
+    __m512i va = a0;
+    __mmask16 pending = m, scalar = 0;
+    for (int k = 0; k < kWindow && pending; ++k) {
+        const __m512i i = _mm512_add_epi32(a0, _mm512_set1_epi32(k));
+        const __mmask16 inRange = _mm512_mask_cmple_epi32_mask(pending, i, b0);
+        m &= __mmask16(~(pending & ~inRange)); // a > b: the brick owns none
+        const __mmask16 hit = ownsAt(inRange, r, midPs(i, n, L, first, dt), box);
+        va = _mm512_mask_mov_epi32(va, hit, i);
+        pending = inRange & __mmask16(~hit);
+    }
+    scalar |= pending;
+    m &= __mmask16(~pending);
+    // while (b >= a && !owns(b)) --b; stops at a at the latest (a is owned).
+    __m512i vb = b0;
+    pending = m;
+    for (int k = 0; k < kWindow && pending; ++k) {
+        const __m512i i = _mm512_sub_epi32(b0, _mm512_set1_epi32(k));
+        const __mmask16 hit = ownsAt(pending, r, midPs(i, n, L, first, dt), box);
+        vb = _mm512_mask_mov_epi32(vb, hit, i);
+        pending &= __mmask16(~hit);
+    }
+    scalar |= pending;
+    m &= __mmask16(~pending);
+    // if (stopU < mid(a)) continue;
+    m = _mm512_mask_cmp_ps_mask(m, stopU, midPs(va, n, L, first, dt), _CMP_NLT_UQ);
+    out.take = m;
+    out.scalar = scalar;
+    _mm512_store_si512(out.a, va);
+    _mm512_store_si512(out.b, vb);
+    _mm512_store_si512(out.n, n);
 }
 
 } // namespace vx::stages

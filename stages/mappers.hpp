@@ -9,6 +9,7 @@
 #include <algorithm>
 #include <array>
 #include <atomic>
+#include <bit>
 #include <cmath>
 #include <limits>
 #include <memory>
@@ -543,48 +544,84 @@ private:
                 }
                 pixelCount = 0;
             };
-            for (int y = r.rows().begin(); y != r.rows().end(); ++y)
-                for (int x = r.cols().begin(); x < r.cols().end(); ++x) {
-                    const std::uint32_t key = std::uint32_t(y) * std::uint32_t(c.width) + std::uint32_t(x);
-                    const hd::RaySetup<float>& ray = c.rays[key];
-                    if (!(ray.length > 0)) continue;
-                    const float stopU = m_opaqueU[key].load(std::memory_order_relaxed);
-                    if (ray.tEnter + stopU < nearT) continue; // the whole brick is behind an opaque fragment
-                    const hd::SegmentGrid<float> grid = c.gridAt(x, y);
-                    const int n = grid.count(ray.length);
-                    const auto mid = [&](int i) { return 0.5f * (grid.start(i) + grid.end(i, n, ray.length)); };
-                    int a, b;
-                    if (!hd::ownedRange(box, ray, grid, n, mid, a, b)) continue;
-                    if (stopU < mid(a)) continue; // starts behind a fragment that reached ert
-                    Pixel& px = pixels[pixelCount++];
-                    px.ray = &ray;
-                    px.key = key;
-                    px.a = a, px.b = b, px.n = n, px.job = -1;
-                    px.grid = grid;
-                    PacketLane& lane = px.lane;
-                    lane = PacketLane{};
-                    lane.ray = &ray;
-                    if (preintegrated) {
-                        lane.stopped = hd::marchDvrPreintegrated(ray, grid, n, a, b, view, c.tf, c.preint, c.invUnit, c.stopT,
-                                                                 lane.acc, samples);
-                    } else if (!packets) {
-                        lane.stopped = hd::marchDvr(ray, grid, n, a, b, view, c.tf, c.invUnit, c.stopT, lane.acc, samples, &cells);
-                    } else {
-                        // hd::marchDvr in three parts: first segment, interior (packets), last.
-                        lane.next = a;
-                        if (a == 0) {
-                            ++samples;
-                            if (hd::dvrEndSegment(ray, c.grid, n, 0, view, c.tf, c.invUnit, c.stopT, lane.acc)) lane.stopped = 0;
-                            lane.next = 1;
-                        }
-                        lane.last = std::min(b, n - 2);
-                        if (lane.stopped < 0 && lane.next <= lane.last) {
-                            px.job = jobs.count;
-                            jobs.add(ray, lane.next, lane.last, lane.acc);
+            // A ray the brick takes, segments [a, b] of n.
+            const auto addPixel = [&](std::uint32_t key, const hd::RaySetup<float>& ray, const hd::SegmentGrid<float>& grid, int n,
+                                      int a, int b) {
+                Pixel& px = pixels[pixelCount++];
+                px.ray = &ray;
+                px.key = key;
+                px.a = a, px.b = b, px.n = n, px.job = -1;
+                px.grid = grid;
+                PacketLane& lane = px.lane;
+                lane = PacketLane{};
+                lane.ray = &ray;
+                if (preintegrated) {
+                    lane.stopped = hd::marchDvrPreintegrated(ray, grid, n, a, b, view, c.tf, c.preint, c.invUnit, c.stopT,
+                                                             lane.acc, samples);
+                } else if (!packets) {
+                    lane.stopped = hd::marchDvr(ray, grid, n, a, b, view, c.tf, c.invUnit, c.stopT, lane.acc, samples, &cells);
+                } else {
+                    // hd::marchDvr in three parts: first segment, interior (packets), last.
+                    lane.next = a;
+                    if (a == 0) {
+                        ++samples;
+                        if (hd::dvrEndSegment(ray, c.grid, n, 0, view, c.tf, c.invUnit, c.stopT, lane.acc)) lane.stopped = 0;
+                        lane.next = 1;
+                    }
+                    lane.last = std::min(b, n - 2);
+                    if (lane.stopped < 0 && lane.next <= lane.last) {
+                        px.job = jobs.count;
+                        jobs.add(ray, lane.next, lane.last, lane.acc);
+                    }
+                }
+                if (pixelCount == kChunk) flush();
+            };
+            // The set-up of one pixel (setupRow16 does the same for sixteen).
+            const auto scalarPixel = [&](int x, int y) {
+                const std::uint32_t key = std::uint32_t(y) * std::uint32_t(c.width) + std::uint32_t(x);
+                const hd::RaySetup<float>& ray = c.rays[key];
+                if (!(ray.length > 0)) return;
+                const float stopU = m_opaqueU[key].load(std::memory_order_relaxed);
+                if (ray.tEnter + stopU < nearT) return; // the whole brick is behind an opaque fragment
+                const hd::SegmentGrid<float> grid = c.gridAt(x, y);
+                const int n = grid.count(ray.length);
+                const auto mid = [&](int i) { return 0.5f * (grid.start(i) + grid.end(i, n, ray.length)); };
+                int a, b;
+                if (!hd::ownedRange(box, ray, grid, n, mid, a, b)) return;
+                if (stopU < mid(a)) return; // starts behind a fragment that reached ert
+                addPixel(key, ray, grid, n, a, b);
+            };
+            [[maybe_unused]] const bool wideSetup = lanesWide == 16;
+            for (int y = r.rows().begin(); y != r.rows().end(); ++y) {
+#if defined(VX_HAVE_DVR_PACKET16)
+                if (wideSetup) {
+                    // The rays of a brick's footprint are cold (14 MB of them at 512 x 512):
+                    // the next row's are fetched while this one is set up.
+                    if (y + 1 != r.rows().end()) {
+                        const std::uint32_t k1 = std::uint32_t(y + 1) * std::uint32_t(c.width);
+                        const char* p0 = reinterpret_cast<const char*>(&c.rays[k1 + r.cols().begin()]);
+                        const char* p1 = reinterpret_cast<const char*>(&c.rays[k1 + r.cols().end() - 1] + 1);
+                        for (const char* p = p0; p < p1; p += 64) __builtin_prefetch(p);
+                        __builtin_prefetch(m_opaqueU + k1 + r.cols().begin());
+                        __builtin_prefetch(m_opaqueU + k1 + r.cols().end() - 1);
+                    }
+                    RowSetup16 row;
+                    for (int x0 = r.cols().begin(); x0 < r.cols().end(); x0 += 16) {
+                        const std::uint32_t key0 = std::uint32_t(y) * std::uint32_t(c.width) + std::uint32_t(x0);
+                        setupRow16(&c.rays[key0], m_opaqueU + key0, std::min(16, r.cols().end() - x0), nearT, box, c.grid, row);
+                        for (std::uint32_t bits = row.take | row.scalar; bits; bits &= bits - 1) {
+                            const int l = std::countr_zero(bits);
+                            if ((row.scalar >> l) & 1u)
+                                scalarPixel(x0 + l, y);
+                            else
+                                addPixel(key0 + std::uint32_t(l), c.rays[key0 + l], c.grid, row.n[l], row.a[l], row.b[l]);
                         }
                     }
-                    if (pixelCount == kChunk) flush();
+                    continue;
                 }
+#endif
+                for (int x = r.cols().begin(); x < r.cols().end(); ++x) scalarPixel(x, y);
+            }
             flush();
             out.emit(std::span<const Value>(local.data(), count));
             m_counters.samples.fetch_add(samples, std::memory_order_relaxed);

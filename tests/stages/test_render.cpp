@@ -1,6 +1,9 @@
 #include <doctest/doctest.h>
 
 #include <algorithm>
+#include <limits>
+#include <atomic>
+#include <array>
 #include <cmath>
 #include <vector>
 
@@ -194,6 +197,81 @@ TEST_CASE("eight- and sixteen-lane packets give the scalar loop's image bit for 
     stages::setPacketLanes(widest);
     MESSAGE("widest packet: " << widest << " lanes");
 }
+
+#if defined(VX_HAVE_DVR_PACKET16)
+TEST_CASE("setupRow16 takes the rays and segment ranges of the scalar set-up")
+{
+    //! Every lane that setupRow16 decides must match SegmentGrid::count + hd::ownedRange + the
+    //! opaque tests; undecided lanes come back as scalar. Random rays through a 65^3 volume
+    //! against bricks of several sizes (closed far faces included), two grids.
+    if (stages::setPacketLanes(16) != 16) return; // no AVX-512 here
+    std::uint32_t state = 12345;
+    const auto rnd = [&] {
+        state = state * 1664525u + 1013904223u;
+        return float(state >> 8) * (1.0f / 16777216.0f);
+    };
+    const hd::VolumeFrame<float> vf{{0, 0, 0}, {1, 1, 1}, {64, 64, 64}};
+    long decided = 0, scalar = 0, taken = 0;
+    for (int trial = 0; trial < 4000; ++trial) {
+        const hd::SegmentGrid<float> grid = trial % 2 ? hd::SegmentGrid<float>{0.5f, 0.5f} : hd::SegmentGrid<float>{0.37f, 0.37f};
+        const float size = trial % 3 == 0 ? 8.0f : (trial % 3 == 1 ? 16.0f : 32.0f);
+        hd::BrickBox<float> box;
+        box.closedHi = 0;
+        for (int a = 0; a < 3; ++a) {
+            const float lo = size * float(int(rnd() * (64.0f / size)));
+            box.lo[a] = lo;
+            box.hi[a] = lo + size;
+            if (box.hi[a] >= 64) box.closedHi |= 1 << a;
+        }
+        // Sixteen neighbouring rays from one eye, some axis-parallel, some missing.
+        const hd::Vec3f eye{rnd() * 200 - 68, rnd() * 200 - 68, rnd() * 200 - 68};
+        const hd::Vec3f target{rnd() * 64, rnd() * 64, rnd() * 64};
+        std::array<hd::RaySetup<float>, 16> rays{};
+        std::array<std::atomic<float>, 16> opaque;
+        for (int l = 0; l < 16; ++l) {
+            hd::Vec3f d{target.x - eye.x + float(l) * 0.7f, target.y - eye.y + float(l % 4), target.z - eye.z};
+            if (trial % 7 == 0) d.y = 0;
+            if (trial % 11 == 0) d.x = 0, d.z = 0;
+            d = hd::normalize(d);
+            if (!hd::setupRay(eye, d, vf, rays[l])) rays[l].length = 0;
+            opaque[l].store(rnd() < 0.2f ? rnd() * 80.0f : std::numeric_limits<float>::infinity());
+        }
+        const int count = trial % 5 == 0 ? 1 + int(rnd() * 15) : 16;
+        const float nearT = rnd() * 100.0f;
+        stages::RowSetup16 row;
+        stages::setupRow16(rays.data(), opaque.data(), count, nearT, box, grid, row);
+        CHECK((row.take & row.scalar) == 0u);
+        CHECK(((row.take | row.scalar) >> count) == 0u);
+        for (int l = 0; l < count; ++l) {
+            if ((row.scalar >> l) & 1) {
+                ++scalar;
+                continue;
+            }
+            ++decided;
+            const hd::RaySetup<float>& ray = rays[l];
+            const float stopU = opaque[l].load();
+            bool take = ray.length > 0 && !(ray.tEnter + stopU < nearT);
+            int n = 0, a = 0, b = 0;
+            if (take) {
+                n = grid.count(ray.length);
+                const auto mid = [&](int i) { return 0.5f * (grid.start(i) + grid.end(i, n, ray.length)); };
+                take = hd::ownedRange(box, ray, grid, n, mid, a, b) && !(stopU < mid(a));
+            }
+            CAPTURE(trial);
+            CAPTURE(l);
+            REQUIRE(bool((row.take >> l) & 1) == take);
+            if (!take) continue;
+            ++taken;
+            CHECK(row.n[l] == n);
+            CHECK(row.a[l] == a);
+            CHECK(row.b[l] == b);
+        }
+    }
+    CHECK(taken > 1000);
+    CHECK(scalar * 20 < decided);
+    MESSAGE("setupRow16: " << decided << " lanes decided (" << taken << " taken), " << scalar << " left to the scalar set-up");
+}
+#endif
 
 TEST_CASE("a recycled frame image gives the same next frame as a fresh one")
 {
