@@ -15,6 +15,10 @@
 /// other sample, only lines it has not just prefetched), 1.2x faster frames there and no
 /// slower at 256^3.
 ///
+/// setupRow16 does DvrMapper::cast's per-pixel set-up against a brick (count, ownedRange, the
+/// depth and opaque tests) for sixteen pixels of a row, the same float operations per lane;
+/// it took 10-14% of a frame at 256^3 when done pixel by pixel.
+///
 /// Only intrinsics and data members of the shared structs are used here, and every helper is
 /// internal: no inline function of a shared header is instantiated with AVX-512 code, which
 /// the linker could otherwise pick for the AVX2 callers.
