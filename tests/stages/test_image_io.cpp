@@ -4,6 +4,7 @@
 #include "stages/image_io.hpp"
 
 #include "pipeline/error.hpp"
+#include "../scratch_dir.hpp"
 
 #include <doctest/doctest.h>
 
@@ -37,10 +38,7 @@ namespace {
 /// A fresh, empty scratch folder per test case.
 fs::path scratch(const char* name)
 {
-    const fs::path dir = fs::path(VX_TEST_DATA_DIR) / "image_io_scratch" / name;
-    fs::remove_all(dir);
-    fs::create_directories(dir);
-    return dir;
+    return vx::test::scratchDir(fs::path("image_io_scratch") / name);
 }
 
 std::string readBytes(const fs::path& path)

@@ -29,6 +29,7 @@
 #include "storage/store_reader.hpp"
 #include "storage/volume.hpp"
 #include "storage/xdmf.hpp"
+#include "../scratch_dir.hpp"
 
 namespace fs = std::filesystem;
 using namespace vx::storage;
@@ -37,10 +38,7 @@ namespace {
 
 fs::path scratch(const std::string& name)
 {
-    const fs::path dir = fs::path(VX_TEST_DATA_DIR) / "brick_scratch" / name;
-    fs::remove_all(dir);
-    fs::create_directories(dir);
-    return dir;
+    return vx::test::scratchDir(fs::path("brick_scratch") / name);
 }
 
 std::vector<std::string> folderEntries(const fs::path& dir)

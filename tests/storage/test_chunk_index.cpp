@@ -18,6 +18,7 @@
 #include "storage/chunk_index.hpp"
 #include "storage/dtype.hpp"
 #include "storage/volume.hpp"
+#include "../scratch_dir.hpp"
 
 namespace fs = std::filesystem;
 using namespace vx::storage;
@@ -26,10 +27,7 @@ namespace {
 
 fs::path scratch(const std::string& name)
 {
-    const fs::path dir = fs::path(VX_TEST_DATA_DIR) / "chunk_index_scratch" / name;
-    fs::remove_all(dir);
-    fs::create_directories(dir);
-    return dir;
+    return vx::test::scratchDir(fs::path("chunk_index_scratch") / name);
 }
 
 constexpr const char* kLockedEnv = "VOXSTREAM_H5_LOCKED_CHUNK_READS";

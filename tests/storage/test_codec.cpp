@@ -20,6 +20,7 @@
 #include "pipeline/error.hpp"
 #include "storage/codec.hpp"
 #include "storage/hdf5_util.hpp"
+#include "../scratch_dir.hpp"
 
 namespace fs = std::filesystem;
 using namespace vx::storage;
@@ -30,10 +31,7 @@ using Bytes = std::vector<std::byte>;
 
 fs::path scratch(const std::string& name)
 {
-    const fs::path dir = fs::path(VX_TEST_DATA_DIR) / "storage_scratch" / name;
-    fs::remove_all(dir);
-    fs::create_directories(dir);
-    return dir;
+    return vx::test::scratchDir(fs::path("storage_scratch") / name);
 }
 
 /// Bytes that compress but are not trivial: a smooth float field, as a volume would be.

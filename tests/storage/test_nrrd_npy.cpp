@@ -20,6 +20,7 @@
 #include "pipeline/error.hpp"
 #include "storage/dtype.hpp"
 #include "storage/volume.hpp"
+#include "../scratch_dir.hpp"
 
 namespace fs = std::filesystem;
 using namespace vx::storage;
@@ -28,10 +29,7 @@ namespace {
 
 fs::path scratch(const std::string& name)
 {
-    const fs::path dir = fs::path(VX_TEST_DATA_DIR) / "storage_scratch" / "nrrd_npy" / name;
-    fs::remove_all(dir);
-    fs::create_directories(dir);
-    return dir;
+    return vx::test::scratchDir(fs::path("storage_scratch") / "nrrd_npy" / name);
 }
 
 /// Integral values inside each integer type's range (so storing them is exact); fractions for floats.

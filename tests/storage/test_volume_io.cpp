@@ -18,6 +18,7 @@
 #include "pipeline/error.hpp"
 #include "storage/dtype.hpp"
 #include "storage/volume.hpp"
+#include "../scratch_dir.hpp"
 
 namespace fs = std::filesystem;
 using namespace vx::storage;
@@ -27,10 +28,7 @@ namespace {
 /// A fresh, empty scratch folder for one test.
 fs::path scratch(const std::string& name)
 {
-    const fs::path dir = fs::path(VX_TEST_DATA_DIR) / "storage_scratch" / name;
-    fs::remove_all(dir);
-    fs::create_directories(dir);
-    return dir;
+    return vx::test::scratchDir(fs::path("storage_scratch") / name);
 }
 
 /// A value pattern that fills each dtype's range without repeating too soon.
