@@ -11,6 +11,7 @@ add_library(vx_storage STATIC
   synthetic.cpp
   store_reader.cpp
   codec.cpp
+  chunk_memory.cpp
   brick_writer.cpp
   xdmf.cpp
   progress.cpp

@@ -20,11 +20,13 @@
 #include <unordered_map>
 #include <vector>
 
+#include "storage/chunk_memory.hpp"
+
 namespace vx::storage {
 
 class ChunkCache {
 public:
-    using Bytes = std::vector<std::byte>;
+    using Bytes = ChunkBytes;
     using Ptr = std::shared_ptr<const Bytes>;
 
     struct Counters {

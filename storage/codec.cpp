@@ -373,8 +373,20 @@ bool canDecode(std::span<const FilterStep> pipeline) noexcept
 void decodeChunk(std::span<const std::byte> raw, std::span<const FilterStep> pipeline, std::uint32_t filterMask,
                  std::size_t elementSize, std::size_t expectedBytes, std::vector<std::byte>& out)
 {
-    VX_CHECK(canDecode(pipeline));
+    if (expectedBytes > kMaxChunkBytes) { // before the resize
+        corrupt("chunk of " + sizeText(expectedBytes) + " is larger than HDF5 allows");
+    }
     VX_CHECK(!overlaps(raw.data(), raw.size(), out.data(), out.capacity()));
+    out.resize(expectedBytes);
+    decodeChunk(raw, pipeline, filterMask, elementSize, expectedBytes, std::span<std::byte>(out));
+}
+
+void decodeChunk(std::span<const std::byte> raw, std::span<const FilterStep> pipeline, std::uint32_t filterMask,
+                 std::size_t elementSize, std::size_t expectedBytes, std::span<std::byte> out)
+{
+    VX_CHECK(canDecode(pipeline));
+    VX_CHECK(out.size() == expectedBytes);
+    VX_CHECK(!overlaps(raw.data(), raw.size(), out.data(), out.size()));
     if (expectedBytes > kMaxChunkBytes) {
         corrupt("chunk of " + sizeText(expectedBytes) + " is larger than HDF5 allows");
     }
@@ -397,7 +409,7 @@ void decodeChunk(std::span<const std::byte> raw, std::span<const FilterStep> pip
         if (raw.size() != expectedBytes) {
             corrupt("unfiltered chunk holds " + sizeText(raw.size()) + ", expected " + sizeText(expectedBytes));
         }
-        out.assign(raw.begin(), raw.end());
+        std::copy(raw.begin(), raw.end(), out.begin());
         return;
     }
 
@@ -407,7 +419,7 @@ void decodeChunk(std::span<const std::byte> raw, std::span<const FilterStep> pip
     for (std::size_t t = 0; t < count; ++t) {
         const FilterStep& step = pipeline[order[t]];
         const bool last = t + 1 == count;
-        std::vector<std::byte>& dstVec = last ? out : scratch.buffers[t % 2];
+        std::vector<std::byte>& dstVec = scratch.buffers[t % 2]; // (out when last and the size is known)
         // Only the compressor nearest the data decodes to a size known in advance.
         const bool sizeKnown = step.id == kFilterShuffle || order[t] == firstCompressor;
         const std::size_t knownSize = step.id == kFilterShuffle ? cur.size() : expectedBytes;
@@ -417,8 +429,7 @@ void decodeChunk(std::span<const std::byte> raw, std::span<const FilterStep> pip
         std::span<std::byte> dst;
         if (sizeKnown) {
             if (last) {
-                out.resize(expectedBytes);
-                dst = {out.data(), expectedBytes};
+                dst = out;
             } else {
                 dst = atLeast(dstVec, knownSize);
             }
@@ -447,6 +458,12 @@ void decodeChunk(std::span<const std::byte> raw, std::span<const FilterStep> pip
             break;
         default:
             VX_CHECK(false); // canDecode above
+        }
+        if (last && !sizeKnown) { // a second compressor decoded into scratch: it must fill out exactly
+            if (dst.size() != expectedBytes) {
+                corrupt("chunk decodes to " + sizeText(dst.size()) + ", expected " + sizeText(expectedBytes));
+            }
+            std::copy(dst.begin(), dst.end(), out.begin());
         }
         cur = dst;
     }

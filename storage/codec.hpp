@@ -29,10 +29,14 @@ bool canDecode(std::span<const FilterStep> pipeline) noexcept;
 /// Undoes the pipeline on one raw chunk as H5Dread_chunk returns it. filterMask is the
 /// chunk's mask (bit i set: filter i was skipped for this chunk). elementSize is the dtype
 /// size (shuffle's unit; a shuffle step with cd_values[0], which HDF5 stores, uses that
-/// instead, as HDF5 does). The result must be exactly expectedBytes. raw must not overlap
-/// out. Uses per-thread zstd/zlib contexts and scratch buffers: call from any thread.
+/// instead, as HDF5 does). The result must be exactly expectedBytes, out.size(). raw must
+/// not overlap out. Uses per-thread zstd/zlib contexts and scratch buffers: call from any
+/// thread.
 /// @throw vx::InputError "corrupt chunk: ..." for bytes that do not decode to that size.
 /// @throw vx::Error when zstd/zlib cannot get memory; VX_CHECK when !canDecode(pipeline).
+void decodeChunk(std::span<const std::byte> raw, std::span<const FilterStep> pipeline, std::uint32_t filterMask,
+                 std::size_t elementSize, std::size_t expectedBytes, std::span<std::byte> out);
+/// The same into a vector, resized to expectedBytes.
 void decodeChunk(std::span<const std::byte> raw, std::span<const FilterStep> pipeline, std::uint32_t filterMask,
                  std::size_t elementSize, std::size_t expectedBytes, std::vector<std::byte>& out);
 

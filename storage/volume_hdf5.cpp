@@ -15,6 +15,7 @@
 #include <optional>
 
 #include <tbb/parallel_for.h>
+#include <tbb/task_arena.h>
 
 #include "pipeline/error.hpp"
 #include "pipeline/trace.hpp"
@@ -587,7 +588,8 @@ void Hdf5VolumeSource::loadChunk(const Index3& ci, std::uint64_t key, ChunkCache
             if (raw.size() != bytes) throw InputError("corrupt chunk: " + std::to_string(raw.size()) + " bytes, expected " + std::to_string(bytes));
             decoded.assign(raw.begin(), raw.end());
         } else {
-            decodeChunk(raw, m_pipeline, mask, elem, bytes, decoded);
+            decoded.resize(bytes); // (no zero-filling: ChunkAllocator)
+            decodeChunk(raw, m_pipeline, mask, elem, bytes, std::span<std::byte>(decoded.data(), bytes));
         }
     } catch (const InputError& e) {
         throw InputError(where() + ": " + e.what());
@@ -644,8 +646,11 @@ void Hdf5VolumeSource::readChunked(const Index3& lo, const Index3& count, std::s
                                dst.subspan(std::size_t((z * count[1] + y) * count[0]), std::size_t(count[0])));
         return;
     }
-    // Each chunk fills a disjoint part of dst, so decode and copy run in parallel.
-    tbb::parallel_for(std::size_t(0), chunks.size(), [&](std::size_t i) {
+    // Each chunk fills a disjoint part of dst, so decode and copy run in parallel. Isolated:
+    // a thread waiting for this read's chunks takes no other read's work meanwhile (bricks
+    // are read by many threads at once; without it one brick of a 1024^3 first frame took
+    // 1.6 s, most of it in other bricks' chunks, and held its batch back).
+    tbb::this_task_arena::isolate([&] { tbb::parallel_for(std::size_t(0), chunks.size(), [&](std::size_t i) {
         const Index3& ci = chunks[i];
         const ChunkCache::Ptr chunk = decodedChunk(ci);
         Index3 from, to; // overlap of the chunk and the box, absolute voxel indices
@@ -661,7 +666,7 @@ void Hdf5VolumeSource::readChunked(const Index3& lo, const Index3& count, std::s
                 convertToFloat(m_info.dtype, std::span<const std::byte>(chunk->data() + src * std::int64_t(elem), std::size_t(width) * elem),
                                dst.subspan(std::size_t(out), std::size_t(width)));
             }
-    });
+    }); });
 }
 
 // ---------------------------------------------------------------------------------------------

@@ -2,6 +2,7 @@
 
 #include <atomic>
 #include <chrono>
+#include <cstdint>
 #include <stdexcept>
 #include <thread>
 #include <vector>
@@ -91,4 +92,31 @@ TEST_CASE("evicted buffers nobody holds are recycled for the next decode")
     const auto reused = cache.recycled();
     CHECK(reused->size() == 100);
     CHECK(held->size() == 100);
+}
+
+TEST_CASE("decoded-chunk buffers come back for the next chunk of their size")
+{
+    //! A first frame out of core decodes every chunk into a new buffer: freed ones are reused
+    //! (no fresh pages), large ones are carved from huge-page blocks, none is zero-filled.
+    const std::size_t mib = std::size_t(1) << 20;
+    const std::byte* first = nullptr;
+    {
+        ChunkCache::Bytes a(mib);
+        REQUIRE(a.size() == mib);
+        a[0] = std::byte{7};
+        a[mib - 1] = std::byte{9};
+        first = a.data();
+        CHECK(reinterpret_cast<std::uintptr_t>(first) % 64 == 0);
+        ChunkCache::Bytes b(mib); // a second live buffer is another one
+        CHECK(b.data() != first);
+        CHECK((b.data() + mib <= first || first + mib <= b.data()));
+    }
+    ChunkCache::Bytes c;
+    c.resize(mib); // the freed buffer, as it was left (resize writes nothing)
+    CHECK(c.data() == first); // the last freed (a) first
+    std::vector<ChunkCache::Bytes> many;
+    for (int i = 0; i < 80; ++i) many.emplace_back(mib + 4096, std::byte{3}); // more than one 64 MiB block
+    for (const auto& m : many) CHECK((m.front() == std::byte{3} && m.back() == std::byte{3}));
+    ChunkCache::Bytes small(1000, std::byte{5}); // small ones from the system allocator
+    CHECK(small[999] == std::byte{5});
 }
