@@ -114,8 +114,38 @@ FramePlan planFrame(const VolumeGeometry& volume, int brickSize, const Camera& c
                 }
                 plan.bricks.push_back(t);
             }
+    // Visibility order: a ray leaves the eye, so it crosses each brick-grid plane from the
+    // eye's side to the far side, at most once. Counting, per axis, the planes between the
+    // eye's slab and a brick's, every crossing adds at least one: bricks sorted by that sum
+    // come before every brick behind them on any ray (view depth alone does not: two bricks
+    // side by side tie, and a ray crossing from one into the other could be cast in the
+    // wrong order, sampling behind pixels that are already opaque). Depth breaks ties.
+    int eyeSlab[3];
+    const hd::Vec3d& eye = camera.position();
+    const hd::Vec3d& forward = camera.direction();
+    const Bounds box = volume.bounds();
+    for (int a = 0; a < 3; ++a) {
+        const std::size_t ua = std::size_t(a);
+        const int n = int(plan.grid[ua]);
+        if (camera.parallel()) // the eye at infinity behind the view direction
+            eyeSlab[a] = forward[a] > 0 ? -1 : (forward[a] < 0 ? n : 0);
+        else if (eye[a] < box.lo[a])
+            eyeSlab[a] = -1;
+        else if (eye[a] > box.hi[a])
+            eyeSlab[a] = n;
+        else
+            eyeSlab[a] = int(std::min<double>(n - 1, std::floor((eye[a] - box.lo[a]) / (double(brickSize) * volume.spacing[ua]))));
+    }
+    const auto order = [&](const BrickTask& t) {
+        const std::int64_t b[3] = {t.id % plan.grid[0], (t.id / plan.grid[0]) % plan.grid[1], t.id / (plan.grid[0] * plan.grid[1])};
+        std::int64_t sum = 0;
+        for (int a = 0; a < 3; ++a)
+            if (!(camera.parallel() && forward[a] == 0)) sum += b[a] > eyeSlab[a] ? b[a] - eyeSlab[a] : eyeSlab[a] - b[a];
+        return sum;
+    };
+    for (BrickTask& t : plan.bricks) t.visit = order(t);
     std::stable_sort(plan.bricks.begin(), plan.bricks.end(),
-                     [](const BrickTask& a, const BrickTask& b) { return a.depth < b.depth; });
+                     [](const BrickTask& a, const BrickTask& b) { return a.visit != b.visit ? a.visit < b.visit : a.depth < b.depth; });
     return plan;
 }
 

@@ -32,7 +32,8 @@ struct BrickTask {
     int level = 0;                 ///< level of detail the brick is sampled at (0: full resolution)
     storage::Index3 levelDims{};   ///< dims of that level
     int px0 = 0, py0 = 0, px1 = 0, py1 = 0; ///< screen footprint, half-open pixel rectangle
-    double depth = 0;              ///< view depth of the brick center (front-to-back order)
+    double depth = 0;              ///< view depth of the brick center (ties of `visit`)
+    std::int64_t visit = 0;        ///< grid planes between the eye and the brick (front-to-back order)
     double nearT = 0;              ///< no ray reaches the brick's box before this distance
 
     std::int64_t footprintPixels() const { return std::int64_t(px1 - px0) * (py1 - py0); }
@@ -44,7 +45,7 @@ struct BrickTask {
 };
 
 struct FramePlan {
-    std::vector<BrickTask> bricks; ///< visible bricks, front to back
+    std::vector<BrickTask> bricks; ///< visible bricks in visibility order (no ray meets a brick before one ahead of it)
     std::int64_t bricksTotal = 0;
     std::int64_t bricksOutsideView = 0;
     storage::Index3 grid{};        ///< bricks per axis

@@ -1,0 +1,75 @@
+#include <doctest/doctest.h>
+
+#include <string>
+#include <unordered_map>
+
+#include "stages/frame_plan.hpp"
+
+using namespace vx;
+
+namespace {
+
+/// Plan position of each brick id.
+std::unordered_map<std::int64_t, std::size_t> positions(const stages::FramePlan& plan)
+{
+    std::unordered_map<std::int64_t, std::size_t> at;
+    for (std::size_t i = 0; i < plan.bricks.size(); ++i) at[plan.bricks[i].id] = i;
+    return at;
+}
+
+} // namespace
+
+TEST_CASE("the frame plan lists every brick before the bricks behind it on any ray")
+{
+    //! Bricks behind a pixel's terminated ray skip it (and are culled unread) only if the brick
+    //! where it terminated was cast first: view depth alone ties side-by-side bricks.
+    const stages::VolumeGeometry volume{{101, 71, 93}, {1.0, 1.5, 0.75}, {-3, 2, 5}};
+    const int brick = 16;
+    const stages::Bounds bounds = volume.bounds();
+    struct View {
+        double azimuth, elevation, dolly;
+        bool parallel;
+    };
+    // Outside the volume on every axis, on some axes, looking along an axis, from inside
+    // (dolly moves the eye to the focal point's side), and parallel projections.
+    for (const View v : {View{0, 0, 1, false}, View{30, 20, 1, false}, View{-140, -35, 1, false}, View{90, 0, 1, false},
+                         View{12, 70, 1, false}, View{25, 10, 4, false}, View{200, -15, 6, false}, View{0, 0, 1, true},
+                         View{-60, 40, 1, true}}) {
+        CAPTURE(v.azimuth);
+        CAPTURE(v.elevation);
+        CAPTURE(v.dolly);
+        CAPTURE(v.parallel);
+        stages::CameraOptions o;
+        o.width = 96;
+        o.height = 80;
+        o.azimuth = v.azimuth;
+        o.elevation = v.elevation;
+        o.dolly = v.dolly;
+        o.parallel = v.parallel;
+        const stages::Camera camera(bounds, o);
+        const stages::FramePlan plan = stages::planFrame(volume, brick, camera);
+        REQUIRE(!plan.bricks.empty());
+        const auto at = positions(plan);
+        const hd::Vec3d eye = camera.position(), forward = camera.direction();
+        int pairs = 0;
+        for (const stages::BrickTask& t : plan.bricks)
+            for (int a = 0; a < 3; ++a) {
+                // The next brick along axis a and the plane they share.
+                std::int64_t b[3] = {t.id % plan.grid[0], (t.id / plan.grid[0]) % plan.grid[1], t.id / (plan.grid[0] * plan.grid[1])};
+                if (b[a] + 1 >= plan.grid[std::size_t(a)]) continue;
+                ++b[a];
+                const std::int64_t next = (b[2] * plan.grid[1] + b[1]) * plan.grid[0] + b[0];
+                const auto it = at.find(next);
+                if (it == at.end()) continue; // outside the view
+                const double plane = volume.origin[std::size_t(a)] + double(t.hi[std::size_t(a)]) * volume.spacing[std::size_t(a)];
+                // Rays cross the plane from the eye's side (parallel: along the view direction).
+                const double side = v.parallel ? -forward[a] : eye[a] - plane;
+                if (side == 0) continue; // no ray passes from one into the other
+                const bool lowFirst = side < 0;
+                const std::size_t low = at.at(t.id), high = it->second;
+                CHECK((lowFirst ? low < high : high < low));
+                ++pairs;
+            }
+        CHECK(pairs > 100);
+    }
+}
