@@ -16,6 +16,7 @@
 #include <vector>
 
 #include <tbb/parallel_for.h>
+#include <tbb/task_arena.h>
 
 #include "gpu/caster.hpp"
 #include "pipeline/mapreduce.hpp"
@@ -100,7 +101,10 @@ public:
                 if (!m_resident[i] || !m_ranges[std::size_t(t.level)][std::size_t(t.id)].known) reads.push_back(i);
             }
             if (slot.host.size() < reads.size()) slot.host.resize(reads.size());
-            tbb::parallel_for(std::size_t(0), reads.size(), [&](std::size_t r) { m_host.load(m_bricks[reads[r]], slot.host[r]); });
+            // Isolated, as each brick's chunk reads: the batch waits for its own bricks only.
+            tbb::this_task_arena::isolate([&] {
+                tbb::parallel_for(std::size_t(0), reads.size(), [&](std::size_t r) { m_host.load(m_bricks[reads[r]], slot.host[r]); });
+            });
 
             std::size_t floats = 0;
             for (std::size_t i = item.first; i < item.first + item.count; ++i)

@@ -438,7 +438,12 @@ struct Renderer::State {
         const std::size_t threads = std::size_t(std::max(1, tbb::info::default_concurrency()));
         // CUDA: two batches per stream, one being loaded and one on the device, plus two.
         cfg.slots = options.slots ? options.slots : (useCuda ? 2 * std::size_t(options.streams) + 2 : 2 * threads + 2);
-        cfg.loadConcurrency = 2; // HDF5 reads serialize inside; raw reads and conversion overlap
+        // Every slot may be loading at once: chunk reads are preads (HDF5 stores whose chunk
+        // index voxstream reads, raw, NumPy, NRRD), decoding runs on every core, and where
+        // HDF5 itself reads the chunks its lock serializes them inside anyway. Two loads at a
+        // time kept 7 of 16 cores busy on a 1024^3 first frame (bricks waiting on each
+        // other's shared apron chunks).
+        cfg.loadConcurrency = 0;
         cfg.batchBytes = options.batchBytes;
         return cfg;
     }

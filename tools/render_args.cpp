@@ -63,7 +63,7 @@ void addRenderOptions(CLI::App* cmd, const std::shared_ptr<RenderArgs>& args)
         ->capture_default_str();
     cmd->add_option("--background", args->background, "R,G,B in [0,1] under the PNG")->capture_default_str();
     cmd->add_option("--threads", args->threads, "worker threads (default: all cores)");
-    cmd->add_option("--slots", args->slots, "bricks in flight (default: 2 per thread + 2)");
+    cmd->add_option("--slots", args->slots, "bricks in flight (default: 2 per thread + 2; with --backend cuda 2 per stream + 2)");
     cmd->add_option("--memory", args->memory, "memory budget; the volume is held in memory when it fits half of it")->capture_default_str();
     cmd->add_option("--partition", args->partition, "pixels among ranks: round-robin (pixel % ranks) or tiles (64^2 tiles dealt round-robin)")
         ->capture_default_str();

@@ -528,7 +528,13 @@ public:
         m_frameStart = std::make_unique<Event>();
         // Pins held by batches in flight never exceed the slots: a free slot always exists.
         m_maxBricks = int(std::min<std::size_t>(256, m_atlas.slots() / inFlight));
-        m_maxUploads = std::min(m_maxBricks, 32);
+        // Uploads per batch: about 32 MiB of bricks (26 of 64^3, 3 of 128^3). A batch is cast
+        // once all of its bricks are assembled, and bricks are culled against the stop
+        // distances of the batches before it: 32 bricks of 128^3 (280 MiB) kept the GPU idle
+        // for the first half second of a 1024^3 first frame and read bricks that smaller
+        // batches would have found hidden.
+        const std::size_t uploadBricks = std::max<std::size_t>(1, (std::size_t(32) << 20) / slotBytes);
+        m_maxUploads = int(std::min<std::size_t>({std::size_t(m_maxBricks), 32, uploadBricks}));
         m_completion = std::thread([this] { completionLoop(); });
     }
 
