@@ -295,7 +295,7 @@ private:
             for (std::int64_t z = own0[2]; z < own1[2]; ++z)
                 for (std::int64_t y = own0[1]; y < own1[1]; ++y) {
                     const float* row = slot.base + z * slot.strideZ + y * slot.strideY;
-                    for (std::int64_t x = own0[0]; x < own1[0]; ++x) bad += !std::isfinite(row[x]);
+                    for (std::int64_t x = own0[0]; x < own1[0]; ++x) bad += !(std::fabs(row[x]) <= std::numeric_limits<float>::max());
                 }
             r.nonFinite = bad;
         }
@@ -303,34 +303,46 @@ private:
         r.mx = cells(c[0]), r.my = cells(c[1]), r.mz = cells(c[2]);
         const float inf = std::numeric_limits<float>::infinity();
         r.macroLoHi.assign(std::size_t(r.mx) * std::size_t(r.my) * std::size_t(r.mz) * 2, 0.0f);
-        for (std::size_t i = 0; i < r.macroLoHi.size(); i += 2) r.macroLoHi[i] = inf, r.macroLoHi[i + 1] = -inf;
-        // Per voxel row: fold each voxel into every macrocell whose closed range holds it
-        // (a voxel on a macrocell boundary belongs to both neighbours).
-        const auto owners = [](std::int64_t v, int n, int& first, int& last) {
-            last = std::min(int(v / kMacroCell), n - 1);
-            first = (v % kMacroCell == 0 && v > 0) ? std::min(int(v / kMacroCell) - 1, n - 1) : last;
+        // Macrocell (mx, my, mz) holds voxels [m * M, min(m * M + M, n - 1)] per axis. Per
+        // (my, mz): the finite min/max over its rows, voxel by voxel along x (a loop that
+        // vectorizes; rows on a boundary are read for both cells), then over each cell's
+        // span of x. About ten times faster than cell by cell with a test per voxel, which
+        // took as long as decoding the brick's chunks in an out-of-core first frame.
+        const std::size_t nx = std::size_t(c[0]);
+        thread_local std::vector<float> colLo, colHi;
+        colLo.resize(nx);
+        colHi.resize(nx);
+        const auto span = [](int m, std::int64_t n) {
+            return std::pair<std::int64_t, std::int64_t>{std::int64_t(m) * kMacroCell, std::min<std::int64_t>(std::int64_t(m) * kMacroCell + kMacroCell, n - 1)};
         };
-        for (std::int64_t z = 0; z < c[2]; ++z) {
-            int z0, z1;
-            owners(z, r.mz, z0, z1);
-            for (std::int64_t y = 0; y < c[1]; ++y) {
-                int y0, y1;
-                owners(y, r.my, y0, y1);
-                const float* row = slot.base + z * slot.strideZ + y * slot.strideY;
+        for (int mz = 0; mz < r.mz; ++mz) {
+            const auto [z0, z1] = span(mz, c[2]);
+            for (int my = 0; my < r.my; ++my) {
+                const auto [y0, y1] = span(my, c[1]);
+                float* lo = colLo.data();
+                float* hi = colHi.data();
+                std::fill(lo, lo + nx, inf);
+                std::fill(hi, hi + nx, -inf);
+                for (std::int64_t z = z0; z <= z1; ++z)
+                    for (std::int64_t y = y0; y <= y1; ++y) {
+                        const float* row = slot.base + z * slot.strideZ + y * slot.strideY;
+                        for (std::size_t x = 0; x < nx; ++x) {
+                            const float v = row[x];
+                            const bool finite = std::fabs(v) <= std::numeric_limits<float>::max(); // false for NaN, +-inf
+                            lo[x] = finite && v < lo[x] ? v : lo[x];
+                            hi[x] = finite && v > hi[x] ? v : hi[x];
+                        }
+                    }
+                float* m = &r.macroLoHi[2 * (std::size_t(mz) * std::size_t(r.my) + std::size_t(my)) * std::size_t(r.mx)];
                 for (int mxi = 0; mxi < r.mx; ++mxi) {
-                    const std::int64_t x0 = std::int64_t(mxi) * kMacroCell, x1 = std::min<std::int64_t>(x0 + kMacroCell, c[0] - 1);
-                    float lo = inf, hi = -inf;
-                    for (std::int64_t x = x0; x <= x1; ++x)
-                        if (std::isfinite(row[x])) {
-                            lo = std::min(lo, row[x]);
-                            hi = std::max(hi, row[x]);
-                        }
-                    for (int mz = z0; mz <= z1; ++mz)
-                        for (int my = y0; my <= y1; ++my) {
-                            float* m = &r.macroLoHi[2 * ((std::size_t(mz) * std::size_t(r.my) + std::size_t(my)) * std::size_t(r.mx) + std::size_t(mxi))];
-                            m[0] = std::min(m[0], lo);
-                            m[1] = std::max(m[1], hi);
-                        }
+                    const auto [x0, x1] = span(mxi, c[0]);
+                    float cl = inf, ch = -inf;
+                    for (std::int64_t x = x0; x <= x1; ++x) {
+                        cl = std::min(cl, lo[x]);
+                        ch = std::max(ch, hi[x]);
+                    }
+                    m[2 * mxi] = cl;
+                    m[2 * mxi + 1] = ch;
                 }
             }
         }
