@@ -15,7 +15,6 @@
 #include <optional>
 
 #include <tbb/parallel_for.h>
-#include <tbb/task_arena.h>
 
 #include "pipeline/error.hpp"
 #include "pipeline/trace.hpp"
@@ -646,11 +645,9 @@ void Hdf5VolumeSource::readChunked(const Index3& lo, const Index3& count, std::s
                                dst.subspan(std::size_t((z * count[1] + y) * count[0]), std::size_t(count[0])));
         return;
     }
-    // Each chunk fills a disjoint part of dst, so decode and copy run in parallel. Isolated:
-    // a thread waiting for this read's chunks takes no other read's work meanwhile (bricks
-    // are read by many threads at once; without it one brick of a 1024^3 first frame took
-    // 1.6 s, most of it in other bricks' chunks, and held its batch back).
-    tbb::this_task_arena::isolate([&] { tbb::parallel_for(std::size_t(0), chunks.size(), [&](std::size_t i) {
+    // Each chunk fills a disjoint part of dst, so decode and copy run in parallel. (Callers
+    // that must not wait on unrelated work meanwhile isolate the call, as the CUDA batches do.)
+    tbb::parallel_for(std::size_t(0), chunks.size(), [&](std::size_t i) {
         const Index3& ci = chunks[i];
         const ChunkCache::Ptr chunk = decodedChunk(ci);
         Index3 from, to; // overlap of the chunk and the box, absolute voxel indices
@@ -666,7 +663,7 @@ void Hdf5VolumeSource::readChunked(const Index3& lo, const Index3& count, std::s
                 convertToFloat(m_info.dtype, std::span<const std::byte>(chunk->data() + src * std::int64_t(elem), std::size_t(width) * elem),
                                dst.subspan(std::size_t(out), std::size_t(width)));
             }
-    }); });
+    });
 }
 
 // ---------------------------------------------------------------------------------------------

@@ -535,7 +535,35 @@ public:
         // batches would have found hidden.
         const std::size_t uploadBricks = std::max<std::size_t>(1, (std::size_t(32) << 20) / slotBytes);
         m_maxUploads = int(std::min<std::size_t>({std::size_t(m_maxBricks), 32, uploadBricks}));
+        warmUp(slotBytes);
         m_completion = std::thread([this] { completionLoop(); });
+    }
+
+    /// Ready before the first frame: kernels load lazily at their first launch, and
+    /// cudaMallocHost / cudaMalloc synchronize the device. A first frame that met them held
+    /// every batch behind the first one (a 75 ms module load and 61 ms of allocations at
+    /// 1024^3, no brick read meanwhile); here they count as set-up.
+    void warmUp(std::size_t slotBytes)
+    {
+        cudaFuncAttributes attributes{};
+        VX_CUDA_CHECK(cudaFuncGetAttributes(&attributes, makeRays));
+        VX_CUDA_CHECK(cudaFuncGetAttributes(&attributes, snapshotStops));
+        VX_CUDA_CHECK(cudaFuncGetAttributes(&attributes, castDvr<true>));
+        VX_CUDA_CHECK(cudaFuncGetAttributes(&attributes, castDvr<false>));
+        VX_CUDA_CHECK(cudaFuncGetAttributes(&attributes, castMip<true>));
+        VX_CUDA_CHECK(cudaFuncGetAttributes(&attributes, castMip<false>));
+        VX_CUDA_CHECK(cudaFuncGetAttributes(&attributes, scatterFragments));
+        VX_CUDA_CHECK(cudaFuncGetAttributes(&attributes, compositeDvr));
+        // One batch per pipeline slot, with staging for its most uploads and room for tables.
+        const std::size_t stagingFloats = std::size_t(m_maxUploads) * (slotBytes / sizeof(float));
+        constexpr std::size_t kTableBytes = std::size_t(64) << 10;
+        for (int i = 0; i < m_config.batchSlots; ++i) {
+            auto batch = std::make_unique<CudaBatch>(m_nextStream.fetch_add(1) % int(m_streams.size()));
+            batch->stagingHost.reset(stagingFloats);
+            batch->tableHost.reset(kTableBytes);
+            batch->tableDevice.reset(kTableBytes);
+            m_readyBatches.push_back(std::move(batch));
+        }
     }
 
     ~CudaCaster() override
@@ -569,6 +597,14 @@ public:
     std::unique_ptr<BatchResources> newBatch() override
     {
         VX_CUDA_CHECK(cudaSetDevice(m_config.device));
+        {
+            std::lock_guard lock(m_readyMutex);
+            if (!m_readyBatches.empty()) {
+                std::unique_ptr<BatchResources> batch = std::move(m_readyBatches.back());
+                m_readyBatches.pop_back();
+                return batch;
+            }
+        }
         return std::make_unique<CudaBatch>(m_nextStream.fetch_add(1) % int(m_streams.size()));
     }
 
@@ -989,6 +1025,8 @@ private:
     std::atomic<std::int64_t> m_samples{0}, m_fragments{0}, m_bricksUploaded{0}, m_bricksResident{0};
     std::atomic<std::uint64_t> m_bytesUploaded{0};
 
+    std::mutex m_readyMutex;
+    std::vector<std::unique_ptr<BatchResources>> m_readyBatches; ///< made by warmUp, handed out by newBatch
     std::mutex m_queueMutex;
     std::condition_variable m_queueCv;
     std::deque<CudaBatch*> m_queue;
