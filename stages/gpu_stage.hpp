@@ -103,8 +103,8 @@ public:
             if (slot.host.size() < reads.size()) slot.host.resize(reads.size());
             // Isolated: a thread waiting for this batch's bricks takes only this batch's work
             // (its bricks and their chunks), never another batch's load, which would hold this
-            // one back (a 128^3 brick of a 1024^3 first frame took 1.6 s that way). Isolating
-            // each brick's chunk reads as well left threads idle: 7 of 16 decoding.
+            // one back (a 128^3 brick of a 1024^3 first frame took 1.6 s that way). With each
+            // brick's chunk reads isolated as well, about 7 of 16 threads were decoding.
             tbb::this_task_arena::isolate([&] {
                 tbb::parallel_for(std::size_t(0), reads.size(), [&](std::size_t r) { m_host.load(m_bricks[reads[r]], slot.host[r]); });
             });

@@ -306,8 +306,8 @@ private:
         // Macrocell (mx, my, mz) holds voxels [m * M, min(m * M + M, n - 1)] per axis. Per
         // (my, mz): the finite min/max over its rows, voxel by voxel along x (a loop that
         // vectorizes; rows on a boundary are read for both cells), then over each cell's
-        // span of x. About ten times faster than cell by cell with a test per voxel, which
-        // took as long as decoding the brick's chunks in an out-of-core first frame.
+        // span of x (cell by cell with a test per voxel was 4.9% of a 512^3 out-of-core first
+        // frame on one thread, this is 3.7%).
         const std::size_t nx = std::size_t(c[0]);
         thread_local std::vector<float> colLo, colHi;
         colLo.resize(nx);

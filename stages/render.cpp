@@ -441,8 +441,7 @@ struct Renderer::State {
         // Every slot may be loading at once: chunk reads are preads (HDF5 stores whose chunk
         // index voxstream reads, raw, NumPy, NRRD), decoding runs on every core, and where
         // HDF5 itself reads the chunks its lock serializes them inside anyway. Two loads at a
-        // time kept 7 of 16 cores busy on a 1024^3 first frame (bricks waiting on each
-        // other's shared apron chunks).
+        // time kept 7 of 16 cores busy on a 1024^3 first frame.
         cfg.loadConcurrency = 0;
         cfg.batchBytes = options.batchBytes;
         return cfg;
