@@ -38,47 +38,13 @@ public:
     explicit ChunkCache(std::size_t capacityBytes) : m_capacity(capacityBytes) {}
 
     /// The chunk `key`, from the cache or from load() (which may throw: the error reaches
-    /// every waiting caller and nothing is cached).
-    Ptr get(std::uint64_t key, const std::function<Ptr()>& load)
-    {
-        std::shared_future<Ptr> pending;
-        std::promise<Ptr> promise;
-        bool loader = false;
-        {
-            std::lock_guard lock(m_mutex);
-            if (auto it = m_entries.find(key); it != m_entries.end()) {
-                ++m_counters.hits;
-                m_lru.splice(m_lru.begin(), m_lru, it->second.lru);
-                return it->second.value;
-            }
-            if (auto it = m_loading.find(key); it != m_loading.end()) {
-                ++m_counters.hits; // decoded once, by the other caller
-                pending = it->second;
-            } else {
-                ++m_counters.misses;
-                loader = true;
-                pending = promise.get_future().share();
-                m_loading.emplace(key, pending);
-            }
-        }
-        if (!loader) return pending.get();
-        Ptr value;
-        try {
-            value = load();
-        } catch (...) {
-            std::lock_guard lock(m_mutex);
-            m_loading.erase(key);
-            promise.set_exception(std::current_exception());
-            throw;
-        }
-        {
-            std::lock_guard lock(m_mutex);
-            m_loading.erase(key);
-            insert(key, value);
-        }
-        promise.set_value(value);
-        return value;
-    }
+    /// every waiting caller and nothing is cached; it never returns nullptr).
+    Ptr get(std::uint64_t key, const std::function<Ptr()>& load) { return fetch(key, load, true); }
+
+    /// As get(), but a chunk that another caller is loading right now is not waited for:
+    /// nullptr then (ask again with get() later). A task that reads many chunks can do its
+    /// others first instead of blocking its thread on this one.
+    Ptr getUnlessLoading(std::uint64_t key, const std::function<Ptr()>& load) { return fetch(key, load, false); }
 
     /// A buffer to decode into: an evicted chunk's storage when one is free, else a new one.
     std::shared_ptr<Bytes> recycled()
@@ -103,6 +69,45 @@ public:
     std::size_t capacity() const noexcept { return m_capacity; }
 
 private:
+    Ptr fetch(std::uint64_t key, const std::function<Ptr()>& load, bool wait)
+    {
+        std::shared_future<Ptr> pending;
+        std::promise<Ptr> promise;
+        {
+            std::lock_guard lock(m_mutex);
+            if (auto it = m_entries.find(key); it != m_entries.end()) {
+                ++m_counters.hits;
+                m_lru.splice(m_lru.begin(), m_lru, it->second.lru);
+                return it->second.value;
+            }
+            if (auto it = m_loading.find(key); it != m_loading.end()) {
+                if (!wait) return nullptr;
+                ++m_counters.hits; // decoded once, by the other caller
+                pending = it->second;
+            } else {
+                ++m_counters.misses;
+                m_loading.emplace(key, promise.get_future().share());
+            }
+        }
+        if (pending.valid()) return pending.get();
+        Ptr value;
+        try {
+            value = load();
+        } catch (...) {
+            std::lock_guard lock(m_mutex);
+            m_loading.erase(key);
+            promise.set_exception(std::current_exception());
+            throw;
+        }
+        {
+            std::lock_guard lock(m_mutex);
+            m_loading.erase(key);
+            insert(key, value);
+        }
+        promise.set_value(value);
+        return value;
+    }
+
     struct Entry {
         Ptr value;
         std::list<std::uint64_t>::iterator lru;

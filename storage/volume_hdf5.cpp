@@ -210,7 +210,8 @@ private:
     /// The fast path: raw chunks under the storage mutex, decoded in parallel outside it,
     /// through the chunk cache.
     void readChunked(const Index3& lo, const Index3& count, std::span<float> dst) const;
-    ChunkCache::Ptr decodedChunk(const Index3& chunkIndex) const;
+    /// wait = false: nullptr when another reader is decoding the chunk right now.
+    ChunkCache::Ptr decodedChunk(const Index3& chunkIndex, bool wait = true) const;
     /// Reads chunk ci's stored bytes and decodes them into `decoded` (resized to a chunk).
     void loadChunk(const Index3& ci, std::uint64_t key, ChunkCache::Bytes& decoded) const;
     std::uint64_t chunkKey(const Index3& ci) const noexcept;
@@ -603,14 +604,15 @@ std::uint64_t Hdf5VolumeSource::chunkKey(const Index3& ci) const noexcept
     return std::uint64_t((ci[2] * n[1] + ci[1]) * n[0] + ci[0]);
 }
 
-ChunkCache::Ptr Hdf5VolumeSource::decodedChunk(const Index3& ci) const
+ChunkCache::Ptr Hdf5VolumeSource::decodedChunk(const Index3& ci, bool wait) const
 {
     const std::uint64_t key = chunkKey(ci);
-    return m_cache->get(key, [&]() -> ChunkCache::Ptr {
+    const auto load = [&]() -> ChunkCache::Ptr {
         std::shared_ptr<ChunkCache::Bytes> decoded = m_cache->recycled();
         loadChunk(ci, key, *decoded);
         return decoded;
-    });
+    };
+    return wait ? m_cache->get(key, load) : m_cache->getUnlessLoading(key, load);
 }
 
 void Hdf5VolumeSource::readChunked(const Index3& lo, const Index3& count, std::span<float> dst) const
@@ -647,9 +649,17 @@ void Hdf5VolumeSource::readChunked(const Index3& lo, const Index3& count, std::s
     }
     // Each chunk fills a disjoint part of dst, so decode and copy run in parallel. (Callers
     // that must not wait on unrelated work meanwhile isolate the call, as the CUDA batches do.)
-    tbb::parallel_for(std::size_t(0), chunks.size(), [&](std::size_t i) {
+    // A chunk that another brick's read is decoding (neighbours share their apron's chunks)
+    // is left for a second pass, so that this thread first decodes and copies the others
+    // rather than blocking on it.
+    std::vector<unsigned char> later(chunks.size(), 0);
+    const auto copyChunk = [&](std::size_t i, bool wait) {
         const Index3& ci = chunks[i];
-        const ChunkCache::Ptr chunk = decodedChunk(ci);
+        const ChunkCache::Ptr chunk = decodedChunk(ci, wait);
+        if (!chunk) {
+            later[i] = 1;
+            return;
+        }
         Index3 from, to; // overlap of the chunk and the box, absolute voxel indices
         for (int a = 0; a < 3; ++a) {
             from[a] = std::max(lo[a], ci[a] * C[a]);
@@ -663,7 +673,13 @@ void Hdf5VolumeSource::readChunked(const Index3& lo, const Index3& count, std::s
                 convertToFloat(m_info.dtype, std::span<const std::byte>(chunk->data() + src * std::int64_t(elem), std::size_t(width) * elem),
                                dst.subspan(std::size_t(out), std::size_t(width)));
             }
-    });
+    };
+    tbb::parallel_for(std::size_t(0), chunks.size(), [&](std::size_t i) { copyChunk(i, false); });
+    std::vector<std::size_t> waited;
+    for (std::size_t i = 0; i < chunks.size(); ++i)
+        if (later[i]) waited.push_back(i);
+    if (!waited.empty())
+        tbb::parallel_for(std::size_t(0), waited.size(), [&](std::size_t k) { copyChunk(waited[k], true); });
 }
 
 // ---------------------------------------------------------------------------------------------

@@ -66,6 +66,38 @@ TEST_CASE("a chunk wanted by many tasks at once is decoded once")
     for (const auto& g : got) CHECK(g == got[0]);
 }
 
+TEST_CASE("a chunk another caller is decoding can be left for later instead of waited for")
+{
+    //! A brick's read does its other chunks first rather than blocking a thread on a chunk its
+    //! neighbour is decoding; once decoded, the chunk is a hit, never a second decode.
+    ChunkCache cache(1 << 20);
+    std::atomic<bool> started{false}, finish{false};
+    std::atomic<int> loads{0};
+    std::thread loader([&] {
+        cache.get(9, [&] {
+            ++loads;
+            started = true;
+            while (!finish) std::this_thread::yield();
+            return bytes(64, std::byte{4});
+        });
+    });
+    while (!started) std::this_thread::yield();
+    const auto never = [&]() -> ChunkCache::Ptr {
+        ++loads;
+        return bytes(64);
+    };
+    CHECK(cache.getUnlessLoading(9, never) == nullptr); // being decoded: not waited for
+    const ChunkCache::Ptr other = cache.getUnlessLoading(10, [] { return bytes(32); });
+    REQUIRE(other != nullptr); // nobody decodes 10: decoded here
+    CHECK(other->size() == 32);
+    finish = true;
+    loader.join();
+    const ChunkCache::Ptr later = cache.getUnlessLoading(9, never);
+    REQUIRE(later != nullptr);
+    CHECK(later->front() == std::byte{4});
+    CHECK(loads.load() == 1);
+}
+
 TEST_CASE("a failing load reaches every waiting caller and caches nothing")
 {
     //! A corrupt chunk is an error for each brick that needs it, and a retry decodes again.
