@@ -60,6 +60,8 @@ public:
     const VolumeInfo& info() const noexcept override { return m_level->info(); }
     IoCounters ioCounters() const override { return m_level->ioCounters(); }
     void setCacheCapacity(std::size_t bytes) override { m_level->setCacheCapacity(bytes); }
+    std::size_t cacheCapacity() const noexcept override { return m_level->cacheCapacity(); }
+    void prefetch(const Index3& lo, const Index3& count) const override { m_level->prefetch(lo, count); }
 
     void read(const Index3& lo, const Index3& count, std::span<float> dst) const override
     {

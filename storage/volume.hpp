@@ -70,6 +70,16 @@ public:
     /// Bytes the source may keep in its chunk cache (sources without one have nothing to
     /// bound). Call before the first read().
     virtual void setCacheCapacity(std::size_t bytes) { (void)bytes; }
+    /// The bytes setCacheCapacity() allowed (0: no chunk cache, prefetch() does nothing).
+    virtual std::size_t cacheCapacity() const noexcept { return 0; }
+    /// Decodes into the chunk cache what read() of this box will need, so that the read
+    /// finds it ready: chunks cached or being decoded by another caller are skipped. Errors
+    /// are left for read() to report. Sources without a chunk cache do nothing.
+    virtual void prefetch(const Index3& lo, const Index3& count) const
+    {
+        (void)lo;
+        (void)count;
+    }
 };
 
 

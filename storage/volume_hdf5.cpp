@@ -205,8 +205,13 @@ public:
     void read(const Index3& lo, const Index3& count, std::span<float> dst) const override;
     IoCounters ioCounters() const override;
     void setCacheCapacity(std::size_t bytes) override { m_cacheBytes = bytes; }
+    std::size_t cacheCapacity() const noexcept override { return m_fastPath ? m_cacheBytes : 0; }
+    void prefetch(const Index3& lo, const Index3& count) const override;
 
 private:
+    /// The chunks a read of the box touches, z slowest; whole: the box is exactly one chunk
+    /// (read without the cache).
+    std::vector<Index3> chunksOf(const Index3& lo, const Index3& count, bool& whole) const;
     /// The fast path: raw chunks under the storage mutex, decoded in parallel outside it,
     /// through the chunk cache.
     void readChunked(const Index3& lo, const Index3& count, std::span<float> dst) const;
@@ -615,9 +620,8 @@ ChunkCache::Ptr Hdf5VolumeSource::decodedChunk(const Index3& ci, bool wait) cons
     return wait ? m_cache->get(key, load) : m_cache->getUnlessLoading(key, load);
 }
 
-void Hdf5VolumeSource::readChunked(const Index3& lo, const Index3& count, std::span<float> dst) const
+std::vector<Index3> Hdf5VolumeSource::chunksOf(const Index3& lo, const Index3& count, bool& whole) const
 {
-    std::call_once(m_cacheOnce, [&] { m_cache = std::make_unique<ChunkCache>(m_cacheBytes); });
     const Index3& C = *m_info.chunk;
     Index3 c0, c1;
     for (int a = 0; a < 3; ++a) {
@@ -628,14 +632,42 @@ void Hdf5VolumeSource::readChunked(const Index3& lo, const Index3& count, std::s
     for (std::int64_t z = c0[2]; z <= c1[2]; ++z)
         for (std::int64_t y = c0[1]; y <= c1[1]; ++y)
             for (std::int64_t x = c0[0]; x <= c1[0]; ++x) chunks.push_back({x, y, z});
-    const std::size_t elem = dtypeSize(m_info.dtype);
     // A read of exactly one whole chunk (scans, the brick writer's input) gains nothing from
-    // caching it: decode into this thread's scratch buffer, skipping the cache's allocation,
+    // caching it: it decodes into the thread's scratch buffer, skipping the cache's allocation,
     // zero-fill and fresh pages. Bricks read their apron from neighbouring chunks, so their
     // reads span several chunks and keep using the cache.
-    bool wholeChunk = chunks.size() == 1;
-    for (int a = 0; a < 3 && wholeChunk; ++a)
-        wholeChunk = lo[a] == c0[a] * C[a] && lo[a] + count[a] == std::min((c0[a] + 1) * C[a], m_info.dims[a]);
+    whole = chunks.size() == 1;
+    for (int a = 0; a < 3 && whole; ++a)
+        whole = lo[a] == c0[a] * C[a] && lo[a] + count[a] == std::min((c0[a] + 1) * C[a], m_info.dims[a]);
+    return chunks;
+}
+
+void Hdf5VolumeSource::prefetch(const Index3& lo, const Index3& count) const
+{
+    if (!m_fastPath || count[0] <= 0 || count[1] <= 0 || count[2] <= 0) return;
+    for (int a = 0; a < 3; ++a)
+        if (lo[a] < 0 || lo[a] + count[a] > m_info.dims[a]) return; // read() reports the box
+    std::call_once(m_cacheOnce, [&] { m_cache = std::make_unique<ChunkCache>(m_cacheBytes); });
+    bool whole = false;
+    const std::vector<Index3> chunks = chunksOf(lo, count, whole);
+    if (whole) return;
+    for (const Index3& ci : chunks) {
+        try {
+            decodedChunk(ci, false);
+        } catch (...) {
+            // the read of this box meets the same error and reports it
+        }
+    }
+}
+
+void Hdf5VolumeSource::readChunked(const Index3& lo, const Index3& count, std::span<float> dst) const
+{
+    std::call_once(m_cacheOnce, [&] { m_cache = std::make_unique<ChunkCache>(m_cacheBytes); });
+    const Index3& C = *m_info.chunk;
+    bool wholeChunk = false;
+    const std::vector<Index3> chunks = chunksOf(lo, count, wholeChunk);
+    const Index3& c0 = chunks.front();
+    const std::size_t elem = dtypeSize(m_info.dtype);
     if (wholeChunk) {
         thread_local ChunkCache::Bytes scratch;
         loadChunk(c0, chunkKey(c0), scratch);
@@ -678,8 +710,10 @@ void Hdf5VolumeSource::readChunked(const Index3& lo, const Index3& count, std::s
     std::vector<std::size_t> waited;
     for (std::size_t i = 0; i < chunks.size(); ++i)
         if (later[i]) waited.push_back(i);
-    if (!waited.empty())
+    if (!waited.empty()) {
+        pipeline::trace::ScopedSpan span("chunk-wait", -1, waited.size());
         tbb::parallel_for(std::size_t(0), waited.size(), [&](std::size_t k) { copyChunk(waited[k], true); });
+    }
 }
 
 // ---------------------------------------------------------------------------------------------

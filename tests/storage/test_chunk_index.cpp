@@ -367,3 +367,35 @@ TEST_CASE("A fixed-array data block that fails its checksum falls back, and HDF5
     std::vector<float> out(40 * 40 * 40);
     CHECK_THROWS_AS(v->read({0, 0, 0}, {40, 40, 40}, out), vx::InputError);
 }
+
+TEST_CASE("A prefetched box is decoded ahead: its read then decodes nothing and returns the same voxels")
+{
+    //! The CUDA backend decodes the chunks of batches ahead of their loads (GpuBrickSource): a
+    //! read after prefetch() must find every chunk in the cache. A box outside the volume is
+    //! left for read() to refuse.
+    const fs::path dir = scratch("prefetch");
+    const Spec in{"v", {80, 90, 100}, {16, 16, 16}, true, false};
+    writeFile(dir / "in.h5", {in});
+    const std::string spec = (dir / "in.h5").string() + ":/v";
+    ::unsetenv(kLockedEnv);
+    const auto v = openVolume(spec);
+    REQUIRE(v->info().readPath == kLockFree);
+    REQUIRE(v->cacheCapacity() > 0);
+    const Index3 lo{10, 20, 30}, n{40, 33, 21}; // chunks x 0-3, y 1-3, z 1-3
+    v->prefetch(lo, n);
+    const VolumeSource::IoCounters prefetched = v->ioCounters();
+    CHECK(prefetched.cacheMisses == 4 * 3 * 3);
+    CHECK(prefetched.bytesDecoded == 36u * 16 * 16 * 16 * sizeof(float));
+    std::vector<float> box(std::size_t(n[0] * n[1] * n[2]));
+    v->read(lo, n, box);
+    const VolumeSource::IoCounters read = v->ioCounters();
+    CHECK(read.cacheMisses == prefetched.cacheMisses);
+    CHECK(read.bytesDecoded == prefetched.bytesDecoded);
+    CHECK(read.cacheHits == prefetched.cacheHits + 36);
+    const auto fresh = openVolume(spec);
+    std::vector<float> direct(box.size());
+    fresh->read(lo, n, direct);
+    CHECK(box == direct);
+    v->prefetch({90, 0, 0}, {20, 10, 10}); // past x = 100: nothing decoded, nothing thrown
+    CHECK(v->ioCounters().cacheMisses == read.cacheMisses);
+}
