@@ -10,13 +10,17 @@
 #pragma once
 
 #include <atomic>
+#include <algorithm>
 #include <cstdint>
+#include <cstdlib>
+#include <deque>
 #include <memory>
 #include <span>
 #include <vector>
 
 #include <tbb/parallel_for.h>
 #include <tbb/task_arena.h>
+#include <tbb/task_group.h>
 
 #include "gpu/caster.hpp"
 #include "pipeline/mapreduce.hpp"
@@ -37,6 +41,7 @@ struct GpuBatchSlot {
     std::vector<BrickSlot> host;                    ///< assembled bricks to upload
     std::vector<std::int64_t> unused;               ///< resident bricks found empty: unpinned at once
     std::vector<unsigned char> occluded;            ///< per batch brick: not resident and behind stopped rays: unread
+    std::vector<std::int64_t> stagingAt;            ///< per batch brick: its offset in staging (floats), -1: none
 };
 
 class GpuBrickSource {
@@ -52,12 +57,65 @@ public:
           m_bricksTotal(bricksTotal), m_resident(resident), m_counters(counters)
     {
         VX_CHECK(resident.size() == bricks.size());
+        // Batches formed ahead of the one handed out, their bricks' chunks decoded meanwhile:
+        // enough bricks for every thread, as far as a quarter of the chunk cache holds them.
+        // (Each batch's load alone, slots bounding the batches in flight, kept 7 of 16
+        // threads decoding in a 1024^3 first frame, the others waiting on a batch's last chunk.)
+        const std::size_t uploads = std::size_t(std::max(1, m_caster.maxUploadsPerBatch()));
+        const std::size_t threads = std::size_t(std::max(1, tbb::this_task_arena::max_concurrency()));
+        m_lookahead = (threads + uploads - 1) / uploads;
+        if (!bricks.empty()) {
+            const storage::Index3& c = bricks.front().dataCount;
+            const std::size_t batchBytes = uploads * std::size_t(c[0] * c[1] * c[2]) * sizeof(float);
+            m_lookahead = std::min(m_lookahead, host.prefetchRoom(bricks.front().level) / std::max<std::size_t>(batchBytes, 1));
+        }
+        // Benchmarks compare lookaheads in one run (tools/bench/gpu-ooc-probe); 0 turns it off.
+        if (const char* env = std::getenv("VOXSTREAM_PREFETCH_BATCHES")) m_lookahead = std::size_t(std::strtoul(env, nullptr, 10));
     }
+
+    ~GpuBrickSource()
+    {
+        // Batches formed ahead but never handed out (the frame failed): unpin their bricks.
+        std::vector<std::int64_t> pinned;
+        for (const Item& b : m_formed)
+            for (std::size_t i = b.first; i < b.first + b.count; ++i)
+                if (m_resident[i]) pinned.push_back(keyOf(m_bricks[i]));
+        try {
+            if (!pinned.empty()) m_caster.release(pinned);
+        } catch (...) {
+        }
+        m_prefetch.cancel(); // a failed frame leaves prefetches of bricks nobody will read
+        m_prefetch.wait();
+    }
+    GpuBrickSource(const GpuBrickSource&) = delete;
+    GpuBrickSource& operator=(const GpuBrickSource&) = delete;
 
     std::int64_t keyOf(const BrickTask& t) const { return std::int64_t(t.level) * m_bricksTotal + t.id; }
 
-    /// Serial: pins resident bricks so that nothing evicts them before their batch is done.
+    /// Serial: the next batch in plan order. Forms up to m_lookahead batches ahead of it and
+    /// starts decoding their chunks.
     bool next(Item& item)
+    {
+        while (m_formed.size() <= m_lookahead) {
+            Item b;
+            if (!form(b)) break;
+            m_formed.push_back(b);
+            if (m_formed.size() > 1) prefetch(b); // (the first goes out now: its load reads it)
+        }
+        if (m_formed.empty()) return false;
+        item = m_formed.front();
+        m_formed.pop_front();
+        return true;
+    }
+
+    /// Occlusion culling for DVR (the CPU backend's, with the device's stop distances): a
+    /// brick to upload that lies behind the stopped rays of its whole footprint is not read.
+    void setOcclusion(bool on) noexcept { m_occlusion = on; }
+    std::int64_t occludedBricks() const noexcept { return m_occluded.load(); }
+
+private:
+    /// Serial: pins resident bricks so that nothing evicts them before their batch is done.
+    bool form(Item& item)
     {
         if (m_next == m_bricks.size()) return false;
         item.first = m_next;
@@ -74,11 +132,17 @@ public:
         return true;
     }
 
-    /// Occlusion culling for DVR (the CPU backend's, with the device's stop distances): a
-    /// brick to upload that lies behind the stopped rays of its whole footprint is not read.
-    void setOcclusion(bool on) noexcept { m_occlusion = on; }
-    std::int64_t occludedBricks() const noexcept { return m_occluded.load(); }
+    /// Decodes the chunks of the batch's bricks to upload, unless occluded as of now.
+    void prefetch(const Item& b)
+    {
+        float* stops = m_occlusion ? m_caster.stopDistances() : nullptr;
+        for (std::size_t i = b.first; i < b.first + b.count; ++i) {
+            if (m_resident[i] || (stops && occluded(m_bricks[i], stops))) continue;
+            m_prefetch.run([this, i] { m_host.prefetch(m_bricks[i]); });
+        }
+    }
 
+public:
     void load(const Item& item, Slot& slot)
     {
         if (!slot.resources) slot.resources = m_caster.newBatch();
@@ -101,41 +165,49 @@ public:
                 if (!m_resident[i] || !m_ranges[std::size_t(t.level)][std::size_t(t.id)].known) reads.push_back(i);
             }
             if (slot.host.size() < reads.size()) slot.host.resize(reads.size());
+            // Staging offsets fixed before the reads, so that each brick is packed by the task
+            // that assembled it, in parallel (packing after the reads, brick after brick, held
+            // the batch and its pipeline slot for another copy of every brick). A brick found
+            // empty leaves its room unused.
+            slot.stagingAt.assign(item.count, -1);
+            std::size_t floats = 0;
+            for (std::size_t i = item.first; i < item.first + item.count; ++i)
+                if (!m_resident[i] && !slot.occluded[i - item.first]) {
+                    slot.stagingAt[i - item.first] = std::int64_t(floats);
+                    floats += gpu::stagingFloats(dimsOf(m_bricks[i]).data());
+                }
+            float* staging = floats ? slot.resources->staging(floats) : nullptr;
             // Isolated: a thread waiting for this batch's bricks takes only this batch's work
             // (its bricks and their chunks), never another batch's load, which would hold this
             // one back (a 128^3 brick of a 1024^3 first frame took 1.6 s that way). With each
             // brick's chunk reads isolated as well, about 7 of 16 threads were decoding.
             tbb::this_task_arena::isolate([&] {
-                tbb::parallel_for(std::size_t(0), reads.size(), [&](std::size_t r) { m_host.load(m_bricks[reads[r]], slot.host[r]); });
+                tbb::parallel_for(std::size_t(0), reads.size(), [&](std::size_t r) {
+                    const std::size_t i = reads[r];
+                    const BrickTask& t = m_bricks[i];
+                    BrickSlot& assembled = slot.host[r];
+                    m_host.load(t, assembled);
+                    if (m_resident[i] || isEmpty(m_ranges[std::size_t(t.level)][std::size_t(t.id)])) return;
+                    const auto dims = dimsOf(t);
+                    pipeline::trace::ScopedSpan span("pack", t.id, gpu::stagingFloats(dims.data()) * sizeof(float));
+                    gpu::packBrick(assembled.base, assembled.strideY, assembled.strideZ, dims.data(),
+                                   staging + slot.stagingAt[i - item.first]);
+                });
             });
 
-            std::size_t floats = 0;
-            for (std::size_t i = item.first; i < item.first + item.count; ++i)
-                if (!m_resident[i] && !slot.occluded[i - item.first]) floats += gpu::stagingFloats(dimsOf(m_bricks[i]).data());
-            float* staging = floats ? slot.resources->staging(floats) : nullptr;
-            std::size_t at = 0, nextRead = 0;
             for (std::size_t i = item.first; i < item.first + item.count; ++i) {
                 if (slot.occluded[i - item.first]) continue;
                 const BrickTask& t = m_bricks[i];
-                const BrickSlot* assembled = nullptr;
-                if (nextRead < reads.size() && reads[nextRead] == i) assembled = &slot.host[nextRead++];
                 BrickRange& r = m_ranges[std::size_t(t.level)][std::size_t(t.id)];
                 VX_CHECK(r.known);
-                const bool empty = !r.anyFinite || (m_mode == RenderMode::Dvr && m_ctx.skipEmpty &&
-                                                    !m_ctx.table->anyAlpha(r.lo - m_ctx.skipMargin, r.hi + m_ctx.skipMargin));
-                if (empty) {
+                if (isEmpty(r)) {
                     m_counters.bricksEmpty.fetch_add(1, std::memory_order_relaxed);
                     if (m_resident[i]) slot.unused.push_back(keyOf(t));
                     continue;
                 }
                 m_counters.bricksCast.fetch_add(1, std::memory_order_relaxed);
                 gpu::BrickDesc d = describe(t, r, slot.cellFlags);
-                if (!m_resident[i]) {
-                    VX_CHECK(assembled != nullptr);
-                    d.stagingOffset = std::int64_t(at);
-                    gpu::packBrick(assembled->base, assembled->strideY, assembled->strideZ, d.dims, staging + at);
-                    at += gpu::stagingFloats(d.dims);
-                }
+                if (!m_resident[i]) d.stagingOffset = slot.stagingAt[i - item.first]; // packed above
                 slot.bricks.push_back(d);
             }
         } catch (...) {
@@ -151,6 +223,14 @@ public:
     }
 
 private:
+    /// Nothing of the brick can show: no finite voxel, or (DVR, skipping) none the transfer
+    /// function gives opacity. Thread-safe (reads the ranges and the fixed table).
+    bool isEmpty(const BrickRange& r) const
+    {
+        return !r.anyFinite || (m_mode == RenderMode::Dvr && m_ctx.skipEmpty &&
+                                !m_ctx.table->anyAlpha(r.lo - m_ctx.skipMargin, r.hi + m_ctx.skipMargin));
+    }
+
     /// Every ray of the footprint stopped in front of the brick (half a step of margin, as the
     /// kernel's per-pixel test, which then skips each of them).
     bool occluded(const BrickTask& t, float* stops) const
@@ -215,6 +295,9 @@ private:
     std::vector<unsigned char>& m_resident;
     MapperCounters& m_counters;
     std::size_t m_next = 0;
+    std::size_t m_lookahead = 0;
+    std::deque<Item> m_formed; ///< batches formed, not yet handed out, in plan order
+    tbb::task_group m_prefetch;
     bool m_occlusion = false;
     std::atomic<std::int64_t> m_occluded{0};
 };

@@ -252,13 +252,25 @@ public:
             m_bytesRead.fetch_add(n * sizeof(float), std::memory_order_relaxed);
         }
         BrickRange& r = m_ranges[std::size_t(t.level)][std::size_t(t.id)];
-        if (!r.known) measure(t, slot, c, r);
+        if (!r.known) {
+            pipeline::trace::ScopedSpan span("measure", t.id, n * sizeof(float));
+            measure(t, slot, c, r);
+        }
         if (t.level == 0) m_nonFinite.fetch_add(r.nonFinite, std::memory_order_relaxed);
         slot.anyFinite = r.anyFinite;
         slot.lo = r.lo;
         slot.hi = r.hi;
         slot.range = &r;
     }
+    /// Decodes what load(t) will read into the level's chunk cache (Volume::prefetch), so
+    /// that the load finds it ready. Thread-safe; errors are left for load() to report.
+    void prefetch(const BrickTask& t) const
+    {
+        pipeline::trace::ScopedSpan span("prefetch", t.id);
+        m_levels[std::size_t(t.level)]->prefetch(t.dataLo, t.dataCount);
+    }
+    /// Bytes prefetched chunks may take in level's cache without pushing out chunks still to be read.
+    std::size_t prefetchRoom(int level) const noexcept { return m_levels[std::size_t(level)]->cacheCapacity() / 4; }
     std::size_t bytesRead() const noexcept { return m_bytesRead.load(); }
     std::int64_t occludedBricks() const noexcept { return m_occluded.load(); }
     std::int64_t cachedBricks() const noexcept { return m_cacheHits.load(); }
@@ -284,21 +296,15 @@ private:
     static void measure(const BrickTask& t, const BrickSlot& slot, const storage::Index3& c, BrickRange& r)
     {
         // Non-finite voxels of the owned box [lo, hi) (closed on the volume's far faces), so
-        // that bricks sharing an apron count each voxel once.
-        if (t.level == 0) {
-            std::int64_t own0[3], own1[3];
-            for (std::size_t a = 0; a < 3; ++a) {
-                own0[a] = t.lo[a] - t.dataLo[a];
-                own1[a] = t.hi[a] - t.dataLo[a] + (((t.closedHi >> a) & 1) ? 1 : 0);
-            }
-            std::int64_t bad = 0;
-            for (std::int64_t z = own0[2]; z < own1[2]; ++z)
-                for (std::int64_t y = own0[1]; y < own1[1]; ++y) {
-                    const float* row = slot.base + z * slot.strideZ + y * slot.strideY;
-                    for (std::int64_t x = own0[0]; x < own1[0]; ++x) bad += !(std::fabs(row[x]) <= std::numeric_limits<float>::max());
-                }
-            r.nonFinite = bad;
+        // that bricks sharing an apron count each voxel once: counted below, on each row's
+        // first visit, while the row is in L1 (a pass of its own was a third of measure()).
+        const bool countBad = t.level == 0;
+        std::int64_t own0[3] = {0, 0, 0}, own1[3] = {0, 0, 0};
+        for (std::size_t a = 0; a < 3; ++a) {
+            own0[a] = t.lo[a] - t.dataLo[a];
+            own1[a] = t.hi[a] - t.dataLo[a] + (((t.closedHi >> a) & 1) ? 1 : 0);
         }
+        std::int64_t bad = 0;
         const auto cells = [](std::int64_t n) { return int(std::max<std::int64_t>(1, (n - 1 + kMacroCell - 1) / kMacroCell)); };
         r.mx = cells(c[0]), r.my = cells(c[1]), r.mz = cells(c[2]);
         const float inf = std::numeric_limits<float>::infinity();
@@ -332,6 +338,10 @@ private:
                             lo[x] = finite && v < lo[x] ? v : lo[x];
                             hi[x] = finite && v > hi[x] ? v : hi[x];
                         }
+                        // A row on a cell's far boundary is the next cell's first row: count it there.
+                        const bool first = (y < y1 || my == r.my - 1) && (z < z1 || mz == r.mz - 1);
+                        if (countBad && first && y >= own0[1] && y < own1[1] && z >= own0[2] && z < own1[2])
+                            for (std::int64_t x = own0[0]; x < own1[0]; ++x) bad += !(std::fabs(row[x]) <= std::numeric_limits<float>::max());
                     }
                 float* m = &r.macroLoHi[2 * (std::size_t(mz) * std::size_t(r.my) + std::size_t(my)) * std::size_t(r.mx)];
                 for (int mxi = 0; mxi < r.mx; ++mxi) {
@@ -351,6 +361,7 @@ private:
             lo = std::min(lo, r.macroLoHi[i]);
             hi = std::max(hi, r.macroLoHi[i + 1]);
         }
+        if (countBad) r.nonFinite = bad;
         r.lo = lo;
         r.hi = hi;
         r.anyFinite = lo <= hi;

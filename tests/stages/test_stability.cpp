@@ -336,7 +336,7 @@ TEST_CASE("NaN and +-Inf voxels are transparent and counted once")
     volume.at(8, 8, 8) = -inf;  // on a brick corner
     volume.at(24, 24, 24) = nan;
     volume.at(3, 20, 16) = inf; // on the z = 16 face
-    for (int brick : {8, 64}) {
+    for (int brick : {8, 16, 64}) { // 16 and 64: macrocell faces inside a brick as well
         CAPTURE(brick);
         stages::RenderOptions o;
         o.camera.width = o.camera.height = 48;
