@@ -55,6 +55,10 @@ public:
     {
         VX_CHECK(m_level->info().chunk.has_value());
         VX_CHECK(m_stats.size() == std::size_t(grid[0] * grid[1] * grid[2]) * 2);
+        // Where the level decodes its own chunks, each is checked once, as decoded, against
+        // its own statistics (which cover its voxels), rather than each read box afterwards.
+        m_perChunk = m_level->setChunkCheck(
+            [this](const Index3& ci, DType dtype, std::span<const std::byte> values) { checkChunk(ci, dtype, values); });
     }
 
     const VolumeInfo& info() const noexcept override { return m_level->info(); }
@@ -66,7 +70,7 @@ public:
     void read(const Index3& lo, const Index3& count, std::span<float> dst) const override
     {
         m_level->read(lo, count, dst);
-        if (dst.empty()) return;
+        if (dst.empty() || m_perChunk) return;
         const Index3& C = *m_level->info().chunk;
         Index3 c0, c1;
         for (std::size_t a = 0; a < 3; ++a) {
@@ -108,10 +112,55 @@ public:
     }
 
 private:
+    /// The finite values of chunk ci's voxels inside the volume must lie in its statistics.
+    void checkChunk(const Index3& ci, DType dtype, std::span<const std::byte> values) const
+    {
+        const VolumeInfo& info = m_level->info();
+        const Index3& C = *info.chunk;
+        Index3 n;
+        for (std::size_t a = 0; a < 3; ++a) n[a] = std::min(C[a], info.dims[a] - ci[a] * C[a]);
+        const std::size_t elem = dtypeSize(dtype);
+        VX_CHECK(values.size() == std::size_t(C[0] * C[1] * C[2]) * elem && n[0] > 0 && n[1] > 0 && n[2] > 0);
+        const std::size_t at = std::size_t((ci[2] * m_grid[1] + ci[1]) * m_grid[0] + ci[0]) * 2;
+        const float allowedLo = m_stats[at], allowedHi = m_stats[at + 1];
+        thread_local std::vector<float> row;
+        row.resize(std::size_t(n[0]));
+        const auto rowAt = [&](std::int64_t y, std::int64_t z) {
+            convertToFloat(dtype, values.subspan(std::size_t((z * C[1] + y) * C[0]) * elem, std::size_t(n[0]) * elem), row);
+        };
+        // As read() below: one pass that vectorizes, infinities filtered only if it finds something outside.
+        float vlo = std::numeric_limits<float>::infinity(), vhi = -vlo;
+        for (std::int64_t z = 0; z < n[2]; ++z)
+            for (std::int64_t y = 0; y < n[1]; ++y) {
+                rowAt(y, z);
+                for (const float v : row) {
+                    vlo = v < vlo ? v : vlo;
+                    vhi = v > vhi ? v : vhi;
+                }
+            }
+        if (vlo >= allowedLo && vhi <= allowedHi) return;
+        vlo = std::numeric_limits<float>::infinity(), vhi = -vlo;
+        for (std::int64_t z = 0; z < n[2]; ++z)
+            for (std::int64_t y = 0; y < n[1]; ++y) {
+                rowAt(y, z);
+                for (const float v : row)
+                    if (std::isfinite(v)) {
+                        vlo = std::min(vlo, v);
+                        vhi = std::max(vhi, v);
+                    }
+            }
+        if (vlo > vhi || (vlo >= allowedLo && vhi <= allowedHi)) return;
+        throw InputError(m_context + ": statistics disagree with the data: the chunk at voxel (" + std::to_string(ci[0] * C[0]) +
+                         ", " + std::to_string(ci[1] * C[1]) + ", " + std::to_string(ci[2] * C[2]) + ") holds values in [" +
+                         std::to_string(vlo) + ", " + std::to_string(vhi) + "], its statistics say [" + std::to_string(allowedLo) +
+                         ", " + std::to_string(allowedHi) + "]");
+    }
+
     std::unique_ptr<VolumeSource> m_level;
     std::vector<float> m_stats; ///< a copy: OpenedStore::stats is the renderer's to use
     Index3 m_grid;
     std::string m_context;
+    bool m_perChunk = false; ///< the level checks each chunk it decodes (checkChunk), not each read
 };
 
 } // namespace

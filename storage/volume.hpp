@@ -8,7 +8,9 @@
 #pragma once
 
 #include <array>
+#include <cstddef>
 #include <cstdint>
+#include <functional>
 #include <memory>
 #include <optional>
 #include <span>
@@ -70,6 +72,17 @@ public:
     /// Bytes the source may keep in its chunk cache (sources without one have nothing to
     /// bound). Call before the first read().
     virtual void setCacheCapacity(std::size_t bytes) { (void)bytes; }
+    /// Runs on each chunk a source decodes itself, with the chunk's index in the chunk grid and
+    /// its values as stored (the whole chunk: voxels past dims at the volume's far faces
+    /// included), before any read sees them; it throws to refuse the chunk.
+    using ChunkCheck = std::function<void(const Index3& chunk, DType dtype, std::span<const std::byte> values)>;
+    /// Installs check for every chunk decoded from now on (call before the first read()).
+    /// false: this source decodes no chunks of its own (HDF5 filters them, or none are stored).
+    virtual bool setChunkCheck(ChunkCheck check)
+    {
+        (void)check;
+        return false;
+    }
     /// The bytes setCacheCapacity() allowed (0: no chunk cache, prefetch() does nothing).
     virtual std::size_t cacheCapacity() const noexcept { return 0; }
     /// Decodes into the chunk cache what read() of this box will need, so that the read

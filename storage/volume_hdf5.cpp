@@ -206,6 +206,12 @@ public:
     IoCounters ioCounters() const override;
     void setCacheCapacity(std::size_t bytes) override { m_cacheBytes = bytes; }
     std::size_t cacheCapacity() const noexcept override { return m_fastPath ? m_cacheBytes : 0; }
+    bool setChunkCheck(ChunkCheck check) override
+    {
+        if (!m_fastPath) return false;
+        m_chunkCheck = std::move(check);
+        return true;
+    }
     void prefetch(const Index3& lo, const Index3& count) const override;
 
 private:
@@ -242,6 +248,7 @@ private:
     posix::Fd m_fd;
     bool m_nativeOrder = true; ///< stored little-endian (or one byte): chunk bytes convert as they are
     std::size_t m_cacheBytes = std::size_t(256) << 20;
+    ChunkCheck m_chunkCheck; ///< set before the first read, then only called
     mutable std::once_flag m_cacheOnce;
     mutable std::unique_ptr<ChunkCache> m_cache;
     mutable std::atomic<std::uint64_t> m_bytesRead{0}, m_bytesDecoded{0};
@@ -584,6 +591,7 @@ void Hdf5VolumeSource::loadChunk(const Index3& ci, std::uint64_t key, ChunkCache
     }
     if (!stored) {
         decoded.assign(bytes, std::byte{0}); // never written: the fill value
+        if (m_chunkCheck) m_chunkCheck(ci, m_info.dtype, std::span<const std::byte>(decoded.data(), bytes));
         return;
     }
     m_bytesRead.fetch_add(raw.size(), std::memory_order_relaxed);
@@ -600,6 +608,9 @@ void Hdf5VolumeSource::loadChunk(const Index3& ci, std::uint64_t key, ChunkCache
         throw InputError(where() + ": " + e.what());
     }
     m_bytesDecoded.fetch_add(bytes, std::memory_order_relaxed);
+    // While the chunk is still in this core's cache (a check of each read box afterwards was
+    // another pass over every brick, from memory).
+    if (m_chunkCheck) m_chunkCheck(ci, m_info.dtype, std::span<const std::byte>(decoded.data(), bytes));
 }
 
 std::uint64_t Hdf5VolumeSource::chunkKey(const Index3& ci) const noexcept

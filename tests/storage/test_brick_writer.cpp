@@ -746,3 +746,54 @@ TEST_CASE("Store metadata checks refuse what a crafted file may declare before a
     refused([] { sc::statsToFloat(std::vector<double>{std::nan(""), 1}, "s.h5:/stats/0"); }, "NaN");
     refused([] { sc::statsToFloat(std::vector<double>{1, 0}, "s.h5:/stats/0"); }, "min");
 }
+
+TEST_CASE("A store whose statistics are narrower than its data is refused where the data is read")
+{
+    //! Statistics narrower than the data would let empty-space skipping drop visible voxels:
+    //! each chunk is checked against its own statistics as it is decoded (through the lock-free
+    //! reads and H5Dread_chunk alike), the error names the statistics and the chunk, and chunks
+    //! whose statistics hold read as before. Infinities and NaN are outside every statistic
+    //! and never a disagreement.
+    const fs::path dir = scratch("lying_stats");
+    const MemoryVolume volume = patternVolume(DType::F32, {40, 20, 20}, true);
+    BrickStoreOptions o;
+    o.chunk = 16;
+    const fs::path store = dir / "s.h5";
+    writeBrickStore(volume, store.string(), o);
+    { // chunk (1, 0, 0) of level 0 says its maximum is its minimum
+        const hid_t file = H5Fopen(store.c_str(), H5F_ACC_RDWR, H5P_DEFAULT);
+        REQUIRE(file >= 0);
+        const hid_t dset = H5Dopen2(file, "/stats/0", H5P_DEFAULT);
+        REQUIRE(dset >= 0);
+        std::vector<double> stats(2 * 3 * 2 * 2); // (z, y, x, 2): 2 x 2 x 3 chunks
+        REQUIRE(H5Dread(dset, H5T_NATIVE_DOUBLE, H5S_ALL, H5S_ALL, H5P_DEFAULT, stats.data()) >= 0);
+        stats[2 * 1 + 1] = stats[2 * 1];
+        REQUIRE(H5Dwrite(dset, H5T_NATIVE_DOUBLE, H5S_ALL, H5S_ALL, H5P_DEFAULT, stats.data()) >= 0);
+        H5Dclose(dset);
+        H5Fclose(file);
+    }
+    for (const bool locked : {false, true}) {
+        CAPTURE(locked);
+        if (locked) ::setenv("VOXSTREAM_H5_LOCKED_CHUNK_READS", "1", 1);
+        const auto opened = openStore(store.string());
+        ::unsetenv("VOXSTREAM_H5_LOCKED_CHUNK_READS");
+        const VolumeSource& level0 = *opened->levels[0];
+        std::vector<float> first(std::size_t(16 * 20 * 20));
+        level0.read({0, 0, 0}, {16, 20, 20}, first); // chunks x = 0 only: their statistics hold
+        for (std::size_t i = 0; i < first.size(); ++i) {
+            const std::size_t x = i % 16, yz = i / 16;
+            const float want = volume.values()[yz * 40 + x];
+            if (std::isfinite(want)) CHECK(first[i] == want);
+        }
+        std::vector<float> box(std::size_t(10 * 4 * 4));
+        std::string message;
+        try {
+            level0.read({12, 2, 2}, {10, 4, 4}, box); // reaches into chunk x = 1
+        } catch (const vx::InputError& e) {
+            message = e.what();
+        }
+        CHECK(message.find(store.string() + ":/stats/0: statistics disagree with the data") == 0);
+        CHECK(message.find("chunk at voxel (16, 0, 0)") != std::string::npos);
+        CHECK(message.find('\n') == std::string::npos);
+    }
+}
