@@ -169,6 +169,19 @@ inline void packBrick(const float* src, long strideY, long strideZ, const int di
     }
 }
 
+/// The replicated layer of a brick already laid out as packBrick() lays it (dims voxels,
+/// rows of dims[0] + 1 floats, slices of dims[1] + 1 rows): what packBrick adds past the far faces.
+inline void padBrick(const int dims[3], float* dst)
+{
+    const std::size_t px = std::size_t(dims[0] + 1), py = std::size_t(dims[1] + 1);
+    for (int z = 0; z < dims[2]; ++z) {
+        float* slice = dst + std::size_t(z) * py * px;
+        for (int y = 0; y < dims[1]; ++y) slice[std::size_t(y) * px + std::size_t(dims[0])] = slice[std::size_t(y) * px + std::size_t(dims[0] - 1)];
+        std::memcpy(slice + std::size_t(dims[1]) * px, slice + std::size_t(dims[1] - 1) * px, px * sizeof(float));
+    }
+    std::memcpy(dst + std::size_t(dims[2]) * py * px, dst + std::size_t(dims[2] - 1) * py * px, py * px * sizeof(float));
+}
+
 /// A pixel's MIP maximum from Caster::Reduced::mipBits: false when no sample reached it.
 inline bool decodeMipBits(std::uint32_t bits, float& value)
 {

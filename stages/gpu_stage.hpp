@@ -165,10 +165,10 @@ public:
                 if (!m_resident[i] || !m_ranges[std::size_t(t.level)][std::size_t(t.id)].known) reads.push_back(i);
             }
             if (slot.host.size() < reads.size()) slot.host.resize(reads.size());
-            // Staging offsets fixed before the reads, so that each brick is packed by the task
-            // that assembled it, in parallel (packing after the reads, brick after brick, held
-            // the batch and its pipeline slot for another copy of every brick). A brick found
-            // empty leaves its room unused.
+            // Staging offsets fixed before the reads, so that each brick is assembled in place
+            // by its own task, in parallel (packing after the reads, brick after brick, held the
+            // batch and its pipeline slot for another copy of every brick). A brick found empty
+            // leaves its room unused.
             slot.stagingAt.assign(item.count, -1);
             std::size_t floats = 0;
             for (std::size_t i = item.first; i < item.first + item.count; ++i)
@@ -186,12 +186,17 @@ public:
                     const std::size_t i = reads[r];
                     const BrickTask& t = m_bricks[i];
                     BrickSlot& assembled = slot.host[r];
-                    m_host.load(t, assembled);
-                    if (m_resident[i] || isEmpty(m_ranges[std::size_t(t.level)][std::size_t(t.id)])) return;
                     const auto dims = dimsOf(t);
+                    // Bricks to upload are assembled in staging's layout, in place (a pack
+                    // afterwards was another pass over each brick), unless the host brick
+                    // cache keeps them: those are packed from there.
+                    float* into = m_resident[i] ? nullptr : staging + slot.stagingAt[i - item.first];
+                    const long px = dims[0] + 1, py = dims[1] + 1;
+                    m_host.load(t, assembled, into, px, px * py);
+                    if (m_resident[i] || isEmpty(m_ranges[std::size_t(t.level)][std::size_t(t.id)])) return;
                     pipeline::trace::ScopedSpan span("pack", t.id, gpu::stagingFloats(dims.data()) * sizeof(float));
-                    gpu::packBrick(assembled.base, assembled.strideY, assembled.strideZ, dims.data(),
-                                   staging + slot.stagingAt[i - item.first]);
+                    if (assembled.base == into) gpu::padBrick(dims.data(), into);
+                    else gpu::packBrick(assembled.base, assembled.strideY, assembled.strideZ, dims.data(), into);
                 });
             });
 

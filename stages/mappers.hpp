@@ -217,7 +217,11 @@ public:
     /// Counts each loaded (or occluded) brick's voxel bytes on a progress bar (long renders).
     void setProgress(storage::ProgressBar* bar) noexcept { m_progress = bar; }
 
-    void load(const Item& t, Slot& slot)
+    void load(const Item& t, Slot& slot) { load(t, slot, nullptr, 0, 0); }
+
+    /// As load(t, slot), assembling into `into` (rows intoY floats apart, slices intoZ) unless
+    /// the brick cache keeps the brick: slot.base is then `into`.
+    void load(const Item& t, Slot& slot, float* into, long intoY, long intoZ)
     {
         const storage::Index3& c = t.dataCount;
         const std::size_t n = std::size_t(c[0] * c[1] * c[2]);
@@ -236,18 +240,25 @@ public:
             m_cacheHits.fetch_add(1, std::memory_order_relaxed);
         } else {
             pipeline::trace::ScopedSpan span("assemble", t.id, n * sizeof(float));
-            // Assembled straight into the cache when it keeps the brick, else into the slot.
+            // Assembled straight into the cache when it keeps the brick, else into `into` or the slot.
             float* dst = m_cache.insert(t.level, t.id, n);
-            if (dst == nullptr) {
+            if (dst != nullptr) {
+                slot.cached = m_cache.find(t.level, t.id, n);
+            } else if (into != nullptr) {
+                dst = into;
+                slot.strideY = intoY;
+                slot.strideZ = intoZ;
+            } else {
                 slot.voxels.resize(n);
                 dst = slot.voxels.data();
-            } else {
-                slot.cached = m_cache.find(t.level, t.id, n);
             }
-            const std::span<float> voxels(dst, n);
-            volume.read(t.dataLo, t.dataCount, voxels);
+            volume.readStrided(t.dataLo, t.dataCount, dst, slot.strideY, slot.strideZ);
             if (m_valueScale != 1.0f)
-                for (float& v : voxels) v *= m_valueScale;
+                for (std::int64_t z = 0; z < c[2]; ++z)
+                    for (std::int64_t y = 0; y < c[1]; ++y) {
+                        float* row = dst + z * slot.strideZ + y * slot.strideY;
+                        for (std::int64_t x = 0; x < c[0]; ++x) row[x] *= m_valueScale;
+                    }
             slot.base = dst;
             m_bytesRead.fetch_add(n * sizeof(float), std::memory_order_relaxed);
         }

@@ -60,6 +60,10 @@ public:
     /// dst.size() == count[0] * count[1] * count[2]. The box must lie inside dims.
     /// @throw vx::InputError when the file turns out corrupt, vx::Error on I/O failure.
     virtual void read(const Index3& lo, const Index3& count, std::span<float> dst) const = 0;
+    /// As read(), into rows of count[0] voxels at dst + y * strideY + z * strideZ (strideY >=
+    /// count[0], strideZ >= count[1] * strideY): straight into a caller's padded layout (the
+    /// CUDA staging) instead of through a copy. The default reads densely, then copies.
+    virtual void readStrided(const Index3& lo, const Index3& count, float* dst, std::int64_t strideY, std::int64_t strideZ) const;
 
     /// What read() has done so far (all threads).
     struct IoCounters {

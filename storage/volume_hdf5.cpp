@@ -203,6 +203,7 @@ public:
 
     const VolumeInfo& info() const noexcept override { return m_info; }
     void read(const Index3& lo, const Index3& count, std::span<float> dst) const override;
+    void readStrided(const Index3& lo, const Index3& count, float* dst, std::int64_t strideY, std::int64_t strideZ) const override;
     IoCounters ioCounters() const override;
     void setCacheCapacity(std::size_t bytes) override { m_cacheBytes = bytes; }
     std::size_t cacheCapacity() const noexcept override { return m_fastPath ? m_cacheBytes : 0; }
@@ -220,7 +221,7 @@ private:
     std::vector<Index3> chunksOf(const Index3& lo, const Index3& count, bool& whole) const;
     /// The fast path: raw chunks under the storage mutex, decoded in parallel outside it,
     /// through the chunk cache.
-    void readChunked(const Index3& lo, const Index3& count, std::span<float> dst) const;
+    void readChunked(const Index3& lo, const Index3& count, float* dst, std::int64_t strideY, std::int64_t strideZ) const;
     /// wait = false: nullptr when another reader is decoding the chunk right now.
     ChunkCache::Ptr decodedChunk(const Index3& chunkIndex, bool wait = true) const;
     /// Reads chunk ci's stored bytes and decodes them into `decoded` (resized to a chunk).
@@ -503,7 +504,7 @@ void Hdf5VolumeSource::read(const Index3& lo, const Index3& count, std::span<flo
         return;
     }
     if (m_fastPath) {
-        readChunked(lo, count, dst);
+        readChunked(lo, count, dst.data(), count[0], count[0] * count[1]);
         return;
     }
     const std::string& name = m_info.name;
@@ -671,7 +672,19 @@ void Hdf5VolumeSource::prefetch(const Index3& lo, const Index3& count) const
     }
 }
 
-void Hdf5VolumeSource::readChunked(const Index3& lo, const Index3& count, std::span<float> dst) const
+void Hdf5VolumeSource::readStrided(const Index3& lo, const Index3& count, float* dst, std::int64_t strideY, std::int64_t strideZ) const
+{
+    if (!m_fastPath) {
+        VolumeSource::readStrided(lo, count, dst, strideY, strideZ);
+        return;
+    }
+    for (int a = 0; a < 3; ++a) VX_CHECK(lo[a] >= 0 && count[a] >= 0 && lo[a] + count[a] <= m_info.dims[a]);
+    VX_CHECK(strideY >= count[0] && strideZ >= count[1] * strideY);
+    if (count[0] == 0 || count[1] == 0 || count[2] == 0) return;
+    readChunked(lo, count, dst, strideY, strideZ);
+}
+
+void Hdf5VolumeSource::readChunked(const Index3& lo, const Index3& count, float* dst, std::int64_t strideY, std::int64_t strideZ) const
 {
     std::call_once(m_cacheOnce, [&] { m_cache = std::make_unique<ChunkCache>(m_cacheBytes); });
     const Index3& C = *m_info.chunk;
@@ -687,7 +700,7 @@ void Hdf5VolumeSource::readChunked(const Index3& lo, const Index3& count, std::s
                 convertToFloat(m_info.dtype,
                                std::span<const std::byte>(scratch.data() + ((z * C[1] + y) * C[0]) * std::int64_t(elem),
                                                           std::size_t(count[0]) * elem),
-                               dst.subspan(std::size_t((z * count[1] + y) * count[0]), std::size_t(count[0])));
+                               std::span<float>(dst + z * strideZ + y * strideY, std::size_t(count[0])));
         return;
     }
     // Each chunk fills a disjoint part of dst, so decode and copy run in parallel. (Callers
@@ -712,9 +725,9 @@ void Hdf5VolumeSource::readChunked(const Index3& lo, const Index3& count, std::s
         for (std::int64_t z = from[2]; z < to[2]; ++z)
             for (std::int64_t y = from[1]; y < to[1]; ++y) {
                 const std::int64_t src = ((z - ci[2] * C[2]) * C[1] + (y - ci[1] * C[1])) * C[0] + (from[0] - ci[0] * C[0]);
-                const std::int64_t out = ((z - lo[2]) * count[1] + (y - lo[1])) * count[0] + (from[0] - lo[0]);
+                const std::int64_t out = (z - lo[2]) * strideZ + (y - lo[1]) * strideY + (from[0] - lo[0]);
                 convertToFloat(m_info.dtype, std::span<const std::byte>(chunk->data() + src * std::int64_t(elem), std::size_t(width) * elem),
-                               dst.subspan(std::size_t(out), std::size_t(width)));
+                               std::span<float>(dst + out, std::size_t(width)));
             }
     };
     tbb::parallel_for(std::size_t(0), chunks.size(), [&](std::size_t i) { copyChunk(i, false); });

@@ -1,0 +1,103 @@
+// CUDA staging on the host: bricks assembled straight into the upload layout (rows and slices
+// padded by one replicated layer) must equal bricks assembled densely and packed afterwards,
+// values, ranges and non-finite counts alike, through the HDF5 chunk path and the default one.
+#include <doctest/doctest.h>
+
+#include <cmath>
+#include <cstring>
+#include <filesystem>
+#include <limits>
+#include <vector>
+
+#include "gpu/caster.hpp"
+#include "stages/mappers.hpp"
+#include "storage/brick_store.hpp"
+#include "storage/store_reader.hpp"
+#include "memory_volume.hpp"
+#include "../scratch_dir.hpp"
+
+using namespace vx;
+namespace fs = std::filesystem;
+
+namespace {
+
+/// Boxes across chunk (16^3) borders, one at the volume's far corner, one a single voxel thick.
+std::vector<stages::BrickTask> tasks(const storage::Index3& d)
+{
+    const storage::Index3 boxes[][2] = {{{0, 0, 0}, {17, 17, 17}}, {{13, 5, 30}, {21, 12, 9}}, {{d[0] - 9, d[1] - 7, d[2] - 5}, {9, 7, 5}},
+                                        {{3, 4, 5}, {1, 30, 2}}};
+    std::vector<stages::BrickTask> out;
+    for (const auto& b : boxes) {
+        stages::BrickTask t;
+        t.id = std::int64_t(out.size());
+        t.dataLo = b[0];
+        t.dataCount = b[1];
+        t.lo = b[0];
+        for (int a = 0; a < 3; ++a) { // the last voxel is the apron, unless on the far face (closed)
+            t.hi[a] = b[0][a] + b[1][a] - 1;
+            if (b[0][a] + b[1][a] == d[a]) t.closedHi |= 1 << a;
+        }
+        t.levelDims = d;
+        out.push_back(t);
+    }
+    return out;
+}
+
+bool sameBits(const std::vector<float>& a, const std::vector<float>& b)
+{
+    return a.size() == b.size() && std::memcmp(a.data(), b.data(), a.size() * sizeof(float)) == 0;
+}
+
+} // namespace
+
+TEST_CASE("Bricks assembled in staging's layout equal bricks packed after a dense assembly")
+{
+    //! GpuBrickSource assembles bricks to upload in place (readStrided, then padBrick) instead
+    //! of assembling densely and packing: same staging bits, same macrocell ranges and counts.
+    const storage::Index3 d{40, 36, 44};
+    auto volume = test::MemoryVolume::synthetic(storage::SyntheticKind::MarschnerLobb, d);
+    volume.at(16, 16, 16) = std::numeric_limits<float>::quiet_NaN(); // on chunk corners
+    volume.at(20, 8, 31) = std::numeric_limits<float>::infinity();
+    volume.at(39, 35, 43) = -std::numeric_limits<float>::infinity();
+    const fs::path dir = test::scratchDir("staging_scratch");
+    storage::BrickStoreOptions o;
+    o.chunk = 16;
+    o.levels = 1;
+    storage::writeBrickStore(volume, (dir / "s.h5").string(), o);
+    const auto store = storage::openStore((dir / "s.h5").string());
+    const storage::VolumeSource* sources[] = {&volume, store->levels[0].get()}; // default path, chunk path
+    for (const storage::VolumeSource* source : sources) {
+        CAPTURE(source->info().name);
+        const std::vector<stages::BrickTask> bricks = tasks(d);
+        for (const float scale : {1.0f, 0.5f}) {
+            CAPTURE(scale);
+            std::vector<std::vector<stages::BrickRange>> rangesA(1, std::vector<stages::BrickRange>(bricks.size()));
+            std::vector<std::vector<stages::BrickRange>> rangesB = rangesA;
+            stages::BrickCache cacheA, cacheB;
+            cacheA.configure(1, bricks.size(), 0);
+            cacheB.configure(1, bricks.size(), 0);
+            stages::BrickSource dense({source}, bricks, rangesA, cacheA), inPlace({source}, bricks, rangesB, cacheB);
+            dense.setValueScale(scale);
+            inPlace.setValueScale(scale);
+            for (const stages::BrickTask& t : bricks) {
+                CAPTURE(t.id);
+                const int dims[3] = {int(t.dataCount[0]), int(t.dataCount[1]), int(t.dataCount[2])};
+                std::vector<float> packed(gpu::stagingFloats(dims), -1.0f), padded(packed.size(), -2.0f);
+                stages::BrickSlot a, b;
+                dense.load(t, a);
+                gpu::packBrick(a.base, a.strideY, a.strideZ, dims, packed.data());
+                const long px = dims[0] + 1, py = dims[1] + 1;
+                inPlace.load(t, b, padded.data(), px, px * py);
+                CHECK(b.base == padded.data());
+                gpu::padBrick(dims, padded.data());
+                CHECK(sameBits(packed, padded));
+                const stages::BrickRange& ra = rangesA[0][std::size_t(t.id)];
+                const stages::BrickRange& rb = rangesB[0][std::size_t(t.id)];
+                CHECK(sameBits(ra.macroLoHi, rb.macroLoHi));
+                CHECK(ra.lo == rb.lo);
+                CHECK(ra.hi == rb.hi);
+                CHECK(ra.nonFinite == rb.nonFinite);
+            }
+        }
+    }
+}
