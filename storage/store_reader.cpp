@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdint>
 #include <limits>
 #include <utility>
 
@@ -118,6 +119,29 @@ public:
     }
 
 private:
+    /// Min and max of v[0, count) with NaN dropping out of both comparisons (vectorizes: local
+    /// accumulators, no branch).
+    static std::pair<float, float> plainRange(const float* v, std::size_t count)
+    {
+        float lo = std::numeric_limits<float>::infinity(), hi = -lo;
+        for (std::size_t i = 0; i < count; ++i) {
+            lo = v[i] < lo ? v[i] : lo;
+            hi = v[i] > hi ? v[i] : hi;
+        }
+        return {lo, hi};
+    }
+    /// Min and max of the finite values of v[0, count).
+    static std::pair<float, float> finiteRange(const float* v, std::size_t count)
+    {
+        float lo = std::numeric_limits<float>::infinity(), hi = -lo;
+        for (std::size_t i = 0; i < count; ++i)
+            if (std::isfinite(v[i])) {
+                lo = std::min(lo, v[i]);
+                hi = std::max(hi, v[i]);
+            }
+        return {lo, hi};
+    }
+
     /// The finite values of chunk ci's voxels inside the volume must lie in its statistics.
     void checkChunk(const Index3& ci, DType dtype, std::span<const std::byte> values) const
     {
@@ -129,32 +153,40 @@ private:
         VX_CHECK(values.size() == std::size_t(C[0] * C[1] * C[2]) * elem && n[0] > 0 && n[1] > 0 && n[2] > 0);
         const std::size_t at = std::size_t((ci[2] * m_grid[1] + ci[1]) * m_grid[0] + ci[0]) * 2;
         const float allowedLo = m_stats[at], allowedHi = m_stats[at + 1];
-        thread_local std::vector<float> row;
-        row.resize(std::size_t(n[0]));
-        const auto rowAt = [&](std::int64_t y, std::int64_t z) {
-            convertToFloat(dtype, values.subspan(std::size_t((z * C[1] + y) * C[0]) * elem, std::size_t(n[0]) * elem), row);
-        };
-        // As read() below: one pass that vectorizes, infinities filtered only if it finds something outside.
+        // As read() below: one pass that vectorizes (NaN drops out of both comparisons),
+        // infinities filtered only if it finds something outside. Float chunks are scanned in
+        // place (whole when inside the volume); other types through a row of floats.
         float vlo = std::numeric_limits<float>::infinity(), vhi = -vlo;
-        for (std::int64_t z = 0; z < n[2]; ++z)
-            for (std::int64_t y = 0; y < n[1]; ++y) {
-                rowAt(y, z);
-                for (const float v : row) {
-                    vlo = v < vlo ? v : vlo;
-                    vhi = v > vhi ? v : vhi;
-                }
+        bool finiteOnly = false;
+        const auto scan = [&](const float* v, std::size_t count) {
+            const auto [lo, hi] = finiteOnly ? finiteRange(v, count) : plainRange(v, count);
+            vlo = std::min(vlo, lo);
+            vhi = std::max(vhi, hi);
+        };
+        thread_local std::vector<float> row;
+        const bool inPlace = dtype == DType::F32 && std::uintptr_t(values.data()) % alignof(float) == 0;
+        const auto pass = [&] {
+            if (inPlace && n == C) {
+                scan(reinterpret_cast<const float*>(values.data()), values.size() / sizeof(float));
+                return;
             }
+            row.resize(std::size_t(n[0]));
+            for (std::int64_t z = 0; z < n[2]; ++z)
+                for (std::int64_t y = 0; y < n[1]; ++y) {
+                    const std::span<const std::byte> bytes = values.subspan(std::size_t((z * C[1] + y) * C[0]) * elem, std::size_t(n[0]) * elem);
+                    if (inPlace) {
+                        scan(reinterpret_cast<const float*>(bytes.data()), std::size_t(n[0]));
+                    } else {
+                        convertToFloat(dtype, bytes, row);
+                        scan(row.data(), row.size());
+                    }
+                }
+        };
+        pass();
         if (vlo >= allowedLo && vhi <= allowedHi) return;
         vlo = std::numeric_limits<float>::infinity(), vhi = -vlo;
-        for (std::int64_t z = 0; z < n[2]; ++z)
-            for (std::int64_t y = 0; y < n[1]; ++y) {
-                rowAt(y, z);
-                for (const float v : row)
-                    if (std::isfinite(v)) {
-                        vlo = std::min(vlo, v);
-                        vhi = std::max(vhi, v);
-                    }
-            }
+        finiteOnly = true;
+        pass();
         if (vlo > vhi || (vlo >= allowedLo && vhi <= allowedHi)) return;
         throw InputError(m_context + ": statistics disagree with the data: the chunk at voxel (" + std::to_string(ci[0] * C[0]) +
                          ", " + std::to_string(ci[1] * C[1]) + ", " + std::to_string(ci[2] * C[2]) + ") holds values in [" +

@@ -596,22 +596,28 @@ void Hdf5VolumeSource::loadChunk(const Index3& ci, std::uint64_t key, ChunkCache
         return;
     }
     m_bytesRead.fetch_add(raw.size(), std::memory_order_relaxed);
-    pipeline::trace::ScopedSpan span("decode", std::int64_t(key), bytes);
-    try {
-        if (m_pipeline.empty()) {
-            if (raw.size() != bytes) throw InputError("corrupt chunk: " + std::to_string(raw.size()) + " bytes, expected " + std::to_string(bytes));
-            decoded.assign(raw.begin(), raw.end());
-        } else {
-            decoded.resize(bytes); // (no zero-filling: ChunkAllocator)
-            decodeChunk(raw, m_pipeline, mask, elem, bytes, std::span<std::byte>(decoded.data(), bytes));
+    {
+        pipeline::trace::ScopedSpan span("decode", std::int64_t(key), bytes);
+        try {
+            if (m_pipeline.empty()) {
+                if (raw.size() != bytes) throw InputError("corrupt chunk: " + std::to_string(raw.size()) + " bytes, expected " + std::to_string(bytes));
+                decoded.assign(raw.begin(), raw.end());
+            } else {
+                decoded.resize(bytes); // (no zero-filling: ChunkAllocator)
+                decodeChunk(raw, m_pipeline, mask, elem, bytes, std::span<std::byte>(decoded.data(), bytes));
+            }
+        } catch (const InputError& e) {
+            throw InputError(where() + ": " + e.what());
         }
-    } catch (const InputError& e) {
-        throw InputError(where() + ": " + e.what());
     }
     m_bytesDecoded.fetch_add(bytes, std::memory_order_relaxed);
     // While the chunk is still in this core's cache (a check of each read box afterwards was
-    // another pass over every brick, from memory).
-    if (m_chunkCheck) m_chunkCheck(ci, m_info.dtype, std::span<const std::byte>(decoded.data(), bytes));
+    // another pass over every brick, from memory); a span of its own, so that the decode
+    // bound of benchmarks counts decoding alone.
+    if (m_chunkCheck) {
+        pipeline::trace::ScopedSpan span("check", std::int64_t(key), bytes);
+        m_chunkCheck(ci, m_info.dtype, std::span<const std::byte>(decoded.data(), bytes));
+    }
 }
 
 std::uint64_t Hdf5VolumeSource::chunkKey(const Index3& ci) const noexcept
