@@ -12,6 +12,11 @@ target_link_libraries(voxstream PRIVATE vx_stages vx_storage vx_pipeline CLI11::
   nlohmann_json::nlohmann_json vx_warnings vx_flags)
 target_compile_definitions(voxstream PRIVATE VOXSTREAM_VERSION="${PROJECT_VERSION}")
 
+# The host's memcpy and zstd-decode ceilings per thread count (tools/bench/gpu runs it there).
+add_executable(host-probe bench/host_probe.cpp)
+target_include_directories(host-probe PRIVATE ${PROJECT_SOURCE_DIR})
+target_link_libraries(host-probe PRIVATE vx_storage zstd::libzstd_shared Threads::Threads vx_warnings vx_flags)
+
 if(VOXSTREAM_CUDA)
   # The card's ceilings for the GPU benchmark (tools/bench/gpu runs it on the GPU machine).
   add_executable(gpu-ceilings bench/gpu_ceilings.cu)
