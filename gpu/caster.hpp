@@ -110,6 +110,9 @@ public:
     /// Pins the brick if the atlas holds it (true) for the batch being formed; every pinned key
     /// is released when the batch that carries it completes (or by release()).
     virtual bool acquire(std::int64_t key) = 0;
+    /// Whether the atlas holds the brick now, without pinning it: a hint (it may be evicted
+    /// before a batch acquires it), for reading ahead what will have to be uploaded.
+    virtual bool holds(std::int64_t key) = 0;
     /// Unpins keys acquired for a batch that will not be submitted.
     virtual void release(const std::vector<std::int64_t>& keys) = 0;
     /// Largest number of bricks one batch may carry, and of those to upload.

@@ -13,7 +13,6 @@
 #include <algorithm>
 #include <cstdint>
 #include <cstdlib>
-#include <deque>
 #include <memory>
 #include <span>
 #include <vector>
@@ -57,33 +56,23 @@ public:
           m_bricksTotal(bricksTotal), m_resident(resident), m_counters(counters)
     {
         VX_CHECK(resident.size() == bricks.size());
-        // Batches formed ahead of the one handed out, their bricks' chunks decoded meanwhile:
-        // enough bricks for every thread, as far as a quarter of the chunk cache holds them.
-        // (Each batch's load alone, slots bounding the batches in flight, kept 7 of 16
-        // threads decoding in a 1024^3 first frame, the others waiting on a batch's last chunk.)
-        const std::size_t uploads = std::size_t(std::max(1, m_caster.maxUploadsPerBatch()));
+        // Bricks read ahead of the batch handed out, their chunks decoded meanwhile: about a
+        // brick per thread, as far as a quarter of the chunk cache holds them (1-2% off a
+        // 1024^3 first frame on the H100 host, threads idle 12% -> 8%). Only batches handed
+        // out pin their bricks, so pins stay within the atlas as the caster sized it.
         const std::size_t threads = std::size_t(std::max(1, tbb::this_task_arena::max_concurrency()));
-        m_lookahead = (threads + uploads - 1) / uploads;
+        m_ahead = threads;
         if (!bricks.empty()) {
             const storage::Index3& c = bricks.front().dataCount;
-            const std::size_t batchBytes = uploads * std::size_t(c[0] * c[1] * c[2]) * sizeof(float);
-            m_lookahead = std::min(m_lookahead, host.prefetchRoom(bricks.front().level) / std::max<std::size_t>(batchBytes, 1));
+            const std::size_t brickBytes = std::size_t(c[0] * c[1] * c[2]) * sizeof(float);
+            m_ahead = std::min(m_ahead, host.prefetchRoom(bricks.front().level) / std::max<std::size_t>(brickBytes, 1));
         }
-        // Benchmarks compare lookaheads in one run (tools/bench/gpu-ooc-probe); 0 turns it off.
-        if (const char* env = std::getenv("VOXSTREAM_PREFETCH_BATCHES")) m_lookahead = std::size_t(std::strtoul(env, nullptr, 10));
+        // Benchmarks compare read-ahead depths in one run (tools/bench/gpu-ooc-probe); 0 turns it off.
+        if (const char* env = std::getenv("VOXSTREAM_PREFETCH_BRICKS")) m_ahead = std::size_t(std::strtoul(env, nullptr, 10));
     }
 
     ~GpuBrickSource()
     {
-        // Batches formed ahead but never handed out (the frame failed): unpin their bricks.
-        std::vector<std::int64_t> pinned;
-        for (const Item& b : m_formed)
-            for (std::size_t i = b.first; i < b.first + b.count; ++i)
-                if (m_resident[i]) pinned.push_back(keyOf(m_bricks[i]));
-        try {
-            if (!pinned.empty()) m_caster.release(pinned);
-        } catch (...) {
-        }
         m_prefetch.cancel(); // a failed frame leaves prefetches of bricks nobody will read
         m_prefetch.wait();
     }
@@ -92,26 +81,18 @@ public:
 
     std::int64_t keyOf(const BrickTask& t) const { return std::int64_t(t.level) * m_bricksTotal + t.id; }
 
-    /// Serial: the next batch in plan order. Forms up to m_lookahead batches ahead of it and
-    /// starts decoding their chunks.
-    bool next(Item& item)
-    {
-        while (m_formed.size() <= m_lookahead) {
-            Item b;
-            if (!form(b)) break;
-            m_formed.push_back(b);
-            if (m_formed.size() > 1) prefetch(b); // (the first goes out now: its load reads it)
-        }
-        if (m_formed.empty()) return false;
-        item = m_formed.front();
-        m_formed.pop_front();
-        return true;
-    }
-
     /// Occlusion culling for DVR (the CPU backend's, with the device's stop distances): a
     /// brick to upload that lies behind the stopped rays of its whole footprint is not read.
     void setOcclusion(bool on) noexcept { m_occlusion = on; }
     std::int64_t occludedBricks() const noexcept { return m_occluded.load(); }
+
+    /// Serial: the next batch in plan order; starts decoding the chunks of the bricks after it.
+    bool next(Item& item)
+    {
+        if (!form(item)) return false;
+        prefetchUpTo(std::min(m_bricks.size(), m_next + m_ahead));
+        return true;
+    }
 
 private:
     /// Serial: pins resident bricks so that nothing evicts them before their batch is done.
@@ -132,14 +113,17 @@ private:
         return true;
     }
 
-    /// Decodes the chunks of the batch's bricks to upload, unless occluded as of now.
-    void prefetch(const Item& b)
+    /// Decodes the chunks of the bricks before `end` not prefetched yet, unless the atlas holds
+    /// them or they are occluded as of now.
+    void prefetchUpTo(std::size_t end)
     {
         float* stops = m_occlusion ? m_caster.stopDistances() : nullptr;
-        for (std::size_t i = b.first; i < b.first + b.count; ++i) {
-            if (m_resident[i] || (stops && occluded(m_bricks[i], stops))) continue;
+        for (std::size_t i = std::max(m_prefetched, m_next); i < end; ++i) {
+            const BrickTask& t = m_bricks[i];
+            if (m_caster.holds(keyOf(t)) || (stops && occluded(t, stops))) continue;
             m_prefetch.run([this, i] { m_host.prefetch(m_bricks[i]); });
         }
+        m_prefetched = std::max(m_prefetched, end);
     }
 
 public:
@@ -300,8 +284,8 @@ private:
     std::vector<unsigned char>& m_resident;
     MapperCounters& m_counters;
     std::size_t m_next = 0;
-    std::size_t m_lookahead = 0;
-    std::deque<Item> m_formed; ///< batches formed, not yet handed out, in plan order
+    std::size_t m_ahead = 0;      ///< bricks read ahead of the batch handed out
+    std::size_t m_prefetched = 0; ///< bricks before this one were prefetched (or skipped)
     tbb::task_group m_prefetch;
     bool m_occlusion = false;
     std::atomic<std::int64_t> m_occluded{0};

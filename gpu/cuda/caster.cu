@@ -589,6 +589,7 @@ public:
     int maxUploadsPerBatch() const override { return m_maxUploads; }
 
     bool acquire(std::int64_t key) override { return m_atlas.acquire(key) >= 0; }
+    bool holds(std::int64_t key) override { return m_atlas.find(key) >= 0; }
     void release(const std::vector<std::int64_t>& keys) override
     {
         for (std::int64_t k : keys) m_atlas.releaseKey(k);
