@@ -4,6 +4,7 @@
 #include <cmath>
 #include <cstdint>
 #include <limits>
+#include <tuple>
 #include <utility>
 
 #include "pipeline/error.hpp"
@@ -95,21 +96,9 @@ public:
                 }
         // One pass that vectorizes (NaN drops out of both comparisons); infinities, which the
         // statistics leave out, are filtered only when that pass finds something outside.
-        float vlo = std::numeric_limits<float>::infinity();
-        float vhi = -vlo;
-        for (float v : dst) {
-            vlo = v < vlo ? v : vlo;
-            vhi = v > vhi ? v : vhi;
-        }
+        auto [vlo, vhi] = plainRange(dst.data(), dst.size());
         if (vlo >= allowedLo && vhi <= allowedHi) return;
-        vlo = std::numeric_limits<float>::infinity();
-        vhi = -vlo;
-        for (float v : dst) {
-            if (std::isfinite(v)) {
-                vlo = std::min(vlo, v);
-                vhi = std::max(vhi, v);
-            }
-        }
+        std::tie(vlo, vhi) = finiteRange(dst.data(), dst.size());
         if (vlo > vhi || (vlo >= allowedLo && vhi <= allowedHi)) return;
         throw InputError(m_context + ": statistics disagree with the data: voxels (" + std::to_string(lo[0]) + ", " +
                          std::to_string(lo[1]) + ", " + std::to_string(lo[2]) + ") + " + dimsText(count) +
