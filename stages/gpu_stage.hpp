@@ -216,8 +216,7 @@ private:
     /// function gives opacity. Thread-safe (reads the ranges and the fixed table).
     bool isEmpty(const BrickRange& r) const
     {
-        return !r.anyFinite || (m_mode == RenderMode::Dvr && m_ctx.skipEmpty &&
-                                !m_ctx.table->anyAlpha(r.lo - m_ctx.skipMargin, r.hi + m_ctx.skipMargin));
+        return !r.anyFinite || (m_mode == RenderMode::Dvr && m_ctx.skipEmpty && !m_ctx.anyOpacity(r.lo, r.hi));
     }
 
     /// Every ray of the footprint stopped in front of the brick (half a step of margin, as the
@@ -261,7 +260,7 @@ private:
                 r.emptyCellCount = 0;
                 for (std::size_t i = 0; i < cells; ++i) {
                     const float lo = r.macroLoHi[2 * i], hi = r.macroLoHi[2 * i + 1];
-                    r.emptyCells[i] = !(lo <= hi) || !m_ctx.table->anyAlpha(lo - m_ctx.skipMargin, hi + m_ctx.skipMargin);
+                    r.emptyCells[i] = !(lo <= hi) || !m_ctx.anyOpacity(lo, hi);
                     r.emptyCellCount += r.emptyCells[i];
                 }
                 r.cellsKnown = true;

@@ -64,6 +64,9 @@ struct FrameContext {
 
     /// The sample grid of pixel (x, y): the same for every brick (hd::jitteredGrid).
     hd::SegmentGrid<float> gridAt(int x, int y) const { return jitter ? hd::jitteredGrid(grid.dt, x, y) : grid; }
+    /// Whether values in [lo, hi] (widened by skipMargin) get any opacity: false lets a brick
+    /// or macrocell of that range be skipped.
+    bool anyOpacity(float lo, float hi) const { return table->anyAlpha(lo - skipMargin, hi + skipMargin); }
 };
 
 /// Macrocell edge in voxel cells for empty-space skipping inside a brick.
@@ -440,7 +443,7 @@ public:
     void map(const BrickTask& t, const BrickSlot& slot, pipeline::Emitter<Value>& out)
     {
         if (slot.occluded) return;
-        if (!slot.anyFinite || (m_ctx.skipEmpty && !m_ctx.table->anyAlpha(slot.lo - m_ctx.skipMargin, slot.hi + m_ctx.skipMargin))) {
+        if (!slot.anyFinite || (m_ctx.skipEmpty && !m_ctx.anyOpacity(slot.lo, slot.hi))) {
             m_counters.bricksEmpty.fetch_add(1, std::memory_order_relaxed);
             return;
         }
