@@ -61,6 +61,10 @@ struct FrameContext {
     /// DVR: per pixel, offset u of the sample where some fragment reached ert (+inf: none
     /// yet). Written by the mapper, read by the source to leave occluded bricks unread.
     std::atomic<float>* opaqueU = nullptr;
+    /// DVR with --ert-scope ray: per pixel, the product of the transmittances of the
+    /// fragments this rank has finished so far and the end of the furthest of them
+    /// (packFront); nullptr: early termination per fragment. See DvrMapper.
+    std::atomic<std::uint64_t>* frontT = nullptr;
 
     /// The sample grid of pixel (x, y): the same for every brick (hd::jitteredGrid).
     hd::SegmentGrid<float> gridAt(int x, int y) const { return jitter ? hd::jitteredGrid(grid.dt, x, y) : grid; }
@@ -68,6 +72,14 @@ struct FrameContext {
     /// or macrocell of that range be skipped.
     bool anyOpacity(float lo, float hi) const { return table->anyAlpha(lo - skipMargin, hi + skipMargin); }
 };
+
+/// FrameContext::frontT entries: the first segment after every fragment in the product (high
+/// half) and the product's bits (low half).
+inline constexpr std::uint64_t packFront(std::uint32_t end, float t) noexcept
+{
+    return (std::uint64_t(end) << 32) | std::bit_cast<std::uint32_t>(t);
+}
+inline constexpr std::uint64_t kFrontNone = packFront(0, 1.0f);
 
 /// Macrocell edge in voxel cells for empty-space skipping inside a brick.
 inline constexpr int kMacroCell = 8;
@@ -427,13 +439,25 @@ inline hd::BrickView brickView(const BrickTask& t, const BrickSlot& s)
 /// Bricks behind a remembered termination skip that pixel, which is then pure saving.
 /// What is dropped lies behind a fragment of opacity >= ert: the error is below 1 - ert
 /// (none at ert = 1).
+///
+/// With ctx.frontT (--ert-scope ray), a ray also counts the opacity in front of the brick, as
+/// a renderer marching whole rays does: per pixel, the fragments finished so far on this rank
+/// multiply into one transmittance, with the end of the furthest. A brick whose first segment
+/// lies at or past that end has all of them in front of it, and their transmittance is at
+/// least that of everything in front (fragments not finished yet only lower it): the ray
+/// starts there and stops once the product falls to 1 - ert. The march runs on the product
+/// (acc starts at it instead of 1; every step is linear in it) and the fragment is divided
+/// back out. The bound on what is dropped is the same; which fragments are finished when a
+/// brick starts depends on timing and on the bricks a rank holds, so the image may vary
+/// within it (at ert = 1 nothing changes). Bricks are handed out in visibility order
+/// (frame_plan), so the bricks in front have mostly finished.
 class DvrMapper {
 public:
     using Value = hd::DvrFragment;
 
     /// ctx.opaqueU must hold width * height entries, all +inf at the start of the frame.
     DvrMapper(const FrameContext& ctx, MapperCounters& counters)
-        : m_ctx(ctx), m_counters(counters), m_opaqueU(ctx.opaqueU), m_packetTable(ctx.tf)
+        : m_ctx(ctx), m_counters(counters), m_opaqueU(ctx.opaqueU), m_frontT(ctx.frontT), m_packetTable(ctx.tf)
     {
         VX_CHECK(m_opaqueU != nullptr);
     }
@@ -503,6 +527,7 @@ private:
                 const hd::RaySetup<float>* ray; // nullptr: nothing to emit
                 std::uint32_t key;
                 int a, b, n, job; // job: index in jobs, -1 if none
+                float front;      // transmittance in front the march starts from (frontT; else 1)
                 hd::SegmentGrid<float> grid;
                 PacketLane lane;
             };
@@ -560,6 +585,10 @@ private:
                         }
                     }
                     const std::uint32_t key = px.key;
+                    // The fragment's own color and transmittance (exact when front = 1).
+                    const float inv = 1.0f / px.front;
+                    const float tFrag = lane.acc[3] * inv;
+                    if (m_frontT && lane.stopped < 0 && tFrag < 1.0f && carry(px, tFrag)) lane.stopped = px.b;
                     if (lane.stopped >= 0) {
                         const int n = px.n;
                         const hd::SegmentGrid<float>& grid = px.grid;
@@ -571,9 +600,9 @@ private:
                         std::atomic<float>& opaque = m_opaqueU[key];
                         if (u < opaque.load(std::memory_order_relaxed)) opaque.store(u, std::memory_order_relaxed);
                     }
-                    if (!(lane.acc[3] < 1.0f)) continue; // nothing absorbed: no fragment
+                    if (!(tFrag < 1.0f)) continue; // nothing absorbed: no fragment
                     const std::uint32_t seq = std::uint32_t(px.a) | (lane.stopped >= 0 ? kTerminated : 0u);
-                    local[count++] = Value{key, seq, lane.acc[0], lane.acc[1], lane.acc[2], 1.0f - lane.acc[3]};
+                    local[count++] = Value{key, seq, lane.acc[0] * inv, lane.acc[1] * inv, lane.acc[2] * inv, 1.0f - tFrag};
                     if (count == local.size()) {
                         out.emit(std::span<const Value>(local.data(), count));
                         count = 0;
@@ -584,14 +613,22 @@ private:
             // A ray the brick takes, segments [a, b] of n.
             const auto addPixel = [&](std::uint32_t key, const hd::RaySetup<float>& ray, const hd::SegmentGrid<float>& grid, int n,
                                       int a, int b) {
+                float front = 1.0f;
+                if (m_frontT) {
+                    const std::uint64_t s = m_frontT[key].load(std::memory_order_relaxed);
+                    if (std::uint32_t(s >> 32) <= std::uint32_t(a)) front = std::bit_cast<float>(std::uint32_t(s));
+                    if (front <= c.stopT) return; // opaque in front: what is left is below 1 - ert
+                }
                 Pixel& px = pixels[pixelCount++];
                 px.ray = &ray;
                 px.key = key;
                 px.a = a, px.b = b, px.n = n, px.job = -1;
+                px.front = front;
                 px.grid = grid;
                 PacketLane& lane = px.lane;
                 lane = PacketLane{};
                 lane.ray = &ray;
+                lane.acc[3] = front;
                 if (preintegrated) {
                     lane.stopped = hd::marchDvrPreintegrated(ray, grid, n, a, b, view, c.tf, c.preint, c.invUnit, c.stopT,
                                                              lane.acc, samples);
@@ -665,9 +702,27 @@ private:
         });
     }
 
+    /// Multiplies a finished fragment (segments [px.a, px.b], transmittance tFrag) into its
+    /// pixel's frontT. Returns true when every fragment in the product lay in front of it and
+    /// the product fell to 1 - ert: the ray is terminated there, as if it had stopped itself.
+    template <class Pixel>
+    bool carry(const Pixel& px, float tFrag) const noexcept
+    {
+        std::atomic<std::uint64_t>& state = m_frontT[px.key];
+        std::uint64_t cur = state.load(std::memory_order_relaxed);
+        for (;;) {
+            const std::uint32_t end = std::uint32_t(cur >> 32);
+            const float t = std::bit_cast<float>(std::uint32_t(cur)) * tFrag;
+            const std::uint32_t last = std::uint32_t(px.b) + 1;
+            if (state.compare_exchange_weak(cur, packFront(std::max(end, last), t), std::memory_order_relaxed))
+                return end <= std::uint32_t(px.a) && t <= m_ctx.stopT;
+        }
+    }
+
     const FrameContext& m_ctx;
     MapperCounters& m_counters;
     std::atomic<float>* m_opaqueU; ///< FrameContext::opaqueU
+    std::atomic<std::uint64_t>* m_frontT; ///< FrameContext::frontT (nullptr: per fragment)
     PacketTable m_packetTable;     ///< ctx.tf for the packet loop
 };
 

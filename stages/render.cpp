@@ -227,6 +227,7 @@ struct Renderer::State {
     std::unique_ptr<MipJob> mip;
     std::vector<hd::RaySetup<float>> rays; ///< per pixel, recomputed each frame
     std::vector<std::atomic<float>> opaqueU; ///< per pixel, reset each frame (FrameContext::opaqueU)
+    std::vector<std::atomic<std::uint64_t>> frontT; ///< per pixel, reset each frame (FrameContext::frontT)
 
     // ---- CUDA backend ----
     using GpuDvrJob = pipeline::MapReduce<GpuBrickSource, GpuMapper<hd::DvrFragment>, OverReducer>;
@@ -332,6 +333,10 @@ struct Renderer::State {
             return;
         }
         if (options.reference) return; // the reference is a CPU path by definition
+        if (options.ertPerRay) {
+            if (options.backend == B::Cuda) throw InputError("--ert-scope ray and --backend cuda exclude each other (CUDA terminates per fragment)");
+            return; // auto: the backend that has it
+        }
         useCuda = true;
         // Under mpirun each rank takes the GPU of its local rank index.
         int local = 0;
@@ -592,6 +597,11 @@ RenderResult Renderer::render(const CameraOptions& cameraOptions)
         if (m->opaqueU.size() != std::size_t(W) * std::size_t(H)) m->opaqueU = std::vector<std::atomic<float>>(std::size_t(W) * std::size_t(H));
         for (auto& o : m->opaqueU) o.store(std::numeric_limits<float>::infinity(), std::memory_order_relaxed);
         ctx.opaqueU = m->opaqueU.data();
+        if (m->options.ertPerRay && m->options.mode == RenderMode::Dvr && m->options.ert < 1) {
+            if (m->frontT.size() != m->opaqueU.size()) m->frontT = std::vector<std::atomic<std::uint64_t>>(m->opaqueU.size());
+            for (auto& f : m->frontT) f.store(kFrontNone, std::memory_order_relaxed);
+            ctx.frontT = m->frontT.data();
+        }
     }
     if (m->options.mode == RenderMode::Dvr && m->options.skipEmpty && !m->useCuda) source.setOcclusion(&ctx);
     MapperCounters counters;

@@ -32,6 +32,11 @@ struct RenderOptions {
     double step = 0.5;                                  ///< in units of the smallest spacing
     std::optional<double> opacityUnit;                  ///< world units; default smallest spacing
     double ert = 0.998;                                 ///< early-termination opacity; 1 disables
+    /// CPU DVR (--ert-scope ray): a ray also counts the opacity of the fragments in front of a
+    /// brick that this rank has finished (DvrMapper). Fewer samples, the same bound on what is
+    /// dropped, but the image may vary with timing and rank count within 1 - ert. Off: each
+    /// fragment terminates on its own opacity, and the image is the same for any schedule.
+    bool ertPerRay = false;
     int brickSize = 64;                                 ///< voxel cells per brick edge
     /// brickSize is the CLI's default, not asked for: the CUDA backend takes bricks of 128
     /// (a brick store's chunk multiple nearest it), where per-brick host work and fragments

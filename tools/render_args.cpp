@@ -54,6 +54,10 @@ void addRenderOptions(CLI::App* cmd, const std::shared_ptr<RenderArgs>& args)
     cmd->add_option("--step", args->step, "sample step in units of the smallest spacing")->capture_default_str();
     cmd->add_option("--mode", args->mode, "dvr (emission-absorption) or mip (maximum intensity)")->capture_default_str();
     cmd->add_option("--ert", args->ert, "early ray termination opacity; 1 disables it")->capture_default_str();
+    cmd->add_option("--ert-scope", args->ertScope,
+                    "fragment: each brick's fragment terminates on its own opacity (the image is the same for any schedule); "
+                    "ray (CPU DVR): also counting the bricks in front already cast, fewer samples, the image varies within 1 - ert")
+        ->capture_default_str();
     cmd->add_option_function<int>(
            "--brick", [args](int v) { args->brick = v, args->brickGiven = true; },
            "voxels per brick edge (default: 64 on the CPU, 128 on CUDA; for a brick store its chunk, on CUDA the chunk's multiple nearest 128)");
@@ -115,6 +119,8 @@ PreparedRender prepareRender(const RenderArgs& a, int rank, const char* command)
     if (a.opacityUnit != 0) o.opacityUnit = a.opacityUnit;
     o.step = a.step;
     o.ert = a.ert;
+    if (a.ertScope == "ray") o.ertPerRay = true;
+    else if (a.ertScope != "fragment") throw InputError("--ert-scope must be fragment or ray, got '" + a.ertScope + "'");
     o.brickSize = a.brick;
     o.brickAuto = !a.brickGiven;
     o.slots = a.slots;
@@ -191,6 +197,8 @@ PreparedRender prepareRender(const RenderArgs& a, int rank, const char* command)
                      (unsigned long long)(chunkReuseBytes(p.volume->info()) >> 20));
     if (a.maxError != 0) {
         if (a.reference) throw InputError("--max-error and --reference exclude each other");
+        // (it calibrates on renders that must not vary with timing)
+        if (o.ertPerRay) throw InputError("--max-error and --ert-scope ray exclude each other");
         if (!(a.maxError > 0 && a.maxError <= 1)) throw InputError("--max-error must be in (0, 1] (e.g. 0.0039 for 1/255)");
         // Every rank calibrates alike (deterministic renders), so they agree without talking.
         const stages::MaxErrorChoice choice = stages::chooseForMaxError(*p.volume, o, a.maxError);

@@ -29,6 +29,7 @@ struct RenderArgs {
     double step = 0.5;
     std::string mode = "dvr";
     double ert = 0.998;
+    std::string ertScope = "fragment";
     int brick = 64;
     std::string background = "0,0,0";
     int threads = 0;

@@ -216,6 +216,11 @@ class BadInput(unittest.TestCase):
         self.expect_error(f"{self.h5}:/vol", "--streams", 0, mention="--streams")
         self.expect_error(f"{self.h5}:/vol", "--gpu-memory", "lots", mention="--gpu-memory")
 
+    def test_ert_scope_is_checked(self):
+        self.expect_error(f"{self.h5}:/vol", "--ert-scope", "sideways", mention="--ert-scope")
+        self.expect_error(f"{self.h5}:/vol", "--ert-scope", "ray", "--max-error", "0.01", mention="--max-error")
+        self.expect_error(f"{self.h5}:/vol", "--ert-scope", "ray", "--backend", "cuda", mention="--backend cuda")
+
     def test_auto_backend_renders_on_a_machine_without_a_gpu(self):
         p = run("render", f"{self.h5}:/vol", "-o", path("auto.npy"), "--stats", path("auto.json"))
         with open(path("auto.json")) as f:

@@ -3,6 +3,7 @@
 // geometry, hostile voxel values, degenerate and extreme volumes, and the early-termination
 // bound. Most cases compare against the double-precision reference (stages/reference.hpp).
 #include <doctest/doctest.h>
+#include <tbb/global_control.h>
 
 #include <algorithm>
 #include <cfloat>
@@ -23,6 +24,7 @@
 #include "storage/volume.hpp"
 
 using namespace vx;
+using test::maxAbsDiff;
 using test::renderWith;
 
 namespace {
@@ -573,8 +575,10 @@ TEST_CASE("values near the limits of u8, u16 and f32")
 TEST_CASE("early termination: the error of --ert t stays below 1 - t in alpha and color")
 {
     //! Against the same renderer without termination (the reference differs by the step
-    //! error too): what is dropped lies behind a fragment of opacity >= t.
-    for (auto kind : {storage::SyntheticKind::MarschnerLobb, storage::SyntheticKind::Shells, storage::SyntheticKind::Supernova}) {
+    //! error too): what is dropped lies behind a fragment of opacity >= t, or, with
+    //! --ert-scope ray, behind fragments whose opacity together is >= t.
+    for (auto kind : {storage::SyntheticKind::MarschnerLobb, storage::SyntheticKind::Shells, storage::SyntheticKind::Supernova})
+        for (bool perRay : {false, true}) {
         const auto volume = test::MemoryVolume::synthetic(kind, {40, 40, 40});
         for (int brick : {8, 64}) {
             stages::RenderOptions o;
@@ -585,9 +589,11 @@ TEST_CASE("early termination: the error of --ert t stays below 1 - t in alpha an
             o.opacityUnit = 0.25; // dense enough that rays terminate
             o.brickSize = brick;
             o.ert = 1.0;
+            o.ertPerRay = perRay;
             const auto exact = renderWith(volume, o);
             for (double t : {0.9, 0.99, 0.998}) {
                 CAPTURE(int(kind));
+                CAPTURE(perRay);
                 CAPTURE(brick);
                 CAPTURE(t);
                 o.ert = t;
@@ -602,5 +608,40 @@ TEST_CASE("early termination: the error of --ert t stays below 1 - t in alpha an
                 CHECK(worst < 1.0 - t);
             }
         }
-    }
+        }
+}
+
+TEST_CASE("--ert-scope ray: rays stop on the opacity of the bricks in front too")
+{
+    //! Per fragment, a ray through bricks of 8 must reach ert inside one brick; counting the
+    //! bricks in front, it stops where a ray through one brick would. Without termination the
+    //! scope changes nothing; a homogeneous medium stays within 1 - ert of exact.
+    const auto volume = test::MemoryVolume::constant({65, 65, 65}, 1.0f);
+    stages::RenderOptions o;
+    o.camera.width = o.camera.height = 40;
+    o.camera.parallel = true;
+    o.transferFunction = test::constantTf(1.0, 0.5, 0.25, 0.05); // 0.9 after about 45 voxels
+    o.tfRange = std::make_pair(0.0, 2.0);
+    o.brickSize = 8;
+    // One thread: bricks in visibility order, each mostly finished before the next (the most carry).
+    const tbb::global_control oneThread(tbb::global_control::max_allowed_parallelism, 1);
+    const auto stats = [&](double ert, bool perRay) {
+        o.ert = ert;
+        o.ertPerRay = perRay;
+        pipeline::LocalTransport transport;
+        return stages::render(volume, o, transport);
+    };
+    const auto exact = stats(1.0, false);
+    const auto exactRay = stats(1.0, true);
+    CHECK(maxAbsDiff(exactRay.image, exact.image) == 0);
+    CHECK(exactRay.stats.samples == exact.stats.samples);
+    const auto fragment = stats(0.9, false), ray = stats(0.9, true);
+    CHECK(maxAbsDiff(fragment.image, exact.image) < 0.1);
+    CHECK(maxAbsDiff(ray.image, exact.image) < 0.1);
+    // Per fragment no 8-voxel segment reaches 0.9 (about 45 voxels needed): nothing stops.
+    CHECK(fragment.stats.samples == exact.stats.samples);
+    // Per ray, everything past the ~45th voxel is left: about 45 of the 64 voxels taken.
+    CHECK(double(ray.stats.samples) < 0.8 * double(exact.stats.samples));
+    CHECK(double(ray.stats.samples) > 0.6 * double(exact.stats.samples));
+    CHECK(ray.stats.bricksOccluded > 0);
 }
