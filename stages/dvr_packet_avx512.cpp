@@ -166,34 +166,41 @@ long marchJobs16(PacketJobs& jobs, const hd::SegmentGrid<float>& g, const hd::Br
         return Cell{_mm512_sub_ps(x, _mm512_cvtepi32_ps(xi)), _mm512_sub_ps(y, _mm512_cvtepi32_ps(yi)), _mm512_sub_ps(z, _mm512_cvtepi32_ps(zi)),
                     _mm512_add_epi32(_mm512_add_epi32(_mm512_mullo_epi32(zi, vsz), _mm512_mullo_epi32(yi, vsy)), xi)};
     };
-    // vox = v000 v100 v010 v110 v001 v101 v011 v111 of every lane's cell.
-    const auto loadCorners = [&](__m512i base) __attribute__((always_inline)) {
+    // vox = v000 v100 v010 v110 v001 v101 v011 v111 of every lane's cell; rows keeps the
+    // (x, x + 1) pairs they came from, so that only the lanes whose cell changed load again
+    // (at half a voxel a step, about half of them per sample).
+    __m512i rows[8] = {};
+    constexpr int kReloadAll = 12; // from this many lanes on, the unrolled loop over all of them
+    const auto loadCorners = [&](__m512i base, __mmask16 lanes) __attribute__((always_inline)) {
         if (pairs) {
             // Per lane and row one 64-bit load (x, x + 1), merged into its element by a masked
             // broadcast (no shuffle); AVX-512 gathers are slower here.
             alignas(64) std::int32_t bi[16];
             _mm512_store_si512(bi, base);
-            __m512i rows[8];
-            for (int r = 0; r < 8; ++r) rows[r] = _mm512_setzero_si512();
-            for (int l = 0; l < 8; ++l) {
-                const float* q0 = data + bi[l];
-                const float* q1 = data + bi[l + 8];
+            const auto lane = [&](int r2, int l, const float* q) __attribute__((always_inline)) {
                 for (int r = 0; r < 4; ++r) {
-                    long long a, b;
-                    std::memcpy(&a, q0 + rowOff[r], 8);
-                    std::memcpy(&b, q1 + rowOff[r], 8);
-                    rows[2 * r] = _mm512_mask_set1_epi64(rows[2 * r], __mmask8(1u << l), a);
-                    rows[2 * r + 1] = _mm512_mask_set1_epi64(rows[2 * r + 1], __mmask8(1u << l), b);
+                    long long pair;
+                    std::memcpy(&pair, q + rowOff[r], 8);
+                    rows[2 * r + r2] = _mm512_mask_set1_epi64(rows[2 * r + r2], __mmask8(1u << l), pair);
                 }
+            };
+            if (__builtin_popcount(unsigned(lanes)) >= kReloadAll) {
+                for (int l = 0; l < 8; ++l) {
+                    lane(0, l, data + bi[l]);
+                    lane(1, l, data + bi[l + 8]);
+                }
+            } else {
+                for (unsigned m = unsigned(lanes) & 0xFFu; m; m &= m - 1) lane(0, __builtin_ctz(m), data + bi[__builtin_ctz(m)]);
+                for (unsigned m = unsigned(lanes) >> 8; m; m &= m - 1) lane(1, __builtin_ctz(m), data + bi[8 + __builtin_ctz(m)]);
             }
             for (int r = 0; r < 4; ++r) {
                 vox[2 * r] = _mm512_permutex2var_ps(_mm512_castsi512_ps(rows[2 * r]), evens, _mm512_castsi512_ps(rows[2 * r + 1]));
                 vox[2 * r + 1] = _mm512_permutex2var_ps(_mm512_castsi512_ps(rows[2 * r]), odds, _mm512_castsi512_ps(rows[2 * r + 1]));
             }
         } else {
-            const auto at = [&](int offset) { return _mm512_i32gather_ps(base, data + offset, 4); };
-            vox[0] = at(0), vox[1] = at(sx), vox[2] = at(sy), vox[3] = at(sy + sx);
-            vox[4] = at(sz), vox[5] = at(sz + sx), vox[6] = at(sz + sy), vox[7] = at(sz + sy + sx);
+            const auto at = [&](int k, int offset) { vox[k] = _mm512_mask_i32gather_ps(vox[k], lanes, base, data + offset, 4); };
+            at(0, 0), at(1, sx), at(2, sy), at(3, sy + sx);
+            at(4, sz), at(5, sz + sx), at(6, sz + sy), at(7, sz + sy + sx);
         }
     };
 
@@ -288,10 +295,10 @@ long marchJobs16(PacketJobs& jobs, const hd::SegmentGrid<float>& g, const hd::Br
         if (!sampling) continue;
         taken += __builtin_popcount(unsigned(sampling));
         const Cell cell = cellOf(px, py, pz);
-        if (_mm512_cmpneq_epi32_mask(cell.base, voxBase)) {
+        if (const __mmask16 stale = sampling & _mm512_cmpneq_epi32_mask(cell.base, voxBase)) {
             // Not the corners loaded ahead (the first sample, a skip or a new job)
-            loadCorners(cell.base);
-            voxBase = cell.base;
+            loadCorners(cell.base, stale);
+            voxBase = _mm512_mask_mov_epi32(voxBase, stale, cell.base);
         }
         const __m512 fx = cell.fx, fy = cell.fy, fz = cell.fz;
         // vox: v000 v100 v010 v110 v001 v101 v011 v111
@@ -306,9 +313,9 @@ long marchJobs16(PacketJobs& jobs, const hd::SegmentGrid<float>& g, const hd::Br
             const __m512 un = _mm512_add_ps(first, _mm512_mul_ps(_mm512_sub_ps(_mm512_cvtepi32_ps(_mm512_add_epi32(vi, one)), half), dt));
             const Cell nextCell = cellOf(_mm512_add_ps(vex, _mm512_mul_ps(vdx, un)), _mm512_add_ps(vey, _mm512_mul_ps(vdy, un)),
                                          _mm512_add_ps(vez, _mm512_mul_ps(vdz, un)));
-            if (_mm512_cmpneq_epi32_mask(nextCell.base, voxBase)) {
-                loadCorners(nextCell.base);
-                voxBase = nextCell.base;
+            if (const __mmask16 moved = sampling & _mm512_cmpneq_epi32_mask(nextCell.base, voxBase)) {
+                loadCorners(nextCell.base, moved);
+                voxBase = _mm512_mask_mov_epi32(voxBase, moved, nextCell.base);
             }
         }
         prefetchNow = !prefetchNow;
