@@ -15,6 +15,7 @@
 #include <memory>
 #include <mutex>
 #include <new>
+#include <optional>
 #include <span>
 #include <type_traits>
 #include <vector>
@@ -267,7 +268,14 @@ public:
                 slot.voxels.resize(n);
                 dst = slot.voxels.data();
             }
-            volume.readStrided(t.dataLo, t.dataCount, dst, slot.strideY, slot.strideZ);
+            // Ranges not known yet are measured block by block as the read writes them (from
+            // cache; a pass afterwards read the brick back from memory), unless a value scale
+            // is still to be applied.
+            BrickRange& r = m_ranges[std::size_t(t.level)][std::size_t(t.id)];
+            std::optional<RangeSink> sink;
+            if (!r.known && m_valueScale == 1.0f) sink.emplace(t, dst, slot.strideY, slot.strideZ, r);
+            volume.readStrided(t.dataLo, t.dataCount, dst, slot.strideY, slot.strideZ, sink ? &*sink : nullptr);
+            if (sink) sink->finish();
             if (m_valueScale != 1.0f)
                 for (std::int64_t z = 0; z < c[2]; ++z)
                     for (std::int64_t y = 0; y < c[1]; ++y) {
@@ -317,6 +325,7 @@ private:
         return true;
     }
 
+public:
     /// Finite min/max of every macrocell (its voxels [m * M, (m + 1) * M], boundaries
     /// included, as trilinear samples inside it read them) and of the whole brick.
     static void measure(const BrickTask& t, const BrickSlot& slot, const storage::Index3& c, BrickRange& r)
@@ -393,6 +402,127 @@ private:
         r.anyFinite = lo <= hi;
         r.known = true;
     }
+
+private:
+    /// measure() as the brick is read: each block readStrided writes (a chunk's part of the
+    /// brick) is measured by the thread that wrote it, right after, and merged in. Blocks
+    /// cover the brick once, so each macrocell's min/max over its blocks is measure()'s
+    /// (test_staging); non-finite voxels of the owned box are counted once per block.
+    class RangeSink final : public storage::VolumeSource::BlockSink {
+    public:
+        RangeSink(const BrickTask& t, const float* base, long strideY, long strideZ, BrickRange& r)
+            : m_t(t), m_base(base), m_strideY(strideY), m_strideZ(strideZ), m_r(r)
+        {
+            const storage::Index3& c = t.dataCount;
+            r.mx = cellCount(c[0]), r.my = cellCount(c[1]), r.mz = cellCount(c[2]);
+            r.macroLoHi.resize(std::size_t(r.mx) * std::size_t(r.my) * std::size_t(r.mz) * 2);
+            for (std::size_t i = 0; i < r.macroLoHi.size(); i += 2) r.macroLoHi[i] = kInf, r.macroLoHi[i + 1] = -kInf;
+            for (std::size_t a = 0; a < 3; ++a) {
+                m_own0[a] = t.lo[a] - t.dataLo[a];
+                m_own1[a] = t.hi[a] - t.dataLo[a] + (((t.closedHi >> a) & 1) ? 1 : 0);
+            }
+        }
+
+        void written(const storage::Index3& from, const storage::Index3& to) override
+        {
+            pipeline::trace::ScopedSpan span("measure", m_t.id, std::size_t((to[0] - from[0]) * (to[1] - from[1]) * (to[2] - from[2])) * 4);
+            const storage::Index3& c = m_t.dataCount;
+            const auto [x0, x1] = cellsMeeting(from[0], to[0], m_r.mx);
+            const auto [y0, y1] = cellsMeeting(from[1], to[1], m_r.my);
+            const auto [z0, z1] = cellsMeeting(from[2], to[2], m_r.mz);
+            const int nx = x1 - x0 + 1, ny = y1 - y0 + 1;
+            const std::size_t w = std::size_t(to[0] - from[0]);
+            thread_local std::vector<float> colLo, colHi, part;
+            colLo.resize(w);
+            colHi.resize(w);
+            part.resize(std::size_t(nx) * std::size_t(ny) * std::size_t(z1 - z0 + 1) * 2);
+            const bool countBad = m_t.level == 0;
+            std::int64_t bad = 0;
+            // As measure(), restricted to the block: per (my, mz) the rows' min/max voxel by
+            // voxel along x, then over each cell's span of x.
+            for (int mz = z0; mz <= z1; ++mz) {
+                const std::int64_t za = std::max(from[2], std::int64_t(mz) * kMacroCell), zb = std::min(to[2] - 1, cellEnd(mz, c[2]));
+                for (int my = y0; my <= y1; ++my) {
+                    const std::int64_t ya = std::max(from[1], std::int64_t(my) * kMacroCell), yb = std::min(to[1] - 1, cellEnd(my, c[1]));
+                    float* lo = colLo.data();
+                    float* hi = colHi.data();
+                    std::fill(lo, lo + w, kInf);
+                    std::fill(hi, hi + w, -kInf);
+                    for (std::int64_t z = za; z <= zb; ++z)
+                        for (std::int64_t y = ya; y <= yb; ++y) {
+                            const float* row = m_base + z * m_strideZ + y * m_strideY + from[0];
+                            for (std::size_t x = 0; x < w; ++x) {
+                                const float v = row[x];
+                                const bool finite = std::fabs(v) <= std::numeric_limits<float>::max(); // false for NaN, +-inf
+                                lo[x] = finite && v < lo[x] ? v : lo[x];
+                                hi[x] = finite && v > hi[x] ? v : hi[x];
+                            }
+                            // A row on a cell's far boundary is the next cell's first row: counted there.
+                            const bool first = (y < cellEnd(my, c[1]) || my == m_r.my - 1) && (z < cellEnd(mz, c[2]) || mz == m_r.mz - 1);
+                            if (countBad && first && y >= m_own0[1] && y < m_own1[1] && z >= m_own0[2] && z < m_own1[2])
+                                for (std::int64_t x = std::max(m_own0[0], from[0]); x < std::min(m_own1[0], to[0]); ++x)
+                                    bad += !(std::fabs(row[x - from[0]]) <= std::numeric_limits<float>::max());
+                        }
+                    float* m = &part[2 * (std::size_t(mz - z0) * std::size_t(ny) + std::size_t(my - y0)) * std::size_t(nx)];
+                    for (int mx = x0; mx <= x1; ++mx) {
+                        const std::int64_t xa = std::max(from[0], std::int64_t(mx) * kMacroCell), xb = std::min(to[0] - 1, cellEnd(mx, c[0]));
+                        float cl = kInf, ch = -kInf;
+                        for (std::int64_t x = xa; x <= xb; ++x) {
+                            cl = std::min(cl, lo[x - from[0]]);
+                            ch = std::max(ch, hi[x - from[0]]);
+                        }
+                        m[2 * (mx - x0)] = cl;
+                        m[2 * (mx - x0) + 1] = ch;
+                    }
+                }
+            }
+            std::lock_guard<std::mutex> lock(m_mutex);
+            m_bad += bad;
+            for (int mz = z0; mz <= z1; ++mz)
+                for (int my = y0; my <= y1; ++my) {
+                    const float* p = &part[2 * (std::size_t(mz - z0) * std::size_t(ny) + std::size_t(my - y0)) * std::size_t(nx)];
+                    float* m = &m_r.macroLoHi[2 * ((std::size_t(mz) * std::size_t(m_r.my) + std::size_t(my)) * std::size_t(m_r.mx) + std::size_t(x0))];
+                    for (int k = 0; k < nx; ++k) {
+                        m[2 * k] = std::min(m[2 * k], p[2 * k]);
+                        m[2 * k + 1] = std::max(m[2 * k + 1], p[2 * k + 1]);
+                    }
+                }
+        }
+
+        /// After the read: the brick's range and counts (BrickRange::known).
+        void finish()
+        {
+            float lo = kInf, hi = -kInf;
+            for (std::size_t i = 0; i < m_r.macroLoHi.size(); i += 2) {
+                lo = std::min(lo, m_r.macroLoHi[i]);
+                hi = std::max(hi, m_r.macroLoHi[i + 1]);
+            }
+            if (m_t.level == 0) m_r.nonFinite = m_bad;
+            m_r.lo = lo;
+            m_r.hi = hi;
+            m_r.anyFinite = lo <= hi;
+            m_r.known = true;
+        }
+
+    private:
+        static constexpr float kInf = std::numeric_limits<float>::infinity();
+        static int cellCount(std::int64_t n) { return int(std::max<std::int64_t>(1, (n - 1 + kMacroCell - 1) / kMacroCell)); }
+        /// Last voxel of macrocell m along an axis of n voxels (measure()'s spans).
+        static std::int64_t cellEnd(int m, std::int64_t n) { return std::min<std::int64_t>(std::int64_t(m) * kMacroCell + kMacroCell, n - 1); }
+        /// The macrocells whose voxels meet [f, t): from the one ending at f or after, to the one holding t - 1.
+        static std::pair<int, int> cellsMeeting(std::int64_t f, std::int64_t t, int cells)
+        {
+            return {f >= 1 ? int((f - 1) / kMacroCell) : 0, std::min(cells - 1, int((t - 1) / kMacroCell))};
+        }
+
+        const BrickTask& m_t;
+        const float* m_base;
+        long m_strideY, m_strideZ;
+        BrickRange& m_r;
+        std::int64_t m_own0[3] = {0, 0, 0}, m_own1[3] = {0, 0, 0};
+        std::mutex m_mutex;
+        std::int64_t m_bad = 0;
+    };
 
     std::vector<const storage::VolumeSource*> m_levels;
     const std::vector<BrickTask>& m_bricks;

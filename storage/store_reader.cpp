@@ -69,10 +69,11 @@ public:
     std::size_t cacheCapacity() const noexcept override { return m_level->cacheCapacity(); }
     void prefetch(const Index3& lo, const Index3& count) const override { m_level->prefetch(lo, count); }
 
-    void readStrided(const Index3& lo, const Index3& count, float* dst, std::int64_t strideY, std::int64_t strideZ) const override
+    void readStrided(const Index3& lo, const Index3& count, float* dst, std::int64_t strideY, std::int64_t strideZ,
+                     BlockSink* sink) const override
     {
-        if (m_perChunk) m_level->readStrided(lo, count, dst, strideY, strideZ); // checked as decoded
-        else VolumeSource::readStrided(lo, count, dst, strideY, strideZ);       // through read(): checked there
+        if (m_perChunk) m_level->readStrided(lo, count, dst, strideY, strideZ, sink); // checked as decoded
+        else VolumeSource::readStrided(lo, count, dst, strideY, strideZ, sink);       // through read(): checked there
     }
 
     void read(const Index3& lo, const Index3& count, std::span<float> dst) const override

@@ -60,10 +60,23 @@ public:
     /// dst.size() == count[0] * count[1] * count[2]. The box must lie inside dims.
     /// @throw vx::InputError when the file turns out corrupt, vx::Error on I/O failure.
     virtual void read(const Index3& lo, const Index3& count, std::span<float> dst) const = 0;
+    /// Told of the parts of a readStrided box as they are written: sub-boxes [from, to) of the
+    /// box (relative to its lo) that together cover it once, each from the thread that wrote
+    /// it, right after, while its voxels are in that thread's cache (a pass over the whole box
+    /// afterwards reads it back from memory). Parts may arrive concurrently.
+    class BlockSink {
+    public:
+        virtual void written(const Index3& from, const Index3& to) = 0;
+
+    protected:
+        ~BlockSink() = default;
+    };
     /// As read(), into rows of count[0] voxels at dst + y * strideY + z * strideZ (strideY >=
     /// count[0], strideZ >= count[1] * strideY): straight into a caller's padded layout (the
-    /// CUDA staging) instead of through a copy. The default reads densely, then copies.
-    virtual void readStrided(const Index3& lo, const Index3& count, float* dst, std::int64_t strideY, std::int64_t strideZ) const;
+    /// CUDA staging) instead of through a copy. The default reads densely, then copies, and
+    /// tells sink (if any) of the whole box; chunked HDF5 tells it of each chunk's part.
+    virtual void readStrided(const Index3& lo, const Index3& count, float* dst, std::int64_t strideY, std::int64_t strideZ,
+                             BlockSink* sink) const;
 
     /// What read() has done so far (all threads).
     struct IoCounters {

@@ -203,7 +203,8 @@ public:
 
     const VolumeInfo& info() const noexcept override { return m_info; }
     void read(const Index3& lo, const Index3& count, std::span<float> dst) const override;
-    void readStrided(const Index3& lo, const Index3& count, float* dst, std::int64_t strideY, std::int64_t strideZ) const override;
+    void readStrided(const Index3& lo, const Index3& count, float* dst, std::int64_t strideY, std::int64_t strideZ,
+                     BlockSink* sink) const override;
     IoCounters ioCounters() const override;
     void setCacheCapacity(std::size_t bytes) override { m_cacheBytes = bytes; }
     std::size_t cacheCapacity() const noexcept override { return m_fastPath ? m_cacheBytes : 0; }
@@ -221,7 +222,8 @@ private:
     std::vector<Index3> chunksOf(const Index3& lo, const Index3& count, bool& whole) const;
     /// The fast path: raw chunks under the storage mutex, decoded in parallel outside it,
     /// through the chunk cache.
-    void readChunked(const Index3& lo, const Index3& count, float* dst, std::int64_t strideY, std::int64_t strideZ) const;
+    void readChunked(const Index3& lo, const Index3& count, float* dst, std::int64_t strideY, std::int64_t strideZ,
+                     BlockSink* sink) const;
     /// wait = false: nullptr when another reader is decoding the chunk right now.
     ChunkCache::Ptr decodedChunk(const Index3& chunkIndex, bool wait = true) const;
     /// Reads chunk ci's stored bytes and decodes them into `decoded` (resized to a chunk).
@@ -504,7 +506,7 @@ void Hdf5VolumeSource::read(const Index3& lo, const Index3& count, std::span<flo
         return;
     }
     if (m_fastPath) {
-        readChunked(lo, count, dst.data(), count[0], count[0] * count[1]);
+        readChunked(lo, count, dst.data(), count[0], count[0] * count[1], nullptr);
         return;
     }
     const std::string& name = m_info.name;
@@ -678,19 +680,21 @@ void Hdf5VolumeSource::prefetch(const Index3& lo, const Index3& count) const
     }
 }
 
-void Hdf5VolumeSource::readStrided(const Index3& lo, const Index3& count, float* dst, std::int64_t strideY, std::int64_t strideZ) const
+void Hdf5VolumeSource::readStrided(const Index3& lo, const Index3& count, float* dst, std::int64_t strideY, std::int64_t strideZ,
+                                   BlockSink* sink) const
 {
     if (!m_fastPath) {
-        VolumeSource::readStrided(lo, count, dst, strideY, strideZ);
+        VolumeSource::readStrided(lo, count, dst, strideY, strideZ, sink);
         return;
     }
     for (int a = 0; a < 3; ++a) VX_CHECK(lo[a] >= 0 && count[a] >= 0 && lo[a] + count[a] <= m_info.dims[a]);
     VX_CHECK(strideY >= count[0] && strideZ >= count[1] * strideY);
     if (count[0] == 0 || count[1] == 0 || count[2] == 0) return;
-    readChunked(lo, count, dst, strideY, strideZ);
+    readChunked(lo, count, dst, strideY, strideZ, sink);
 }
 
-void Hdf5VolumeSource::readChunked(const Index3& lo, const Index3& count, float* dst, std::int64_t strideY, std::int64_t strideZ) const
+void Hdf5VolumeSource::readChunked(const Index3& lo, const Index3& count, float* dst, std::int64_t strideY, std::int64_t strideZ,
+                                   BlockSink* sink) const
 {
     std::call_once(m_cacheOnce, [&] { m_cache = std::make_unique<ChunkCache>(m_cacheBytes); });
     const Index3& C = *m_info.chunk;
@@ -707,6 +711,7 @@ void Hdf5VolumeSource::readChunked(const Index3& lo, const Index3& count, float*
                                std::span<const std::byte>(scratch.data() + ((z * C[1] + y) * C[0]) * std::int64_t(elem),
                                                           std::size_t(count[0]) * elem),
                                std::span<float>(dst + z * strideZ + y * strideY, std::size_t(count[0])));
+        if (sink) sink->written({0, 0, 0}, count);
         return;
     }
     // Each chunk fills a disjoint part of dst, so decode and copy run in parallel. (Callers
@@ -735,6 +740,7 @@ void Hdf5VolumeSource::readChunked(const Index3& lo, const Index3& count, float*
                 convertToFloat(m_info.dtype, std::span<const std::byte>(chunk->data() + src * std::int64_t(elem), std::size_t(width) * elem),
                                std::span<float>(dst + out, std::size_t(width)));
             }
+        if (sink) sink->written({from[0] - lo[0], from[1] - lo[1], from[2] - lo[2]}, {to[0] - lo[0], to[1] - lo[1], to[2] - lo[2]});
     };
     tbb::parallel_for(std::size_t(0), chunks.size(), [&](std::size_t i) { copyChunk(i, false); });
     std::vector<std::size_t> waited;

@@ -101,19 +101,21 @@ std::unique_ptr<VolumeWriter> createVolume(std::string_view spec, const VolumeIn
     return detail::createRawVolume(parts.file, info);
 }
 
-void VolumeSource::readStrided(const Index3& lo, const Index3& count, float* dst, std::int64_t strideY, std::int64_t strideZ) const
+void VolumeSource::readStrided(const Index3& lo, const Index3& count, float* dst, std::int64_t strideY, std::int64_t strideZ,
+                               BlockSink* sink) const
 {
     VX_CHECK(count[0] >= 0 && count[1] >= 0 && count[2] >= 0 && strideY >= count[0] && strideZ >= count[1] * strideY);
     const std::size_t n = std::size_t(count[0] * count[1] * count[2]);
     if (strideY == count[0] && strideZ == count[0] * count[1]) {
         read(lo, count, std::span<float>(dst, n));
-        return;
+    } else {
+        std::vector<float> dense(n); // (not thread_local: read() may run other tasks' reads on this thread)
+        read(lo, count, dense);
+        for (std::int64_t z = 0; z < count[2]; ++z)
+            for (std::int64_t y = 0; y < count[1]; ++y)
+                std::memcpy(dst + z * strideZ + y * strideY, dense.data() + (z * count[1] + y) * count[0], std::size_t(count[0]) * sizeof(float));
     }
-    std::vector<float> dense(n); // (not thread_local: read() may run other tasks' reads on this thread)
-    read(lo, count, dense);
-    for (std::int64_t z = 0; z < count[2]; ++z)
-        for (std::int64_t y = 0; y < count[1]; ++y)
-            std::memcpy(dst + z * strideZ + y * strideY, dense.data() + (z * count[1] + y) * count[0], std::size_t(count[0]) * sizeof(float));
+    if (sink && n) sink->written({0, 0, 0}, count);
 }
 
 namespace detail {

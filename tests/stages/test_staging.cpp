@@ -1,6 +1,7 @@
 // CUDA staging on the host: bricks assembled straight into the upload layout (rows and slices
 // padded by one replicated layer) must equal bricks assembled densely and packed afterwards,
-// values, ranges and non-finite counts alike, through the HDF5 chunk path and the default one.
+// values, ranges and non-finite counts alike, through the HDF5 chunk path and the default one;
+// ranges measured block by block as bricks are read must equal a pass over the whole brick.
 #include <doctest/doctest.h>
 
 #include <cmath>
@@ -97,6 +98,19 @@ TEST_CASE("Bricks assembled in staging's layout equal bricks packed after a dens
                 CHECK(ra.lo == rb.lo);
                 CHECK(ra.hi == rb.hi);
                 CHECK(ra.nonFinite == rb.nonFinite);
+                // Both measured as read (block by block: a chunk's part of the brick at a time on
+                // the chunk path, the whole box on the default one) unless scaled after: equal
+                // to one pass over the assembled brick.
+                if (scale == 1.0f) {
+                    stages::BrickRange whole;
+                    stages::BrickSource::measure(t, a, t.dataCount, whole);
+                    CHECK(sameBits(whole.macroLoHi, ra.macroLoHi));
+                    CHECK(whole.lo == ra.lo);
+                    CHECK(whole.hi == ra.hi);
+                    CHECK(whole.anyFinite == ra.anyFinite);
+                    CHECK(whole.nonFinite == ra.nonFinite);
+                    CHECK((whole.mx == ra.mx && whole.my == ra.my && whole.mz == ra.mz));
+                }
             }
         }
     }
