@@ -3,6 +3,8 @@
 #include "stages/dvr_packet.hpp"
 
 #include <atomic>
+#include <cstdlib>
+#include <string_view>
 
 namespace vx::stages {
 namespace {
@@ -18,9 +20,16 @@ int widestLanes() noexcept
     return 8;
 }
 
+/// VOXSTREAM_PACKET_LANES=8 keeps the AVX2 loop where AVX-512 is there (to compare the two).
+int initialLanes() noexcept
+{
+    const char* v = std::getenv("VOXSTREAM_PACKET_LANES");
+    return v && std::string_view(v) == "8" ? 8 : widestLanes();
+}
+
 std::atomic<int>& lanesInUse() noexcept
 {
-    static std::atomic<int> lanes{widestLanes()};
+    static std::atomic<int> lanes{initialLanes()};
     return lanes;
 }
 
