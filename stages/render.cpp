@@ -555,12 +555,17 @@ RenderResult Renderer::render(const CameraOptions& cameraOptions)
     const hd::VolumeFrame<double> vf = m->geometry.frame();
     ctx.volume = {hd::Vec3f::from(vf.origin), hd::Vec3f::from(vf.invSpacing), hd::Vec3f::from(vf.extent)};
     if (!m->useCuda) { // (the CUDA backend makes its ray table on the device)
-        // Every brick a ray crosses needs the same entry point and length: compute them once.
+        // Every brick a ray crosses needs the same entry point and length: compute them once,
+        // for the pixels of the bricks' footprints only (nothing reads the others' rays; a
+        // volume seen whole covers less than half of the image).
         trace::ScopedSpan span("rays");
         m->rays.resize(std::size_t(W) * std::size_t(H));
+        int x0 = W, x1 = 0, y0 = H, y1 = 0;
+        for (const BrickTask& t : plan.bricks)
+            x0 = std::min(x0, t.px0), x1 = std::max(x1, t.px1), y0 = std::min(y0, t.py0), y1 = std::max(y1, t.py1);
         const hd::RayGen<float> gen = camera.rayGen<float>();
-        tbb::parallel_for(0, H, [&](int y) {
-            for (int x = 0; x < W; ++x) {
+        tbb::parallel_for(y0, std::max(y0, y1), [&](int y) {
+            for (int x = x0; x < x1; ++x) {
                 hd::Vec3f o, d;
                 gen.ray(x, y, o, d);
                 hd::setupRay(o, d, ctx.volume, m->rays[std::size_t(y) * std::size_t(W) + std::size_t(x)]);
