@@ -286,10 +286,7 @@ public:
             m_bytesRead.fetch_add(n * sizeof(float), std::memory_order_relaxed);
         }
         BrickRange& r = m_ranges[std::size_t(t.level)][std::size_t(t.id)];
-        if (!r.known) {
-            pipeline::trace::ScopedSpan span("measure", t.id, n * sizeof(float));
-            measure(t, slot, c, r);
-        }
+        if (!r.known) measure(t, slot, c, r); // (its own "measure" span)
         if (t.level == 0) m_nonFinite.fetch_add(r.nonFinite, std::memory_order_relaxed);
         slot.anyFinite = r.anyFinite;
         slot.lo = r.lo;
@@ -327,87 +324,26 @@ private:
 
 public:
     /// Finite min/max of every macrocell (its voxels [m * M, (m + 1) * M], boundaries
-    /// included, as trilinear samples inside it read them) and of the whole brick.
+    /// included, as trilinear samples inside it read them) and of the whole brick, and the
+    /// non-finite voxels of its owned box (level 0): one pass over the assembled brick.
     static void measure(const BrickTask& t, const BrickSlot& slot, const storage::Index3& c, BrickRange& r)
     {
-        // Non-finite voxels of the owned box [lo, hi) (closed on the volume's far faces), so
-        // that bricks sharing an apron count each voxel once: counted below, on each row's
-        // first visit, while the row is in L1 (a pass of its own was a third of measure()).
-        const bool countBad = t.level == 0;
-        std::int64_t own0[3] = {0, 0, 0}, own1[3] = {0, 0, 0};
-        for (std::size_t a = 0; a < 3; ++a) {
-            own0[a] = t.lo[a] - t.dataLo[a];
-            own1[a] = t.hi[a] - t.dataLo[a] + (((t.closedHi >> a) & 1) ? 1 : 0);
-        }
-        std::int64_t bad = 0;
-        const auto cells = [](std::int64_t n) { return int(std::max<std::int64_t>(1, (n - 1 + kMacroCell - 1) / kMacroCell)); };
-        r.mx = cells(c[0]), r.my = cells(c[1]), r.mz = cells(c[2]);
-        const float inf = std::numeric_limits<float>::infinity();
-        r.macroLoHi.assign(std::size_t(r.mx) * std::size_t(r.my) * std::size_t(r.mz) * 2, 0.0f);
-        // Macrocell (mx, my, mz) holds voxels [m * M, min(m * M + M, n - 1)] per axis. Per
-        // (my, mz): the finite min/max over its rows, voxel by voxel along x (a loop that
-        // vectorizes; rows on a boundary are read for both cells), then over each cell's
-        // span of x (cell by cell with a test per voxel was 4.9% of a 512^3 out-of-core first
-        // frame on one thread, this is 3.7%).
-        const std::size_t nx = std::size_t(c[0]);
-        thread_local std::vector<float> colLo, colHi;
-        colLo.resize(nx);
-        colHi.resize(nx);
-        const auto span = [](int m, std::int64_t n) {
-            return std::pair<std::int64_t, std::int64_t>{std::int64_t(m) * kMacroCell, std::min<std::int64_t>(std::int64_t(m) * kMacroCell + kMacroCell, n - 1)};
-        };
-        for (int mz = 0; mz < r.mz; ++mz) {
-            const auto [z0, z1] = span(mz, c[2]);
-            for (int my = 0; my < r.my; ++my) {
-                const auto [y0, y1] = span(my, c[1]);
-                float* lo = colLo.data();
-                float* hi = colHi.data();
-                std::fill(lo, lo + nx, inf);
-                std::fill(hi, hi + nx, -inf);
-                for (std::int64_t z = z0; z <= z1; ++z)
-                    for (std::int64_t y = y0; y <= y1; ++y) {
-                        const float* row = slot.base + z * slot.strideZ + y * slot.strideY;
-                        for (std::size_t x = 0; x < nx; ++x) {
-                            const float v = row[x];
-                            const bool finite = std::fabs(v) <= std::numeric_limits<float>::max(); // false for NaN, +-inf
-                            lo[x] = finite && v < lo[x] ? v : lo[x];
-                            hi[x] = finite && v > hi[x] ? v : hi[x];
-                        }
-                        // A row on a cell's far boundary is the next cell's first row: count it there.
-                        const bool first = (y < y1 || my == r.my - 1) && (z < z1 || mz == r.mz - 1);
-                        if (countBad && first && y >= own0[1] && y < own1[1] && z >= own0[2] && z < own1[2])
-                            for (std::int64_t x = own0[0]; x < own1[0]; ++x) bad += !(std::fabs(row[x]) <= std::numeric_limits<float>::max());
-                    }
-                float* m = &r.macroLoHi[2 * (std::size_t(mz) * std::size_t(r.my) + std::size_t(my)) * std::size_t(r.mx)];
-                for (int mxi = 0; mxi < r.mx; ++mxi) {
-                    const auto [x0, x1] = span(mxi, c[0]);
-                    float cl = inf, ch = -inf;
-                    for (std::int64_t x = x0; x <= x1; ++x) {
-                        cl = std::min(cl, lo[x]);
-                        ch = std::max(ch, hi[x]);
-                    }
-                    m[2 * mxi] = cl;
-                    m[2 * mxi + 1] = ch;
-                }
-            }
-        }
-        float lo = inf, hi = -inf;
-        for (std::size_t i = 0; i < r.macroLoHi.size(); i += 2) {
-            lo = std::min(lo, r.macroLoHi[i]);
-            hi = std::max(hi, r.macroLoHi[i + 1]);
-        }
-        if (countBad) r.nonFinite = bad;
-        r.lo = lo;
-        r.hi = hi;
-        r.anyFinite = lo <= hi;
-        r.known = true;
+        RangeSink sink(t, slot.base, slot.strideY, slot.strideZ, r);
+        sink.written({0, 0, 0}, c);
+        sink.finish();
     }
 
 private:
-    /// measure() as the brick is read: each block readStrided writes (a chunk's part of the
-    /// brick) is measured by the thread that wrote it, right after, and merged in. Blocks
-    /// cover the brick once, so each macrocell's min/max over its blocks is measure()'s
-    /// (test_staging); non-finite voxels of the owned box are counted once per block.
+    /// measure() block by block as a brick is read: each block readStrided writes (a chunk's
+    /// part of the brick) is measured by the thread that wrote it, right after, from cache (a
+    /// pass over the brick afterwards read it back from memory: 7-8% of the host threads' time
+    /// in a CUDA out-of-core first frame), and merged in. Blocks cover the brick once, so each
+    /// macrocell's min/max over its blocks is that over the brick (test_staging). Per
+    /// (my, mz) of a block: the min/max of its rows voxel by voxel along x (a loop that
+    /// vectorizes; rows on a cell boundary are read for both cells), then over each cell's
+    /// span of x (cell by cell with a test per voxel was 4.9% of a 512^3 out-of-core first
+    /// frame on one thread, this 3.7%). Non-finite voxels of the owned box (bricks sharing an
+    /// apron count each once) are counted on each row's first visit, while it is in L1.
     class RangeSink final : public storage::VolumeSource::BlockSink {
     public:
         RangeSink(const BrickTask& t, const float* base, long strideY, long strideZ, BrickRange& r)
@@ -438,8 +374,6 @@ private:
             part.resize(std::size_t(nx) * std::size_t(ny) * std::size_t(z1 - z0 + 1) * 2);
             const bool countBad = m_t.level == 0;
             std::int64_t bad = 0;
-            // As measure(), restricted to the block: per (my, mz) the rows' min/max voxel by
-            // voxel along x, then over each cell's span of x.
             for (int mz = z0; mz <= z1; ++mz) {
                 const std::int64_t za = std::max(from[2], std::int64_t(mz) * kMacroCell), zb = std::min(to[2] - 1, cellEnd(mz, c[2]));
                 for (int my = y0; my <= y1; ++my) {
