@@ -423,6 +423,9 @@ private:
                 }
         }
 
+        /// A macrocell's depth: the part of a 64^3 chunk is 128 KiB, in L2 when told.
+        std::int64_t partDepth() const noexcept override { return kMacroCell; }
+
         /// After the read: the brick's range and counts (BrickRange::known).
         void finish()
         {

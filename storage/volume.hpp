@@ -67,6 +67,10 @@ public:
     class BlockSink {
     public:
         virtual void written(const Index3& from, const Index3& to) = 0;
+        /// Parts at most this many slices deep (0: any), so that each is still in the writer's
+        /// cache when it is told (a chunk's whole part, 1 MiB of floats written strided beside
+        /// the 1 MiB read, no longer is).
+        virtual std::int64_t partDepth() const noexcept { return 0; }
 
     protected:
         ~BlockSink() = default;

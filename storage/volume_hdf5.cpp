@@ -702,16 +702,22 @@ void Hdf5VolumeSource::readChunked(const Index3& lo, const Index3& count, float*
     const std::vector<Index3> chunks = chunksOf(lo, count, wholeChunk);
     const Index3& c0 = chunks.front();
     const std::size_t elem = dtypeSize(m_info.dtype);
+    // Slabs of the sink's part depth: each told while it is in cache.
+    const auto slabDepth = [&](std::int64_t slices) { return sink && sink->partDepth() > 0 ? std::min(slices, sink->partDepth()) : slices; };
     if (wholeChunk) {
         thread_local ChunkCache::Bytes scratch;
         loadChunk(c0, chunkKey(c0), scratch);
-        for (std::int64_t z = 0; z < count[2]; ++z)
-            for (std::int64_t y = 0; y < count[1]; ++y)
-                convertToFloat(m_info.dtype,
-                               std::span<const std::byte>(scratch.data() + ((z * C[1] + y) * C[0]) * std::int64_t(elem),
-                                                          std::size_t(count[0]) * elem),
-                               std::span<float>(dst + z * strideZ + y * strideY, std::size_t(count[0])));
-        if (sink) sink->written({0, 0, 0}, count);
+        const std::int64_t depth = slabDepth(count[2]);
+        for (std::int64_t z0 = 0; z0 < count[2]; z0 += depth) {
+            const std::int64_t z1 = std::min(count[2], z0 + depth);
+            for (std::int64_t z = z0; z < z1; ++z)
+                for (std::int64_t y = 0; y < count[1]; ++y)
+                    convertToFloat(m_info.dtype,
+                                   std::span<const std::byte>(scratch.data() + ((z * C[1] + y) * C[0]) * std::int64_t(elem),
+                                                              std::size_t(count[0]) * elem),
+                                   std::span<float>(dst + z * strideZ + y * strideY, std::size_t(count[0])));
+            if (sink) sink->written({0, 0, z0}, {count[0], count[1], z1});
+        }
         return;
     }
     // Each chunk fills a disjoint part of dst, so decode and copy run in parallel. (Callers
@@ -733,14 +739,18 @@ void Hdf5VolumeSource::readChunked(const Index3& lo, const Index3& count, float*
             to[a] = std::min(lo[a] + count[a], (ci[a] + 1) * C[a]);
         }
         const std::int64_t width = to[0] - from[0];
-        for (std::int64_t z = from[2]; z < to[2]; ++z)
-            for (std::int64_t y = from[1]; y < to[1]; ++y) {
-                const std::int64_t src = ((z - ci[2] * C[2]) * C[1] + (y - ci[1] * C[1])) * C[0] + (from[0] - ci[0] * C[0]);
-                const std::int64_t out = (z - lo[2]) * strideZ + (y - lo[1]) * strideY + (from[0] - lo[0]);
-                convertToFloat(m_info.dtype, std::span<const std::byte>(chunk->data() + src * std::int64_t(elem), std::size_t(width) * elem),
-                               std::span<float>(dst + out, std::size_t(width)));
-            }
-        if (sink) sink->written({from[0] - lo[0], from[1] - lo[1], from[2] - lo[2]}, {to[0] - lo[0], to[1] - lo[1], to[2] - lo[2]});
+        const std::int64_t depth = slabDepth(to[2] - from[2]);
+        for (std::int64_t z0 = from[2]; z0 < to[2]; z0 += depth) {
+            const std::int64_t z1 = std::min(to[2], z0 + depth);
+            for (std::int64_t z = z0; z < z1; ++z)
+                for (std::int64_t y = from[1]; y < to[1]; ++y) {
+                    const std::int64_t src = ((z - ci[2] * C[2]) * C[1] + (y - ci[1] * C[1])) * C[0] + (from[0] - ci[0] * C[0]);
+                    const std::int64_t out = (z - lo[2]) * strideZ + (y - lo[1]) * strideY + (from[0] - lo[0]);
+                    convertToFloat(m_info.dtype, std::span<const std::byte>(chunk->data() + src * std::int64_t(elem), std::size_t(width) * elem),
+                                   std::span<float>(dst + out, std::size_t(width)));
+                }
+            if (sink) sink->written({from[0] - lo[0], from[1] - lo[1], z0 - lo[2]}, {to[0] - lo[0], to[1] - lo[1], z1 - lo[2]});
+        }
     };
     tbb::parallel_for(std::size_t(0), chunks.size(), [&](std::size_t i) { copyChunk(i, false); });
     std::vector<std::size_t> waited;
