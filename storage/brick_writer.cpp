@@ -53,6 +53,7 @@
 #include "pipeline/error.hpp"
 #include "storage/codec.hpp"
 #include "storage/dtype.hpp"
+#include "storage/float_range.hpp"
 #include "storage/hdf5_util.hpp"
 #include "storage/progress.hpp"
 #include "storage/volume_detail.hpp"
@@ -217,21 +218,10 @@ struct MinMax {
 
 template <bool kCheckFinite> void accumulate(MinMax& m, const float* v, std::size_t n)
 {
-    float lo = m.lo;
-    float hi = m.hi;
-    for (std::size_t i = 0; i < n; ++i) {
-        const float x = v[i];
-        if constexpr (kCheckFinite) {
-            // NaN fails the comparison; +-inf exceed max(): both are skipped.
-            if (!(std::fabs(x) <= std::numeric_limits<float>::max())) {
-                continue;
-            }
-        }
-        lo = x < lo ? x : lo;
-        hi = x > hi ? x : hi;
-    }
-    m.lo = lo;
-    m.hi = hi;
+    // kCheckFinite: NaN and +-inf are skipped; else NaN fails the comparisons, infinities count.
+    const auto [lo, hi] = floatRange<kCheckFinite>(v, n);
+    m.lo = std::min(m.lo, lo);
+    m.hi = std::max(m.hi, hi);
 }
 
 template <bool kCheckFinite> Summary summarizeT(const float* v, const Index3& n)

@@ -9,6 +9,7 @@
 
 #include "pipeline/error.hpp"
 #include "storage/dtype.hpp"
+#include "storage/float_range.hpp"
 #include "storage/hdf5_util.hpp"
 
 namespace vx::storage {
@@ -109,44 +110,8 @@ public:
     }
 
 private:
-    /// Min and max of v[0, count) with NaN dropping out of both comparisons. Kept in 32
-    /// independent lanes, which vectorize (GCC does not vectorize one min/max chain without
-    /// -ffast-math: scalar, it was latency-bound at 0.49 ms a 1 MiB chunk on the GPU host,
-    /// 12% of its threads' time in a 1024^3 first frame; 0.146 -> 0.013 ms on the 2-core VM).
-    static std::pair<float, float> plainRange(const float* v, std::size_t count)
-    {
-        constexpr std::size_t kLanes = 32;
-        const float inf = std::numeric_limits<float>::infinity();
-        float lanesLo[kLanes], lanesHi[kLanes];
-        for (std::size_t k = 0; k < kLanes; ++k) lanesLo[k] = inf, lanesHi[k] = -inf;
-        std::size_t i = 0;
-        for (; i + kLanes <= count; i += kLanes)
-            for (std::size_t k = 0; k < kLanes; ++k) {
-                lanesLo[k] = v[i + k] < lanesLo[k] ? v[i + k] : lanesLo[k];
-                lanesHi[k] = v[i + k] > lanesHi[k] ? v[i + k] : lanesHi[k];
-            }
-        float lo = inf, hi = -inf;
-        for (; i < count; ++i) {
-            lo = v[i] < lo ? v[i] : lo;
-            hi = v[i] > hi ? v[i] : hi;
-        }
-        for (std::size_t k = 0; k < kLanes; ++k) {
-            lo = lanesLo[k] < lo ? lanesLo[k] : lo;
-            hi = lanesHi[k] > hi ? lanesHi[k] : hi;
-        }
-        return {lo, hi};
-    }
-    /// Min and max of the finite values of v[0, count).
-    static std::pair<float, float> finiteRange(const float* v, std::size_t count)
-    {
-        float lo = std::numeric_limits<float>::infinity(), hi = -lo;
-        for (std::size_t i = 0; i < count; ++i)
-            if (std::isfinite(v[i])) {
-                lo = std::min(lo, v[i]);
-                hi = std::max(hi, v[i]);
-            }
-        return {lo, hi};
-    }
+    static std::pair<float, float> plainRange(const float* v, std::size_t count) { return floatRange<false>(v, count); }
+    static std::pair<float, float> finiteRange(const float* v, std::size_t count) { return floatRange<true>(v, count); }
 
     /// The finite values of chunk ci's voxels inside the volume must lie in its statistics.
     void checkChunk(const Index3& ci, DType dtype, std::span<const std::byte> values) const

@@ -7,6 +7,7 @@
 #include <tbb/blocked_range.h>
 #include <tbb/parallel_reduce.h>
 
+#include "storage/float_range.hpp"
 #include "storage/volume.hpp"
 
 namespace vx::storage {
@@ -17,13 +18,6 @@ struct MinMax {
     float lo = std::numeric_limits<float>::infinity();
     float hi = -std::numeric_limits<float>::infinity();
 
-    void add(float v) noexcept
-    {
-        if (std::isfinite(v)) {
-            lo = std::min(lo, v);
-            hi = std::max(hi, v);
-        }
-    }
     void merge(const MinMax& o) noexcept
     {
         lo = std::min(lo, o.lo);
@@ -36,9 +30,8 @@ MinMax scan(std::span<const float> values)
     return tbb::parallel_reduce(
         tbb::blocked_range<std::size_t>(0, values.size(), 1u << 16), MinMax{},
         [&](const tbb::blocked_range<std::size_t>& r, MinMax m) {
-            for (std::size_t i = r.begin(); i != r.end(); ++i) {
-                m.add(values[i]);
-            }
+            const auto [lo, hi] = floatRange<true>(values.data() + r.begin(), r.size());
+            m.merge(MinMax{lo, hi});
             return m;
         },
         [](MinMax a, const MinMax& b) {
