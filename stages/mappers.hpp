@@ -334,10 +334,12 @@ public:
     }
 
 private:
-    /// measure() block by block as a brick is read: each block readStrided writes (a chunk's
-    /// part of the brick) is measured by the thread that wrote it, right after, from cache (a
-    /// pass over the brick afterwards read it back from memory: 7-8% of the host threads' time
-    /// in a CUDA out-of-core first frame), and merged in. Blocks cover the brick once, so each
+    /// measure() block by block as a brick is read: each block readStrided writes (a slab of
+    /// partDepth() slices of a chunk's part of the brick) is measured by the thread that wrote
+    /// it, right after, from L2, and merged in. A pass over the brick afterwards read it back
+    /// from memory; so did measuring a chunk's whole part (1 MiB written strided): 10.8% of
+    /// the host threads' time in the CUDA 1024^3 first frame on an H200, 7.7% in slabs
+    /// (tools/bench/results/gpu-ooc.json). Blocks cover the brick once, so each
     /// macrocell's min/max over its blocks is that over the brick (test_staging). Per
     /// (my, mz) of a block: the min/max of its rows voxel by voxel along x (a loop that
     /// vectorizes; rows on a cell boundary are read for both cells), then over each cell's
@@ -423,7 +425,7 @@ private:
                 }
         }
 
-        /// A macrocell's depth: the part of a 64^3 chunk is 128 KiB, in L2 when told.
+        /// A macrocell's depth: a slab of a 64^3 chunk's part is 128 KiB, in L2 when told.
         std::int64_t partDepth() const noexcept override { return kMacroCell; }
 
         /// After the read: the brick's range and counts (BrickRange::known).
