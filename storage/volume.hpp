@@ -78,7 +78,8 @@ public:
     /// As read(), into rows of count[0] voxels at dst + y * strideY + z * strideZ (strideY >=
     /// count[0], strideZ >= count[1] * strideY): straight into a caller's padded layout (the
     /// CUDA staging) instead of through a copy. The default reads densely, then copies, and
-    /// tells sink (if any) of the whole box; chunked HDF5 tells it of each chunk's part.
+    /// tells sink (if any) of the whole box; chunked HDF5 tells it of each chunk's part, in
+    /// slabs of sink->partDepth() slices.
     virtual void readStrided(const Index3& lo, const Index3& count, float* dst, std::int64_t strideY, std::int64_t strideZ,
                              BlockSink* sink) const;
 
