@@ -115,7 +115,9 @@ long marchJobs16(PacketJobs& jobs, const hd::SegmentGrid<float>& g, const hd::Br
         __mmask16 empty;
         __m512 exitU;
     };
-    const auto lookUp = [&](__m512 u, const __m512 p[3]) __attribute__((always_inline)) {
+    // Flags of the lanes in `look` only (the others' are not used): about two lanes a look-up
+    // reach a new macrocell, and sixteen flag loads each time were the loop's scalar hot spot.
+    const auto lookUp = [&](__m512 u, const __m512 p[3], __mmask16 look) __attribute__((always_inline)) {
         const __m512 ddirs[3] = {vdx, vdy, vdz};
         __m512i ci[3];
         __m512 exit = big;
@@ -138,7 +140,10 @@ long marchJobs16(PacketJobs& jobs, const hd::SegmentGrid<float>& g, const hd::Br
         alignas(64) std::int32_t ids[16];
         _mm512_store_si512(ids, cell);
         unsigned m = 0;
-        for (int l = 0; l < 16; ++l) m |= unsigned(cells.empty[ids[l]] != 0) << l;
+        for (unsigned b = look; b; b &= b - 1) {
+            const int l = __builtin_ctz(b);
+            m |= unsigned(cells.empty[ids[l]] != 0) << l;
+        }
         return Look{__mmask16(m), exit};
     };
     const __m512 skipBias = _mm512_set1_ps(1e-4f * g.dt), skipCap = _mm512_set1_ps(2e9f);
@@ -270,7 +275,7 @@ long marchJobs16(PacketJobs& jobs, const hd::SegmentGrid<float>& g, const hd::Br
             __mmask16 look = _mm512_cmple_epi32_mask(vi, vlast) & _mm512_cmp_ps_mask(u, checkAt, _CMP_GE_OQ);
             while (look) {
                 const __m512 p[3] = {px, py, pz};
-                const Look lk = lookUp(u, p);
+                const Look lk = lookUp(u, p, look);
                 const __mmask16 emptyLanes = look & lk.empty;
                 checkAt = _mm512_mask_mov_ps(checkAt, __mmask16(look & ~lk.empty), lk.exitU);
                 if (!emptyLanes) break;
