@@ -577,9 +577,9 @@ TEST_CASE("early termination: the error of --ert t stays below 1 - t in alpha an
     //! Against the same renderer without termination (the reference differs by the step
     //! error too): what is dropped lies behind a fragment of opacity >= t, or, with
     //! --ert-scope ray, behind fragments whose opacity together is >= t.
-    for (auto kind : {storage::SyntheticKind::MarschnerLobb, storage::SyntheticKind::Shells, storage::SyntheticKind::Supernova})
-        for (bool perRay : {false, true}) {
+    for (auto kind : {storage::SyntheticKind::MarschnerLobb, storage::SyntheticKind::Shells, storage::SyntheticKind::Supernova}) {
         const auto volume = test::MemoryVolume::synthetic(kind, {40, 40, 40});
+        for (bool perRay : {false, true})
         for (int brick : {8, 64}) {
             stages::RenderOptions o;
             o.camera.width = o.camera.height = 48;
@@ -608,7 +608,7 @@ TEST_CASE("early termination: the error of --ert t stays below 1 - t in alpha an
                 CHECK(worst < 1.0 - t);
             }
         }
-        }
+    }
 }
 
 TEST_CASE("--ert-scope ray: rays stop on the opacity of the bricks in front too")
