@@ -98,9 +98,9 @@ public:
                 }
         // One pass that vectorizes (NaN drops out of both comparisons); infinities, which the
         // statistics leave out, are filtered only when that pass finds something outside.
-        auto [vlo, vhi] = plainRange(dst.data(), dst.size());
+        auto [vlo, vhi] = floatRange<false>(dst.data(), dst.size());
         if (vlo >= allowedLo && vhi <= allowedHi) return;
-        std::tie(vlo, vhi) = finiteRange(dst.data(), dst.size());
+        std::tie(vlo, vhi) = floatRange<true>(dst.data(), dst.size());
         if (vlo > vhi || (vlo >= allowedLo && vhi <= allowedHi)) return;
         throw InputError(m_context + ": statistics disagree with the data: voxels (" + std::to_string(lo[0]) + ", " +
                          std::to_string(lo[1]) + ", " + std::to_string(lo[2]) + ") + " + dimsText(count) +
@@ -110,9 +110,6 @@ public:
     }
 
 private:
-    static std::pair<float, float> plainRange(const float* v, std::size_t count) { return floatRange<false>(v, count); }
-    static std::pair<float, float> finiteRange(const float* v, std::size_t count) { return floatRange<true>(v, count); }
-
     /// The finite values of chunk ci's voxels inside the volume must lie in its statistics.
     void checkChunk(const Index3& ci, DType dtype, std::span<const std::byte> values) const
     {
@@ -130,7 +127,7 @@ private:
         float vlo = std::numeric_limits<float>::infinity(), vhi = -vlo;
         bool finiteOnly = false;
         const auto scan = [&](const float* v, std::size_t count) {
-            const auto [lo, hi] = finiteOnly ? finiteRange(v, count) : plainRange(v, count);
+            const auto [lo, hi] = finiteOnly ? floatRange<true>(v, count) : floatRange<false>(v, count);
             vlo = std::min(vlo, lo);
             vhi = std::max(vhi, hi);
         };
