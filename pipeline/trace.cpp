@@ -3,9 +3,10 @@
 #include <algorithm>
 #include <atomic>
 #include <cstdio>
+#include <cstring>
+#include <limits>
 #include <filesystem>
 #include <fstream>
-#include <map>
 #include <memory>
 #include <mutex>
 #include <set>
@@ -52,13 +53,17 @@ ThreadBuffer& localBuffer()
     return *buffer;
 }
 
-double percentile(std::vector<double>& sorted, double q)
+/// The q-quantile, interpolated between neighbours as over the sorted values; selects rather
+/// than sorts (values are reordered).
+double percentile(std::vector<double>& values, double q)
 {
-    if (sorted.empty()) return 0;
-    const double pos = q * double(sorted.size() - 1);
+    if (values.empty()) return 0;
+    const double pos = q * double(values.size() - 1);
     const std::size_t lo = std::size_t(pos);
-    const std::size_t hi = std::min(lo + 1, sorted.size() - 1);
-    return sorted[lo] + (sorted[hi] - sorted[lo]) * (pos - double(lo));
+    std::nth_element(values.begin(), values.begin() + std::ptrdiff_t(lo), values.end());
+    const double a = values[lo];
+    const double b = lo + 1 < values.size() ? *std::min_element(values.begin() + std::ptrdiff_t(lo) + 1, values.end()) : a;
+    return a + (b - a) * (pos - double(lo));
 }
 
 } // namespace
@@ -124,32 +129,91 @@ void clear()
     r.trackSpans.clear();
 }
 
+namespace {
+
+/// Durations per stage. Stage names are string literals, so spans of one call site share a
+/// pointer: entries are found by pointer (the last one first) and merged by content only on a
+/// pointer not seen yet. (A std::map<std::string> look-up per span, twice, cost 2.4 ms over
+/// the 35,000 spans of a 1024^3 first frame; copying and sorting them for it as much again.)
+class StageTable {
+public:
+    void add(const Span& s)
+    {
+        Entry& e = entryFor(s.stage);
+        e.durations.push_back(double(s.endNs - s.startNs) * 1e-6);
+        e.bytes += s.bytes;
+        e.firstNs = std::min(e.firstNs, s.startNs);
+    }
+
+    /// Stages in order of their first span's start.
+    std::vector<StageSummary> finish()
+    {
+        std::stable_sort(m_entries.begin(), m_entries.end(), [](const Entry& a, const Entry& b) { return a.firstNs < b.firstNs; });
+        std::vector<StageSummary> out;
+        for (Entry& e : m_entries) {
+            std::vector<double>& d = e.durations;
+            StageSummary s;
+            s.stage = e.stage;
+            s.count = d.size();
+            for (double v : d) s.totalMs += v;
+            s.meanMs = s.totalMs / double(d.size());
+            s.p50Ms = percentile(d, 0.5);
+            s.p95Ms = percentile(d, 0.95);
+            s.bytes = e.bytes;
+            out.push_back(std::move(s));
+        }
+        return out;
+    }
+
+private:
+    struct Entry {
+        const char* stage = nullptr;
+        std::uint64_t firstNs = std::numeric_limits<std::uint64_t>::max();
+        std::vector<double> durations;
+        std::uint64_t bytes = 0;
+    };
+
+    Entry& entryFor(const char* stage)
+    {
+        if (stage == m_lastName) return m_entries[m_lastEntry];
+        std::size_t found = m_entries.size();
+        for (const auto& [name, entry] : m_names)
+            if (name == stage) found = entry;
+        if (found == m_entries.size()) {
+            for (std::size_t i = 0; i < m_entries.size() && found == m_entries.size(); ++i)
+                if (std::strcmp(m_entries[i].stage, stage) == 0) found = i;
+            if (found == m_entries.size()) m_entries.emplace_back().stage = stage;
+            m_names.emplace_back(stage, found);
+        }
+        m_lastName = stage;
+        m_lastEntry = found;
+        return m_entries[found];
+    }
+
+    std::vector<Entry> m_entries;
+    std::vector<std::pair<const char*, std::size_t>> m_names; ///< every name pointer seen, with its entry
+    const char* m_lastName = nullptr;
+    std::size_t m_lastEntry = 0;
+};
+
+} // namespace
+
 std::vector<StageSummary> summarize(const std::vector<Span>& spans)
 {
-    std::vector<std::string> order;
-    std::map<std::string, std::vector<double>> durations;
-    std::map<std::string, std::uint64_t> bytes;
-    for (const Span& s : spans) {
-        auto [it, inserted] = durations.try_emplace(s.stage);
-        if (inserted) order.push_back(s.stage);
-        it->second.push_back(double(s.endNs - s.startNs) * 1e-6);
-        bytes[s.stage] += s.bytes;
-    }
-    std::vector<StageSummary> out;
-    for (const std::string& name : order) {
-        std::vector<double>& d = durations[name];
-        std::sort(d.begin(), d.end());
-        StageSummary s;
-        s.stage = name;
-        s.count = d.size();
-        for (double v : d) s.totalMs += v;
-        s.meanMs = s.totalMs / double(d.size());
-        s.p50Ms = percentile(d, 0.5);
-        s.p95Ms = percentile(d, 0.95);
-        s.bytes = bytes[name];
-        out.push_back(s);
-    }
-    return out;
+    StageTable table;
+    for (const Span& s : spans) table.add(s);
+    return table.finish();
+}
+
+std::vector<StageSummary> summarizeRecorded()
+{
+    Registry& r = registry();
+    std::lock_guard lock(r.mutex);
+    StageTable table;
+    for (const auto& b : r.buffers)
+        for (const Span& s : b->spans) table.add(s);
+    for (const Span& s : r.trackSpans) table.add(s);
+    return table.finish();
 }
 
 namespace {

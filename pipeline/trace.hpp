@@ -99,6 +99,8 @@ struct StageSummary {
 };
 /// Stages in order of first appearance.
 std::vector<StageSummary> summarize(const std::vector<Span>& spans);
+/// summarize(collect()) without copying or sorting the spans. Call only when quiescent.
+std::vector<StageSummary> summarizeRecorded();
 
 /// Writes `spans` as Chrome trace event JSON (chrome://tracing, ui.perfetto.dev): one
 /// complete ("X") event per span with name = stage and args {item, bytes}; pid = rank and

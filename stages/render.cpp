@@ -730,7 +730,7 @@ RenderResult Renderer::render(const CameraOptions& cameraOptions)
     stats.fragments = std::int64_t(stats.mapReduce.valuesEmitted);
     stats.bytesAssembled = source.bytesRead();
     stats.wallMs = double(trace::nowNs() - t0) * 1e-6;
-    stats.stages = trace::summarize(trace::collect());
+    stats.stages = trace::summarizeRecorded();
     if (tracing != m->options.recordSpans) trace::setEnabled(tracing);
     if (m->transport.size() > 1) mergeRankStats(stats);
     return result;
