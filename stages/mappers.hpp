@@ -16,6 +16,9 @@
 #include <mutex>
 #include <new>
 #include <optional>
+#if defined(__AVX2__)
+#include <immintrin.h>
+#endif
 #include <span>
 #include <type_traits>
 #include <vector>
@@ -363,66 +366,20 @@ private:
 
         void written(const storage::Index3& from, const storage::Index3& to) override
         {
-            pipeline::trace::ScopedSpan span("measure", m_t.id, std::size_t((to[0] - from[0]) * (to[1] - from[1]) * (to[2] - from[2])) * 4);
-            const storage::Index3& c = m_t.dataCount;
-            const auto [x0, x1] = cellsMeeting(from[0], to[0], m_r.mx);
-            const auto [y0, y1] = cellsMeeting(from[1], to[1], m_r.my);
-            const auto [z0, z1] = cellsMeeting(from[2], to[2], m_r.mz);
-            const int nx = x1 - x0 + 1, ny = y1 - y0 + 1;
-            const std::size_t w = std::size_t(to[0] - from[0]);
-            thread_local std::vector<float> colLo, colHi, part;
-            colLo.resize(w);
-            colHi.resize(w);
-            part.resize(std::size_t(nx) * std::size_t(ny) * std::size_t(z1 - z0 + 1) * 2);
-            const bool countBad = m_t.level == 0;
-            std::int64_t bad = 0;
-            for (int mz = z0; mz <= z1; ++mz) {
-                const std::int64_t za = std::max(from[2], std::int64_t(mz) * kMacroCell), zb = std::min(to[2] - 1, cellEnd(mz, c[2]));
-                for (int my = y0; my <= y1; ++my) {
-                    const std::int64_t ya = std::max(from[1], std::int64_t(my) * kMacroCell), yb = std::min(to[1] - 1, cellEnd(my, c[1]));
-                    float* lo = colLo.data();
-                    float* hi = colHi.data();
-                    std::fill(lo, lo + w, kInf);
-                    std::fill(hi, hi + w, -kInf);
-                    for (std::int64_t z = za; z <= zb; ++z)
-                        for (std::int64_t y = ya; y <= yb; ++y) {
-                            const float* row = m_base + z * m_strideZ + y * m_strideY + from[0];
-                            for (std::size_t x = 0; x < w; ++x) {
-                                const float v = row[x];
-                                const bool finite = std::fabs(v) <= std::numeric_limits<float>::max(); // false for NaN, +-inf
-                                lo[x] = finite && v < lo[x] ? v : lo[x];
-                                hi[x] = finite && v > hi[x] ? v : hi[x];
-                            }
-                            // A row on a cell's far boundary is the next cell's first row: counted there.
-                            const bool first = (y < cellEnd(my, c[1]) || my == m_r.my - 1) && (z < cellEnd(mz, c[2]) || mz == m_r.mz - 1);
-                            if (countBad && first && y >= m_own0[1] && y < m_own1[1] && z >= m_own0[2] && z < m_own1[2])
-                                for (std::int64_t x = std::max(m_own0[0], from[0]); x < std::min(m_own1[0], to[0]); ++x)
-                                    bad += !(std::fabs(row[x - from[0]]) <= std::numeric_limits<float>::max());
-                        }
-                    float* m = &part[2 * (std::size_t(mz - z0) * std::size_t(ny) + std::size_t(my - y0)) * std::size_t(nx)];
-                    for (int mx = x0; mx <= x1; ++mx) {
-                        const std::int64_t xa = std::max(from[0], std::int64_t(mx) * kMacroCell), xb = std::min(to[0] - 1, cellEnd(mx, c[0]));
-                        float cl = kInf, ch = -kInf;
-                        for (std::int64_t x = xa; x <= xb; ++x) {
-                            cl = std::min(cl, lo[x - from[0]]);
-                            ch = std::max(ch, hi[x - from[0]]);
-                        }
-                        m[2 * (mx - x0)] = cl;
-                        m[2 * (mx - x0) + 1] = ch;
-                    }
-                }
+            // (slabs of a macrocell, as partDepth() asks of readers: the cells' columns stay small)
+            for (std::int64_t z0 = from[2]; z0 < to[2]; z0 += kMacroCell) {
+                const storage::Index3 slabFrom{from[0], from[1], z0}, slabTo{to[0], to[1], std::min(to[2], z0 + kMacroCell)};
+                // (no src: block() only reads dst)
+                block(slabFrom, slabTo, nullptr, 0, 0, const_cast<float*>(m_base) + z0 * m_strideZ + from[1] * m_strideY + from[0],
+                      m_strideY, m_strideZ);
             }
-            std::lock_guard<std::mutex> lock(m_mutex);
-            m_bad += bad;
-            for (int mz = z0; mz <= z1; ++mz)
-                for (int my = y0; my <= y1; ++my) {
-                    const float* p = &part[2 * (std::size_t(mz - z0) * std::size_t(ny) + std::size_t(my - y0)) * std::size_t(nx)];
-                    float* m = &m_r.macroLoHi[2 * ((std::size_t(mz) * std::size_t(m_r.my) + std::size_t(my)) * std::size_t(m_r.mx) + std::size_t(x0))];
-                    for (int k = 0; k < nx; ++k) {
-                        m[2 * k] = std::min(m[2 * k], p[2 * k]);
-                        m[2 * k + 1] = std::max(m[2 * k + 1], p[2 * k + 1]);
-                    }
-                }
+        }
+
+        bool copy(const storage::Index3& from, const storage::Index3& to, const float* src, std::int64_t srcY, std::int64_t srcZ, float* dst,
+                  std::int64_t dstY, std::int64_t dstZ) override
+        {
+            block(from, to, src, srcY, srcZ, dst, dstY, dstZ);
+            return true;
         }
 
         /// A macrocell's depth: a slab of a 64^3 chunk's part is 128 KiB, in L2 when told.
@@ -445,6 +402,135 @@ private:
 
     private:
         static constexpr float kInf = std::numeric_limits<float>::infinity();
+
+        /// Min/max of a row's finite voxels into lo/hi voxel by voxel, copying it from src to
+        /// dst on the way (kCopy; else src is dst); returns its non-finite voxels. The row is
+        /// loaded once and stored once: written as a plain loop, GCC turned the copy into a
+        /// memmove call and the rest into masked stores, and the fused pass took longer than the
+        /// copy and the measure apart (AVX2 here; the loop below does the same elsewhere).
+        template <bool kCopy>
+        static std::int64_t row(const float* src, float* dst, std::size_t w, float* __restrict lo, float* __restrict hi)
+        {
+            std::size_t x = 0;
+            std::int64_t bad = 0;
+#if defined(__AVX2__)
+            const __m256 magnitude = _mm256_castsi256_ps(_mm256_set1_epi32(0x7fffffff));
+            const __m256 largest = _mm256_set1_ps(std::numeric_limits<float>::max());
+            const __m256 inf = _mm256_set1_ps(kInf), negInf = _mm256_set1_ps(-kInf);
+            __m256i badLanes = _mm256_setzero_si256();
+            for (; x + 8 <= w; x += 8) {
+                const __m256 v = _mm256_loadu_ps(src + x);
+                if constexpr (kCopy) _mm256_storeu_ps(dst + x, v);
+                const __m256 finite = _mm256_cmp_ps(_mm256_and_ps(v, magnitude), largest, _CMP_LE_OQ); // false for NaN, +-inf
+                // (min/max return their second operand on ties, as the loop below keeps lo/hi)
+                _mm256_storeu_ps(lo + x, _mm256_min_ps(_mm256_blendv_ps(inf, v, finite), _mm256_loadu_ps(lo + x)));
+                _mm256_storeu_ps(hi + x, _mm256_max_ps(_mm256_blendv_ps(negInf, v, finite), _mm256_loadu_ps(hi + x)));
+                badLanes = _mm256_sub_epi32(badLanes, _mm256_andnot_si256(_mm256_castps_si256(finite), _mm256_set1_epi32(-1)));
+            }
+            alignas(32) std::int32_t lanes[8];
+            _mm256_store_si256(reinterpret_cast<__m256i*>(lanes), badLanes);
+            for (std::int32_t n : lanes) bad += n;
+#endif
+            for (; x < w; ++x) {
+                const float v = src[x];
+                if constexpr (kCopy) dst[x] = v;
+                const bool finite = std::fabs(v) <= std::numeric_limits<float>::max();
+                const float l = lo[x], h = hi[x];
+                lo[x] = finite && v < l ? v : l;
+                hi[x] = finite && v > h ? v : h;
+                bad += !finite;
+            }
+            return bad;
+        }
+        static std::int64_t nonFinite(const float* v, std::int64_t from, std::int64_t to)
+        {
+            std::int64_t bad = 0;
+            for (std::int64_t x = from; x < to; ++x) bad += !(std::fabs(v[x]) <= std::numeric_limits<float>::max());
+            return bad;
+        }
+
+        /// Measures block [from, to) (at most two macrocells deep), each row once: its voxel-wise
+        /// min/max goes into the columns of every (my, mz) cell pair holding the row (a row on a
+        /// cell boundary belongs to both sides), then each column's x spans reduce to cells.
+        /// src given: the rows are copied from there to dst as they are measured.
+        void block(const storage::Index3& from, const storage::Index3& to, const float* src, std::int64_t srcY, std::int64_t srcZ,
+                   float* dst, std::int64_t dstY, std::int64_t dstZ)
+        {
+            std::optional<pipeline::trace::ScopedSpan> span; // (a copy's time is its reader's)
+            if (!src) span.emplace("measure", m_t.id, std::size_t((to[0] - from[0]) * (to[1] - from[1]) * (to[2] - from[2])) * 4);
+            const storage::Index3& c = m_t.dataCount;
+            const auto [x0, x1] = cellsMeeting(from[0], to[0], m_r.mx);
+            const auto [y0, y1] = cellsMeeting(from[1], to[1], m_r.my);
+            const auto [z0, z1] = cellsMeeting(from[2], to[2], m_r.mz);
+            const int nx = x1 - x0 + 1, ny = y1 - y0 + 1, nz = z1 - z0 + 1;
+            const std::size_t w = std::size_t(to[0] - from[0]);
+            thread_local std::vector<float> columns, part;
+            columns.resize(std::size_t(ny) * std::size_t(nz) * 2 * w);
+            for (std::size_t i = 0; i < columns.size(); i += 2 * w) {
+                std::fill(columns.begin() + std::ptrdiff_t(i), columns.begin() + std::ptrdiff_t(i + w), kInf);
+                std::fill(columns.begin() + std::ptrdiff_t(i + w), columns.begin() + std::ptrdiff_t(i + 2 * w), -kInf);
+            }
+            part.resize(std::size_t(nx) * std::size_t(ny) * std::size_t(nz) * 2);
+            const bool countBad = m_t.level == 0;
+            const std::int64_t ownX0 = std::max(m_own0[0], from[0]), ownX1 = std::max(ownX0, std::min(m_own1[0], to[0]));
+            std::int64_t bad = 0;
+            // The cells of an axis holding voxel v: v / M and, on a boundary, the one before.
+            const auto cellsOf = [](std::int64_t v, int cells, int first, int (&out)[2]) {
+                int n = 0;
+                const int m = int(v / kMacroCell);
+                if (m < cells) out[n++] = m - first;
+                if (v % kMacroCell == 0 && m > 0) out[n++] = m - 1 - first;
+                return n;
+            };
+            for (std::int64_t z = from[2]; z < to[2]; ++z) {
+                int zc[2];
+                const int nzc = cellsOf(z, m_r.mz, z0, zc);
+                for (std::int64_t y = from[1]; y < to[1]; ++y) {
+                    int yc[2];
+                    const int nyc = cellsOf(y, m_r.my, y0, yc);
+                    float* d = dst + (z - from[2]) * dstZ + (y - from[1]) * dstY;
+                    std::int64_t rowBad = 0;
+                    for (int i = 0; i < nzc; ++i)
+                        for (int j = 0; j < nyc; ++j) {
+                            float* lo = &columns[(std::size_t(zc[i]) * std::size_t(ny) + std::size_t(yc[j])) * 2 * w];
+                            const bool first = i == 0 && j == 0;
+                            if (first && src) rowBad = row<true>(src + (z - from[2]) * srcZ + (y - from[1]) * srcY, d, w, lo, lo + w);
+                            else if (first) rowBad = row<false>(d, d, w, lo, lo + w);
+                            else row<false>(d, d, w, lo, lo + w);
+                        }
+                    // Non-finite voxels of the owned box only (bricks sharing an apron count each once).
+                    if (countBad && rowBad > 0 && y >= m_own0[1] && y < m_own1[1] && z >= m_own0[2] && z < m_own1[2])
+                        bad += rowBad - nonFinite(d, 0, ownX0 - from[0]) - nonFinite(d, ownX1 - from[0], to[0] - from[0]);
+                }
+            }
+            for (int mz = z0; mz <= z1; ++mz)
+                for (int my = y0; my <= y1; ++my) {
+                    const float* lo = &columns[(std::size_t(mz - z0) * std::size_t(ny) + std::size_t(my - y0)) * 2 * w];
+                    const float* hi = lo + w;
+                    float* m = &part[2 * (std::size_t(mz - z0) * std::size_t(ny) + std::size_t(my - y0)) * std::size_t(nx)];
+                    for (int mx = x0; mx <= x1; ++mx) {
+                        const std::int64_t xa = std::max(from[0], std::int64_t(mx) * kMacroCell), xb = std::min(to[0] - 1, cellEnd(mx, c[0]));
+                        float cl = kInf, ch = -kInf;
+                        for (std::int64_t x = xa; x <= xb; ++x) {
+                            cl = std::min(cl, lo[x - from[0]]);
+                            ch = std::max(ch, hi[x - from[0]]);
+                        }
+                        m[2 * (mx - x0)] = cl;
+                        m[2 * (mx - x0) + 1] = ch;
+                    }
+                }
+            std::lock_guard<std::mutex> lock(m_mutex);
+            m_bad += bad;
+            for (int mz = z0; mz <= z1; ++mz)
+                for (int my = y0; my <= y1; ++my) {
+                    const float* p = &part[2 * (std::size_t(mz - z0) * std::size_t(ny) + std::size_t(my - y0)) * std::size_t(nx)];
+                    float* m = &m_r.macroLoHi[2 * ((std::size_t(mz) * std::size_t(m_r.my) + std::size_t(my)) * std::size_t(m_r.mx) + std::size_t(x0))];
+                    for (int k = 0; k < nx; ++k) {
+                        m[2 * k] = std::min(m[2 * k], p[2 * k]);
+                        m[2 * k + 1] = std::max(m[2 * k + 1], p[2 * k + 1]);
+                    }
+                }
+        }
         static int cellCount(std::int64_t n) { return int(std::max<std::int64_t>(1, (n - 1 + kMacroCell - 1) / kMacroCell)); }
         /// Last voxel of macrocell m along an axis of n voxels (measure()'s spans).
         static std::int64_t cellEnd(int m, std::int64_t n) { return std::min<std::int64_t>(std::int64_t(m) * kMacroCell + kMacroCell, n - 1); }

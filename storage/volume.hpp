@@ -71,6 +71,17 @@ public:
         /// cache when it is told (a chunk's whole part, 1 MiB of floats written strided beside
         /// the 1 MiB read, no longer is).
         virtual std::int64_t partDepth() const noexcept { return 0; }
+        /// Offered instead of copying a part of float voxels and then calling written(): the
+        /// sink copies the rows of [from, to) from src (at `from`; rows srcY floats apart,
+        /// slices srcZ) to dst (at `from` in the read's layout) itself, so that what it works
+        /// out rides on the copy instead of a second pass. false: it declines, and the reader
+        /// copies and calls written().
+        virtual bool copy(const Index3& from, const Index3& to, const float* src, std::int64_t srcY, std::int64_t srcZ, float* dst,
+                          std::int64_t dstY, std::int64_t dstZ)
+        {
+            (void)from, (void)to, (void)src, (void)srcY, (void)srcZ, (void)dst, (void)dstY, (void)dstZ;
+            return false;
+        }
 
     protected:
         ~BlockSink() = default;

@@ -710,6 +710,10 @@ void Hdf5VolumeSource::readChunked(const Index3& lo, const Index3& count, float*
         const std::int64_t depth = slabDepth(count[2]);
         for (std::int64_t z0 = 0; z0 < count[2]; z0 += depth) {
             const std::int64_t z1 = std::min(count[2], z0 + depth);
+            if (sink && m_info.dtype == DType::F32 &&
+                sink->copy({0, 0, z0}, {count[0], count[1], z1}, reinterpret_cast<const float*>(scratch.data()) + z0 * C[1] * C[0], C[0],
+                           C[1] * C[0], dst + z0 * strideZ, strideY, strideZ))
+                continue;
             for (std::int64_t z = z0; z < z1; ++z)
                 for (std::int64_t y = 0; y < count[1]; ++y)
                     convertToFloat(m_info.dtype,
@@ -742,6 +746,13 @@ void Hdf5VolumeSource::readChunked(const Index3& lo, const Index3& count, float*
         const std::int64_t depth = slabDepth(to[2] - from[2]);
         for (std::int64_t z0 = from[2]; z0 < to[2]; z0 += depth) {
             const std::int64_t z1 = std::min(to[2], z0 + depth);
+            if (sink && m_info.dtype == DType::F32) {
+                const std::int64_t src = ((z0 - ci[2] * C[2]) * C[1] + (from[1] - ci[1] * C[1])) * C[0] + (from[0] - ci[0] * C[0]);
+                const std::int64_t out = (z0 - lo[2]) * strideZ + (from[1] - lo[1]) * strideY + (from[0] - lo[0]);
+                if (sink->copy({from[0] - lo[0], from[1] - lo[1], z0 - lo[2]}, {to[0] - lo[0], to[1] - lo[1], z1 - lo[2]},
+                               reinterpret_cast<const float*>(chunk->data()) + src, C[0], C[1] * C[0], dst + out, strideY, strideZ))
+                    continue;
+            }
             for (std::int64_t z = z0; z < z1; ++z)
                 for (std::int64_t y = from[1]; y < to[1]; ++y) {
                     const std::int64_t src = ((z - ci[2] * C[2]) * C[1] + (y - ci[1] * C[1])) * C[0] + (from[0] - ci[0] * C[0]);

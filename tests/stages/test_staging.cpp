@@ -60,6 +60,8 @@ TEST_CASE("Bricks assembled in staging's layout equal bricks packed after a dens
     volume.at(16, 16, 16) = std::numeric_limits<float>::quiet_NaN(); // on chunk corners
     volume.at(20, 8, 31) = std::numeric_limits<float>::infinity();
     volume.at(39, 35, 43) = -std::numeric_limits<float>::infinity();
+    volume.at(16, 5, 6) = std::numeric_limits<float>::quiet_NaN(); // x on the first box's apron, y and z owned
+    volume.at(15, 5, 6) = std::numeric_limits<float>::infinity();   // beside it, owned
     const fs::path dir = test::scratchDir("staging_scratch");
     storage::BrickStoreOptions o;
     o.chunk = 16;
@@ -110,6 +112,36 @@ TEST_CASE("Bricks assembled in staging's layout equal bricks packed after a dens
                     CHECK(whole.anyFinite == ra.anyFinite);
                     CHECK(whole.nonFinite == ra.nonFinite);
                     CHECK((whole.mx == ra.mx && whole.my == ra.my && whole.mz == ra.mz));
+                    // And both equal to the definitions, voxel by voxel: macrocell m spans
+                    // voxels [8 m, min(8 m + 8, n - 1)] per axis; non-finite voxels count in
+                    // the owned box only.
+                    const auto finiteAt = [&](std::int64_t x, std::int64_t y, std::int64_t z) {
+                        return a.base[z * a.strideZ + y * a.strideY + x];
+                    };
+                    const storage::Index3& n = t.dataCount;
+                    std::vector<float> expect;
+                    for (int mz = 0; mz < ra.mz; ++mz)
+                        for (int my = 0; my < ra.my; ++my)
+                            for (int mx = 0; mx < ra.mx; ++mx) {
+                                float lo = std::numeric_limits<float>::infinity(), hi = -lo;
+                                for (std::int64_t z = 8 * mz; z <= std::min<std::int64_t>(8 * mz + 8, n[2] - 1); ++z)
+                                    for (std::int64_t y = 8 * my; y <= std::min<std::int64_t>(8 * my + 8, n[1] - 1); ++y)
+                                        for (std::int64_t x = 8 * mx; x <= std::min<std::int64_t>(8 * mx + 8, n[0] - 1); ++x) {
+                                            const float v = finiteAt(x, y, z);
+                                            if (!std::isfinite(v)) continue;
+                                            lo = std::min(lo, v);
+                                            hi = std::max(hi, v);
+                                        }
+                                expect.push_back(lo);
+                                expect.push_back(hi);
+                            }
+                    CHECK(sameBits(expect, ra.macroLoHi));
+                    std::int64_t bad = 0;
+                    for (std::int64_t z = t.lo[2]; z <= t.hi[2] - (((t.closedHi >> 2) & 1) ? 0 : 1); ++z)
+                        for (std::int64_t y = t.lo[1]; y <= t.hi[1] - (((t.closedHi >> 1) & 1) ? 0 : 1); ++y)
+                            for (std::int64_t x = t.lo[0]; x <= t.hi[0] - ((t.closedHi & 1) ? 0 : 1); ++x)
+                                bad += !std::isfinite(volume.at(x, y, z));
+                    CHECK(ra.nonFinite == bad);
                 }
             }
         }
