@@ -7,7 +7,12 @@
 /// that use them are thread-safe.
 #pragma once
 
+#include <sys/mman.h>
+#include <sys/stat.h>
 #include <unistd.h>
+
+#include <atomic>
+#include <span>
 
 #include <cerrno>
 #include <cstdint>
@@ -95,5 +100,76 @@ inline void pwriteAll(int fd, const void* src, std::size_t n, std::int64_t offse
         offset += put;
     }
 }
+
+/// A whole file mapped read-only (move-only). Reading a mapped range costs page-table updates
+/// instead of a copy out of the page cache (pread): an 800 KB zstd chunk took 0.10-0.12 ms to
+/// pread on this machine and 0.007 ms to fault in mapped. The file must not shrink while it is
+/// mapped (see populate()).
+class MappedFile {
+public:
+    MappedFile() noexcept = default;
+    /// Maps fd's file; an empty mapping (false) when it cannot be mapped (empty file, no address space).
+    explicit MappedFile(int fd) noexcept
+    {
+        struct stat st {};
+        if (::fstat(fd, &st) != 0 || st.st_size <= 0) return;
+        void* p = ::mmap(nullptr, std::size_t(st.st_size), PROT_READ, MAP_SHARED, fd, 0);
+        if (p == MAP_FAILED) return;
+        m_base = static_cast<const std::byte*>(p);
+        m_size = std::size_t(st.st_size);
+    }
+    MappedFile(const MappedFile&) = delete;
+    MappedFile& operator=(const MappedFile&) = delete;
+    MappedFile(MappedFile&& o) noexcept : m_base(std::exchange(o.m_base, nullptr)), m_size(std::exchange(o.m_size, 0)) {}
+    MappedFile& operator=(MappedFile&& o) noexcept
+    {
+        if (this != &o) {
+            unmap();
+            m_base = std::exchange(o.m_base, nullptr);
+            m_size = std::exchange(o.m_size, 0);
+        }
+        return *this;
+    }
+    ~MappedFile() { unmap(); }
+
+    explicit operator bool() const noexcept { return m_base != nullptr; }
+    std::size_t size() const noexcept { return m_size; }
+    /// Bytes [offset, offset + n) of the file; the caller checked them against size().
+    std::span<const std::byte> bytes(std::uint64_t offset, std::size_t n) const noexcept { return {m_base + offset, n}; }
+
+    /// Maps the pages of `range` (a bytes() span) now, so that whoever reads them next does
+    /// not take the page faults. false: the file no longer holds them (it shrank since it was
+    /// mapped), where the kernel can tell (MADV_POPULATE_READ, Linux 5.14 on; before it the
+    /// pages are touched, and a missing one raises SIGBUS).
+    bool populate(std::span<const std::byte> range) const noexcept
+    {
+        if (range.empty()) return true;
+        const std::uintptr_t page = std::uintptr_t(::sysconf(_SC_PAGESIZE));
+        const std::uintptr_t first = std::uintptr_t(range.data()) & ~(page - 1);
+        const std::uintptr_t end = std::uintptr_t(range.data() + range.size());
+#ifdef MADV_POPULATE_READ
+        static std::atomic<bool> unsupported{false};
+        if (!unsupported.load(std::memory_order_relaxed)) {
+            if (::madvise(reinterpret_cast<void*>(first), end - first, MADV_POPULATE_READ) == 0) return true;
+            if (errno == EFAULT || errno == ENOMEM) return false;
+            unsupported.store(true, std::memory_order_relaxed); // (EINVAL: an older kernel)
+        }
+#endif
+        for (std::uintptr_t p = std::uintptr_t(range.data()); p < end; p = (p & ~(page - 1)) + page)
+            (void)*reinterpret_cast<const volatile std::byte*>(p);
+        return true;
+    }
+
+private:
+    void unmap() noexcept
+    {
+        if (m_base) ::munmap(const_cast<std::byte*>(m_base), m_size);
+        m_base = nullptr;
+        m_size = 0;
+    }
+
+    const std::byte* m_base = nullptr;
+    std::size_t m_size = 0;
+};
 
 } // namespace vx::storage::posix

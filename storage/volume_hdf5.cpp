@@ -39,6 +39,9 @@ constexpr std::uint64_t kMaxChunkBytes = 256u << 20; ///< largest chunk read (se
 /// Set (to anything but "0") to read every chunk through H5Dread_chunk under the HDF5 lock,
 /// as for datasets whose chunk index voxstream does not read itself (tests compare the two).
 constexpr const char* kLockedChunkReadsEnv = "VOXSTREAM_H5_LOCKED_CHUNK_READS";
+/// Set to "0" to pread chunks from the index voxstream reads instead of mapping the file
+/// (benchmarks compare the two).
+constexpr const char* kMappedChunkReadsEnv = "VOXSTREAM_H5_MAPPED_CHUNKS";
 
 /// Stored bytes beyond what a chunk decodes to, plus compressors' worst-case growth (zstd and
 /// deflate add well under 1%, and HDF5 stores a chunk its filters expanded unfiltered), mean
@@ -246,9 +249,10 @@ private:
     h5::Id m_dset;
     std::vector<FilterStep> m_pipeline;
     bool m_fastPath = false;
-    /// Set: chunk linear index -> place in the file, read with pread on m_fd, no HDF5 call.
+    /// Set: chunk linear index -> place in the file, read from m_map (else with pread on m_fd), no HDF5 call.
     std::vector<h5::ChunkLocation> m_chunkTable;
     posix::Fd m_fd;
+    posix::MappedFile m_map;
     bool m_nativeOrder = true; ///< stored little-endian (or one byte): chunk bytes convert as they are
     std::size_t m_cacheBytes = std::size_t(256) << 20;
     ChunkCheck m_chunkCheck; ///< set before the first read, then only called
@@ -310,6 +314,16 @@ void Hdf5VolumeSource::readChunkIndex(const std::string& file)
     m_chunkTable = std::move(table->chunks);
     m_fd = std::move(fd);
     m_info.readPath = "chunks decoded by voxstream, read without the HDF5 lock";
+    if (const char* v = std::getenv(kMappedChunkReadsEnv); v && std::string_view(v) == "0") return;
+    posix::MappedFile map(m_fd.get());
+    // (the table holds no address past the end of the file; checked again against the mapping)
+    const bool covered = std::all_of(m_chunkTable.begin(), m_chunkTable.end(), [&](const h5::ChunkLocation& at) {
+        return at.size == 0 || (at.address <= map.size() && at.size <= map.size() - at.address);
+    });
+    if (map && covered) {
+        m_map = std::move(map);
+        m_info.readPath = "chunks decoded by voxstream, read from the mapped file without the HDF5 lock";
+    }
 }
 
 void Hdf5VolumeSource::openFile(const std::string& file)
@@ -556,6 +570,7 @@ void Hdf5VolumeSource::loadChunk(const Index3& ci, std::uint64_t key, ChunkCache
     const std::size_t elem = dtypeSize(m_info.dtype);
     const std::size_t bytes = std::size_t(C[0] * C[1] * C[2]) * elem;
     thread_local std::vector<std::byte> raw; // reused: see h5::datasetReadChunk
+    std::span<const std::byte> storedBytes;  // raw, or the chunk's bytes in the mapped file
     std::uint32_t mask = 0;
     bool stored = false;
     const auto where = [&] {
@@ -563,19 +578,22 @@ void Hdf5VolumeSource::loadChunk(const Index3& ci, std::uint64_t key, ChunkCache
                std::to_string(ci[2] * C[2]) + ")";
     };
     if (!m_chunkTable.empty()) {
-        // The chunk's place came from the file's index at open: a plain pread, no HDF5 call,
-        // no lock, so reads of different chunks run in parallel.
+        // The chunk's place came from the file's index at open: its bytes in the mapped file
+        // (or a plain pread), no HDF5 call, no lock, so reads of different chunks run in parallel.
         pipeline::trace::ScopedSpan span("read", std::int64_t(key), 0);
         const h5::ChunkLocation& at = m_chunkTable[std::size_t(key)];
         stored = at.size != 0;
-        if (stored) {
+        if (stored && m_map) {
+            storedBytes = m_map.bytes(at.address, at.size);
+            // Its pages mapped here, so that the decode span times decoding alone.
+            if (!m_map.populate(storedBytes)) throw InputError(where() + ": the file no longer holds it (truncated while open?)");
+        } else if (stored) {
             raw.resize(at.size); // reused buffer: grows only the first times
             posix::preadAll(m_fd.get(), raw.data(), at.size, std::int64_t(at.address), where());
-            mask = at.filterMask;
-        } else {
-            raw.clear();
+            storedBytes = raw;
         }
-        span.setBytes(raw.size());
+        mask = at.filterMask;
+        span.setBytes(storedBytes.size());
     } else {
         pipeline::trace::ScopedSpan span("read", std::int64_t(key), 0);
         const std::vector<hsize_t> offset{hsize_t(ci[2] * C[2]), hsize_t(ci[1] * C[1]), hsize_t(ci[0] * C[0])};
@@ -590,6 +608,7 @@ void Hdf5VolumeSource::loadChunk(const Index3& ci, std::uint64_t key, ChunkCache
             if (std::string_view(e.what()).find("errno") != std::string_view::npos) throw;
             throw InputError(std::string(e.what()) + " (corrupt file?)");
         }
+        storedBytes = raw;
         span.setBytes(raw.size());
     }
     if (!stored) {
@@ -597,16 +616,17 @@ void Hdf5VolumeSource::loadChunk(const Index3& ci, std::uint64_t key, ChunkCache
         if (m_chunkCheck) m_chunkCheck(ci, m_info.dtype, std::span<const std::byte>(decoded.data(), bytes));
         return;
     }
-    m_bytesRead.fetch_add(raw.size(), std::memory_order_relaxed);
+    m_bytesRead.fetch_add(storedBytes.size(), std::memory_order_relaxed);
     {
         pipeline::trace::ScopedSpan span("decode", std::int64_t(key), bytes);
         try {
             if (m_pipeline.empty()) {
-                if (raw.size() != bytes) throw InputError("corrupt chunk: " + std::to_string(raw.size()) + " bytes, expected " + std::to_string(bytes));
-                decoded.assign(raw.begin(), raw.end());
+                if (storedBytes.size() != bytes)
+                    throw InputError("corrupt chunk: " + std::to_string(storedBytes.size()) + " bytes, expected " + std::to_string(bytes));
+                decoded.assign(storedBytes.begin(), storedBytes.end());
             } else {
                 decoded.resize(bytes); // (no zero-filling: ChunkAllocator)
-                decodeChunk(raw, m_pipeline, mask, elem, bytes, std::span<std::byte>(decoded.data(), bytes));
+                decodeChunk(storedBytes, m_pipeline, mask, elem, bytes, std::span<std::byte>(decoded.data(), bytes));
             }
         } catch (const InputError& e) {
             throw InputError(where() + ": " + e.what());

@@ -4,6 +4,7 @@
 
 #include <fcntl.h>
 #include <hdf5.h>
+#include <sys/mman.h>
 #include <unistd.h>
 
 #include <cmath>
@@ -31,6 +32,7 @@ fs::path scratch(const std::string& name)
 }
 
 constexpr const char* kLockedEnv = "VOXSTREAM_H5_LOCKED_CHUNK_READS";
+constexpr const char* kMappedEnv = "VOXSTREAM_H5_MAPPED_CHUNKS";
 
 /// How one test dataset is laid out and which part of it is written.
 struct Spec {
@@ -192,15 +194,17 @@ void checkTableAgainstHdf5(const fs::path& path, const std::string& dataset, con
 }
 
 /// The whole volume as read by voxstream, with or without its own chunk index.
-std::vector<float> readAll(const std::string& spec, bool locked, std::string* readPath = nullptr)
+/// How the chunks of a dataset voxstream indexes itself are read: from the mapped file (the
+/// default), with pread (VOXSTREAM_H5_MAPPED_CHUNKS=0), or through HDF5 under its lock.
+enum class Reads { Mapped, Pread, Locked };
+
+std::vector<float> readAll(const std::string& spec, Reads reads, std::string* readPath = nullptr)
 {
-    if (locked) {
-        ::setenv(kLockedEnv, "1", 1);
-    } else {
-        ::unsetenv(kLockedEnv);
-    }
+    if (reads == Reads::Locked) ::setenv(kLockedEnv, "1", 1);
+    if (reads == Reads::Pread) ::setenv(kMappedEnv, "0", 1);
     const auto v = openVolume(spec);
     ::unsetenv(kLockedEnv);
+    ::unsetenv(kMappedEnv);
     if (readPath) *readPath = v->info().readPath;
     const Index3 d = v->info().dims;
     std::vector<float> out(std::size_t(d[0] * d[1] * d[2]));
@@ -218,6 +222,7 @@ std::vector<float> readAll(const std::string& spec, bool locked, std::string* re
     return out;
 }
 
+constexpr const char* kMapped = "chunks decoded by voxstream, read from the mapped file without the HDF5 lock";
 constexpr const char* kLockFree = "chunks decoded by voxstream, read without the HDF5 lock";
 constexpr const char* kLocked = "chunks decoded by voxstream";
 
@@ -263,11 +268,14 @@ TEST_CASE("The chunk table read from the file equals H5Dget_chunk_info, and read
             checkTableAgainstHdf5(file, "/" + s.name, *table, userblock);
 
             const std::string spec = file.string() + ":/" + s.name;
-            std::string fastPath, lockedPath;
-            const std::vector<float> fast = readAll(spec, false, &fastPath);
-            const std::vector<float> locked = readAll(spec, true, &lockedPath);
-            CHECK(fastPath == kLockFree);
+            std::string fastPath, preadPath, lockedPath;
+            const std::vector<float> fast = readAll(spec, Reads::Mapped, &fastPath);
+            const std::vector<float> pread = readAll(spec, Reads::Pread, &preadPath);
+            const std::vector<float> locked = readAll(spec, Reads::Locked, &lockedPath);
+            CHECK(fastPath == kMapped);
+            CHECK(preadPath == kLockFree);
             CHECK(lockedPath == kLocked);
+            CHECK(fast == pread);
             CHECK(fast == locked);
             CHECK(fast == expected(s));
         }
@@ -303,9 +311,10 @@ TEST_CASE("Brick stores get a chunk table for every level, and read the same wit
             if (k == r.levels - 1) CHECK(std::string(table->indexType) == "single chunk");
             checkTableAgainstHdf5(store, name, *table);
             std::string fastPath;
-            const std::vector<float> fast = readAll(store.string() + ":" + name, false, &fastPath);
-            CHECK(fastPath == kLockFree);
-            CHECK(fast == readAll(store.string() + ":" + name, true));
+            const std::vector<float> fast = readAll(store.string() + ":" + name, Reads::Mapped, &fastPath);
+            CHECK(fastPath == kMapped);
+            CHECK(fast == readAll(store.string() + ":" + name, Reads::Pread));
+            CHECK(fast == readAll(store.string() + ":" + name, Reads::Locked));
             if (k == 0) CHECK(fast == expected(in));
         }
     }
@@ -330,7 +339,7 @@ TEST_CASE("Datasets without a fixed-array index fall back to H5Dread_chunk and r
         CHECK_FALSE(tableOf(file, "/" + s.name, &why).has_value());
         CHECK(why.find(reason) != std::string::npos);
         std::string path;
-        CHECK(readAll(file.string() + ":/" + s.name, false, &path) == expected(s));
+        CHECK(readAll(file.string() + ":/" + s.name, Reads::Mapped, &path) == expected(s));
         CHECK(path == kLocked);
     };
     check(dir / "v110.h5", v110[0], "extensible array");
@@ -379,7 +388,7 @@ TEST_CASE("A prefetched box is decoded ahead: its read then decodes nothing and 
     const std::string spec = (dir / "in.h5").string() + ":/v";
     ::unsetenv(kLockedEnv);
     const auto v = openVolume(spec);
-    REQUIRE(v->info().readPath == kLockFree);
+    REQUIRE(v->info().readPath == kMapped);
     REQUIRE(v->cacheCapacity() > 0);
     const Index3 lo{10, 20, 30}, n{40, 33, 21}; // chunks x 0-3, y 1-3, z 1-3
     v->prefetch(lo, n);
@@ -398,4 +407,39 @@ TEST_CASE("A prefetched box is decoded ahead: its read then decodes nothing and 
     CHECK(box == direct);
     v->prefetch({90, 0, 0}, {20, 10, 10}); // past x = 100: nothing decoded, nothing thrown
     CHECK(v->ioCounters().cacheMisses == read.cacheMisses);
+}
+
+TEST_CASE("A mapped file that shrinks while open gives an input error, not SIGBUS")
+{
+    //! Chunks are read from the mapped file; pages past a new end cannot be read. Where the
+    //! kernel reports that (MADV_POPULATE_READ, Linux 5.14 on) the read names the chunk.
+    const fs::path dir = scratch("shrinks");
+    const Spec in{"v", {64, 64, 64}, {16, 16, 16}, true, true};
+    writeFile(dir / "in.h5", {in});
+    const auto v = openVolume((dir / "in.h5").string() + ":/v");
+    REQUIRE(v->info().readPath == kMapped);
+#ifdef MADV_POPULATE_READ
+    {
+        const int fd = ::open((dir / "in.h5").c_str(), O_RDONLY);
+        REQUIRE(fd >= 0);
+        void* p = ::mmap(nullptr, 4096, PROT_READ, MAP_SHARED, fd, 0);
+        const bool supported = p != MAP_FAILED && ::madvise(p, 4096, MADV_POPULATE_READ) == 0;
+        if (p != MAP_FAILED) ::munmap(p, 4096);
+        ::close(fd);
+        if (!supported) {
+            MESSAGE("skipped: this kernel has no MADV_POPULATE_READ (a shrunk file would raise SIGBUS)");
+            return;
+        }
+    }
+    fs::resize_file(dir / "in.h5", fs::file_size(dir / "in.h5") / 2);
+    std::vector<float> all(64 * 64 * 64);
+    try {
+        v->read({0, 0, 0}, {64, 64, 64}, all);
+        FAIL("read past the new end of the file");
+    } catch (const vx::InputError& e) {
+        CHECK(std::string(e.what()).find("truncated while open") != std::string::npos);
+    }
+#else
+    MESSAGE("skipped: built without MADV_POPULATE_READ");
+#endif
 }
