@@ -44,6 +44,9 @@ struct CasterConfig {
     int maxBrickDims[3] = {65, 65, 65}; ///< largest voxel box of any brick (atlas slot size - 1)
     std::int64_t expectedBricks = 0; ///< distinct bricks a frame may touch (atlas sized for them when it fits)
     int batchSlots = 10;             ///< batches that may be in flight at once (pins per batch are bounded by it)
+    /// The frames expected (the renderer's default camera): their per-pixel buffers are made
+    /// with the caster, not by the first frame (0: by the first frame; other sizes grow them).
+    int frameWidth = 0, frameHeight = 0;
 };
 
 /// Per-frame constants (uploaded by beginFrame).

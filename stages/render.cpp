@@ -365,6 +365,8 @@ struct Renderer::State {
         c.reduceOnGpu = reduceOnGpu;
         c.expectedBricks = bricksTotal;
         c.batchSlots = int(config().slots);
+        c.frameWidth = options.camera.width;
+        c.frameHeight = options.camera.height;
         // Level 0 holds brickSize + 1 voxels per axis (plus the pre-integration apron); a
         // coarser level at most half of it plus rounding and its own one-voxel apron.
         const int b = options.brickSize, most = std::max(b + 1 + 2 * apron, (b + 1) / 2 + 4 + apron);
