@@ -156,6 +156,7 @@ public:
             throw Error("mapreduce: partition has " + std::to_string(partition.ranks()) + " ranks, transport " +
                         std::to_string(transport.size()));
         if (config.batchBytes < sizeof(Value)) throw Error("mapreduce: batch smaller than one value");
+        m_store.reset(partition.ownedCount(transport.rank())); // (its per-key counts: not in the first run)
     }
 
     /// Runs one MapReduce over everything source.next() yields. Reusable: slots, batches and

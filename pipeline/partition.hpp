@@ -28,6 +28,8 @@ public:
 
     int ranks() const noexcept { return m_ranks; }
     std::uint64_t numKeys() const noexcept { return std::uint64_t(m_width) * m_height; }
+    std::uint32_t width() const noexcept { return m_width; }
+    std::uint32_t height() const noexcept { return m_height; }
     Kind kind() const noexcept { return m_kind; }
 
     int owner(Key key) const noexcept

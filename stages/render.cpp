@@ -310,6 +310,21 @@ struct Renderer::State {
             const storage::Index3 grid = brickGrid(geometry, options.brickSize); // (validated: at most 4M bricks)
             makeCaster(grid[0] * grid[1] * grid[2]);
         }
+        prepareFrames(options.camera.width, options.camera.height);
+    }
+
+    /// So, for frames of the renderer's own size (validated above), are what depends on the
+    /// image size alone: the pixel partition, the MapReduce job (its slots and per-pixel
+    /// counts) and the image. Other sizes make theirs in the frame, as before.
+    void prepareFrames(int W, int H)
+    {
+        partition = std::make_unique<pipeline::KeyPartition>(std::uint32_t(W), std::uint32_t(H), transport.size(), options.partition);
+        spareImage = ImageRGBA(W, H);
+        const bool isDvr = options.mode == RenderMode::Dvr;
+        if (useCuda && isDvr) gpuDvr = std::make_unique<GpuDvrJob>(config(), *partition, transport);
+        else if (useCuda) gpuMip = std::make_unique<GpuMipJob>(config(), *partition, transport);
+        else if (isDvr) dvr = std::make_unique<DvrJob>(config(), *partition, transport);
+        else mip = std::make_unique<MipJob>(config(), *partition, transport);
     }
 
     /// --backend: auto takes CUDA when this build has it and a device is visible; asking for
@@ -546,9 +561,12 @@ RenderResult Renderer::render(const CameraOptions& cameraOptions)
     for (const auto* level : m->levels) ioBefore.push_back(level->ioCounters());
 
     const int W = cameraOptions.width, H = cameraOptions.height;
-    if (!m->partition || m->partition->numKeys() != std::uint64_t(W) * std::uint64_t(H)) {
+    if (!m->partition || m->partition->width() != std::uint32_t(W) || m->partition->height() != std::uint32_t(H)) {
+        // Jobs keep a reference to the partition (512x256 and 256x512 tile differently).
         m->dvr.reset();
         m->mip.reset();
+        m->gpuDvr.reset();
+        m->gpuMip.reset();
         m->partition = std::make_unique<pipeline::KeyPartition>(std::uint32_t(W), std::uint32_t(H), m->transport.size(),
                                                                 m->options.partition);
     }

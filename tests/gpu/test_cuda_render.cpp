@@ -222,3 +222,34 @@ int main(int argc, char** argv)
     doctest::Context context(argc, argv);
     return context.run();
 }
+
+TEST_CASE("a CUDA renderer gives frames of other sizes than its own what fresh renderers of those sizes give")
+{
+    //! Its per-pixel buffers, partition and job are made for its own size; frames of another
+    //! size (the same pixel count transposed included) make new ones.
+    const auto volume = test::MemoryVolume::synthetic(storage::SyntheticKind::MarschnerLobb, {40, 36, 32});
+    using R = stages::RenderOptions::ReduceOn;
+    for (const auto mode : {stages::RenderMode::Dvr, stages::RenderMode::Mip})
+        for (const R reduce : {R::Gpu, R::Cpu}) {
+            CAPTURE(int(mode));
+            CAPTURE(int(reduce));
+            stages::RenderOptions o = cuda(oblique(mode), reduce);
+            o.camera.width = 64;
+            o.camera.height = 40;
+            o.brickSize = 16;
+            pipeline::LocalTransport t;
+            stages::Renderer reused(volume, o, t);
+            for (const auto [w, h] : {std::pair{64, 40}, {40, 64}, {64, 40}, {96, 96}}) {
+                CAPTURE(w);
+                CAPTURE(h);
+                stages::RenderOptions own = o;
+                own.camera.width = w;
+                own.camera.height = h;
+                stages::Renderer fresh(volume, own, t);
+                const stages::ImageRGBA a = reused.render(own.camera).image, b = fresh.render(own.camera).image;
+                REQUIRE(a.width == w);
+                REQUIRE(a.height == h);
+                CHECK(maxAbsDiff(a, b) == 0.0);
+            }
+        }
+}

@@ -301,3 +301,35 @@ TEST_CASE("a recycled frame image gives the same next frame as a fresh one")
         CHECK(maxAbsDiff(again, expected) == 0.0);
     }
 }
+
+TEST_CASE("a renderer gives frames of other sizes than its own what fresh renderers of those sizes give")
+{
+    //! The renderer makes its partition, job and image for its own size up front; a frame of
+    //! another size (the same pixel count transposed included) makes new ones.
+    const auto volume = test::MemoryVolume::synthetic(storage::SyntheticKind::MarschnerLobb, {17, 15, 13});
+    for (const auto mode : {stages::RenderMode::Dvr, stages::RenderMode::Mip}) {
+        CAPTURE(int(mode));
+        stages::RenderOptions o;
+        o.mode = mode;
+        o.camera.width = 29;
+        o.camera.height = 17;
+        o.camera.azimuth = 25;
+        o.brickSize = 8;
+        pipeline::LocalTransport t;
+        stages::Renderer reused(volume, o, t);
+        for (const auto [w, h] : {std::pair{29, 17}, {17, 29}, {29, 17}, {8, 8}}) {
+            CAPTURE(w);
+            CAPTURE(h);
+            stages::CameraOptions c = o.camera;
+            c.width = w;
+            c.height = h;
+            stages::RenderOptions own = o;
+            own.camera = c;
+            stages::Renderer fresh(volume, own, t);
+            const stages::ImageRGBA a = reused.render(c).image, b = fresh.render(c).image;
+            REQUIRE(a.width == w);
+            REQUIRE(a.height == h);
+            CHECK(maxAbsDiff(a, b) == 0.0);
+        }
+    }
+}
