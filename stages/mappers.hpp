@@ -338,17 +338,19 @@ public:
 
 private:
     /// measure() block by block as a brick is read: each block readStrided writes (a slab of
-    /// partDepth() slices of a chunk's part of the brick) is measured by the thread that wrote
-    /// it, right after, from L2, and merged in. A pass over the brick afterwards read it back
-    /// from memory; so did measuring a chunk's whole part (1 MiB written strided): 10.8% of
-    /// the host threads' time in the CUDA 1024^3 first frame on an H200, 7.7% in slabs
-    /// (tools/bench/results/gpu-ooc.json). Blocks cover the brick once, so each
-    /// macrocell's min/max over its blocks is that over the brick (test_staging). Per
-    /// (my, mz) of a block: the min/max of its rows voxel by voxel along x (a loop that
-    /// vectorizes; rows on a cell boundary are read for both cells), then over each cell's
-    /// span of x (cell by cell with a test per voxel was 4.9% of a 512^3 out-of-core first
-    /// frame on one thread, this 3.7%). Non-finite voxels of the owned box (bricks sharing an
-    /// apron count each once) are counted on each row's first visit, while it is in L1.
+    /// partDepth() slices of a chunk's part of the brick) is measured as it is copied (copy():
+    /// each row loaded from the decoded chunk once, stored, and its min/max taken), or, from
+    /// readers that copy themselves, right after (written(), from cache), and merged in. A pass
+    /// over the brick afterwards read it back from memory; so did measuring a chunk's whole
+    /// part (1 MiB written strided): 10.8% of the host threads' time in the CUDA 1024^3 first
+    /// frame on an H200, 7.7% in slabs measured after the copy (tools/bench/results/gpu-ooc.json).
+    /// Blocks cover the brick once, so each macrocell's min/max over its blocks is that over the
+    /// brick (test_staging, also against the definition). Each row of a block goes voxel by
+    /// voxel into the columns of every (my, mz) cell pair holding it (a row on a cell boundary
+    /// belongs to both), then each column reduces over each cell's span of x (cell by cell with
+    /// a test per voxel was 4.9% of a 512^3 out-of-core first frame on one thread, this 3.7%).
+    /// Non-finite voxels of the owned box (bricks sharing an apron count each once) are counted
+    /// as each row passes.
     class RangeSink final : public storage::VolumeSource::BlockSink {
     public:
         RangeSink(const BrickTask& t, const float* base, long strideY, long strideZ, BrickRange& r)

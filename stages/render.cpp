@@ -313,9 +313,10 @@ struct Renderer::State {
         prepareFrames(options.camera.width, options.camera.height);
     }
 
-    /// So, for frames of the renderer's own size (validated above), are what depends on the
-    /// image size alone: the pixel partition, the MapReduce job (its slots and per-pixel
-    /// counts) and the image. Other sizes make theirs in the frame, as before.
+    /// What depends on the frame size alone, made here for the renderer's own size
+    /// (options.camera, validated above) as the caster makes its buffers: the pixel partition,
+    /// the MapReduce job (its slots and per-pixel counts) and the image. A frame of another
+    /// size makes its own.
     void prepareFrames(int W, int H)
     {
         partition = std::make_unique<pipeline::KeyPartition>(std::uint32_t(W), std::uint32_t(H), transport.size(), options.partition);
