@@ -375,12 +375,21 @@ struct PacketJobs {
 /// Free lanes at which marchJobs16 hands finished rays back and takes new ones.
 inline constexpr int kJobsRefill = 4;
 
+/// Rays per voxel column of a brick below which marchJobs16 prefetches corner rows: where
+/// neighbouring rays share few cache lines, the lines a ray reaches are cold (1.3x faster
+/// frames at 512^3 seen whole at 512x512, 0.4 rays a column); where they share many, the
+/// hardware prefetchers and the tile's other rays have them in cache and the prefetches only
+/// cost (5% slower loop at 256^3, 1.7 a column; even at 1.1).
+inline constexpr double kPrefetchRaysPerColumn = 1.2;
+
 /// Marches every job of `jobs` (marchPacket's arithmetic, same bits) sixteen lanes at a time
 /// with AVX-512 (stages/dvr_packet_avx512.cpp): a lane whose ray is done takes the next job,
 /// so lanes stay busy however long each ray runs. Call it only where packetLanes() is 16.
-/// Returns the number of samples evaluated; next/stopped/acc of each job are updated.
+/// prefetch: fetch each lane's corner rows a few samples ahead (see kPrefetchRaysPerColumn;
+/// the same bits either way). Returns the number of samples evaluated; next/stopped/acc of
+/// each job are updated.
 long marchJobs16(PacketJobs& jobs, const hd::SegmentGrid<float>& g, const hd::BrickView& view, const hd::TfTable& tf,
-                 const float* tfPairs, float stopT, const hd::MacroCells& cells);
+                 const float* tfPairs, float stopT, const hd::MacroCells& cells, bool prefetch);
 
 /// Set-up of up to sixteen consecutive pixels of one image row against one brick, done by
 /// setupRow16: which rays the brick takes and their segment range [a, b] of n segments.

@@ -12,8 +12,9 @@
 ///
 /// At 512^3 the volume is far larger than the caches and a brick's lines are cold when a ray
 /// first reaches them: the loop prefetches each lane's corner rows six samples ahead (every
-/// other sample, only lines it has not just prefetched), 1.2x faster frames there and no
-/// slower at 256^3.
+/// other sample, only lines it has not just prefetched), 1.2-1.3x faster frames there. Where
+/// a brick has more rays than voxel columns (256^3 at 512x512) the lines are in cache and
+/// the prefetches cost 5% of the loop: the caller says which (kPrefetchRaysPerColumn).
 ///
 /// setupRow16 does DvrMapper::cast's per-pixel set-up against a brick (count, ownedRange, the
 /// depth and opaque tests) for sixteen pixels of a row, the same float operations per lane;
@@ -73,7 +74,7 @@ inline void transpose8x2(__m512 m[8])
 } // namespace
 
 long marchJobs16(PacketJobs& jobs, const hd::SegmentGrid<float>& g, const hd::BrickView& view, const hd::TfTable& tf,
-                 const float* tfPairs, float stopT, const hd::MacroCells& cells)
+                 const float* tfPairs, float stopT, const hd::MacroCells& cells, bool prefetch)
 {
     const int jobCount = jobs.count;
     // Per-lane ray state; a lane with no job (or a finished one) is set in `done`.
@@ -323,7 +324,7 @@ long marchJobs16(PacketJobs& jobs, const hd::SegmentGrid<float>& g, const hd::Br
                 voxBase = _mm512_mask_mov_epi32(voxBase, moved, nextCell.base);
             }
         }
-        prefetchNow = !prefetchNow;
+        prefetchNow = prefetch && !prefetchNow;
         if (prefetchNow) {
             // At a step of up to half a voxel a sample's cell moves at most one voxel per axis
             // in two samples, and a cell's corners span two: every other sample covers the rows

@@ -4,6 +4,7 @@
 ///        Host compilers only.
 #pragma once
 
+#include <algorithm>
 #include <cstdint>
 #include <vector>
 
@@ -37,6 +38,14 @@ struct BrickTask {
     double nearT = 0;              ///< no ray reaches the brick's box before this distance
 
     std::int64_t footprintPixels() const { return std::int64_t(px1 - px0) * (py1 - py0); }
+    /// Rays through the brick per voxel column of its largest face (footprint pixels over
+    /// that face's voxels; the footprint is a bounding rectangle, so an upper estimate).
+    double raysPerColumn() const
+    {
+        const std::int64_t face = std::max({dataCount[0] * dataCount[1], dataCount[1] * dataCount[2], dataCount[0] * dataCount[2],
+                                            std::int64_t(1)});
+        return double(footprintPixels()) / double(face);
+    }
     template <class T>
     hd::BrickBox<T> box() const
     {

@@ -672,6 +672,7 @@ private:
 #endif
         const bool preintegrated = c.preint.rgba != nullptr;
         [[maybe_unused]] const int lanesWide = packets ? packetLanes() : 0; // 16: marchJobs16
+        [[maybe_unused]] const bool prefetchRows = t.raysPerColumn() < kPrefetchRaysPerColumn;
         tbb::parallel_for(tbb::blocked_range2d<int>(t.py0, t.py1, 8, t.px0, t.px1, 32), [&](const tbb::blocked_range2d<int>& r) {
             std::array<Value, 256> local;
             std::size_t count = 0;
@@ -698,7 +699,7 @@ private:
                     if constexpr (std::is_same_v<Sampler, hd::BrickView>) {
 #  if defined(VX_HAVE_DVR_PACKET16)
                         if (lanesWide == 16) {
-                            samples += marchJobs16(jobs, c.grid, view, c.tf, m_packetTable.data(), c.stopT, cells);
+                            samples += marchJobs16(jobs, c.grid, view, c.tf, m_packetTable.data(), c.stopT, cells, prefetchRows);
                         } else
 #  endif
                         {

@@ -1,8 +1,10 @@
 #include <doctest/doctest.h>
 
+#include <algorithm>
 #include <string>
 #include <unordered_map>
 
+#include "stages/dvr_packet.hpp"
 #include "stages/frame_plan.hpp"
 
 using namespace vx;
@@ -72,4 +74,31 @@ TEST_CASE("the frame plan lists every brick before the bricks behind it on any r
             }
         CHECK(pairs > 100);
     }
+}
+
+TEST_CASE("rays per voxel column follow the image's pixels per voxel")
+{
+    //! The 16-lane loop prefetches where a brick has fewer rays than voxel columns: the
+    //! estimate must follow the footprint (about 16x the pixels at 4x the image) over the largest face.
+    const stages::VolumeGeometry volume{{81, 81, 81}, {1, 1, 1}, {0, 0, 0}};
+    const stages::Bounds bounds = volume.bounds();
+    double total[2] = {0, 0};
+    for (int s = 0; s < 2; ++s) {
+        stages::CameraOptions o;
+        o.width = 70 * (s ? 4 : 1);
+        o.height = 61 * (s ? 4 : 1);
+        const stages::FramePlan plan = stages::planFrame(volume, 32, stages::Camera(bounds, o));
+        REQUIRE(!plan.bricks.empty());
+        for (const stages::BrickTask& t : plan.bricks) {
+            const std::int64_t face = std::max({t.dataCount[0] * t.dataCount[1], t.dataCount[1] * t.dataCount[2], t.dataCount[0] * t.dataCount[2]});
+            CHECK(t.raysPerColumn() == doctest::Approx(double(t.footprintPixels()) / double(face)));
+            // The bit-for-bit packet test (test_render) renders this scene at 70x61, where every
+            // brick prefetches, and at 4x, where none does.
+            CHECK((t.raysPerColumn() < stages::kPrefetchRaysPerColumn) == (s == 0));
+            total[s] += t.raysPerColumn();
+        }
+    }
+    // Footprints are whole pixels rounded outward: at 4x, about 16x the rays (less rounding).
+    CHECK(total[1] > 10 * total[0]);
+    CHECK(total[1] < 16 * total[0]);
 }

@@ -175,13 +175,20 @@ TEST_CASE("eight- and sixteen-lane packets give the scalar loop's image bit for 
     stages::TransferFunction tf = grayRamp();
     tf.opacity = {{0, 0}, {0.2, 0}, {1, 1}};
     const int widest = stages::setPacketLanes(16);
-    for (const auto& [ert, lanes] : {std::pair{1.0, 8}, std::pair{0.95, 8}, std::pair{1.0, 16}, std::pair{0.95, 16}}) {
+    // 70x61: under one ray per voxel column of a 32^3 brick, so sixteen lanes prefetch corner
+    // rows; 4x that (about 3 a column): they do not (stages::kPrefetchRaysPerColumn).
+    struct Case {
+        double ert;
+        int lanes, scale;
+    };
+    for (const auto& [ert, lanes, scale] : {Case{1.0, 8, 1}, Case{0.95, 8, 1}, Case{1.0, 16, 1}, Case{0.95, 16, 1}, Case{0.95, 16, 4}}) {
         if (stages::setPacketLanes(lanes) != lanes) continue; // no AVX-512 here
         CAPTURE(ert);
         CAPTURE(lanes);
+        CAPTURE(scale);
         stages::RenderOptions o;
-        o.camera.width = 70;
-        o.camera.height = 61;
+        o.camera.width = 70 * scale;
+        o.camera.height = 61 * scale;
         o.camera.azimuth = 17;
         o.camera.elevation = -28;
         o.transferFunction = tf;
