@@ -34,6 +34,7 @@
 #pragma once
 
 #include <algorithm>
+#include <array>
 #include <atomic>
 #include <concepts>
 #include <condition_variable>
@@ -49,6 +50,7 @@
 #include <vector>
 
 #include <tbb/flow_graph.h>
+#include <tbb/enumerable_thread_specific.h>
 #include <tbb/parallel_for.h>
 
 #include "pipeline/error.hpp"
@@ -156,7 +158,7 @@ public:
             throw Error("mapreduce: partition has " + std::to_string(partition.ranks()) + " ranks, transport " +
                         std::to_string(transport.size()));
         if (config.batchBytes < sizeof(Value)) throw Error("mapreduce: batch smaller than one value");
-        m_store.reset(partition.ownedCount(transport.rank())); // (its per-key counts: not in the first run)
+        m_store.reset(partition.ownedCount(transport.rank()));
     }
 
     /// Runs one MapReduce over everything source.next() yields. Reusable: slots, batches and
@@ -293,10 +295,14 @@ public:
         const std::uint64_t t2 = trace::nowNs();
 
         // Results of a run that reduced nothing stay identity: skip refilling them (per pixel
-        // at 2048^2 that is 64 MiB a frame when a GPU composites on the device).
-        const bool anyValues = !m_store.batches().empty();
-        if (anyValues || !m_resultsIdentity || out.results.size() != m_partition.ownedCount(me))
-            out.results.assign(m_partition.ownedCount(me), reducer.identity()); // reuses capacity
+        // at 2048^2 that is 64 MiB a frame when a GPU composites on the device). A run that
+        // did reduce resets, range by range, only what it or an earlier run wrote.
+        const bool anyValues = !m_store.empty();
+        const std::size_t owned = m_partition.ownedCount(me);
+        if (out.results.size() != owned || (!anyValues && !m_resultsIdentity)) {
+            out.results.assign(owned, reducer.identity()); // reuses capacity
+            m_rangeReduced.assign(m_store.ranges(), 0);
+        }
         m_resultsIdentity = !anyValues;
         sortAndReduce(reducer, out.results, out.stats);
 
@@ -359,54 +365,59 @@ private:
         g.wait_for_all();
     }
 
-    /// Values received for reduction here: batches as they arrived, with per-key counts
-    /// taken on arrival so the counting sort needs no second counting pass. Batch vectors are
-    /// recycled across runs (fresh large allocations cost a page fault per 4 KiB).
+    /// Values received for reduction here, bucketed on arrival by range of local key index
+    /// (kRangeKeys keys a range) into the arriving thread's own buckets: no atomic or lock per
+    /// value, and the counting sort then runs range by range on data that fits a core's
+    /// caches, over the ranges that received values only. Buckets keep their capacity across
+    /// runs (fresh large allocations cost a page fault per 4 KiB).
     class Store {
     public:
+        static constexpr unsigned kRangeShift = 11;
+        static constexpr std::uint32_t kRangeKeys = 1u << kRangeShift;
+
+        /// Not while values arrive (between runs).
         void reset(std::uint32_t ownedKeys)
         {
-            for (auto& b : m_batches) {
-                b.clear();
-                m_free.push_back(std::move(b));
+            m_keys = ownedKeys;
+            m_ranges = std::max<std::size_t>(1, (std::size_t(ownedKeys) + kRangeKeys - 1) >> kRangeShift);
+            for (Buckets& t : m_threads) {
+                if (t.ranges.size() != m_ranges) t.ranges.resize(m_ranges);
+                for (auto& r : t.ranges) r.clear();
             }
-            m_batches.clear();
-            if (m_counts.size() != ownedKeys) m_counts = std::vector<std::atomic<std::uint32_t>>(ownedKeys);
-            else if (m_dirty) // counts stay zero through a run that received nothing (a GPU reduced on the device)
-                for (auto& c : m_counts) c.store(0, std::memory_order_relaxed);
-            m_dirty = false;
+            m_any.store(false, std::memory_order_relaxed);
         }
         void ingest(std::span<const Value> values, const KeyPartition& partition, int me)
         {
             if (values.empty()) return;
             trace::ScopedSpan span("sort", -1, values.size_bytes());
+            Buckets& t = m_threads.local();
+            if (t.ranges.size() != m_ranges) t.ranges.resize(m_ranges); // a thread new since reset
             for (const Value& v : values) {
                 const Key key = v.key;
                 VX_CHECK(key < partition.numKeys() && partition.owner(key) == me);
-                m_counts[partition.localIndex(key)].fetch_add(1, std::memory_order_relaxed);
+                t.ranges[partition.localIndex(key) >> kRangeShift].push_back(v);
             }
-            std::vector<Value> batch;
-            {
-                std::lock_guard lock(m_mutex);
-                if (!m_free.empty()) {
-                    batch = std::move(m_free.back());
-                    m_free.pop_back();
-                }
-            }
-            batch.assign(values.begin(), values.end());
-            std::lock_guard lock(m_mutex);
-            m_batches.push_back(std::move(batch));
-            m_dirty = true;
+            m_any.store(true, std::memory_order_relaxed);
         }
-        std::vector<std::vector<Value>>& batches() noexcept { return m_batches; }
-        std::vector<std::atomic<std::uint32_t>>& counts() noexcept { return m_counts; }
+        bool empty() const noexcept { return !m_any.load(std::memory_order_relaxed); }
+        std::uint32_t keys() const noexcept { return m_keys; }
+        std::size_t ranges() const noexcept { return m_ranges; }
+        /// Calls f(values) for every bucket of range r (each thread's that received some).
+        template <class F>
+        void forRange(std::size_t r, F&& f) const
+        {
+            for (const Buckets& t : m_threads)
+                if (r < t.ranges.size() && !t.ranges[r].empty()) f(std::span<const Value>(t.ranges[r]));
+        }
 
     private:
-        std::mutex m_mutex;
-        std::vector<std::vector<Value>> m_batches;
-        std::vector<std::vector<Value>> m_free;
-        std::vector<std::atomic<std::uint32_t>> m_counts;
-        bool m_dirty = false; ///< counts hold something (set under m_mutex; read between runs)
+        struct Buckets {
+            std::vector<std::vector<Value>> ranges;
+        };
+        tbb::enumerable_thread_specific<Buckets> m_threads;
+        std::uint32_t m_keys = 0;
+        std::size_t m_ranges = 1;
+        std::atomic<bool> m_any{false};
     };
 
     void route(std::span<const Value> values, std::atomic<std::size_t>& kept, std::atomic<std::size_t>& sent)
@@ -451,47 +462,78 @@ private:
     void sortAndReduce(const Reducer& reducer, std::vector<Result>& results, MapReduceStats& stats)
     {
         const int me = m_transport.rank();
-        auto& counts = m_store.counts();
-        auto& batches = m_store.batches();
-        const std::size_t keys = counts.size();
-        if (batches.empty()) return; // nothing reached this rank (a GPU reduced on the device): results stay identity
+        if (m_store.empty()) return; // nothing reached this rank (a GPU reduced on the device): results stay identity
+        const std::size_t keys = m_store.keys(), ranges = m_store.ranges();
         const std::uint64_t t0 = trace::nowNs();
-        // Counting sort: offsets from the arrival counts, then a parallel scatter.
-        std::vector<std::uint64_t>& offsets = m_offsets;
-        offsets.assign(keys + 1, 0);
-        for (std::size_t k = 0; k < keys; ++k) offsets[k + 1] = offsets[k] + counts[k].load(std::memory_order_relaxed);
+        // Counting sort, range by range: where each range's values go (in range order), then
+        // per range the per-key counts, offsets and scatter, with cursors of its own.
+        std::vector<std::uint64_t>& rangeStart = m_rangeStart;
+        rangeStart.assign(ranges + 1, 0);
+        for (std::size_t r = 0; r < ranges; ++r) {
+            std::uint64_t n = 0;
+            m_store.forRange(r, [&](std::span<const Value> values) { n += values.size(); });
+            rangeStart[r + 1] = rangeStart[r] + n;
+        }
+        const auto emptyRange = [&](std::size_t r) { return rangeStart[r] == rangeStart[r + 1]; };
+        std::vector<std::uint64_t>& offsets = m_offsets; // (set for the keys of non-empty ranges)
+        offsets.resize(keys);
         std::vector<Value>& sorted = m_sorted;
-        sorted.resize(offsets[keys]);
+        sorted.resize(rangeStart[ranges]);
         {
             trace::ScopedSpan span("sort", -1, sorted.size() * sizeof(Value));
-            if (m_cursor.size() != keys) m_cursor = std::vector<std::atomic<std::uint64_t>>(keys);
-            std::vector<std::atomic<std::uint64_t>>& cursor = m_cursor;
-            for (std::size_t k = 0; k < keys; ++k) cursor[k].store(offsets[k], std::memory_order_relaxed);
-            tbb::parallel_for(std::size_t(0), batches.size(), [&](std::size_t b) {
-                for (const Value& v : batches[b])
-                    sorted[cursor[m_partition.localIndex(v.key)].fetch_add(1, std::memory_order_relaxed)] = v;
+            tbb::parallel_for(tbb::blocked_range<std::size_t>(0, ranges, 1), [&](const tbb::blocked_range<std::size_t>& rr) {
+                std::array<std::uint64_t, Store::kRangeKeys> cursor;
+                for (std::size_t r = rr.begin(); r != rr.end(); ++r) {
+                    if (emptyRange(r)) continue;
+                    const std::size_t k0 = r << Store::kRangeShift, n = std::min<std::size_t>(Store::kRangeKeys, keys - k0);
+                    std::fill_n(cursor.begin(), n, 0);
+                    m_store.forRange(r, [&](std::span<const Value> values) {
+                        for (const Value& v : values) ++cursor[m_partition.localIndex(v.key) - k0];
+                    });
+                    std::uint64_t at = rangeStart[r];
+                    for (std::size_t i = 0; i < n; ++i) {
+                        offsets[k0 + i] = at;
+                        const std::uint64_t c = cursor[i];
+                        cursor[i] = at;
+                        at += c;
+                    }
+                    m_store.forRange(r, [&](std::span<const Value> values) {
+                        for (const Value& v : values) sorted[cursor[m_partition.localIndex(v.key) - k0]++] = v;
+                    });
+                }
             });
         }
         const std::uint64_t t1 = trace::nowNs();
         {
             trace::ScopedSpan span("reduce", -1, sorted.size() * sizeof(Value));
-            tbb::parallel_for(tbb::blocked_range<std::size_t>(0, keys, 1024), [&](const tbb::blocked_range<std::size_t>& r) {
-                for (std::size_t k = r.begin(); k != r.end(); ++k) {
-                    const std::span<Value> seg(sorted.data() + offsets[k], sorted.data() + offsets[k + 1]);
-                    if (seg.empty()) continue;
-                    if constexpr (OrderedReducer<Reducer, Value>) {
-                        // Few values per key (one per brick a ray crosses): insertion sort.
-                        for (std::size_t i = 1; i < seg.size(); ++i) {
-                            const Value v = seg[i];
-                            std::size_t j = i;
-                            while (j > 0 && reducer.before(v, seg[j - 1])) {
-                                seg[j] = seg[j - 1];
-                                --j;
-                            }
-                            seg[j] = v;
-                        }
+            tbb::parallel_for(tbb::blocked_range<std::size_t>(0, ranges, 1), [&](const tbb::blocked_range<std::size_t>& rr) {
+                for (std::size_t r = rr.begin(); r != rr.end(); ++r) {
+                    const std::size_t k0 = r << Store::kRangeShift, k1 = std::min<std::size_t>(k0 + Store::kRangeKeys, keys);
+                    if (emptyRange(r)) { // identity, as the results of a range this run did not reach
+                        if (m_rangeReduced[r])
+                            std::fill(results.begin() + std::ptrdiff_t(k0), results.begin() + std::ptrdiff_t(k1), reducer.identity());
+                        m_rangeReduced[r] = 0;
+                        continue;
                     }
-                    reducer.reduce(m_partition.keyAt(me, std::uint32_t(k)), seg, results[k]);
+                    m_rangeReduced[r] = 1;
+                    for (std::size_t k = k0; k != k1; ++k) {
+                        const std::span<Value> seg(sorted.data() + offsets[k], sorted.data() + (k + 1 < k1 ? offsets[k + 1] : rangeStart[r + 1]));
+                        results[k] = reducer.identity();
+                        if (seg.empty()) continue;
+                        if constexpr (OrderedReducer<Reducer, Value>) {
+                            // Few values per key (one per brick a ray crosses): insertion sort.
+                            for (std::size_t i = 1; i < seg.size(); ++i) {
+                                const Value v = seg[i];
+                                std::size_t j = i;
+                                while (j > 0 && reducer.before(v, seg[j - 1])) {
+                                    seg[j] = seg[j - 1];
+                                    --j;
+                                }
+                                seg[j] = v;
+                            }
+                        }
+                        reducer.reduce(m_partition.keyAt(me, std::uint32_t(k)), seg, results[k]);
+                    }
                 }
             });
         }
@@ -509,8 +551,9 @@ private:
     MapReduceOutput<Result> m_output;
     bool m_resultsIdentity = false; ///< m_output.results hold identity only
     std::vector<Value> m_sorted;
-    std::vector<std::uint64_t> m_offsets;
-    std::vector<std::atomic<std::uint64_t>> m_cursor;
+    std::vector<std::uint64_t> m_offsets;      ///< first sorted position of each key
+    std::vector<std::uint64_t> m_rangeStart;   ///< first sorted position of each key range (and the end)
+    std::vector<unsigned char> m_rangeReduced; ///< per key range: results hold more than identity
     std::atomic<std::size_t> m_sentBytes{0};
     std::atomic<std::size_t> m_sentBatches{0};
 

@@ -243,6 +243,44 @@ TEST_CASE("a mapper that emits more than it declared is stopped")
     CHECK_THROWS_AS(mr.run(source, mapper, CountReducer{}), vx::Error);
 }
 
+namespace {
+
+/// Item i emits one value for each key k in [lo, hi) with k % 16 == i.
+struct KeySpanMapper {
+    using Value = Numbered;
+    std::uint32_t lo = 0, hi = 0;
+    std::size_t maxValues(const ShuffledSource::Item&) const { return (hi - lo) / 16 + 1; }
+    void map(const ShuffledSource::Item& item, const ShuffledSource::Slot&, pl::Emitter<Numbered>& out)
+    {
+        for (std::uint32_t k = lo; k < hi; ++k)
+            if (k % 16 == std::uint32_t(item.index)) out.emit(Numbered{k, 0});
+    }
+};
+
+} // namespace
+
+TEST_CASE("a run reaching fewer keys than the run before leaves identity where it did not reach")
+{
+    //! The store sorts by ranges of keys (2048 a range) and resets only ranges that had values:
+    //! 100x100 keys (five ranges), runs over shrinking, moving, empty and whole key spans.
+    pl::LocalTransport transport;
+    const pl::KeyPartition partition(100, 100, 1);
+    KeySpanMapper mapper;
+    pl::MapReduce<ShuffledSource, KeySpanMapper, CountReducer> mr({4, 0, 1 << 20}, partition, transport);
+    for (const auto& [lo, hi] : {std::pair{0u, 10000u}, std::pair{0u, 3000u}, std::pair{7000u, 9000u}, std::pair{0u, 0u},
+                                 std::pair{2047u, 2049u}, std::pair{0u, 10000u}}) {
+        CAPTURE(lo);
+        CAPTURE(hi);
+        ShuffledSource source;
+        mapper.lo = lo, mapper.hi = hi;
+        const auto& out = mr.run(source, mapper, CountReducer{});
+        REQUIRE(out.results.size() == 10000);
+        std::size_t wrong = 0;
+        for (std::uint32_t k = 0; k < 10000; ++k) wrong += out.results[k] != ((k >= lo && k < hi) ? 1u : 0u);
+        CHECK(wrong == 0);
+    }
+}
+
 TEST_CASE("runs are repeatable on one MapReduce object")
 {
     //! Slots persist across frames; a second run starts from a clean store.
