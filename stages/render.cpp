@@ -632,7 +632,9 @@ RenderResult Renderer::render(const CameraOptions& cameraOptions)
     if (m->options.mode == RenderMode::Dvr && m->options.skipEmpty && !m->useCuda) source.setOcclusion(&ctx);
     MapperCounters counters;
     if (m->transport.rank() == 0) // the GPU's composite covers every pixel
-        result.image = m->frameImage(W, H, m->useCuda && m->reduceOnGpu && m->options.mode == RenderMode::Dvr);
+        // DVR overwrites every pixel (the GPU's composite, or stitch: every key has a result,
+        // identity where no fragment arrived); MIP's stitch writes only pixels with a hit.
+        result.image = m->frameImage(W, H, m->options.mode == RenderMode::Dvr);
     float* pixels = result.image.rgba.data();
     const TransferTable& table = *m->table;
     const auto stitchDvr = [&](pipeline::Key key, const PixelRgba& p) {

@@ -283,7 +283,8 @@ TEST_CASE("setupRow16 takes the rays and segment ranges of the scalar set-up")
 TEST_CASE("a recycled frame image gives the same next frame as a fresh one")
 {
     //! Renderer::recycle hands the last image back to be filled again: nothing of the old frame
-    //! may show through (MIP and DVR leave uncovered pixels untouched, so the image is cleared).
+    //! may show through (MIP leaves uncovered pixels untouched, so its image is cleared; DVR
+    //! writes every pixel, identity where no fragment arrived, and is not cleared).
     const auto volume = test::MemoryVolume::constant({9, 9, 9}, 0.7f);
     for (const auto mode : {stages::RenderMode::Dvr, stages::RenderMode::Mip}) {
         CAPTURE(int(mode));
