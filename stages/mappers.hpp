@@ -793,9 +793,10 @@ private:
                 } else if (!packets) {
                     lane.stopped = hd::marchDvr(ray, grid, n, a, b, view, c.tf, c.invUnit, c.stopT, lane.acc, samples, &cells);
                 } else {
-                    // hd::marchDvr in three parts: first segment, interior (packets), last.
+                    // hd::marchDvr in three parts: first segment (unless a whole step:
+                    // interior then), interior (packets), last.
                     lane.next = a;
-                    if (a == 0) {
+                    if (a == 0 && !grid.fullFirstSegment(n)) {
                         ++samples;
                         if (hd::dvrEndSegment(ray, c.grid, n, 0, view, c.tf, c.invUnit, c.stopT, lane.acc)) lane.stopped = 0;
                         lane.next = 1;

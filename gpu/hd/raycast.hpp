@@ -11,7 +11,9 @@
 /// - DVR samples each segment at its midpoint and weights it by its true length:
 ///   a = 1 - (1 - a_tf)^(len / unit). Interior segments have len = dt exactly, the first and
 ///   last their partial lengths, so a homogeneous medium composites to 1 - (1 - a)^(L / unit)
-///   for any step. MIP takes the segment boundaries (0, first, first + dt, ..., L) as points,
+///   for any step. Without jitter the first segment is dt long too (first = dt) and is
+///   sampled as an interior one (fullFirstSegment), at the same point, with the table's
+///   step opacity. MIP takes the segment boundaries (0, first, first + dt, ..., L) as points,
 ///   so a voxel at a whole number of steps from the entry face is sampled exactly.
 /// - A brick owns the sample points that fall in its half-open box [lo, hi) (closed on the
 ///   volume's far faces), tested on the clamped sample position itself, so every sample is
@@ -129,6 +131,10 @@ template <class T>
 struct SegmentGrid {
     T dt;    ///< step in world units
     T first; ///< end of segment 0, in (0, dt]; dt unless jittered
+
+    /// Whether segment 0 of a ray of n segments is a whole step: then it is marched as an
+    /// interior segment (its midpoint first - dt / 2 = dt / 2 exactly), not as an end one.
+    VX_HD_INLINE bool fullFirstSegment(int n) const { return n > 1 && first == dt; }
 
     /// Number of segments on a ray of length L (0 for L <= 0).
     VX_HD_INLINE int count(T L) const
@@ -370,7 +376,9 @@ struct MacroCells {
 ///
 /// The two end segments of the ray (partial lengths, opacity from pow) are peeled off the
 /// loop; interior segments are exactly dt long, sampled at first + (i - 1/2) dt, and lie
-/// between two owned samples, hence inside the brick: no clamping, no branches on i.
+/// between two owned samples, hence inside the brick: no clamping, no branches on i. A first
+/// segment of a whole step is interior (SegmentGrid::fullFirstSegment): its sample, at
+/// dt / 2 from the entry face, is owned like any other.
 /// One end segment k (0 or n - 1) of a ray: the sample at its midpoint, weighted by its true
 /// length. Updates acc (premultiplied rgb, transmittance); returns true when the ray stops.
 template <class T, class Sampler, class Classifier>
@@ -407,7 +415,7 @@ VX_HD_INLINE int marchDvr(const RaySetup<T>& ray, const SegmentGrid<T>& grid, in
     int stopped = -1;
     int i = a;
     long evaluated = 0;
-    if (i == 0 && i <= b) {
+    if (i == 0 && i <= b && !g.fullFirstSegment(n)) {
         ++evaluated;
         if (dvrEndSegment(r, g, n, 0, sample, tf, invUnit, stopT, out)) stopped = 0;
         ++i;

@@ -239,7 +239,7 @@ TEST_CASE("a CUDA renderer gives frames of other sizes than its own what fresh r
             o.brickSize = 16;
             pipeline::LocalTransport t;
             stages::Renderer reused(volume, o, t);
-            for (const auto [w, h] : {std::pair{64, 40}, {40, 64}, {64, 40}, {96, 96}}) {
+            for (const auto& [w, h] : {std::pair{64, 40}, {40, 64}, {64, 40}, {96, 96}}) {
                 CAPTURE(w);
                 CAPTURE(h);
                 stages::RenderOptions own = o;

@@ -325,7 +325,7 @@ TEST_CASE("a renderer gives frames of other sizes than its own what fresh render
         o.brickSize = 8;
         pipeline::LocalTransport t;
         stages::Renderer reused(volume, o, t);
-        for (const auto [w, h] : {std::pair{29, 17}, {17, 29}, {29, 17}, {8, 8}}) {
+        for (const auto& [w, h] : {std::pair{29, 17}, {17, 29}, {29, 17}, {8, 8}}) {
             CAPTURE(w);
             CAPTURE(h);
             stages::CameraOptions c = o.camera;
