@@ -377,8 +377,10 @@ struct MacroCells {
 /// The two end segments of the ray (partial lengths, opacity from pow) are peeled off the
 /// loop; interior segments are exactly dt long, sampled at first + (i - 1/2) dt, and lie
 /// between two owned samples, hence inside the brick: no clamping, no branches on i. A first
-/// segment of a whole step is interior (SegmentGrid::fullFirstSegment): its sample, at
-/// dt / 2 from the entry face, is owned like any other.
+/// segment of a whole step is interior too (SegmentGrid::fullFirstSegment): its sample lies
+/// dt / 2 inside the entry face, owned by the brick whose box holds it (tested, as for every
+/// segment, on the clamped position); unclamped, a ray grazing the entry face can put it a
+/// rounding error outside, where the sampler's clamped cell extrapolates by that error.
 /// One end segment k (0 or n - 1) of a ray: the sample at its midpoint, weighted by its true
 /// length. Updates acc (premultiplied rgb, transmittance); returns true when the ray stops.
 template <class T, class Sampler, class Classifier>
