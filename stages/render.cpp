@@ -586,11 +586,7 @@ RenderResult Renderer::render(const CameraOptions& cameraOptions)
             x0 = std::min(x0, t.px0), x1 = std::max(x1, t.px1), y0 = std::min(y0, t.py0), y1 = std::max(y1, t.py1);
         const hd::RayGen<float> gen = camera.rayGen<float>();
         tbb::parallel_for(y0, std::max(y0, y1), [&](int y) {
-            for (int x = x0; x < x1; ++x) {
-                hd::Vec3f o, d;
-                gen.ray(x, y, o, d);
-                hd::setupRay(o, d, ctx.volume, m->rays[std::size_t(y) * std::size_t(W) + std::size_t(x)]);
-            }
+            setupRayRow(gen, ctx.volume, y, x0, x1, m->rays.data() + std::size_t(y) * std::size_t(W));
         });
         ctx.rays = m->rays.data();
     }

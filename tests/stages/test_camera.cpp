@@ -1,7 +1,9 @@
 #include <doctest/doctest.h>
 
 #include <cmath>
+#include <cstring>
 #include <initializer_list>
+#include <vector>
 
 #include "stages/camera.hpp"
 
@@ -77,4 +79,55 @@ TEST_CASE("zoom narrows the view")
     c1.project({10, 20, 15}, x1, y1);
     c2.project({10, 20, 15}, x2, y2);
     CHECK(std::abs(x2 - 256) > std::abs(x1 - 256) * 1.9);
+}
+
+TEST_CASE("a row's ray set-up gives the scalar RayGen::ray + setupRay bits")
+{
+    //! setupRayRow does eight rays at a time (AVX2): every field of every ray that meets the
+    //! volume, and the miss (length 0) of every other, must equal the scalar pair's. Views
+    //! from outside, inside, along an axis (flat directions) and parallel, rows partly and
+    //! wholly off the volume, row spans not a multiple of eight.
+    const stages::Bounds bounds{{-2, 1, 0.5}, {61, 40, 77}};
+    const hd::VolumeFrame<float> vf{{-2, 1, 0.5f}, {1, 1, 0.5f}, {63, 39, 38.25f}}; // spacing (1, 1, 2)
+    struct View {
+        double azimuth, elevation, dolly, zoom;
+        bool parallel;
+    };
+    long hits = 0, misses = 0;
+    for (const View v : {View{0, 0, 1, 1, false}, View{33, -21, 1, 1.3, false}, View{90, 0, 1, 1, false}, View{0, 90, 1, 1, false},
+                         View{-140, 35, 5, 1, false}, View{0, 0, 1, 1, true}, View{47, 12, 1, 0.7, true}, View{12, 0, 1, 3, false}}) {
+        CAPTURE(v.azimuth);
+        CAPTURE(v.elevation);
+        CAPTURE(v.parallel);
+        stages::CameraOptions o;
+        o.width = 101;
+        o.height = 67;
+        o.azimuth = v.azimuth, o.elevation = v.elevation, o.dolly = v.dolly, o.zoom = v.zoom, o.parallel = v.parallel;
+        const auto gen = stages::Camera(bounds, o).rayGen<float>();
+        std::vector<hd::RaySetup<float>> row(std::size_t(o.width));
+        for (int y = 0; y < o.height; ++y) {
+            const int x0 = y % 5, x1 = o.width - y % 3;
+            stages::setupRayRow(gen, vf, y, x0, x1, row.data());
+            for (int x = x0; x < x1; ++x) {
+                hd::Vec3f org, dir;
+                gen.ray(x, y, org, dir);
+                hd::RaySetup<float> want{};
+                const bool hit = hd::setupRay(org, dir, vf, want);
+                const hd::RaySetup<float>& got = row[std::size_t(x)];
+                if (!hit) {
+                    ++misses;
+                    CHECK(got.length == 0.0f);
+                    continue;
+                }
+                ++hits;
+                const float* a = &got.enter.x;
+                const float* b = &want.enter.x;
+                int same = 0;
+                for (int i = 0; i < 14; ++i) same += std::memcmp(a + i, b + i, sizeof(float)) == 0;
+                CHECK(same == 14);
+            }
+        }
+    }
+    CHECK(hits > 20000);
+    CHECK(misses > 1000);
 }
