@@ -126,23 +126,22 @@ void setupRayRow(const hd::RayGen<float>& gen, const hd::VolumeFrame<float>& vf,
             t1 = _mm256_blendv_ps(nt1, t1, flat);
         }
         const __m256 hit = _mm256_andnot_ps(miss, _mm256_cmp_ps(t1, t0, _CMP_GT_OQ));
-        alignas(32) float f[14][8];
+        alignas(32) float f[11][8];
         for (int a = 0; a < 3; ++a) {
             _mm256_store_ps(f[a], _mm256_add_ps(ov[a], _mm256_mul_ps(dv[a], t0)));
             _mm256_store_ps(f[3 + a], dv[a]);
             _mm256_store_ps(f[6 + a], invDir[a]);
-            _mm256_store_ps(f[9 + a], bc(vf.extent[a]));
         }
-        _mm256_store_ps(f[12], t0);
-        _mm256_store_ps(f[13], _mm256_and_ps(hit, _mm256_sub_ps(t1, t0)));
+        _mm256_store_ps(f[9], t0);
+        _mm256_store_ps(f[10], _mm256_and_ps(hit, _mm256_sub_ps(t1, t0)));
         for (int l = 0; l < 8; ++l) {
             hd::RaySetup<float>& r = rays[x + l];
             r.enter = {f[0][l], f[1][l], f[2][l]};
             r.dir = {f[3][l], f[4][l], f[5][l]};
             r.invDir = {f[6][l], f[7][l], f[8][l]};
-            r.extent = {f[9][l], f[10][l], f[11][l]};
-            r.tEnter = f[12][l];
-            r.length = f[13][l];
+            r.extent = vf.extent;
+            r.tEnter = f[9][l];
+            r.length = f[10][l];
         }
     }
 #endif
