@@ -405,13 +405,8 @@ private:
     private:
         static constexpr float kInf = std::numeric_limits<float>::infinity();
 
-        /// Min/max of a row's finite voxels into lo/hi voxel by voxel, copying it from src to
-        /// dst on the way (kCopy; else src is dst); returns its non-finite voxels. The row is
-        /// loaded once and stored once: written as a plain loop, GCC turned the copy into a
-        /// memmove call and the rest into masked stores, and the fused pass took longer than the
-        /// copy and the measure apart (AVX2 here; the loop below does the same elsewhere).
-        template <bool kCopy>
-        static std::int64_t row(const float* src, float* dst, std::size_t w, float* __restrict lo, float* __restrict hi)
+        /// Min/max of a row's finite voxels into lo/hi voxel by voxel; returns its non-finite voxels.
+        static std::int64_t row(const float* src, std::size_t w, float* __restrict lo, float* __restrict hi)
         {
             std::size_t x = 0;
             std::int64_t bad = 0;
@@ -422,7 +417,6 @@ private:
             __m256i badLanes = _mm256_setzero_si256();
             for (; x + 8 <= w; x += 8) {
                 const __m256 v = _mm256_loadu_ps(src + x);
-                if constexpr (kCopy) _mm256_storeu_ps(dst + x, v);
                 const __m256 finite = _mm256_cmp_ps(_mm256_and_ps(v, magnitude), largest, _CMP_LE_OQ); // false for NaN, +-inf
                 // (min/max return their second operand on ties, as the loop below keeps lo/hi)
                 _mm256_storeu_ps(lo + x, _mm256_min_ps(_mm256_blendv_ps(inf, v, finite), _mm256_loadu_ps(lo + x)));
@@ -435,7 +429,6 @@ private:
 #endif
             for (; x < w; ++x) {
                 const float v = src[x];
-                if constexpr (kCopy) dst[x] = v;
                 const bool finite = std::fabs(v) <= std::numeric_limits<float>::max();
                 const float l = lo[x], h = hi[x];
                 lo[x] = finite && v < l ? v : l;
@@ -443,6 +436,69 @@ private:
                 bad += !finite;
             }
             return bad;
+        }
+
+        /// lo/hi (w floats each): the voxel-wise min/max over rows[0, n), each row loaded once and
+        /// copied to copies[i] where given; false when a voxel is not finite (lo/hi are then not
+        /// the ranges: min/max pass NaN over and let infinities in). Sixteen columns stay in
+        /// registers over the rows, so each voxel costs one load and one store, as in a copy
+        /// (row() by row, three of each: the fused pass ran at half a copy's speed).
+        static bool finiteColumns(const float* const* rows, float* const* copies, int n, std::size_t w, float* lo, float* hi)
+        {
+            std::size_t x = 0;
+            bool finite = true;
+#if defined(__AVX2__)
+            const __m256 inf = _mm256_set1_ps(kInf), negInf = _mm256_set1_ps(-kInf);
+            __m256 nan = _mm256_setzero_ps();
+            for (; x + 32 <= w; x += 32) {
+                __m256 l0 = inf, l1 = inf, l2 = inf, l3 = inf, h0 = negInf, h1 = negInf, h2 = negInf, h3 = negInf;
+                for (int i = 0; i < n; ++i) {
+                    const float* s = rows[i] + x;
+                    const __m256 v0 = _mm256_loadu_ps(s), v1 = _mm256_loadu_ps(s + 8), v2 = _mm256_loadu_ps(s + 16), v3 = _mm256_loadu_ps(s + 24);
+                    if (float* d = copies[i]) {
+                        _mm256_storeu_ps(d + x, v0);
+                        _mm256_storeu_ps(d + x + 8, v1);
+                        _mm256_storeu_ps(d + x + 16, v2);
+                        _mm256_storeu_ps(d + x + 24, v3);
+                    }
+                    // (min(v, l) is l on ties and for NaN v, as the loop below)
+                    l0 = _mm256_min_ps(v0, l0), l1 = _mm256_min_ps(v1, l1), l2 = _mm256_min_ps(v2, l2), l3 = _mm256_min_ps(v3, l3);
+                    h0 = _mm256_max_ps(v0, h0), h1 = _mm256_max_ps(v1, h1), h2 = _mm256_max_ps(v2, h2), h3 = _mm256_max_ps(v3, h3);
+                    nan = _mm256_or_ps(nan, _mm256_or_ps(_mm256_cmp_ps(v0, v1, _CMP_UNORD_Q), _mm256_cmp_ps(v2, v3, _CMP_UNORD_Q)));
+                }
+                _mm256_storeu_ps(lo + x, l0), _mm256_storeu_ps(lo + x + 8, l1), _mm256_storeu_ps(lo + x + 16, l2), _mm256_storeu_ps(lo + x + 24, l3);
+                _mm256_storeu_ps(hi + x, h0), _mm256_storeu_ps(hi + x + 8, h1), _mm256_storeu_ps(hi + x + 16, h2), _mm256_storeu_ps(hi + x + 24, h3);
+                // (an infinity shows in the columns)
+                const __m256 lows = _mm256_min_ps(_mm256_min_ps(l0, l1), _mm256_min_ps(l2, l3));
+                const __m256 highs = _mm256_max_ps(_mm256_max_ps(h0, h1), _mm256_max_ps(h2, h3));
+                nan = _mm256_or_ps(nan, _mm256_or_ps(_mm256_cmp_ps(lows, negInf, _CMP_EQ_OQ), _mm256_cmp_ps(highs, inf, _CMP_EQ_OQ)));
+            }
+            for (; x + 8 <= w; x += 8) {
+                __m256 l = inf, h = negInf;
+                for (int i = 0; i < n; ++i) {
+                    const __m256 v = _mm256_loadu_ps(rows[i] + x);
+                    if (float* d = copies[i]) _mm256_storeu_ps(d + x, v);
+                    l = _mm256_min_ps(v, l), h = _mm256_max_ps(v, h);
+                    nan = _mm256_or_ps(nan, _mm256_cmp_ps(v, v, _CMP_UNORD_Q));
+                }
+                _mm256_storeu_ps(lo + x, l), _mm256_storeu_ps(hi + x, h);
+                nan = _mm256_or_ps(nan, _mm256_or_ps(_mm256_cmp_ps(l, negInf, _CMP_EQ_OQ), _mm256_cmp_ps(h, inf, _CMP_EQ_OQ)));
+            }
+            finite = _mm256_movemask_ps(nan) == 0;
+#endif
+            for (; x < w; ++x) {
+                float l = kInf, h = -kInf;
+                for (int i = 0; i < n; ++i) {
+                    const float v = rows[i][x];
+                    if (copies[i]) copies[i][x] = v;
+                    l = v < l ? v : l;
+                    h = v > h ? v : h;
+                    finite &= v == v;
+                }
+                lo[x] = l, hi[x] = h;
+                finite &= l != -kInf && h != kInf;
+            }
+            return finite;
         }
         static std::int64_t nonFinite(const float* v, std::int64_t from, std::int64_t to)
         {
@@ -468,42 +524,36 @@ private:
             const std::size_t w = std::size_t(to[0] - from[0]);
             thread_local std::vector<float> columns, part;
             columns.resize(std::size_t(ny) * std::size_t(nz) * 2 * w);
-            for (std::size_t i = 0; i < columns.size(); i += 2 * w) {
-                std::fill(columns.begin() + std::ptrdiff_t(i), columns.begin() + std::ptrdiff_t(i + w), kInf);
-                std::fill(columns.begin() + std::ptrdiff_t(i + w), columns.begin() + std::ptrdiff_t(i + 2 * w), -kInf);
-            }
             part.resize(std::size_t(nx) * std::size_t(ny) * std::size_t(nz) * 2);
-            const bool countBad = m_t.level == 0;
-            const std::int64_t ownX0 = std::max(m_own0[0], from[0]), ownX1 = std::max(ownX0, std::min(m_own1[0], to[0]));
             std::int64_t bad = 0;
-            // The cells of an axis holding voxel v: v / M and, on a boundary, the one before.
-            const auto cellsOf = [](std::int64_t v, int cells, int first, int (&out)[2]) {
-                int n = 0;
-                const int m = int(v / kMacroCell);
-                if (m < cells) out[n++] = m - first;
-                if (v % kMacroCell == 0 && m > 0) out[n++] = m - 1 - first;
-                return n;
-            };
-            for (std::int64_t z = from[2]; z < to[2]; ++z) {
-                int zc[2];
-                const int nzc = cellsOf(z, m_r.mz, z0, zc);
-                for (std::int64_t y = from[1]; y < to[1]; ++y) {
-                    int yc[2];
-                    const int nyc = cellsOf(y, m_r.my, y0, yc);
-                    float* d = dst + (z - from[2]) * dstZ + (y - from[1]) * dstY;
-                    std::int64_t rowBad = 0;
-                    for (int i = 0; i < nzc; ++i)
-                        for (int j = 0; j < nyc; ++j) {
-                            float* lo = &columns[(std::size_t(zc[i]) * std::size_t(ny) + std::size_t(yc[j])) * 2 * w];
-                            const bool first = i == 0 && j == 0;
-                            if (first && src) rowBad = row<true>(src + (z - from[2]) * srcZ + (y - from[1]) * srcY, d, w, lo, lo + w);
-                            else if (first) rowBad = row<false>(d, d, w, lo, lo + w);
-                            else row<false>(d, d, w, lo, lo + w);
+            // Cell pair by cell pair, the rows of each pair's columns in registers (copied on
+            // their first pair); a block holding a non-finite voxel is measured again below,
+            // from dst, row by row with the exclusions and counts (rare: NaN-free data never).
+            bool finite = true;
+            for (int mz = z0; mz <= z1; ++mz)
+                for (int my = y0; my <= y1; ++my) {
+                    const float* rows[(kMacroCell + 1) * (kMacroCell + 1)];
+                    float* copies[(kMacroCell + 1) * (kMacroCell + 1)];
+                    int n = 0;
+                    const std::int64_t za = std::max(from[2], std::int64_t(mz) * kMacroCell), zb = std::min(to[2] - 1, cellEnd(mz, c[2]));
+                    const std::int64_t ya = std::max(from[1], std::int64_t(my) * kMacroCell), yb = std::min(to[1] - 1, cellEnd(my, c[1]));
+                    for (std::int64_t z = za; z <= zb; ++z)
+                        for (std::int64_t y = ya; y <= yb; ++y) {
+                            float* d = dst + (z - from[2]) * dstZ + (y - from[1]) * dstY;
+                            // A row on a cell boundary is copied with the pair before it.
+                            const bool first = !(z == std::int64_t(mz) * kMacroCell && mz > 0) && !(y == std::int64_t(my) * kMacroCell && my > 0);
+                            rows[n] = src ? src + (z - from[2]) * srcZ + (y - from[1]) * srcY : d;
+                            copies[n++] = src && first ? d : nullptr;
                         }
-                    // Non-finite voxels of the owned box only (bricks sharing an apron count each once).
-                    if (countBad && rowBad > 0 && y >= m_own0[1] && y < m_own1[1] && z >= m_own0[2] && z < m_own1[2])
-                        bad += rowBad - nonFinite(d, 0, ownX0 - from[0]) - nonFinite(d, ownX1 - from[0], to[0] - from[0]);
+                    float* lo = &columns[(std::size_t(mz - z0) * std::size_t(ny) + std::size_t(my - y0)) * 2 * w];
+                    finite &= finiteColumns(rows, copies, n, w, lo, lo + w);
                 }
+            if (!finite) {
+                for (std::size_t i = 0; i < columns.size(); i += 2 * w) {
+                    std::fill(columns.begin() + std::ptrdiff_t(i), columns.begin() + std::ptrdiff_t(i + w), kInf);
+                    std::fill(columns.begin() + std::ptrdiff_t(i + w), columns.begin() + std::ptrdiff_t(i + 2 * w), -kInf);
+                }
+                bad = measureRows(from, to, z0, ny, y0, w, columns, dst, dstY, dstZ);
             }
             for (int mz = z0; mz <= z1; ++mz)
                 for (int my = y0; my <= y1; ++my) {
@@ -533,6 +583,44 @@ private:
                     }
                 }
         }
+        /// The columns of block [from, to) (cells from z0, y0; ny of them along y) from dst, row by
+        /// row, each voxel tested: non-finite voxels are left out of the ranges and, in the owned
+        /// box at level 0, counted (returned).
+        std::int64_t measureRows(const storage::Index3& from, const storage::Index3& to, int z0, int ny, int y0, std::size_t w,
+                                 std::vector<float>& columns, const float* dst, std::int64_t dstY, std::int64_t dstZ) const
+        {
+            const bool countBad = m_t.level == 0;
+            const std::int64_t ownX0 = std::max(m_own0[0], from[0]), ownX1 = std::max(ownX0, std::min(m_own1[0], to[0]));
+            std::int64_t bad = 0;
+            // The cells of an axis holding voxel v: v / M and, on a boundary, the one before.
+            const auto cellsOf = [](std::int64_t v, int cells, int first, int (&out)[2]) {
+                int n = 0;
+                const int m = int(v / kMacroCell);
+                if (m < cells) out[n++] = m - first;
+                if (v % kMacroCell == 0 && m > 0) out[n++] = m - 1 - first;
+                return n;
+            };
+            for (std::int64_t z = from[2]; z < to[2]; ++z) {
+                int zc[2];
+                const int nzc = cellsOf(z, m_r.mz, z0, zc);
+                for (std::int64_t y = from[1]; y < to[1]; ++y) {
+                    int yc[2];
+                    const int nyc = cellsOf(y, m_r.my, y0, yc);
+                    const float* d = dst + (z - from[2]) * dstZ + (y - from[1]) * dstY;
+                    std::int64_t rowBad = 0;
+                    for (int i = 0; i < nzc; ++i)
+                        for (int j = 0; j < nyc; ++j) {
+                            float* lo = &columns[(std::size_t(zc[i]) * std::size_t(ny) + std::size_t(yc[j])) * 2 * w];
+                            rowBad = row(d, w, lo, lo + w);
+                        }
+                    // Non-finite voxels of the owned box only (bricks sharing an apron count each once).
+                    if (countBad && rowBad > 0 && y >= m_own0[1] && y < m_own1[1] && z >= m_own0[2] && z < m_own1[2])
+                        bad += rowBad - nonFinite(d, 0, ownX0 - from[0]) - nonFinite(d, ownX1 - from[0], to[0] - from[0]);
+                }
+            }
+            return bad;
+        }
+
         static int cellCount(std::int64_t n) { return int(std::max<std::int64_t>(1, (n - 1 + kMacroCell - 1) / kMacroCell)); }
         /// Last voxel of macrocell m along an axis of n voxels (measure()'s spans).
         static std::int64_t cellEnd(int m, std::int64_t n) { return std::min<std::int64_t>(std::int64_t(m) * kMacroCell + kMacroCell, n - 1); }
