@@ -345,12 +345,13 @@ private:
     /// part (1 MiB written strided): 10.8% of the host threads' time in the CUDA 1024^3 first
     /// frame on an H200, 7.7% in slabs measured after the copy (tools/bench/results/gpu-ooc.json).
     /// Blocks cover the brick once, so each macrocell's min/max over its blocks is that over the
-    /// brick (test_staging, also against the definition). Each row of a block goes voxel by
-    /// voxel into the columns of every (my, mz) cell pair holding it (a row on a cell boundary
-    /// belongs to both), then each column reduces over each cell's span of x (cell by cell with
-    /// a test per voxel was 4.9% of a 512^3 out-of-core first frame on one thread, this 3.7%).
-    /// Non-finite voxels of the owned box (bricks sharing an apron count each once) are counted
-    /// as each row passes.
+    /// brick (test_staging, also against the definition). The rows of each (my, mz) cell pair
+    /// of a block (a row on a cell boundary belongs to both sides) reduce voxel-wise into its
+    /// columns held in registers (finiteColumns; copied on the first pair holding them), then
+    /// each column reduces over each cell's span of x. Min/max alone let infinities in and pass
+    /// NaN over, so a block holding a non-finite voxel is measured again from dst row by row
+    /// (measureRows), each voxel tested and those of the owned box counted (bricks sharing an
+    /// apron count each once).
     class RangeSink final : public storage::VolumeSource::BlockSink {
     public:
         RangeSink(const BrickTask& t, const float* base, long strideY, long strideZ, BrickRange& r)
