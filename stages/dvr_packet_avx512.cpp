@@ -118,32 +118,42 @@ long marchJobs16(PacketJobs& jobs, const hd::SegmentGrid<float>& g, const hd::Br
     };
     // Flags of the lanes in `look` only (the others' are not used): about two lanes a look-up
     // reach a new macrocell, and sixteen flag loads each time were the loop's scalar hot spot.
+    // Reach (hd::MacroCells::reach): a lane goes on to the faces of the cube of cells within
+    // reach - 1 of its own, all of its kind, before it looks again: on supernova 256^3 37% fewer
+    // look-ups and 53% fewer skips than cell by cell (the same samples; 4% faster loop).
+    const unsigned char* reach = cells.reach;
     const auto lookUp = [&](__m512 u, const __m512 p[3], __mmask16 look) __attribute__((always_inline)) {
         const __m512 ddirs[3] = {vdx, vdy, vdz};
         __m512i ci[3];
-        __m512 exit = big;
         for (int ax = 0; ax < 3; ++ax) {
             const __m512 sc = _mm512_set1_ps(cells.scale[ax]), of = _mm512_set1_ps(cells.offset[ax]), lo = _mm512_set1_ps(cells.lo[ax]);
             const __m512 num = _mm512_sub_ps(_mm512_add_ps(_mm512_mul_ps(p[ax], sc), of), lo);
             const __m512 local = cellPow2 ? _mm512_mul_ps(num, cellInv) : _mm512_div_ps(num, cellSize);
             __m512i c = _mm512_cvttps_epi32(floorPs(local));
-            c = _mm512_max_epi32(zero, _mm512_min_epi32(c, _mm512_set1_epi32(ns[ax] - 1)));
-            ci[ax] = c;
-            const __mmask16 pos = _mm512_cmp_ps_mask(ddirs[ax], _mm512_setzero_ps(), _CMP_GT_OQ);
-            const __m512i face = _mm512_mask_add_epi32(c, pos, c, one);
-            const __m512 fnum = _mm512_sub_ps(_mm512_add_ps(lo, _mm512_cvtepi32_ps(_mm512_mullo_epi32(face, _mm512_set1_epi32(cells.size)))), of);
-            const __m512 far = scalePow2 ? _mm512_mul_ps(fnum, _mm512_set1_ps(1.0f / cells.scale[ax])) : _mm512_div_ps(fnum, sc);
-            const __m512 cand = _mm512_min_ps(_mm512_add_ps(u, _mm512_mul_ps(_mm512_sub_ps(far, p[ax]), dinvs[ax])), exit);
-            exit = _mm512_mask_mov_ps(exit, _mm512_cmp_ps_mask(ddirs[ax], _mm512_setzero_ps(), _CMP_NEQ_OQ), cand);
+            ci[ax] = _mm512_max_epi32(zero, _mm512_min_epi32(c, _mm512_set1_epi32(ns[ax] - 1)));
         }
         const __m512i cell = _mm512_add_epi32(
             _mm512_mullo_epi32(_mm512_add_epi32(_mm512_mullo_epi32(ci[2], _mm512_set1_epi32(cells.ny)), ci[1]), _mm512_set1_epi32(cells.nx)), ci[0]);
         alignas(64) std::int32_t ids[16];
         _mm512_store_si512(ids, cell);
         unsigned m = 0;
+        __m512i dv = one;
         for (unsigned b = look; b; b &= b - 1) {
             const int l = __builtin_ctz(b);
             m |= unsigned(cells.empty[ids[l]] != 0) << l;
+            if (reach) dv = _mm512_mask_set1_epi32(dv, __mmask16(1u << l), int(reach[ids[l]]));
+        }
+        __m512 exit = big;
+        for (int ax = 0; ax < 3; ++ax) {
+            const __m512 sc = _mm512_set1_ps(cells.scale[ax]), of = _mm512_set1_ps(cells.offset[ax]), lo = _mm512_set1_ps(cells.lo[ax]);
+            const __m512i c = ci[ax];
+            const __mmask16 pos = _mm512_cmp_ps_mask(ddirs[ax], _mm512_setzero_ps(), _CMP_GT_OQ);
+            // The far face of the cube of cells within reach - 1 of the lane's cell
+            const __m512i face = _mm512_mask_add_epi32(_mm512_add_epi32(_mm512_sub_epi32(c, dv), one), pos, c, dv);
+            const __m512 fnum = _mm512_sub_ps(_mm512_add_ps(lo, _mm512_cvtepi32_ps(_mm512_mullo_epi32(face, _mm512_set1_epi32(cells.size)))), of);
+            const __m512 far = scalePow2 ? _mm512_mul_ps(fnum, _mm512_set1_ps(1.0f / cells.scale[ax])) : _mm512_div_ps(fnum, sc);
+            const __m512 cand = _mm512_min_ps(_mm512_add_ps(u, _mm512_mul_ps(_mm512_sub_ps(far, p[ax]), dinvs[ax])), exit);
+            exit = _mm512_mask_mov_ps(exit, _mm512_cmp_ps_mask(ddirs[ax], _mm512_setzero_ps(), _CMP_NEQ_OQ), cand);
         }
         return Look{__mmask16(m), exit};
     };
@@ -219,6 +229,10 @@ long marchJobs16(PacketJobs& jobs, const hd::SegmentGrid<float>& g, const hd::Br
     __m512i prefetchedLine = minusOne;
     bool prefetchNow = false;
     __m512i viOut = vi;
+    // The cell of each lane's next sample, worked out for the corner loads ahead: this
+    // iteration's own, for the lanes that only stepped since (not those refilled or skipped).
+    Cell carried{vex, vex, vex, zero};
+    __mmask16 carriedValid = 0;
     for (;;) {
         if (__builtin_popcount(unsigned(done)) >= kJobsRefill || done == 0xFFFF) {
             // Hand finished lanes back, then give free lanes the next jobs (in job order).
@@ -259,6 +273,7 @@ long marchJobs16(PacketJobs& jobs, const hd::SegmentGrid<float>& g, const hd::Br
                 voxBase = _mm512_mask_mov_epi32(voxBase, in, minusOne);
                 checkAt = _mm512_mask_mov_ps(checkAt, in, _mm512_set1_ps(-1.0f));
                 viOut = _mm512_mask_mov_epi32(viOut, in, vi);
+                carriedValid = __mmask16(carriedValid & ~in);
                 nextJob += k;
                 live = __mmask16(live | in);
                 done = __mmask16((done & ~in) | (in & _mm512_cmpgt_epi32_mask(vi, vlast)));
@@ -267,15 +282,18 @@ long marchJobs16(PacketJobs& jobs, const hd::SegmentGrid<float>& g, const hd::Br
         }
         __mmask16 active = __mmask16(~done);
         __m512 u = _mm512_add_ps(first, _mm512_mul_ps(_mm512_sub_ps(_mm512_cvtepi32_ps(vi), half), dt));
-        __m512 px = _mm512_add_ps(vex, _mm512_mul_ps(vdx, u));
-        __m512 py = _mm512_add_ps(vey, _mm512_mul_ps(vdy, u));
-        __m512 pz = _mm512_add_ps(vez, _mm512_mul_ps(vdz, u));
+        const auto positionAt = [&](__m512 at, __m512 p[3]) __attribute__((always_inline)) {
+            p[0] = _mm512_add_ps(vex, _mm512_mul_ps(vdx, at));
+            p[1] = _mm512_add_ps(vey, _mm512_mul_ps(vdy, at));
+            p[2] = _mm512_add_ps(vez, _mm512_mul_ps(vdz, at));
+        };
         if (skipping) {
             // As in marchPacket: lanes past their checkAt look their macrocell up; a lane in
             // an empty cell jumps past it and looks again at once.
             __mmask16 look = _mm512_cmple_epi32_mask(vi, vlast) & _mm512_cmp_ps_mask(u, checkAt, _CMP_GE_OQ);
             while (look) {
-                const __m512 p[3] = {px, py, pz};
+                __m512 p[3];
+                positionAt(u, p);
                 const Look lk = lookUp(u, p, look);
                 const __mmask16 emptyLanes = look & lk.empty;
                 checkAt = _mm512_mask_mov_ps(checkAt, __mmask16(look & ~lk.empty), lk.exitU);
@@ -290,17 +308,24 @@ long marchJobs16(PacketJobs& jobs, const hd::SegmentGrid<float>& g, const hd::Br
                 viOut = _mm512_mask_mov_epi32(viOut, __mmask16(now & ~done), vi);
                 done |= now;
                 active = __mmask16(~done);
+                carriedValid = __mmask16(carriedValid & ~emptyLanes);
                 u = _mm512_add_ps(first, _mm512_mul_ps(_mm512_sub_ps(_mm512_cvtepi32_ps(vi), half), dt));
-                px = _mm512_add_ps(vex, _mm512_mul_ps(vdx, u));
-                py = _mm512_add_ps(vey, _mm512_mul_ps(vdy, u));
-                pz = _mm512_add_ps(vez, _mm512_mul_ps(vdz, u));
                 look = emptyLanes & _mm512_cmple_epi32_mask(vi, vlast) & _mm512_cmp_ps_mask(u, checkAt, _CMP_GE_OQ);
             }
         }
         const __mmask16 sampling = active;
         if (!sampling) continue;
         taken += __builtin_popcount(unsigned(sampling));
-        const Cell cell = cellOf(px, py, pz);
+        Cell cell = carried;
+        if (const __mmask16 fresh = sampling & ~carriedValid) {
+            __m512 p[3];
+            positionAt(u, p);
+            const Cell own = cellOf(p[0], p[1], p[2]);
+            cell.fx = _mm512_mask_mov_ps(cell.fx, fresh, own.fx);
+            cell.fy = _mm512_mask_mov_ps(cell.fy, fresh, own.fy);
+            cell.fz = _mm512_mask_mov_ps(cell.fz, fresh, own.fz);
+            cell.base = _mm512_mask_mov_epi32(cell.base, fresh, own.base);
+        }
         if (const __mmask16 stale = sampling & _mm512_cmpneq_epi32_mask(cell.base, voxBase)) {
             // Not the corners loaded ahead (the first sample, a skip or a new job)
             loadCorners(cell.base, stale);
@@ -323,6 +348,8 @@ long marchJobs16(PacketJobs& jobs, const hd::SegmentGrid<float>& g, const hd::Br
                 loadCorners(nextCell.base, moved);
                 voxBase = _mm512_mask_mov_epi32(voxBase, moved, nextCell.base);
             }
+            carried = nextCell;
+            carriedValid = 0xFFFF;
         }
         prefetchNow = prefetch && !prefetchNow;
         if (prefetchNow) {

@@ -88,6 +88,46 @@ inline constexpr std::uint64_t kFrontNone = packFront(0, 1.0f);
 /// Macrocell edge in voxel cells for empty-space skipping inside a brick.
 inline constexpr int kMacroCell = 8;
 
+/// hd::MacroCells::reach of a grid of nx * ny * nz flags (x fastest): each cell's Chebyshev
+/// distance in cells to the nearest cell whose flag differs, capped at 255 (a grid all of one
+/// kind gets the cap). Two chamfer passes over the 26 neighbours give the chessboard distance
+/// exactly; one pass each for the distance to an empty and to a non-empty cell.
+inline void macrocellReach(const unsigned char* empty, int nx, int ny, int nz, unsigned char* reach)
+{
+    const std::size_t n = std::size_t(nx) * std::size_t(ny) * std::size_t(nz);
+    thread_local std::vector<unsigned char> toOther;
+    toOther.resize(2 * n);
+    unsigned char* d[2] = {toOther.data(), toOther.data() + n}; // [0]: to a non-empty cell, [1]: to an empty one
+    for (std::size_t i = 0; i < n; ++i) {
+        d[0][i] = empty[i] ? 255 : 0;
+        d[1][i] = empty[i] ? 0 : 255;
+    }
+    const auto at = [&](int x, int y, int z) { return (std::size_t(z) * std::size_t(ny) + std::size_t(y)) * std::size_t(nx) + std::size_t(x); };
+    for (unsigned char* dist : d) {
+        for (int pass = 0; pass < 2; ++pass) {
+            const int s = pass == 0 ? 1 : -1; // forward: the 13 neighbours before a cell; backward: after
+            for (int zi = 0; zi < nz; ++zi)
+                for (int yi = 0; yi < ny; ++yi)
+                    for (int xi = 0; xi < nx; ++xi) {
+                        const int x = pass == 0 ? xi : nx - 1 - xi, y = pass == 0 ? yi : ny - 1 - yi, z = pass == 0 ? zi : nz - 1 - zi;
+                        unsigned char& c = dist[at(x, y, z)];
+                        if (c == 0) continue;
+                        int best = c;
+                        for (int dz = -1; dz <= 0; ++dz)
+                            for (int dy = -1; dy <= 1; ++dy)
+                                for (int dx = -1; dx <= 1; ++dx) {
+                                    if (dz == 0 && (dy > 0 || (dy == 0 && dx >= 0))) continue; // not before the cell
+                                    const int qx = x + s * dx, qy = y + s * dy, qz = z + s * dz;
+                                    if (qx < 0 || qy < 0 || qz < 0 || qx >= nx || qy >= ny || qz >= nz) continue;
+                                    best = std::min(best, dist[at(qx, qy, qz)] + 1);
+                                }
+                        c = static_cast<unsigned char>(std::min(best, 255));
+                    }
+        }
+    }
+    for (std::size_t i = 0; i < n; ++i) reach[i] = empty[i] ? d[0][i] : d[1][i];
+}
+
 /// Finite value ranges of each brick and of its macrocells, kept across frames (bricks do
 /// not change, the transfer function may).
 struct BrickRange {
@@ -732,6 +772,12 @@ public:
         // macrocell skipping then (see hd::marchDvrPreintegrated); whole bricks still are.
         const bool cellSkip = emptyCount && m_ctx.skipEmpty && m_ctx.preint.rgba == nullptr;
         hd::MacroCells cells{cellSkip ? empty.data() : nullptr, range.mx, range.my, range.mz, kMacroCell, view.lo};
+        std::vector<unsigned char> reach;
+        if (cellSkip) {
+            reach.resize(empty.size());
+            macrocellReach(empty.data(), range.mx, range.my, range.mz, reach.data());
+            cells.reach = reach.data();
+        }
         if (t.level == 0) {
             cast(t, view, cells, out);
             return;

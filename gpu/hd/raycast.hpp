@@ -346,6 +346,11 @@ struct MacroCells {
     int size;                   ///< voxel cells per macrocell edge
     Vec3f lo;                   ///< data-space position of the grid's corner (the brick's data origin)
     Vec3f scale{1, 1, 1}, offset{0, 0, 0}; ///< level-0 index -> data space (see ScaledView)
+    /// Optional, per cell: its Chebyshev distance in cells (>= 1) to the nearest cell of the
+    /// other kind (empty or not) in the grid, so that a ray may go on to the faces of the cube
+    /// of cells within reach - 1 before it looks again (the CPU's 16-lane loop; emptyAt and
+    /// the other loops take one cell at a time). nullptr: 1 everywhere.
+    const unsigned char* reach = nullptr;
 
     /// Flag of the cell holding p, and the ray offset u at which the ray (through p at u)
     /// leaves that cell.

@@ -11,6 +11,7 @@
 #include "render_helpers.hpp"
 #include "pipeline/transport.hpp"
 #include "stages/dvr_packet.hpp"
+#include "stages/mappers.hpp"
 #include "stages/render.hpp"
 
 using namespace vx;
@@ -165,6 +166,43 @@ TEST_CASE("empty-space skipping changes no pixel")
         CHECK(maxAbsDiff(skipped.image, all) == 0.0);
         if (brick == 16) CHECK(skipped.stats.bricksEmpty > 0);
     }
+}
+
+TEST_CASE("macrocell reach is the chessboard distance to the nearest cell of the other kind")
+{
+    //! The 16-lane loop goes on to the faces of the cube of cells within reach - 1 before it
+    //! looks again: a reach one too long skips samples of non-empty cells (the packet test
+    //! below fails then). Two chamfer passes against the definition, on grids of other shapes.
+    std::uint32_t seed = 7;
+    int longest = 0;
+    const auto random = [&] { return seed = seed * 1664525u + 1013904223u; };
+    for (const auto& [nx, ny, nz, fill] : {std::array<int, 4>{8, 8, 8, 30}, {5, 3, 9, 70}, {1, 6, 4, 50}, {7, 7, 1, 10}, {9, 2, 2, 95}}) {
+        CAPTURE(nx);
+        CAPTURE(ny);
+        CAPTURE(nz);
+        const std::size_t n = std::size_t(nx) * std::size_t(ny) * std::size_t(nz);
+        std::vector<unsigned char> empty(n), reach(n);
+        int wrong = 0;
+        for (int round = 0; round < 20; ++round) {
+            for (auto& e : empty) e = random() % 100 < std::uint32_t(fill) ? 1 : 0;
+            stages::macrocellReach(empty.data(), nx, ny, nz, reach.data());
+            for (int z = 0; z < nz; ++z)
+                for (int y = 0; y < ny; ++y)
+                    for (int x = 0; x < nx; ++x) {
+                        const std::size_t i = (std::size_t(z) * std::size_t(ny) + std::size_t(y)) * std::size_t(nx) + std::size_t(x);
+                        int expect = 255;
+                        for (int qz = 0; qz < nz; ++qz)
+                            for (int qy = 0; qy < ny; ++qy)
+                                for (int qx = 0; qx < nx; ++qx)
+                                    if (empty[(std::size_t(qz) * std::size_t(ny) + std::size_t(qy)) * std::size_t(nx) + std::size_t(qx)] != empty[i])
+                                        expect = std::min(expect, std::max({std::abs(qx - x), std::abs(qy - y), std::abs(qz - z)}));
+                        wrong += int(reach[i]) != expect;
+                        longest = std::max(longest, expect == 255 ? 0 : expect);
+                    }
+        }
+        CHECK(wrong == 0);
+    }
+    CHECK(longest >= 3); // the grids reach past the neighbouring cells
 }
 
 TEST_CASE("eight- and sixteen-lane packets give the scalar loop's image bit for bit")
