@@ -142,6 +142,11 @@ struct BrickRange {
     std::vector<unsigned char> emptyCells;
     std::size_t emptyCellCount = 0;
     bool cellsKnown = false;
+    /// CPU backend: the macrocell flags under cpuCellsTable (the renderer's transfer table) and
+    /// their reach, kept across frames; written by the brick's mapper (one a frame) as it casts.
+    mutable std::vector<unsigned char> cpuEmptyCells, cpuCellReach;
+    mutable std::size_t cpuEmptyCellCount = 0;
+    mutable const void* cpuCellsTable = nullptr;
 };
 
 /// One brick's voxels (owned box plus apron) as float32, x fastest, and their finite range.
@@ -759,25 +764,28 @@ public:
         }
         m_counters.bricksCast.fetch_add(1, std::memory_order_relaxed);
         const hd::BrickView view = brickView(t, slot);
-        // This frame's transfer function decides which macrocells are empty.
+        // The transfer function decides which macrocells are empty (worked out once a brick:
+        // the flags and their reach were 1-2% of a resident frame).
         const BrickRange& range = *slot.range;
-        std::vector<unsigned char> empty(range.macroLoHi.size() / 2);
-        std::size_t emptyCount = 0;
-        for (std::size_t i = 0; i < empty.size(); ++i) {
-            const float lo = range.macroLoHi[2 * i], hi = range.macroLoHi[2 * i + 1];
-            empty[i] = !(lo <= hi) || !m_ctx.table->anyAlpha(lo, hi);
-            emptyCount += empty[i];
+        std::vector<unsigned char>& empty = range.cpuEmptyCells;
+        if (range.cpuCellsTable != m_ctx.table || empty.size() != range.macroLoHi.size() / 2) {
+            empty.resize(range.macroLoHi.size() / 2);
+            std::size_t emptyCount = 0;
+            for (std::size_t i = 0; i < empty.size(); ++i) {
+                const float lo = range.macroLoHi[2 * i], hi = range.macroLoHi[2 * i + 1];
+                empty[i] = !(lo <= hi) || !m_ctx.table->anyAlpha(lo, hi);
+                emptyCount += empty[i];
+            }
+            range.cpuEmptyCellCount = emptyCount;
+            range.cpuCellReach.resize(empty.size());
+            if (emptyCount) macrocellReach(empty.data(), range.mx, range.my, range.mz, range.cpuCellReach.data());
+            range.cpuCellsTable = m_ctx.table;
         }
         // Pre-integrated segments read values up to half a step outside their macrocell: no
         // macrocell skipping then (see hd::marchDvrPreintegrated); whole bricks still are.
-        const bool cellSkip = emptyCount && m_ctx.skipEmpty && m_ctx.preint.rgba == nullptr;
+        const bool cellSkip = range.cpuEmptyCellCount && m_ctx.skipEmpty && m_ctx.preint.rgba == nullptr;
         hd::MacroCells cells{cellSkip ? empty.data() : nullptr, range.mx, range.my, range.mz, kMacroCell, view.lo};
-        std::vector<unsigned char> reach;
-        if (cellSkip) {
-            reach.resize(empty.size());
-            macrocellReach(empty.data(), range.mx, range.my, range.mz, reach.data());
-            cells.reach = reach.data();
-        }
+        if (cellSkip) cells.reach = range.cpuCellReach.data();
         if (t.level == 0) {
             cast(t, view, cells, out);
             return;
