@@ -31,7 +31,7 @@ struct Call {
 int main(int argc, char** argv)
 {
     if (argc < 2) {
-        std::fprintf(stderr, "usage: %s CAPTURE [ROUNDS]   (NOCELLS=1: no macrocell skipping, NOPREFETCH=1)\n", argv[0]);
+        std::fprintf(stderr, "usage: %s CAPTURE [ROUNDS]   (NOCELLS=1: no macrocell skipping, NOREACH=1: cell by cell, NOPREFETCH=1)\n", argv[0]);
         return 2;
     }
     std::FILE* f = std::fopen(argv[1], "rb");
@@ -75,7 +75,12 @@ int main(int argc, char** argv)
             get(&c->jobs, sizeof c->jobs), get(&c->grid, sizeof c->grid), get(&c->view, sizeof c->view);
             get(&c->stopT, 4), get(&c->cells, sizeof c->cells), get(&c->prefetch, 4);
             c->view.data = bricks.at(c->view.data).data();
-            if (c->cells.empty) c->cells.empty = std::getenv("NOCELLS") ? nullptr : flags.at(c->cells.empty).data();
+            if (c->cells.empty) {
+                const std::vector<unsigned char>& v = flags.at(c->cells.empty);
+                const std::size_t n = std::size_t(c->cells.nx) * std::size_t(c->cells.ny) * std::size_t(c->cells.nz);
+                c->cells.empty = std::getenv("NOCELLS") ? nullptr : v.data();
+                c->cells.reach = c->cells.empty && v.size() == 2 * n && !std::getenv("NOREACH") ? v.data() + n : nullptr;
+            }
             if (std::getenv("NOPREFETCH")) c->prefetch = 0;
             calls.push_back(std::move(c));
         } else {
