@@ -484,12 +484,17 @@ void setupRow16(const hd::RaySetup<float>* rays, const std::atomic<float>* opaqu
     // hd::ownedRange: the candidate interval.
     const float eps = 1e-3f;
     __m512 ua = zero, ub = L;
+    // Every ray that meets the volume has its frame's extent (hd::setupRay), and invDir is
+    // 1 / dir where dir is not 0 (the only lanes that use it): one broadcast and a division
+    // instead of two gathers an axis (gathers were most of this function's time).
+    const hd::RaySetup<float>& anyRay = rays[__builtin_ctz(unsigned(m))];
+    const float extent[3] = {anyRay.extent.x, anyRay.extent.y, anyRay.extent.z}; // (members: no shared inline function here)
     for (int a = 0; a < 3; ++a) {
         const std::size_t o = sizeof(float) * std::size_t(a);
         r.enter[a] = field(offsetof(hd::RaySetup<float>, enter) + o);
         r.dir[a] = field(offsetof(hd::RaySetup<float>, dir) + o);
-        r.extent[a] = field(offsetof(hd::RaySetup<float>, extent) + o);
-        const __m512 inv = field(offsetof(hd::RaySetup<float>, invDir) + o);
+        r.extent[a] = _mm512_set1_ps(extent[a]);
+        const __m512 inv = _mm512_div_ps(_mm512_set1_ps(1.0f), r.dir[a]);
         const __m512 lo = _mm512_set1_ps(box.lo[a] - eps), hi = _mm512_set1_ps(box.hi[a] + eps);
         const __mmask16 flat = _mm512_mask_cmp_ps_mask(m, r.dir[a], zero, _CMP_EQ_OQ);
         if (flat) {
