@@ -252,19 +252,7 @@ private:
         d.nearT = float(t.nearT);
         // (pre-integrated segments reach into neighbouring cells: no macrocell skipping, as on the CPU)
         if (m_mode == RenderMode::Dvr && m_ctx.skipEmpty && m_ctx.preint.rgba == nullptr) {
-            // This frame's transfer function decides which macrocells are empty (DvrMapper);
-            // it is the renderer's for its lifetime, so the flags are worked out once.
-            if (!r.cellsKnown) {
-                const std::size_t cells = r.macroLoHi.size() / 2;
-                r.emptyCells.resize(cells);
-                r.emptyCellCount = 0;
-                for (std::size_t i = 0; i < cells; ++i) {
-                    const float lo = r.macroLoHi[2 * i], hi = r.macroLoHi[2 * i + 1];
-                    r.emptyCells[i] = !(lo <= hi) || !m_ctx.anyOpacity(lo, hi);
-                    r.emptyCellCount += r.emptyCells[i];
-                }
-                r.cellsKnown = true;
-            }
+            knowCells(m_ctx, r, false); // (as DvrMapper; no reach: the kernel looks cell by cell)
             if (r.emptyCellCount > 0) { // else nothing to skip: the plain loop is faster
                 flags.insert(flags.end(), r.emptyCells.begin(), r.emptyCells.end());
                 d.cells[0] = r.mx, d.cells[1] = r.my, d.cells[2] = r.mz;

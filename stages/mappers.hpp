@@ -137,17 +137,35 @@ struct BrickRange {
     int mx = 0, my = 0, mz = 0;       ///< macrocells per axis
     std::vector<float> macroLoHi;     ///< per macrocell (x fastest): lo, hi (+inf, -inf if no finite voxel)
     std::int64_t nonFinite = 0;       ///< NaN/Inf voxels the brick owns (level 0; each voxel has one owner)
-    /// CUDA backend: macrocell flags under the renderer's transfer function (fixed for its
-    /// lifetime), kept so that resident frames do not recompute them.
-    std::vector<unsigned char> emptyCells;
+    /// Macrocell flags under the renderer's transfer function (fixed for its lifetime) and,
+    /// for the CPU's 16-lane loop, their reach: worked out once a brick (knowCells), so that
+    /// resident frames do not recompute them.
+    std::vector<unsigned char> emptyCells, cellReach;
     std::size_t emptyCellCount = 0;
     bool cellsKnown = false;
-    /// CPU backend: the macrocell flags under cpuCellsTable (the renderer's transfer table) and
-    /// their reach, kept across frames; written by the brick's mapper (one a frame) as it casts.
-    mutable std::vector<unsigned char> cpuEmptyCells, cpuCellReach;
-    mutable std::size_t cpuEmptyCellCount = 0;
-    mutable const void* cpuCellsTable = nullptr;
 };
+
+/// r's macrocell flags under ctx's transfer function, the first time only; with reach also
+/// their reach where any cell is empty (the CUDA loop takes none: a 128^3 brick's 4096 cells
+/// would be transformed for nothing). Called by the brick's own mapper (one a frame).
+inline void knowCells(const FrameContext& ctx, BrickRange& r, bool reach)
+{
+    if (!r.cellsKnown) {
+        const std::size_t cells = r.macroLoHi.size() / 2;
+        r.emptyCells.resize(cells);
+        r.emptyCellCount = 0;
+        for (std::size_t i = 0; i < cells; ++i) {
+            const float lo = r.macroLoHi[2 * i], hi = r.macroLoHi[2 * i + 1];
+            r.emptyCells[i] = !(lo <= hi) || !ctx.anyOpacity(lo, hi);
+            r.emptyCellCount += r.emptyCells[i];
+        }
+        r.cellsKnown = true;
+    }
+    if (reach && r.emptyCellCount > 0 && r.cellReach.size() != r.emptyCells.size()) {
+        r.cellReach.resize(r.emptyCells.size());
+        macrocellReach(r.emptyCells.data(), r.mx, r.my, r.mz, r.cellReach.data());
+    }
+}
 
 /// One brick's voxels (owned box plus apron) as float32, x fastest, and their finite range.
 /// base points either into `voxels` (assembled from the file) or into the brick cache.
@@ -158,7 +176,7 @@ struct BrickSlot {
     long strideY = 0, strideZ = 0;
     float lo = 0, hi = 0;
     bool anyFinite = false;
-    const BrickRange* range = nullptr; ///< the brick's cached ranges (macrocells included)
+    BrickRange* range = nullptr; ///< the brick's cached ranges (macrocells included)
     bool occluded = false;             ///< not read: everything behind terminated rays
 };
 
@@ -765,27 +783,15 @@ public:
         m_counters.bricksCast.fetch_add(1, std::memory_order_relaxed);
         const hd::BrickView view = brickView(t, slot);
         // The transfer function decides which macrocells are empty (worked out once a brick:
-        // the flags and their reach were 1-2% of a resident frame).
-        const BrickRange& range = *slot.range;
-        std::vector<unsigned char>& empty = range.cpuEmptyCells;
-        if (range.cpuCellsTable != m_ctx.table || empty.size() != range.macroLoHi.size() / 2) {
-            empty.resize(range.macroLoHi.size() / 2);
-            std::size_t emptyCount = 0;
-            for (std::size_t i = 0; i < empty.size(); ++i) {
-                const float lo = range.macroLoHi[2 * i], hi = range.macroLoHi[2 * i + 1];
-                empty[i] = !(lo <= hi) || !m_ctx.table->anyAlpha(lo, hi);
-                emptyCount += empty[i];
-            }
-            range.cpuEmptyCellCount = emptyCount;
-            range.cpuCellReach.resize(empty.size());
-            if (emptyCount) macrocellReach(empty.data(), range.mx, range.my, range.mz, range.cpuCellReach.data());
-            range.cpuCellsTable = m_ctx.table;
-        }
-        // Pre-integrated segments read values up to half a step outside their macrocell: no
-        // macrocell skipping then (see hd::marchDvrPreintegrated); whole bricks still are.
-        const bool cellSkip = range.cpuEmptyCellCount && m_ctx.skipEmpty && m_ctx.preint.rgba == nullptr;
-        hd::MacroCells cells{cellSkip ? empty.data() : nullptr, range.mx, range.my, range.mz, kMacroCell, view.lo};
-        if (cellSkip) cells.reach = range.cpuCellReach.data();
+        // the flags and their reach were 1-2% of a resident frame). Pre-integrated segments
+        // read values up to half a step outside their macrocell: no macrocell skipping then
+        // (see hd::marchDvrPreintegrated); whole bricks still are.
+        BrickRange& range = *slot.range;
+        const bool skipping = m_ctx.skipEmpty && m_ctx.preint.rgba == nullptr;
+        if (skipping) knowCells(m_ctx, range, true);
+        const bool cellSkip = skipping && range.emptyCellCount > 0;
+        hd::MacroCells cells{cellSkip ? range.emptyCells.data() : nullptr, range.mx, range.my, range.mz, kMacroCell, view.lo};
+        if (cellSkip) cells.reach = range.cellReach.data();
         if (t.level == 0) {
             cast(t, view, cells, out);
             return;
