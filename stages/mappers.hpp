@@ -143,6 +143,9 @@ struct BrickRange {
     std::vector<unsigned char> emptyCells, cellReach;
     std::size_t emptyCellCount = 0;
     bool cellsKnown = false;
+    /// The box of macrocells that are not empty, [lo, hi] per axis (with cellsKnown and any
+    /// such cell): outside it every sample adds exactly nothing (clippedBox).
+    std::array<int, 3> occupiedLo{}, occupiedHi{};
 };
 
 /// r's macrocell flags under ctx's transfer function, the first time only; with reach also
@@ -154,10 +157,20 @@ inline void knowCells(const FrameContext& ctx, BrickRange& r, bool reach)
         const std::size_t cells = r.macroLoHi.size() / 2;
         r.emptyCells.resize(cells);
         r.emptyCellCount = 0;
+        r.occupiedLo = {r.mx, r.my, r.mz};
+        r.occupiedHi = {-1, -1, -1};
         for (std::size_t i = 0; i < cells; ++i) {
             const float lo = r.macroLoHi[2 * i], hi = r.macroLoHi[2 * i + 1];
             r.emptyCells[i] = !(lo <= hi) || !ctx.anyOpacity(lo, hi);
             r.emptyCellCount += r.emptyCells[i];
+            if (!r.emptyCells[i]) {
+                const int c[3] = {int(i % std::size_t(r.mx)), int(i / std::size_t(r.mx) % std::size_t(r.my)),
+                                  int(i / (std::size_t(r.mx) * std::size_t(r.my)))};
+                for (int a = 0; a < 3; ++a) {
+                    r.occupiedLo[a] = std::min(r.occupiedLo[a], c[a]);
+                    r.occupiedHi[a] = std::max(r.occupiedHi[a], c[a]);
+                }
+            }
         }
         r.cellsKnown = true;
     }
@@ -165,6 +178,35 @@ inline void knowCells(const FrameContext& ctx, BrickRange& r, bool reach)
         r.cellReach.resize(r.emptyCells.size());
         macrocellReach(r.emptyCells.data(), r.mx, r.my, r.mz, r.cellReach.data());
     }
+}
+
+/// The part of a level-0 brick's owned box where a sample can have opacity: the box cut to
+/// the faces of its occupied macrocells (r.occupiedLo/Hi, cells over the data view from lo),
+/// plus a margin. Every sample it drops lies in an empty cell at least the margin away from
+/// any other, so it would add exactly nothing (the margin covers the rounding between the
+/// ownership test's positions and the march's). A ray that meets only the cut-away part is
+/// not set up at all: on supernova 256^3 the eight corner bricks hold opacity in a 16^3
+/// corner of 64^3, the edge bricks in 40 x 40 x 64. Ownership stays exclusive: the cut box
+/// owns a subset of what the brick does.
+inline hd::BrickBox<float> clippedBox(const hd::BrickBox<float>& box, const BrickRange& r, const hd::Vec3f& lo)
+{
+    hd::BrickBox<float> c = box;
+    const int n[3] = {r.mx, r.my, r.mz};
+    const auto margin = [](float at) { return 1.0f / 64.0f + std::fabs(at) * 0x1p-16f; };
+    for (int a = 0; a < 3; ++a) {
+        if (r.occupiedLo[a] > 0) {
+            const float face = lo[a] + float(kMacroCell * r.occupiedLo[a]);
+            c.lo[a] = std::max(box.lo[a], face - margin(face));
+        }
+        if (r.occupiedHi[a] < n[a] - 1) {
+            const float face = lo[a] + float(kMacroCell * (r.occupiedHi[a] + 1));
+            if (face + margin(face) < box.hi[a]) {
+                c.hi[a] = face + margin(face);
+                c.closedHi &= ~(1 << a);
+            }
+        }
+    }
+    return c;
 }
 
 /// One brick's voxels (owned box plus apron) as float32, x fastest, and their finite range.
@@ -793,7 +835,8 @@ public:
         hd::MacroCells cells{cellSkip ? range.emptyCells.data() : nullptr, range.mx, range.my, range.mz, kMacroCell, view.lo};
         if (cellSkip) cells.reach = range.cellReach.data();
         if (t.level == 0) {
-            cast(t, view, cells, out);
+            const hd::BrickBox<float> box = t.box<float>();
+            cast(t, cellSkip ? clippedBox(box, range, view.lo) : box, view, cells, out);
             return;
         }
         hd::ScaledView scaled{view, {}, {}, {}};
@@ -801,14 +844,15 @@ public:
         scaled.extent = {float(t.levelDims[0] - 1), float(t.levelDims[1] - 1), float(t.levelDims[2] - 1)};
         cells.scale = scaled.scale;
         cells.offset = scaled.offset;
-        cast(t, scaled, cells, out);
+        cast(t, t.box<float>(), scaled, cells, out);
     }
 
 private:
+    /// Casts the rays through box (the brick's owned box, or the part of it clippedBox leaves).
     template <class Sampler>
-    void cast(const BrickTask& t, const Sampler& view, const hd::MacroCells& cells, pipeline::Emitter<Value>& out)
+    void cast(const BrickTask& t, const hd::BrickBox<float>& box, const Sampler& view, const hd::MacroCells& cells,
+              pipeline::Emitter<Value>& out)
     {
-        const hd::BrickBox<float> box = t.box<float>();
         const FrameContext& c = m_ctx;
         // Half a step of margin keeps the cheap depth test conservative under rounding.
         const float nearT = float(t.nearT) - 0.5f * c.grid.dt;

@@ -168,6 +168,52 @@ TEST_CASE("empty-space skipping changes no pixel")
     }
 }
 
+TEST_CASE("cutting a brick to its occupied macrocells changes no pixel")
+{
+    //! clippedBox casts only the part of a brick between its occupied macrocells' faces. Bright
+    //! voxels one voxel inside such faces (cells cover 8c..8c+8) put opacity right at the cut:
+    //! a box cut one voxel short on either side drops pixels of them, so the image would differ
+    //! from the one without skipping (and without cutting).
+    const storage::Index3 dims{65, 65, 65};
+    std::vector<float> values(std::size_t(dims[0] * dims[1] * dims[2]), 0.0f);
+    const auto set = [&](int x, int y, int z) { values[(std::size_t(z) * 65 + std::size_t(y)) * 65 + std::size_t(x)] = 1.0f; };
+    set(9, 9, 9), set(15, 15, 15), set(9, 15, 12);          // brick (0, 0, 0) of 32: cells 1..1, box 8..16
+    set(41, 50, 36), set(47, 46, 39), set(44, 41, 47);      // brick (1, 1, 1): cells 1..1
+    set(57, 9, 49), set(63, 12, 55);                        // cells 3..3 x 1..1 x 2..2
+    const test::MemoryVolume volume(dims, values);
+    stages::TransferFunction tf = grayRamp();
+    tf.opacity = {{0, 0}, {1, 1}}; // any value above 0 has opacity
+    struct View {
+        double azimuth, elevation;
+        bool ortho;
+    };
+    for (const View v : {View{0, 0, true}, View{90, 0, true}, View{0, 90, true}, View{27, 31, false}, View{-40, 12, false}}) {
+        for (bool packets : {true, false}) {
+            CAPTURE(v.azimuth);
+            CAPTURE(v.elevation);
+            CAPTURE(packets);
+            stages::RenderOptions o;
+            o.camera.width = o.camera.height = 160;
+            o.camera.azimuth = v.azimuth;
+            o.camera.elevation = v.elevation;
+            o.camera.parallel = v.ortho;
+            o.transferFunction = tf;
+            o.tfRange = std::make_pair(0.0, 1.0);
+            o.brickSize = 32;
+            o.step = 0.25;
+            o.packets = packets;
+            o.skipEmpty = false;
+            const auto all = renderWith(volume, o);
+            o.skipEmpty = true;
+            const auto cut = renderWith(volume, o);
+            CHECK(maxAbsDiff(cut, all) == 0.0);
+            double covered = 0;
+            for (std::size_t i = 3; i < all.rgba.size(); i += 4) covered += all.rgba[i] > 0;
+            CHECK(covered > 50); // the bright voxels are in view
+        }
+    }
+}
+
 TEST_CASE("macrocell reach is the chessboard distance to the nearest cell of the other kind")
 {
     //! The 16-lane loop goes on to the faces of the cube of cells within reach - 1 before it
