@@ -37,13 +37,38 @@ storage::Index3 brickGrid(const VolumeGeometry& volume, int brickSize)
     return grid;
 }
 
+void screenFootprint(const Camera& camera, const hd::Vec3d& lo, const hd::Vec3d& hi, int& px0, int& py0, int& px1, int& py1)
+{
+    const int W = camera.width(), H = camera.height();
+    // Bounding rectangle of the projected corners; the whole image when a corner is behind
+    // the eye (camera inside or beside the box).
+    double minX = 1e300, minY = 1e300, maxX = -1e300, maxY = -1e300;
+    for (int c = 0; c < 8; ++c) {
+        const hd::Vec3d p{(c & 1 ? hi : lo).x, ((c >> 1) & 1 ? hi : lo).y, ((c >> 2) & 1 ? hi : lo).z};
+        double x, y;
+        if (!camera.project(p, x, y)) {
+            px0 = 0, py0 = 0, px1 = W, py1 = H;
+            return;
+        }
+        minX = std::min(minX, x);
+        maxX = std::max(maxX, x);
+        minY = std::min(minY, y);
+        maxY = std::max(maxY, y);
+    }
+    // A pixel's ray passes its center (column + 0.5); one pixel of slack on each side keeps
+    // rays that graze the silhouette.
+    auto first = [](double v, int n) { return int(std::clamp(std::floor(v - 0.5) - 1.0, 0.0, double(n))); };
+    auto end = [](double v, int n) { return int(std::clamp(std::ceil(v - 0.5) + 2.0, 0.0, double(n))); };
+    px0 = first(minX, W), px1 = end(maxX, W);
+    py0 = first(minY, H), py1 = end(maxY, H);
+}
+
 FramePlan planFrame(const VolumeGeometry& volume, int brickSize, const Camera& camera)
 {
     if (brickSize < 1) throw InputError("--brick must be at least 1");
     FramePlan plan;
     plan.grid = brickGrid(volume, brickSize);
     plan.bricksTotal = plan.grid[0] * plan.grid[1] * plan.grid[2];
-    const int W = camera.width(), H = camera.height();
     for (std::int64_t bz = 0; bz < plan.grid[2]; ++bz)
         for (std::int64_t by = 0; by < plan.grid[1]; ++by)
             for (std::int64_t bx = 0; bx < plan.grid[0]; ++bx) {
@@ -68,32 +93,7 @@ FramePlan planFrame(const VolumeGeometry& volume, int brickSize, const Camera& c
                     corner[1][a] = volume.origin[ua] + double(t.hi[ua]) * volume.spacing[ua];
                     center[a] = 0.5 * (corner[0][a] + corner[1][a]);
                 }
-                // Footprint: bounding rectangle of the projected corners; the whole image when
-                // a corner is behind the eye (camera inside or beside the brick).
-                double minX = 1e300, minY = 1e300, maxX = -1e300, maxY = -1e300;
-                bool whole = false;
-                for (int c = 0; c < 8 && !whole; ++c) {
-                    const hd::Vec3d p{corner[c & 1].x, corner[(c >> 1) & 1].y, corner[(c >> 2) & 1].z};
-                    double px, py;
-                    if (!camera.project(p, px, py)) {
-                        whole = true;
-                        break;
-                    }
-                    minX = std::min(minX, px);
-                    maxX = std::max(maxX, px);
-                    minY = std::min(minY, py);
-                    maxY = std::max(maxY, py);
-                }
-                if (whole) {
-                    t.px0 = 0, t.py0 = 0, t.px1 = W, t.py1 = H;
-                } else {
-                    // A pixel's ray passes its center (column + 0.5); one pixel of slack on
-                    // each side keeps rays that graze the silhouette.
-                    auto lo = [](double v, int n) { return int(std::clamp(std::floor(v - 0.5) - 1.0, 0.0, double(n))); };
-                    auto hi = [](double v, int n) { return int(std::clamp(std::ceil(v - 0.5) + 2.0, 0.0, double(n))); };
-                    t.px0 = lo(minX, W), t.px1 = hi(maxX, W);
-                    t.py0 = lo(minY, H), t.py1 = hi(maxY, H);
-                }
+                screenFootprint(camera, corner[0], corner[1], t.px0, t.py0, t.px1, t.py1);
                 if (t.px1 <= t.px0 || t.py1 <= t.py0) {
                     ++plan.bricksOutsideView;
                     continue;

@@ -60,6 +60,10 @@ struct FramePlan {
     storage::Index3 grid{};        ///< bricks per axis
 };
 
+/// Screen footprint of the world box [lo, hi] as a half-open pixel rectangle [px0, px1) x
+/// [py0, py1) holding every pixel whose ray meets the box (empty when it is off screen).
+void screenFootprint(const Camera& camera, const hd::Vec3d& lo, const hd::Vec3d& hi, int& px0, int& py0, int& px1, int& py1);
+
 /// Splits the volume into bricks of brickSize voxel cells per edge (the last one per axis
 /// smaller), with a one-voxel apron on the high side so that trilinear interpolation of
 /// every owned sample reads only the brick's own data.

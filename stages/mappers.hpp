@@ -60,6 +60,10 @@ struct FrameContext {
     float stopT = 0;       ///< transmittance at which a ray stops (1 - ert)
     float skipMargin = 0;  ///< widens value ranges in transparency tests (pre-integration: one table cell)
     int width = 0, height = 0;
+    /// The frame's camera and the volume's voxel-to-world map (origin + index * spacing):
+    /// footprints of the parts of bricks that clippedBox leaves. camera nullptr: none.
+    const Camera* camera = nullptr;
+    hd::Vec3d origin{}, spacing{1, 1, 1};
     bool skipEmpty = true;
     bool packets = true; ///< eight-ray AVX2 packets where built (same bits as the scalar loop)
     /// DVR: per pixel, offset u of the sample where some fragment reached ert (+inf: none
@@ -835,8 +839,9 @@ public:
         hd::MacroCells cells{cellSkip ? range.emptyCells.data() : nullptr, range.mx, range.my, range.mz, kMacroCell, view.lo};
         if (cellSkip) cells.reach = range.cellReach.data();
         if (t.level == 0) {
-            const hd::BrickBox<float> box = t.box<float>();
-            cast(t, cellSkip ? clippedBox(box, range, view.lo) : box, view, cells, out);
+            CastArea area{t.box<float>(), t.px0, t.py0, t.px1, t.py1};
+            if (cellSkip && !cutArea(area, range, view.lo)) return;
+            cast(t, area, view, cells, out);
             return;
         }
         hd::ScaledView scaled{view, {}, {}, {}};
@@ -844,15 +849,39 @@ public:
         scaled.extent = {float(t.levelDims[0] - 1), float(t.levelDims[1] - 1), float(t.levelDims[2] - 1)};
         cells.scale = scaled.scale;
         cells.offset = scaled.offset;
-        cast(t, t.box<float>(), scaled, cells, out);
+        cast(t, CastArea{t.box<float>(), t.px0, t.py0, t.px1, t.py1}, scaled, cells, out);
     }
 
 private:
-    /// Casts the rays through box (the brick's owned box, or the part of it clippedBox leaves).
-    template <class Sampler>
-    void cast(const BrickTask& t, const hd::BrickBox<float>& box, const Sampler& view, const hd::MacroCells& cells,
-              pipeline::Emitter<Value>& out)
+    /// What a brick's rays are cast through: its owned box and footprint, or the part of the
+    /// box that clippedBox leaves and that part's footprint.
+    struct CastArea {
+        hd::BrickBox<float> box;
+        int px0, py0, px1, py1;
+    };
+
+    /// Cuts area (a level-0 brick's) to its occupied macrocells; false when no pixel is left.
+    bool cutArea(CastArea& area, const BrickRange& range, const hd::Vec3f& dataLo) const
     {
+        const hd::BrickBox<float> cut = clippedBox(area.box, range, dataLo);
+        area.box = cut;
+        if (!m_ctx.camera) return true;
+        hd::Vec3d lo, hi;
+        for (int a = 0; a < 3; ++a) {
+            lo[a] = m_ctx.origin[a] + double(cut.lo[a]) * m_ctx.spacing[a];
+            hi[a] = m_ctx.origin[a] + double(cut.hi[a]) * m_ctx.spacing[a];
+        }
+        int px0, py0, px1, py1;
+        screenFootprint(*m_ctx.camera, lo, hi, px0, py0, px1, py1);
+        area.px0 = std::max(area.px0, px0), area.px1 = std::min(area.px1, px1);
+        area.py0 = std::max(area.py0, py0), area.py1 = std::min(area.py1, py1);
+        return area.px0 < area.px1 && area.py0 < area.py1;
+    }
+
+    template <class Sampler>
+    void cast(const BrickTask& t, const CastArea& area, const Sampler& view, const hd::MacroCells& cells, pipeline::Emitter<Value>& out)
+    {
+        const hd::BrickBox<float>& box = area.box;
         const FrameContext& c = m_ctx;
         // Half a step of margin keeps the cheap depth test conservative under rounding.
         const float nearT = float(t.nearT) - 0.5f * c.grid.dt;
@@ -866,7 +895,7 @@ private:
         const bool preintegrated = c.preint.rgba != nullptr;
         [[maybe_unused]] const int lanesWide = packets ? packetLanes() : 0; // 16: marchJobs16
         [[maybe_unused]] const bool prefetchRows = t.raysPerColumn() < kPrefetchRaysPerColumn;
-        tbb::parallel_for(tbb::blocked_range2d<int>(t.py0, t.py1, 8, t.px0, t.px1, 32), [&](const tbb::blocked_range2d<int>& r) {
+        tbb::parallel_for(tbb::blocked_range2d<int>(area.py0, area.py1, 8, area.px0, area.px1, 32), [&](const tbb::blocked_range2d<int>& r) {
             std::array<Value, 256> local;
             std::size_t count = 0;
             long samples = 0;

@@ -170,7 +170,8 @@ TEST_CASE("empty-space skipping changes no pixel")
 
 TEST_CASE("cutting a brick to its occupied macrocells changes no pixel")
 {
-    //! clippedBox casts only the part of a brick between its occupied macrocells' faces. Bright
+    //! clippedBox casts only the part of a brick between its occupied macrocells' faces, over
+    //! that part's own footprint (DvrMapper::cutArea). Bright
     //! voxels one voxel inside such faces (cells cover 8c..8c+8) put opacity right at the cut:
     //! a box cut one voxel short on either side drops pixels of them, so the image would differ
     //! from the one without skipping (and without cutting).
