@@ -785,6 +785,32 @@ inline hd::BrickView brickView(const BrickTask& t, const BrickSlot& s)
             {float(t.dataLo[0]), float(t.dataLo[1]), float(t.dataLo[2])}};
 }
 
+/// What a brick's rays are cast through: its owned box and screen footprint, or the part of
+/// the box that clippedBox leaves and that part's footprint.
+struct BrickArea {
+    hd::BrickBox<float> box;
+    int px0, py0, px1, py1;
+};
+
+/// Cuts area (a level-0 brick's, macrocells known) to its occupied macrocells (clippedBox)
+/// and the footprint to that part's (with ctx.camera). False when no pixel is left.
+inline bool cutToOccupied(const FrameContext& ctx, const BrickRange& range, const hd::Vec3f& dataLo, BrickArea& area)
+{
+    const hd::BrickBox<float> cut = clippedBox(area.box, range, dataLo);
+    area.box = cut;
+    if (!ctx.camera) return true;
+    hd::Vec3d lo, hi;
+    for (int a = 0; a < 3; ++a) {
+        lo[a] = ctx.origin[a] + double(cut.lo[a]) * ctx.spacing[a];
+        hi[a] = ctx.origin[a] + double(cut.hi[a]) * ctx.spacing[a];
+    }
+    int px0, py0, px1, py1;
+    screenFootprint(*ctx.camera, lo, hi, px0, py0, px1, py1);
+    area.px0 = std::max(area.px0, px0), area.px1 = std::min(area.px1, px1);
+    area.py0 = std::max(area.py0, py0), area.py1 = std::min(area.py1, py1);
+    return area.px0 < area.px1 && area.py0 < area.py1;
+}
+
 /// Emission-absorption ray casting of one brick into one fragment per covered pixel.
 ///
 /// Early termination: a ray stops inside a brick once the brick's own transmittance falls to
@@ -839,8 +865,8 @@ public:
         hd::MacroCells cells{cellSkip ? range.emptyCells.data() : nullptr, range.mx, range.my, range.mz, kMacroCell, view.lo};
         if (cellSkip) cells.reach = range.cellReach.data();
         if (t.level == 0) {
-            CastArea area{t.box<float>(), t.px0, t.py0, t.px1, t.py1};
-            if (cellSkip && !cutArea(area, range, view.lo)) return;
+            BrickArea area{t.box<float>(), t.px0, t.py0, t.px1, t.py1};
+            if (cellSkip && !cutToOccupied(m_ctx, range, view.lo, area)) return;
             cast(t, area, view, cells, out);
             return;
         }
@@ -849,37 +875,12 @@ public:
         scaled.extent = {float(t.levelDims[0] - 1), float(t.levelDims[1] - 1), float(t.levelDims[2] - 1)};
         cells.scale = scaled.scale;
         cells.offset = scaled.offset;
-        cast(t, CastArea{t.box<float>(), t.px0, t.py0, t.px1, t.py1}, scaled, cells, out);
+        cast(t, BrickArea{t.box<float>(), t.px0, t.py0, t.px1, t.py1}, scaled, cells, out);
     }
 
 private:
-    /// What a brick's rays are cast through: its owned box and footprint, or the part of the
-    /// box that clippedBox leaves and that part's footprint.
-    struct CastArea {
-        hd::BrickBox<float> box;
-        int px0, py0, px1, py1;
-    };
-
-    /// Cuts area (a level-0 brick's) to its occupied macrocells; false when no pixel is left.
-    bool cutArea(CastArea& area, const BrickRange& range, const hd::Vec3f& dataLo) const
-    {
-        const hd::BrickBox<float> cut = clippedBox(area.box, range, dataLo);
-        area.box = cut;
-        if (!m_ctx.camera) return true;
-        hd::Vec3d lo, hi;
-        for (int a = 0; a < 3; ++a) {
-            lo[a] = m_ctx.origin[a] + double(cut.lo[a]) * m_ctx.spacing[a];
-            hi[a] = m_ctx.origin[a] + double(cut.hi[a]) * m_ctx.spacing[a];
-        }
-        int px0, py0, px1, py1;
-        screenFootprint(*m_ctx.camera, lo, hi, px0, py0, px1, py1);
-        area.px0 = std::max(area.px0, px0), area.px1 = std::min(area.px1, px1);
-        area.py0 = std::max(area.py0, py0), area.py1 = std::min(area.py1, py1);
-        return area.px0 < area.px1 && area.py0 < area.py1;
-    }
-
     template <class Sampler>
-    void cast(const BrickTask& t, const CastArea& area, const Sampler& view, const hd::MacroCells& cells, pipeline::Emitter<Value>& out)
+    void cast(const BrickTask& t, const BrickArea& area, const Sampler& view, const hd::MacroCells& cells, pipeline::Emitter<Value>& out)
     {
         const hd::BrickBox<float>& box = area.box;
         const FrameContext& c = m_ctx;

@@ -171,7 +171,7 @@ TEST_CASE("empty-space skipping changes no pixel")
 TEST_CASE("cutting a brick to its occupied macrocells changes no pixel")
 {
     //! clippedBox casts only the part of a brick between its occupied macrocells' faces, over
-    //! that part's own footprint (DvrMapper::cutArea). Bright
+    //! that part's own footprint (cutToOccupied). Bright
     //! voxels one voxel inside such faces (cells cover 8c..8c+8) put opacity right at the cut:
     //! a box cut one voxel short on either side drops pixels of them, so the image would differ
     //! from the one without skipping (and without cutting).
