@@ -187,13 +187,20 @@ TEST_CASE("cutting a brick to its occupied macrocells changes no pixel")
     struct View {
         double azimuth, elevation;
         bool ortho;
+        bool stretched; // anisotropic spacing and an origin: the cut part's footprint in world space
     };
-    for (const View v : {View{0, 0, true}, View{90, 0, true}, View{0, 90, true}, View{27, 31, false}, View{-40, 12, false}}) {
+    for (const View v : {View{0, 0, true, false}, View{90, 0, true, false}, View{0, 90, true, false}, View{27, 31, false, false},
+                         View{-40, 12, false, false}, View{35, -20, false, true}}) {
         for (bool packets : {true, false}) {
             CAPTURE(v.azimuth);
             CAPTURE(v.elevation);
+            CAPTURE(v.stretched);
             CAPTURE(packets);
             stages::RenderOptions o;
+            if (v.stretched) {
+                o.spacing = storage::Vec3d{1.0, 0.5, 2.0};
+                o.origin = storage::Vec3d{-10.0, 3.0, 7.5};
+            }
             o.camera.width = o.camera.height = 160;
             o.camera.azimuth = v.azimuth;
             o.camera.elevation = v.elevation;
