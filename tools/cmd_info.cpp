@@ -15,7 +15,6 @@
 #include <tbb/parallel_reduce.h>
 #include <tbb/blocked_range.h>
 #include <chrono>
-#include <optional>
 #include <cmath>
 #include <limits>
 #include "pipeline/error.hpp"
@@ -164,7 +163,9 @@ int runInfo(const InfoOptions& o)
     }
     const bool stored = info.valueRange.has_value();
     const std::pair<double, double> range = valueRange(*source);
-    const std::optional<Scan> scan = o.scan ? std::optional<Scan>(scanVolume(*source, o.threads, o.block)) : std::nullopt;
+    // (a plain Scan and a flag: GCC 12 warns about std::optional<Scan>'s payload in the json below)
+    const bool scanned = o.scan;
+    const Scan scan = scanned ? scanVolume(*source, o.threads, o.block) : Scan{};
 
     if (o.json) {
         nlohmann::ordered_json j;
@@ -187,12 +188,12 @@ int runInfo(const InfoOptions& o)
         j["read_path"] = info.readPath;
         j["value_range"] = {range.first, range.second};
         j["value_range_source"] = stored ? "stored" : "scanned";
-        if (scan) {
-            j["scan"] = {{"seconds", scan->seconds}, {"threads", scan->threads}, {"range", {scan->lo, scan->hi}},
-                         {"stored_bytes", scan->storedBytes}, {"bytes_read", scan->io.bytesRead},
-                         {"bytes_decoded", scan->io.bytesDecoded}, {"cache_hits", scan->io.cacheHits},
-                         {"cache_misses", scan->io.cacheMisses},
-                         {"decoded_gb_per_s", double(scan->storedBytes) / scan->seconds * 1e-9}};
+        if (scanned) {
+            j["scan"] = {{"seconds", scan.seconds}, {"threads", scan.threads}, {"range", {scan.lo, scan.hi}},
+                         {"stored_bytes", scan.storedBytes}, {"bytes_read", scan.io.bytesRead},
+                         {"bytes_decoded", scan.io.bytesDecoded}, {"cache_hits", scan.io.cacheHits},
+                         {"cache_misses", scan.io.cacheMisses},
+                         {"decoded_gb_per_s", double(scan.storedBytes) / scan.seconds * 1e-9}};
         }
         std::cout << j.dump() << '\n';
         return 0;
@@ -220,11 +221,11 @@ int runInfo(const InfoOptions& o)
         {"value range", number(range.first) + " .. " + number(range.second) + (stored ? " (stored)" : " (scanned)")},
     };
     std::vector<std::pair<std::string, std::string>> all = rows;
-    if (scan) {
+    if (scanned) {
         char line[256];
         std::snprintf(line, sizeof line, "%.3f s on %d threads, %.2f GB/s of voxels, %s read from the file, exact range %s .. %s",
-                      scan->seconds, scan->threads, double(scan->storedBytes) / scan->seconds * 1e-9,
-                      humanBytes(std::int64_t(scan->io.bytesRead)).c_str(), number(scan->lo).c_str(), number(scan->hi).c_str());
+                      scan.seconds, scan.threads, double(scan.storedBytes) / scan.seconds * 1e-9,
+                      humanBytes(std::int64_t(scan.io.bytesRead)).c_str(), number(scan.lo).c_str(), number(scan.hi).c_str());
         all.emplace_back("scan", line);
     }
     std::size_t width = 0;
