@@ -60,10 +60,10 @@ struct FrameContext {
     float stopT = 0;       ///< transmittance at which a ray stops (1 - ert)
     float skipMargin = 0;  ///< widens value ranges in transparency tests (pre-integration: one table cell)
     int width = 0, height = 0;
-    /// The frame's camera and the volume's voxel-to-world map (origin + index * spacing):
-    /// footprints of the parts of bricks that clippedBox leaves. camera nullptr: none.
+    /// The frame's camera and the volume's geometry (world = origin + index * spacing):
+    /// footprints of the parts of bricks that clippedBox leaves. nullptr: none.
     const Camera* camera = nullptr;
-    hd::Vec3d origin{}, spacing{1, 1, 1};
+    const VolumeGeometry* geometry = nullptr;
     bool skipEmpty = true;
     bool packets = true; ///< eight-ray AVX2 packets where built (same bits as the scalar loop)
     /// DVR: per pixel, offset u of the sample where some fragment reached ert (+inf: none
@@ -790,6 +790,8 @@ inline hd::BrickView brickView(const BrickTask& t, const BrickSlot& s)
 struct BrickArea {
     hd::BrickBox<float> box;
     int px0, py0, px1, py1;
+
+    static BrickArea of(const BrickTask& t) { return {t.box<float>(), t.px0, t.py0, t.px1, t.py1}; }
 };
 
 /// Cuts area (a level-0 brick's, macrocells known) to its occupied macrocells (clippedBox)
@@ -798,11 +800,13 @@ inline bool cutToOccupied(const FrameContext& ctx, const BrickRange& range, cons
 {
     const hd::BrickBox<float> cut = clippedBox(area.box, range, dataLo);
     area.box = cut;
-    if (!ctx.camera) return true;
+    if (!ctx.camera || !ctx.geometry) return true;
+    const VolumeGeometry& g = *ctx.geometry;
     hd::Vec3d lo, hi;
     for (int a = 0; a < 3; ++a) {
-        lo[a] = ctx.origin[a] + double(cut.lo[a]) * ctx.spacing[a];
-        hi[a] = ctx.origin[a] + double(cut.hi[a]) * ctx.spacing[a];
+        const std::size_t ua = std::size_t(a);
+        lo[a] = g.origin[ua] + double(cut.lo[a]) * g.spacing[ua];
+        hi[a] = g.origin[ua] + double(cut.hi[a]) * g.spacing[ua];
     }
     int px0, py0, px1, py1;
     screenFootprint(*ctx.camera, lo, hi, px0, py0, px1, py1);
@@ -865,7 +869,7 @@ public:
         hd::MacroCells cells{cellSkip ? range.emptyCells.data() : nullptr, range.mx, range.my, range.mz, kMacroCell, view.lo};
         if (cellSkip) cells.reach = range.cellReach.data();
         if (t.level == 0) {
-            BrickArea area{t.box<float>(), t.px0, t.py0, t.px1, t.py1};
+            BrickArea area = BrickArea::of(t);
             if (cellSkip && !cutToOccupied(m_ctx, range, view.lo, area)) return;
             cast(t, area, view, cells, out);
             return;
@@ -875,7 +879,7 @@ public:
         scaled.extent = {float(t.levelDims[0] - 1), float(t.levelDims[1] - 1), float(t.levelDims[2] - 1)};
         cells.scale = scaled.scale;
         cells.offset = scaled.offset;
-        cast(t, BrickArea{t.box<float>(), t.px0, t.py0, t.px1, t.py1}, scaled, cells, out);
+        cast(t, BrickArea::of(t), scaled, cells, out);
     }
 
 private:

@@ -603,10 +603,7 @@ RenderResult Renderer::render(const CameraOptions& cameraOptions)
     ctx.skipEmpty = m->options.skipEmpty;
     ctx.packets = m->options.packets;
     ctx.camera = &camera;
-    for (int a = 0; a < 3; ++a) {
-        ctx.origin[a] = m->geometry.origin[std::size_t(a)];
-        ctx.spacing[a] = m->geometry.spacing[std::size_t(a)];
-    }
+    ctx.geometry = &m->geometry;
 
     m->brickCache.configure(m->levels.size(), std::size_t(plan.bricksTotal), m->options.brickCacheBytes);
     BrickSource source(m->levels, plan.bricks, m->brickRanges, m->brickCache);

@@ -163,9 +163,8 @@ int runInfo(const InfoOptions& o)
     }
     const bool stored = info.valueRange.has_value();
     const std::pair<double, double> range = valueRange(*source);
-    // (a plain Scan and a flag: GCC 12 warns about std::optional<Scan>'s payload in the json below)
-    const bool scanned = o.scan;
-    const Scan scan = scanned ? scanVolume(*source, o.threads, o.block) : Scan{};
+    // (a plain Scan, read where o.scan: GCC 12 warns about std::optional<Scan>'s payload in the json below)
+    const Scan scan = o.scan ? scanVolume(*source, o.threads, o.block) : Scan{};
 
     if (o.json) {
         nlohmann::ordered_json j;
@@ -188,7 +187,7 @@ int runInfo(const InfoOptions& o)
         j["read_path"] = info.readPath;
         j["value_range"] = {range.first, range.second};
         j["value_range_source"] = stored ? "stored" : "scanned";
-        if (scanned) {
+        if (o.scan) {
             j["scan"] = {{"seconds", scan.seconds}, {"threads", scan.threads}, {"range", {scan.lo, scan.hi}},
                          {"stored_bytes", scan.storedBytes}, {"bytes_read", scan.io.bytesRead},
                          {"bytes_decoded", scan.io.bytesDecoded}, {"cache_hits", scan.io.cacheHits},
@@ -221,7 +220,7 @@ int runInfo(const InfoOptions& o)
         {"value range", number(range.first) + " .. " + number(range.second) + (stored ? " (stored)" : " (scanned)")},
     };
     std::vector<std::pair<std::string, std::string>> all = rows;
-    if (scanned) {
+    if (o.scan) {
         char line[256];
         std::snprintf(line, sizeof line, "%.3f s on %d threads, %.2f GB/s of voxels, %s read from the file, exact range %s .. %s",
                       scan.seconds, scan.threads, double(scan.storedBytes) / scan.seconds * 1e-9,
