@@ -350,9 +350,9 @@ long marchJobs16(PacketJobs& jobs, const hd::SegmentGrid<float>& g, const hd::Br
             const __m512 c0 = lerp(c00, c10, fy), c1 = lerp(c01, c11, fy);
             const __m512 v = lerp(c0, c1, fz);
             {
-                // The next sample's corners, loaded before this sample is classified so that the
-                // loads overlap the classification (software pipelining; no address depends on a
-                // result). A skip or a new job makes the next iteration load its own.
+                // The next sample's corners, loaded now so that the loads overlap this sample's
+                // interpolation and the block's classification (software pipelining; no address
+                // depends on a result). A skip or a new job makes the next sample load its own.
                 const __m512 un = _mm512_add_ps(first, _mm512_mul_ps(_mm512_sub_ps(_mm512_cvtepi32_ps(_mm512_add_epi32(vi, one)), half), dt));
                 const Cell nextCell = cellOf(_mm512_add_ps(vex, _mm512_mul_ps(vdx, un)), _mm512_add_ps(vey, _mm512_mul_ps(vdy, un)),
                                              _mm512_add_ps(vez, _mm512_mul_ps(vdz, un)));
