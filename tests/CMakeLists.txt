@@ -21,6 +21,7 @@ add_subdirectory(pipeline)
 add_subdirectory(storage)
 add_subdirectory(stages)
 add_subdirectory(cli)
+add_subdirectory(golden) # recorded image bits of fixed renders (label golden)
 add_subdirectory(hostile) # hostile input files through the binary (label hostile)
 add_subdirectory(gpu) # CUDA backend (label gpu): skipped without a device
 if(VOXSTREAM_MPI)
