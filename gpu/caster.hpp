@@ -28,13 +28,10 @@
 #include <string>
 #include <vector>
 
-#include "gpu/hd/fragment.hpp"
-#include "gpu/hd/preintegration.hpp"
+#include "gpu/hd/frame.hpp"
 #include "gpu/hd/raycast.hpp"
 
 namespace vx::gpu {
-
-enum class CastMode { Dvr, Mip };
 
 struct CasterConfig {
     int device = 0;
@@ -51,18 +48,16 @@ struct CasterConfig {
 
 /// Per-frame constants (uploaded by beginFrame).
 struct FrameSetup {
-    CastMode mode = CastMode::Dvr;
+    /// The frame's constants with host pointers (tf, preint: copied to the device; rays: not
+    /// read, the caster makes its own ray table from `rays`).
+    hd::FrameParams params{};
     hd::RayGen<float> rays{};
-    hd::VolumeFrame<float> volume{};
-    hd::SegmentGrid<float> grid{};
-    hd::TfTable tf{};                 ///< host pointers; copied to the device
-    float invUnit = 1, stopT = 0;
-    int macroCell = 8;                ///< voxel cells per macrocell edge (BrickDesc::cells)
-    bool jitter = false;              ///< per-pixel grids: hd::jitteredGrid(grid.dt, x, y)
-    hd::PreintTable preint{nullptr, 0, 0, 0}; ///< host table; rgba != nullptr: pre-integrated DVR
+    int technique = 0;                ///< index in hd::Techniques
+    const void* techniqueState = nullptr; ///< that technique's value (trivially copyable), read by beginFrame
     std::uint64_t fragmentBound = 0;  ///< at most this many fragments this frame (sum of footprints)
-    /// DVR: batches that upload bricks also bring back the frame's stop distances
-    /// (Caster::stopDistances), so that the host leaves bricks behind terminated rays unread.
+    /// Terminating techniques: batches that upload bricks also bring back the frame's stop
+    /// distances (Caster::stopDistances), so that the host leaves bricks behind terminated
+    /// rays unread.
     bool occlusionSnapshots = false;
 };
 
@@ -91,8 +86,8 @@ public:
 };
 
 struct BatchCallbacks {
-    /// Fragments of the batch (DvrFragment or MipFragment by mode), in pinned memory valid
-    /// for the call only; not called with --reduce-on gpu.
+    /// Fragments of the batch (the frame technique's Fragment records), in pinned memory
+    /// valid for the call only; not called with --reduce-on gpu.
     std::function<void(const void* fragments, std::size_t count)> sink;
     /// Exactly once per submit, last, from the completion thread; error set if the batch failed.
     std::function<void(std::exception_ptr error)> done;
@@ -128,15 +123,13 @@ public:
     /// @throw vx::gpu::CudaError if enqueueing fails (then callbacks are not called).
     virtual void submit(BatchResources& batch, const std::vector<BrickDesc>& bricks, const std::vector<unsigned char>& cellFlags,
                         BatchCallbacks callbacks) = 0;
-    /// --reduce-on gpu, after every batch of the frame completed. DVR: rgba, premultiplied,
-    /// width * height * 4 floats; MIP: mipBits, one per pixel (decodeMipBits). Both point into
-    /// pinned memory valid until the next frame (the caller copies in parallel). complete is
-    /// false when the fragment buffer overflowed: the frame must be rendered again (the
-    /// buffer has grown to fit).
+    /// --reduce-on gpu, after every batch of the frame completed: the technique's reduce and
+    /// stitch of every pixel, premultiplied RGBA, width * height * 4 floats, in pinned memory
+    /// valid until the next frame (the caller copies in parallel). complete is false when the
+    /// fragment buffer overflowed: the frame must be rendered again (the buffer has grown to fit).
     struct Reduced {
         bool complete = true;
         const float* rgba = nullptr;
-        const std::uint32_t* mipBits = nullptr;
     };
     virtual Reduced finishFrame() = 0;
     /// With FrameSetup::occlusionSnapshots: per pixel (y * width + x), the ray distance at
@@ -186,15 +179,6 @@ inline void padBrick(const int dims[3], float* dst)
         std::memcpy(slice + std::size_t(dims[1]) * px, slice + std::size_t(dims[1] - 1) * px, px * sizeof(float));
     }
     std::memcpy(dst + std::size_t(dims[2]) * py * px, dst + std::size_t(dims[2] - 1) * py * px, py * px * sizeof(float));
-}
-
-/// A pixel's MIP maximum from Caster::Reduced::mipBits: false when no sample reached it.
-inline bool decodeMipBits(std::uint32_t bits, float& value)
-{
-    if (bits == 0) return false;
-    const std::uint32_t u = (bits & 0x80000000u) ? (bits & 0x7FFFFFFFu) : ~bits; // inverse of the kernel's order-preserving map
-    std::memcpy(&value, &u, sizeof value);
-    return true;
 }
 
 /// @throw vx::Error in a build without CUDA or when the device cannot be used.

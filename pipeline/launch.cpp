@@ -1,5 +1,6 @@
 #include "pipeline/launch.hpp"
 
+#include <algorithm>
 #include <cstdlib>
 
 #include "pipeline/error.hpp"
@@ -24,13 +25,22 @@ const char* env(const char* name)
 
 LaunchInfo detectLauncher()
 {
+    LaunchInfo info;
     for (const char* name : {"OMPI_COMM_WORLD_SIZE", "PMI_RANK", "PMI_SIZE", "PMIX_RANK"})
-        if (env(name)) return {true, name};
-    if (env("SLURM_PROCID")) {
+        if (env(name)) {
+            info = {true, name};
+            break;
+        }
+    if (!info.launched && env("SLURM_PROCID")) {
         const char* n = env("SLURM_NTASKS");
-        if (n && std::atoi(n) > 1) return {true, "SLURM_PROCID"};
+        if (n && std::atoi(n) > 1) info = {true, "SLURM_PROCID"};
     }
-    return {};
+    for (const char* name : {"OMPI_COMM_WORLD_LOCAL_RANK", "MPI_LOCALRANKID", "SLURM_LOCALID", "PMIX_LOCAL_RANK"})
+        if (const char* v = env(name)) {
+            info.localRank = std::max(0, std::atoi(v));
+            break;
+        }
+    return info;
 }
 
 bool builtWithMpi() noexcept

@@ -18,6 +18,7 @@ namespace vx::pipeline {
 struct LaunchInfo {
     bool launched = false;
     std::string launcher; ///< the variable that told ("OMPI_COMM_WORLD_SIZE", ...), empty if none
+    int localRank = 0;    ///< this process's index among the launcher's processes on its host (one GPU each)
 };
 
 /// Reads the environment only; thread-safe, never touches MPI.

@@ -56,6 +56,7 @@
 #include "pipeline/error.hpp"
 #include "pipeline/mapreduce_stats.hpp"
 #include "pipeline/partition.hpp"
+#include "pipeline/sort_within_key.hpp"
 #include "pipeline/token_pool.hpp"
 #include "pipeline/trace.hpp"
 #include "pipeline/transport.hpp"
@@ -312,6 +313,7 @@ public:
         s.valuesKept = kept.load();
         s.valuesSent = sent.load();
         s.valuesReceived = m_received.load();
+        s.bytesReceived = s.valuesReceived * sizeof(Value);
         s.bytesSent = m_sentBytes.exchange(0);
         s.batchesSent = m_sentBatches.exchange(0);
         s.peakSlots = m_slots.peakInFlight();
@@ -520,18 +522,8 @@ private:
                         const std::span<Value> seg(sorted.data() + offsets[k], sorted.data() + (k + 1 < k1 ? offsets[k + 1] : rangeStart[r + 1]));
                         results[k] = reducer.identity();
                         if (seg.empty()) continue;
-                        if constexpr (OrderedReducer<Reducer, Value>) {
-                            // Few values per key (one per brick a ray crosses): insertion sort.
-                            for (std::size_t i = 1; i < seg.size(); ++i) {
-                                const Value v = seg[i];
-                                std::size_t j = i;
-                                while (j > 0 && reducer.before(v, seg[j - 1])) {
-                                    seg[j] = seg[j - 1];
-                                    --j;
-                                }
-                                seg[j] = v;
-                            }
-                        }
+                        if constexpr (OrderedReducer<Reducer, Value>)
+                            sortWithinKey(seg.data(), seg.size(), [&](const Value& a, const Value& b) { return reducer.before(a, b); });
                         reducer.reduce(m_partition.keyAt(me, std::uint32_t(k)), seg, results[k]);
                     }
                 }

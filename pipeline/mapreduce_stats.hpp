@@ -13,6 +13,7 @@ struct MapReduceStats {
     std::size_t valuesSent = 0;     ///< emitted here, reduced elsewhere
     std::size_t valuesReceived = 0; ///< emitted elsewhere, reduced here
     std::size_t bytesSent = 0;
+    std::size_t bytesReceived = 0;
     std::size_t batchesSent = 0;
     std::size_t peakSlots = 0;      ///< most slots out at once (<= config.slots)
     double mapPhaseMs = 0;          ///< graph: load + map + partition, until drained

@@ -205,15 +205,48 @@ std::vector<StageSummary> summarize(const std::vector<Span>& spans)
     return table.finish();
 }
 
-std::vector<StageSummary> summarizeRecorded()
+Mark mark()
+{
+    Registry& r = registry();
+    std::lock_guard lock(r.mutex);
+    Mark m;
+    for (const auto& b : r.buffers) m.threadSpans.push_back(b->spans.size());
+    m.trackSpans = r.trackSpans.size();
+    return m;
+}
+
+namespace {
+
+/// The spans of buffer i recorded after mark m (a thread registered after the mark: all).
+std::size_t firstAfter(const Mark& m, std::size_t i, std::size_t size)
+{
+    return std::min(size, i < m.threadSpans.size() ? m.threadSpans[i] : std::size_t(0));
+}
+
+} // namespace
+
+std::vector<StageSummary> summarizeSince(const Mark& m)
 {
     Registry& r = registry();
     std::lock_guard lock(r.mutex);
     StageTable table;
-    for (const auto& b : r.buffers)
-        for (const Span& s : b->spans) table.add(s);
-    for (const Span& s : r.trackSpans) table.add(s);
+    for (std::size_t i = 0; i < r.buffers.size(); ++i) {
+        const std::vector<Span>& spans = r.buffers[i]->spans;
+        for (std::size_t k = firstAfter(m, i, spans.size()); k < spans.size(); ++k) table.add(spans[k]);
+    }
+    for (std::size_t k = std::min(m.trackSpans, r.trackSpans.size()); k < r.trackSpans.size(); ++k) table.add(r.trackSpans[k]);
     return table.finish();
+}
+
+void truncate(const Mark& m)
+{
+    Registry& r = registry();
+    std::lock_guard lock(r.mutex);
+    for (std::size_t i = 0; i < r.buffers.size(); ++i) {
+        std::vector<Span>& spans = r.buffers[i]->spans;
+        spans.resize(firstAfter(m, i, spans.size()));
+    }
+    r.trackSpans.resize(std::min(m.trackSpans, r.trackSpans.size()));
 }
 
 namespace {

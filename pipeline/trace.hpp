@@ -99,8 +99,18 @@ struct StageSummary {
 };
 /// Stages in order of first appearance.
 std::vector<StageSummary> summarize(const std::vector<Span>& spans);
-/// summarize(collect()) without copying or sorting the spans. Call only when quiescent.
-std::vector<StageSummary> summarizeRecorded();
+/// How many spans every thread (and the named tracks) had recorded at one moment, so that a
+/// frame can summarize its own spans without clearing anyone else's.
+struct Mark {
+    std::vector<std::size_t> threadSpans; ///< per thread buffer, in registration order
+    std::size_t trackSpans = 0;
+};
+/// Call only when quiescent (between frames), as collect().
+Mark mark();
+/// summarize() of the spans recorded since m, without copying or sorting them. Quiescent only.
+std::vector<StageSummary> summarizeSince(const Mark& m);
+/// Drops the spans recorded since m. Quiescent only.
+void truncate(const Mark& m);
 
 /// Writes `spans` as Chrome trace event JSON (chrome://tracing, ui.perfetto.dev): one
 /// complete ("X") event per span with name = stage and args {item, bytes}; pid = rank and

@@ -7,7 +7,9 @@ add_library(vx_stages STATIC
   render.cpp
   reference.cpp
   max_error.cpp
-  dvr_packet.cpp
+  technique.cpp
+  cpu/dvr_packet.cpp
+  cpu/ray_table.cpp
 )
 target_include_directories(vx_stages PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(vx_stages
@@ -21,7 +23,7 @@ set(VX_AVX512_FLAGS -mavx512f -mavx512vl -mavx512dq -mavx512bw)
 string(REPLACE ";" " " VX_AVX512_FLAG_STRING "${VX_AVX512_FLAGS}")
 check_cxx_compiler_flag("${VX_AVX512_FLAG_STRING}" VX_HAVE_AVX512_FLAGS)
 if(VX_HAVE_AVX512_FLAGS AND CMAKE_SYSTEM_PROCESSOR MATCHES "x86_64|AMD64")
-  target_sources(vx_stages PRIVATE dvr_packet_avx512.cpp)
-  set_source_files_properties(dvr_packet_avx512.cpp PROPERTIES COMPILE_OPTIONS "${VX_AVX512_FLAGS}")
+  target_sources(vx_stages PRIVATE cpu/dvr_packet_avx512.cpp)
+  set_source_files_properties(cpu/dvr_packet_avx512.cpp PROPERTIES COMPILE_OPTIONS "${VX_AVX512_FLAGS}")
   target_compile_definitions(vx_stages PUBLIC VX_HAVE_DVR_PACKET16=1)
 endif()

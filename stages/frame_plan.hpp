@@ -5,6 +5,7 @@
 #pragma once
 
 #include <algorithm>
+#include <cmath>
 #include <cstdint>
 #include <vector>
 
@@ -69,6 +70,15 @@ void screenFootprint(const Camera& camera, const hd::Vec3d& lo, const hd::Vec3d&
 /// every owned sample reads only the brick's own data.
 /// @throw vx::InputError for brickSize < 1.
 FramePlan planFrame(const VolumeGeometry& volume, int brickSize, const Camera& camera);
+
+/// Level-0 index -> level-k data space (see hd::ScaledView).
+inline void levelTransform(int level, hd::Vec3f& scale, hd::Vec3f& offset)
+{
+    const float f = std::ldexp(1.0f, -level);
+    scale = {f, f, f};
+    const float o = -0.5f * (1.0f - f);
+    offset = {o, o, o};
+}
 
 /// Bricks per axis of brickSize voxel cells (at least one; the last one takes the remainder).
 storage::Index3 brickGrid(const VolumeGeometry& volume, int brickSize);

@@ -4,16 +4,16 @@
 ///        assembled and packed into pinned staging) and an asynchronous mapper that hands a
 ///        batch to gpu::Caster. Host compilers only: no CUDA type appears here.
 ///
-/// The same reducers as the CPU backend (OverReducer, MaxReducer) composite what comes back,
-/// unless the caster reduces on the device (--reduce-on gpu), when nothing comes back and
-/// Caster::finishFrame() delivers the image.
+/// The same reducer as the CPU backend (the technique's, stages::TechniqueReducer) composites
+/// what comes back, unless the caster reduces on the device (--reduce-on gpu), when nothing
+/// comes back and Caster::finishFrame() delivers the image.
 #pragma once
 
 #include <atomic>
 #include <algorithm>
 #include <cstdint>
-#include <cstdlib>
 #include <memory>
+#include <optional>
 #include <span>
 #include <vector>
 
@@ -23,8 +23,10 @@
 
 #include "gpu/caster.hpp"
 #include "pipeline/mapreduce.hpp"
-#include "stages/mappers.hpp"
-#include "stages/render.hpp"
+#include "stages/brick_source.hpp"
+#include "stages/frame_context.hpp"
+#include "stages/macrocells.hpp"
+#include "stages/technique.hpp"
 
 namespace vx::stages {
 
@@ -48,18 +50,20 @@ public:
     using Item = GpuBatchItem;
     using Slot = GpuBatchSlot;
 
-    /// resident must hold bricks.size() flags (written by next(), read by load()).
+    /// resident must hold bricks.size() flags (written by next(), read by load()). readAhead:
+    /// bricks whose chunks are decoded ahead of the batch handed out (nullopt: as many as the
+    /// threads, within a quarter of the chunk cache; 0: none).
     GpuBrickSource(BrickSource& host, const std::vector<BrickTask>& bricks, std::vector<std::vector<BrickRange>>& ranges,
-                   gpu::Caster& caster, const FrameContext& ctx, RenderMode mode, std::int64_t bricksTotal,
-                   std::vector<unsigned char>& resident, MapperCounters& counters)
-        : m_host(host), m_bricks(bricks), m_ranges(ranges), m_caster(caster), m_ctx(ctx), m_mode(mode),
+                   gpu::Caster& caster, const FrameContext& ctx, const TechniqueTraits& traits, std::int64_t bricksTotal,
+                   std::vector<unsigned char>& resident, MapperCounters& counters, std::optional<std::size_t> readAhead)
+        : m_host(host), m_bricks(bricks), m_ranges(ranges), m_caster(caster), m_ctx(ctx), m_traits(traits),
           m_bricksTotal(bricksTotal), m_resident(resident), m_counters(counters)
     {
         VX_CHECK(resident.size() == bricks.size());
         // Bricks read ahead of the batch handed out, their chunks decoded meanwhile: about a
-        // brick per thread, as far as a quarter of the chunk cache holds them (1-2% off a
-        // 1024^3 first frame on the H100 host, threads idle 12% -> 8%). Only batches handed
-        // out pin their bricks, so pins stay within the atlas as the caster sized it.
+        // brick per thread, as far as a quarter of the chunk cache holds them, so threads that
+        // would wait for the next batch decode instead. Only batches handed out pin their
+        // bricks, so pins stay within the atlas as the caster sized it.
         const std::size_t threads = std::size_t(std::max(1, tbb::this_task_arena::max_concurrency()));
         m_ahead = threads;
         if (!bricks.empty()) {
@@ -67,8 +71,7 @@ public:
             const std::size_t brickBytes = std::size_t(c[0] * c[1] * c[2]) * sizeof(float);
             m_ahead = std::min(m_ahead, host.prefetchRoom(bricks.front().level) / std::max<std::size_t>(brickBytes, 1));
         }
-        // Benchmarks compare read-ahead depths in one run (tools/bench/gpu-ooc-probe); 0 turns it off.
-        if (const char* env = std::getenv("VOXSTREAM_PREFETCH_BRICKS")) m_ahead = std::size_t(std::strtoul(env, nullptr, 10));
+        if (readAhead) m_ahead = *readAhead;
     }
 
     ~GpuBrickSource()
@@ -81,8 +84,9 @@ public:
 
     std::int64_t keyOf(const BrickTask& t) const { return std::int64_t(t.level) * m_bricksTotal + t.id; }
 
-    /// Occlusion culling for DVR (the CPU backend's, with the device's stop distances): a
-    /// brick to upload that lies behind the stopped rays of its whole footprint is not read.
+    /// Occlusion culling for terminating techniques (the CPU backend's, with the device's stop
+    /// distances): a brick to upload that lies behind the stopped rays of its whole footprint
+    /// is not read.
     void setOcclusion(bool on) noexcept { m_occlusion = on; }
     std::int64_t occludedBricks() const noexcept { return m_occluded.load(); }
 
@@ -212,12 +216,8 @@ public:
     }
 
 private:
-    /// Nothing of the brick can show: no finite voxel, or (DVR, skipping) none the transfer
-    /// function gives opacity. Thread-safe (reads the ranges and the fixed table).
-    bool isEmpty(const BrickRange& r) const
-    {
-        return !r.anyFinite || (m_mode == RenderMode::Dvr && m_ctx.skipEmpty && !m_ctx.anyOpacity(r.lo, r.hi));
-    }
+    /// Nothing of the brick can show (castsNothing). Thread-safe (reads the ranges and the fixed table).
+    bool isEmpty(const BrickRange& r) const { return castsNothing(m_traits, m_ctx, r.anyFinite, r.lo, r.hi); }
 
     /// Every ray of the footprint stopped in front of the brick (half a step of margin, as the
     /// kernel's per-pixel test, which then skips each of them).
@@ -251,8 +251,8 @@ private:
         d.px0 = t.px0, d.py0 = t.py0, d.px1 = t.px1, d.py1 = t.py1;
         d.nearT = float(t.nearT);
         // (pre-integrated segments reach into neighbouring cells: no macrocell skipping, as on the CPU)
-        if (m_mode == RenderMode::Dvr && m_ctx.skipEmpty && m_ctx.preint.rgba == nullptr) {
-            knowCells(m_ctx, r, false); // (as DvrMapper; no reach: the kernel looks cell by cell)
+        if (m_traits.opacitySkips && m_ctx.skipEmpty && m_ctx.preint.rgba == nullptr) {
+            knowCells(m_ctx, r, false); // (as the CPU mappers; no reach: the kernel looks cell by cell)
             if (r.emptyCellCount > 0) { // else nothing to skip: the plain loop is faster
                 flags.insert(flags.end(), r.emptyCells.begin(), r.emptyCells.end());
                 d.cells[0] = r.mx, d.cells[1] = r.my, d.cells[2] = r.mz;
@@ -266,7 +266,7 @@ private:
     std::vector<std::vector<BrickRange>>& m_ranges;
     gpu::Caster& m_caster;
     const FrameContext& m_ctx;
-    RenderMode m_mode;
+    TechniqueTraits m_traits;
     std::int64_t m_bricksTotal;
     std::vector<unsigned char>& m_resident;
     MapperCounters& m_counters;

@@ -5,21 +5,23 @@
 #include <cmath>
 #include <limits>
 #include <string>
+#include <type_traits>
+#include <variant>
 #include <vector>
 
 #include <tbb/blocked_range.h>
 #include <tbb/combinable.h>
 #include <tbb/parallel_for.h>
 
-#include "gpu/hd/raycast.hpp"
+#include "gpu/hd/techniques.hpp"
 #include "pipeline/error.hpp"
 #include "stages/frame_plan.hpp"
 
 namespace vx::stages {
 namespace {
 
-/// The transfer function evaluated exactly, in double, as a Classifier for hd::marchDvr:
-/// no table, the step opacity corrected with pow per call.
+/// The transfer function evaluated exactly, in double, as a Classifier for the techniques'
+/// marches and stitches: no table, the step opacity corrected with pow per call.
 struct ExactClassifier {
     const TransferFunction* tf;
     double lo, invSpan;     ///< normalized x = (v - lo) * invSpan
@@ -162,33 +164,28 @@ ImageRGBA64 renderReferenceDouble(const storage::VolumeSource& volume, const Ren
     ImageRGBA64 image{W, H, std::vector<double>(std::size_t(W) * std::size_t(H) * 4, 0.0)};
     double* pixels = image.rgba.data();
     tbb::combinable<long> samples([] { return 0L; });
-    const bool mip = options.mode == RenderMode::Mip;
-    tbb::parallel_for(tbb::blocked_range<int>(0, H, 1), [&](const tbb::blocked_range<int>& rows) {
-        long& taken = samples.local();
-        for (int y = rows.begin(); y != rows.end(); ++y)
-            for (int x = 0; x < W; ++x) {
-                hd::Vec3d o, d;
-                gen.ray(x, y, o, d);
-                hd::RaySetup<double> ray;
-                if (!hd::setupRay(o, d, vf, ray)) continue;
-                const int n = grid.count(ray.length);
-                double* px = pixels + (std::size_t(y) * std::size_t(W) + std::size_t(x)) * 4;
-                if (mip) {
-                    // Points: the segment boundaries 0, first, first + dt, ..., and the exit L.
-                    const auto point = [&](int i) { return i >= n ? ray.length : grid.start(i); };
-                    double best = 0;
-                    taken += n + 1;
-                    if (!hd::marchMip(ray, 0, n, view, point, best)) continue;
-                    double rgb[3], a;
-                    classifier.evaluate(best, rgb, a);
-                    px[0] = rgb[0], px[1] = rgb[1], px[2] = rgb[2], px[3] = 1.0;
-                } else {
-                    double acc[4] = {0, 0, 0, 1};
-                    hd::marchDvr(ray, grid, n, 0, n - 1, view, classifier, invUnit, stopT, acc, taken);
-                    px[0] = acc[0], px[1] = acc[1], px[2] = acc[2], px[3] = 1.0 - acc[3];
-                }
-            }
-    });
+    // The technique's own march over the whole ray, in double, with the exact transfer
+    // function; the whole ray's result is the pixel.
+    const hd::MarchParams<double, ExactClassifier> march{classifier, hd::PreintTable{nullptr, 0, 0, 0}, invUnit, stopT};
+    std::visit(
+        [&](const auto& tech) {
+            using Tech = std::decay_t<decltype(tech)>;
+            tbb::parallel_for(tbb::blocked_range<int>(0, H, 1), [&](const tbb::blocked_range<int>& rows) {
+                long& taken = samples.local();
+                for (int y = rows.begin(); y != rows.end(); ++y)
+                    for (int x = 0; x < W; ++x) {
+                        hd::Vec3d o, d;
+                        gen.ray(x, y, o, d);
+                        hd::RaySetup<double> ray;
+                        if (!hd::setupRay(o, d, vf, ray)) continue;
+                        const hd::RaySpan<double> span = hd::wholeSpan<Tech::kSamples>(ray, grid);
+                        auto partial = tech.template start<double>();
+                        tech.march(ray, span, view, march, nullptr, partial, taken);
+                        tech.stitch(tech.resolve(partial), classifier, pixels + (std::size_t(y) * std::size_t(W) + std::size_t(x)) * 4);
+                    }
+            });
+        },
+        options.technique);
     if (stats) {
         stats->valueRange = range;
         stats->samples = samples.combine([](long a, long b) { return a + b; });

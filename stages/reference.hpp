@@ -32,7 +32,7 @@ inline constexpr std::uint64_t kReferenceMaxBytes = std::uint64_t(4) << 30;
 /// How much finer than options.step the reference samples.
 inline constexpr double kReferenceStepDivisor = 8.0;
 
-/// Renders options.camera as the reference. Uses options.mode, camera, transferFunction,
+/// Renders options.camera as the reference. Uses options.technique, camera, transferFunction,
 /// tfRange, step, opacityUnit, spacing and origin; ignores ert, brickSize, lod, skipEmpty,
 /// packets, store and the rank settings. Parallel over image rows (oneTBB).
 /// stats: valueRange, samples (evaluated), bytesAssembled (the float copy), wallMs.

@@ -1,26 +1,30 @@
 #include "stages/render.hpp"
 
 #include <algorithm>
+#include <atomic>
+#include <chrono>
 #include <cmath>
+#include <csignal>
 #include <cstring>
 #include <limits>
-
-#include <csignal>
-#include <cstdlib>
-#include <chrono>
 #include <numeric>
-#include <type_traits>
 #include <thread>
+#include <type_traits>
+#include <variant>
 
 #include <tbb/info.h>
 #include <tbb/parallel_for.h>
 
-#include "pipeline/error.hpp"
-#include "pipeline/mapreduce.hpp"
 #include "gpu/device.hpp"
+#include "pipeline/error.hpp"
+#include "pipeline/launch.hpp"
+#include "pipeline/mapreduce.hpp"
+#include "stages/brick_source.hpp"
+#include "stages/cpu/mappers.hpp"
+#include "stages/cpu/ray_table.hpp"
 #include "stages/frame_plan.hpp"
 #include "stages/gpu_stage.hpp"
-#include "stages/mappers.hpp"
+#include "stages/macrocells.hpp"
 #include "stages/transfer_table.hpp"
 
 namespace vx::stages {
@@ -118,38 +122,6 @@ std::vector<int> assignBricks(const FramePlan& plan, int ranks, RenderOptions::B
     return owner;
 }
 
-/// Hidden test hook (tests/mpi): VOXSTREAM_TEST_FAIL_RANK=R makes rank R's mapper throw on
-/// its first brick; VOXSTREAM_TEST_KILL_RANK=R makes it SIGKILL itself there;
-/// VOXSTREAM_TEST_HANG_RANK=R makes it hang there (for the transport's watchdog).
-enum class TestHook { None, Throw, Kill, Hang };
-
-TestHook testHookFor(int rank)
-{
-    const auto is = [&](const char* name) {
-        const char* v = std::getenv(name);
-        return v && *v && std::atoi(v) == rank;
-    };
-    if (is("VOXSTREAM_TEST_KILL_RANK")) return TestHook::Kill;
-    if (is("VOXSTREAM_TEST_FAIL_RANK")) return TestHook::Throw;
-    if (is("VOXSTREAM_TEST_HANG_RANK")) return TestHook::Hang;
-    return TestHook::None;
-}
-
-template <class Inner>
-struct HookedMapper {
-    using Value = typename Inner::Value;
-    Inner& inner;
-    TestHook hook = TestHook::None;
-    std::size_t maxValues(const BrickTask& t) const { return inner.maxValues(t); }
-    void map(const BrickTask& t, const BrickSlot& slot, pipeline::Emitter<Value>& out)
-    {
-        if (hook == TestHook::Kill) std::raise(SIGKILL);
-        while (hook == TestHook::Hang) std::this_thread::sleep_for(std::chrono::seconds(1));
-        if (hook == TestHook::Throw) throw Error("test hook: VOXSTREAM_TEST_FAIL_RANK: mapper failed on brick " + std::to_string(t.id));
-        inner.map(t, slot, out);
-    }
-};
-
 /// Flat bytes of a RankStats for the gather (host byte order: one job, one architecture).
 class StatsWriter {
 public:
@@ -201,21 +173,72 @@ struct RankTotals { // what rank 0 sums over ranks, besides RankStats
     std::int64_t nonFiniteVoxels;
 };
 
+
+/// A technique's MapReduce jobs, one per backend, made for the frame size and kept across frames.
+template <class Tech>
+struct TechniqueJobs {
+    using Reducer = TechniqueReducer<Tech>;
+    using CpuJob = pipeline::MapReduce<BrickSource, CpuMapper<Tech>, Reducer>;
+    using GpuJob = pipeline::MapReduce<GpuBrickSource, GpuMapper<typename Tech::Fragment>, Reducer>;
+    Tech tech;
+    std::unique_ptr<CpuJob> cpu;
+    std::unique_ptr<GpuJob> gpu;
+};
+template <class V>
+struct JobsOf;
+template <class... T>
+struct JobsOf<std::variant<T...>> {
+    using type = std::variant<TechniqueJobs<T>...>;
+};
+using Jobs = typename JobsOf<Technique>::type;
+
+Jobs jobsFor(const Technique& technique)
+{
+    return std::visit([](const auto& t) -> Jobs { return TechniqueJobs<std::decay_t<decltype(t)>>{t, nullptr, nullptr}; }, technique);
+}
+
+/// Whether the technique's CPU mapper counts the opacity in front of a brick (--ert-scope ray).
+bool castsWholeRays(const Technique& technique)
+{
+    return std::visit([](const auto& t) { return CpuMapper<std::decay_t<decltype(t)>>::kRayScopeErt; }, technique);
+}
+
+/// The spans of one frame, for its stats: recorded since the frame began, whoever else is
+/// recording (profile --trace keeps its own). Spans recorded only for the stats are dropped
+/// with the frame, so frames do not pile them up.
+class FrameSpans {
+public:
+    explicit FrameSpans(bool record) : m_before(trace::enabled()), m_record(record)
+    {
+        if (m_before != m_record) trace::setEnabled(m_record);
+        m_mark = trace::mark();
+    }
+    ~FrameSpans()
+    {
+        if (m_before != m_record) trace::setEnabled(m_before);
+        if (!m_before) trace::truncate(m_mark);
+    }
+    FrameSpans(const FrameSpans&) = delete;
+    FrameSpans& operator=(const FrameSpans&) = delete;
+    std::vector<trace::StageSummary> summary() const { return trace::summarizeSince(m_mark); }
+
+private:
+    bool m_before, m_record;
+    trace::Mark m_mark;
+};
+
 } // namespace
 
 struct Renderer::State {
-    using DvrJob = pipeline::MapReduce<BrickSource, HookedMapper<DvrMapper>, OverReducer>;
-    using MipJob = pipeline::MapReduce<BrickSource, HookedMapper<MipMapper>, MaxReducer>;
-    TestHook testHook = TestHook::None;
-
     const storage::VolumeSource& volume;
     RenderOptions options;
     pipeline::Transport& transport;
     VolumeGeometry geometry;
+    TechniqueTraits traits;
     double dt = 0, unit = 1;
     std::pair<double, double> range;
     std::unique_ptr<TransferTable> table;
-    std::unique_ptr<PreintegratedTable> preint; ///< --preintegrate (DVR)
+    std::unique_ptr<PreintegratedTable> preint; ///< --preintegrate
     int apron = 0;      ///< extra voxels around each brick's box: pre-integrated segment ends (ceil(step / 2) + 1)
     float skipMargin = 0; ///< value margin of the transparency tests (one pre-integration table cell)
     float valueScale = 1; ///< power of two applied to voxels on load (and to the table's range)
@@ -223,42 +246,21 @@ struct Renderer::State {
     std::vector<const storage::VolumeSource*> levels;  ///< level of detail k
     BrickCache brickCache;
     std::unique_ptr<pipeline::KeyPartition> partition;
-    std::unique_ptr<DvrJob> dvr;
-    std::unique_ptr<MipJob> mip;
+    Jobs jobs;
     std::vector<hd::RaySetup<float>> rays; ///< per pixel, recomputed each frame
     std::vector<std::atomic<float>> opaqueU; ///< per pixel, reset each frame (FrameContext::opaqueU)
     std::vector<std::atomic<std::uint64_t>> frontT; ///< per pixel, reset each frame (FrameContext::frontT)
 
     // ---- CUDA backend ----
-    using GpuDvrJob = pipeline::MapReduce<GpuBrickSource, GpuMapper<hd::DvrFragment>, OverReducer>;
-    using GpuMipJob = pipeline::MapReduce<GpuBrickSource, GpuMapper<hd::MipFragment>, MaxReducer>;
     bool useCuda = false;
     bool reduceOnGpu = false;
     int device = 0;
     std::unique_ptr<gpu::Caster> caster; ///< made with the renderer (useCuda)
-    std::unique_ptr<GpuDvrJob> gpuDvr;
-    std::unique_ptr<GpuMipJob> gpuMip;
     std::vector<unsigned char> residentFlags;
     ImageRGBA spareImage; ///< Renderer::recycle
 
-    /// The frame's image, zeroed unless `overwritten` (every pixel is about to be written).
-    ImageRGBA frameImage(int W, int H, bool overwritten)
-    {
-        if (spareImage.width != W || spareImage.height != H) {
-            spareImage = {};
-            return ImageRGBA(W, H);
-        }
-        ImageRGBA image = std::move(spareImage);
-        spareImage = {};
-        if (!overwritten)
-            tbb::parallel_for(tbb::blocked_range<std::size_t>(0, image.rgba.size(), 1 << 16), [&](const tbb::blocked_range<std::size_t>& r) {
-                std::fill(image.rgba.begin() + std::ptrdiff_t(r.begin()), image.rgba.begin() + std::ptrdiff_t(r.end()), 0.0f);
-            });
-        return image;
-    }
-
     State(const storage::VolumeSource& v, const RenderOptions& o, pipeline::Transport& t)
-        : volume(v), options(o), transport(t), geometry(geometryOf(v.info(), o))
+        : volume(v), options(o), transport(t), geometry(geometryOf(v.info(), o)), traits(traitsOf(o.technique)), jobs(jobsFor(o.technique))
     {
         dt = o.step * geometry.minSpacing();
         validate(o, geometry, dt);
@@ -281,7 +283,11 @@ struct Renderer::State {
         else if (!std::isfinite(span))
             valueScale = 0x1p-64f;
         table = std::make_unique<TransferTable>(tf, range.first * valueScale, range.second * valueScale, dt / unit);
-        if (o.preintegrate && o.mode == RenderMode::Dvr) {
+        if (o.preintegrate) {
+            if (!traits.preintegrates)
+                throw InputError(std::string("--preintegrate applies to --mode ") +
+                                 techniqueNamesWhere([](const TechniqueTraits& tt) { return tt.preintegrates; }) + ", not " +
+                                 techniqueName(o.technique));
             preint = std::make_unique<PreintegratedTable>(*table, dt / unit);
             // A segment's ends lie up to dt / 2 from its owned midpoint: at most step / 2 voxels
             // on any axis (dt is a multiple of the smallest spacing); one more for trilinear.
@@ -290,6 +296,12 @@ struct Renderer::State {
             // node cells around it are.
             skipMargin = float(1.0 / double(preint->view().scale));
         }
+        if (o.ertPerRay && !castsWholeRays(o.technique))
+            throw InputError(std::string("--ert-scope ray is not available for --mode ") + techniqueName(o.technique));
+        if (o.packetLanes != 0 && o.packetLanes != 8 && o.packetLanes != 16) throw InputError("--packet-lanes must be 8 or 16");
+        if (o.packetLanes > widestPacketLanes())
+            throw InputError("--packet-lanes " + std::to_string(o.packetLanes) + ": this CPU runs at most " +
+                             std::to_string(widestPacketLanes()));
         levels.push_back(&v);
         if (o.store)
             for (std::size_t k = 1; k < o.store->levels.size(); ++k) levels.push_back(o.store->levels[k].get());
@@ -297,7 +309,6 @@ struct Renderer::State {
             throw InputError("--lod " + std::to_string(o.lod) + ": the input has levels 0.." + std::to_string(levels.size() - 1));
         if (!(o.lodPixels > 0) || !std::isfinite(o.lodPixels)) throw InputError("--lod-pixels must be a positive number");
         if (o.batchBytes < 64 || o.batchBytes > (std::size_t(1) << 30)) throw InputError("--batch must be in [64, 1G] bytes");
-        testHook = testHookFor(t.rank());
         chooseBackend();
         if (useCuda && options.brickAuto) {
             const int chunk = options.store ? options.store->chunk : 0;
@@ -314,18 +325,21 @@ struct Renderer::State {
     }
 
     /// What depends on the frame size alone, made here for the renderer's own size
-    /// (options.camera, validated above) as the caster makes its buffers: the pixel partition,
-    /// the MapReduce job (its slots and per-pixel counts) and the image. A frame of another
-    /// size makes its own.
+    /// (options.camera, validated above) as the caster makes its buffers, and again for a frame
+    /// of another size: the pixel partition, the backend's MapReduce job (its slots and
+    /// per-pixel counts; jobs keep a reference to the partition) and the image.
     void prepareFrames(int W, int H)
     {
         partition = std::make_unique<pipeline::KeyPartition>(std::uint32_t(W), std::uint32_t(H), transport.size(), options.partition);
         spareImage = ImageRGBA(W, H);
-        const bool isDvr = options.mode == RenderMode::Dvr;
-        if (useCuda && isDvr) gpuDvr = std::make_unique<GpuDvrJob>(config(), *partition, transport);
-        else if (useCuda) gpuMip = std::make_unique<GpuMipJob>(config(), *partition, transport);
-        else if (isDvr) dvr = std::make_unique<DvrJob>(config(), *partition, transport);
-        else mip = std::make_unique<MipJob>(config(), *partition, transport);
+        std::visit(
+            [&](auto& j) {
+                j.cpu.reset();
+                j.gpu.reset();
+                if (useCuda) j.gpu = std::make_unique<typename std::decay_t<decltype(j)>::GpuJob>(config(), *partition, transport);
+                else j.cpu = std::make_unique<typename std::decay_t<decltype(j)>::CpuJob>(config(), *partition, transport);
+            },
+            jobs);
     }
 
     /// --backend: auto takes CUDA when this build has it and a device is visible; asking for
@@ -355,20 +369,15 @@ struct Renderer::State {
         }
         useCuda = true;
         // Under mpirun each rank takes the GPU of its local rank index.
-        int local = 0;
-        for (const char* name : {"OMPI_COMM_WORLD_LOCAL_RANK", "MPI_LOCALRANKID", "SLURM_LOCALID", "PMIX_LOCAL_RANK"})
-            if (const char* v = std::getenv(name); v && *v) {
-                local = std::atoi(v);
-                break;
-            }
+        const int local = pipeline::detectLauncher().localRank;
         device = options.gpuDevice >= 0 ? options.gpuDevice : local % int(devices.size());
         if (device >= int(devices.size()))
             throw InputError("--device " + std::to_string(device) + ": " + std::to_string(devices.size()) + " CUDA device(s) visible");
         using R = RenderOptions::ReduceOn;
         if (options.reduceOn == R::Gpu && transport.size() > 1)
             throw InputError("--reduce-on gpu composites one rank's fragments on its GPU: use --reduce-on cpu with several ranks");
-        // Measured crossover (tools/bench/gpu): compositing on the device wins at every
-        // fragment count of one frame, so auto takes it whenever fragments need not travel.
+        // Compositing on the device wins at every fragment count of one frame measured
+        // (tools/bench/gpu), so auto takes it whenever fragments need not travel.
         reduceOnGpu = options.reduceOn == R::Gpu || (options.reduceOn == R::Auto && transport.size() == 1);
     }
 
@@ -390,8 +399,42 @@ struct Renderer::State {
         caster = gpu::makeCudaCaster(c);
     }
 
+    /// The frame's bricks: visible ones in front-to-back order, at their level of detail, those
+    /// empty by the store's statistics left out, and (several ranks) only this rank's.
+    FramePlan planBricks(const Camera& camera, RenderStats& stats) const
+    {
+        FramePlan plan;
+        {
+            trace::ScopedSpan span("plan");
+            plan = planFrame(geometry, options.brickSize, camera);
+        }
+        stats.brickSize = options.brickSize;
+        stats.bricksTotal = plan.bricksTotal;
+        stats.bricksOutsideView = plan.bricksOutsideView;
+        if (apron > 0) // --preintegrate: level-0 bricks hold their segments' ends (assignLevels widens the others)
+            for (BrickTask& t : plan.bricks)
+                for (std::size_t a = 0; a < 3; ++a) {
+                    const std::int64_t lo = std::max<std::int64_t>(0, t.lo[a] - apron);
+                    const std::int64_t hi = std::min<std::int64_t>(geometry.dims[a] - 1, t.hi[a] + apron);
+                    t.dataLo[a] = lo;
+                    t.dataCount[a] = hi - lo + 1;
+                }
+        assignLevels(plan, camera, stats);
+        if (transport.size() > 1) { // this rank maps only its bricks (same plan on every rank)
+            const std::vector<int> owner = assignBricks(plan, transport.size(), options.assign);
+            std::vector<BrickTask> mine;
+            for (std::size_t i = 0; i < plan.bricks.size(); ++i)
+                if (owner[i] == transport.rank()) mine.push_back(plan.bricks[i]);
+            plan.bricks = std::move(mine);
+        }
+        stats.bricksPerLevel.assign(levels.size(), 0);
+        for (const BrickTask& t : plan.bricks) ++stats.bricksPerLevel[std::size_t(t.level)];
+        stats.bricksRead = std::int64_t(plan.bricks.size());
+        return plan;
+    }
+
     /// Level of detail for each brick, its data box at that level, and skipping by the
-    /// store's statistics (bricks whose values map to zero opacity are never read).
+    /// store's statistics (bricks whose values show nothing are never read).
     void assignLevels(FramePlan& plan, const Camera& camera, RenderStats& stats) const
     {
         const storage::OpenedStore* store = options.store;
@@ -448,11 +491,142 @@ struct Renderer::State {
                 for (std::int64_t x = c0[0]; x <= c1[0]; ++x) {
                     const std::size_t i = std::size_t((z * grid[1] + y) * grid[0] + x) * 2;
                     if (st[i] <= st[i + 1] &&
-                        (options.mode == RenderMode::Mip ||
-                         table->anyAlpha(st[i] * valueScale - skipMargin, st[i + 1] * valueScale + skipMargin)))
+                        (!traits.opacitySkips || table->anyAlpha(st[i] * valueScale - skipMargin, st[i + 1] * valueScale + skipMargin)))
                         return false;
                 }
         return true;
+    }
+
+    /// The frame's constants, and on the CPU its ray table and per-pixel stop state.
+    FrameContext frameContext(const FramePlan& plan, const Camera& camera, int W, int H)
+    {
+        FrameContext ctx;
+        const hd::VolumeFrame<double> vf = geometry.frame();
+        ctx.volume = {hd::Vec3f::from(vf.origin), hd::Vec3f::from(vf.invSpacing), hd::Vec3f::from(vf.extent)};
+        ctx.grid = {float(dt), float(dt)};
+        ctx.jitter = options.jitter;
+        if (preint) ctx.preint = preint->view();
+        ctx.tf = table->view();
+        ctx.invUnit = float(1.0 / unit);
+        ctx.stopT = float(1.0 - options.ert);
+        ctx.width = W;
+        ctx.height = H;
+        ctx.macroCell = kMacroCell;
+        ctx.table = table.get();
+        ctx.skipMargin = skipMargin;
+        ctx.skipEmpty = options.skipEmpty;
+        ctx.packets = options.packets;
+        ctx.packetLanes = options.packetLanes ? options.packetLanes : widestPacketLanes();
+        ctx.camera = &camera;
+        ctx.geometry = &geometry;
+        if (useCuda) return ctx; // (the CUDA backend makes its ray table and stop state on the device)
+        {
+            // Every brick a ray crosses needs the same entry point and length: compute them once,
+            // for the pixels of the bricks' footprints only (nothing reads the others' rays; a
+            // volume seen whole covers less than half of the image).
+            trace::ScopedSpan span("rays");
+            rays.resize(std::size_t(W) * std::size_t(H));
+            int x0 = W, x1 = 0, y0 = H, y1 = 0;
+            for (const BrickTask& t : plan.bricks)
+                x0 = std::min(x0, t.px0), x1 = std::max(x1, t.px1), y0 = std::min(y0, t.py0), y1 = std::max(y1, t.py1);
+            const hd::RayGen<float> gen = camera.rayGen<float>();
+            tbb::parallel_for(y0, std::max(y0, y1), [&](int y) {
+                setupRayRow(gen, ctx.volume, y, x0, x1, rays.data() + std::size_t(y) * std::size_t(W));
+            });
+            ctx.rays = rays.data();
+        }
+        if (traits.terminates) {
+            if (opaqueU.size() != std::size_t(W) * std::size_t(H)) opaqueU = std::vector<std::atomic<float>>(std::size_t(W) * std::size_t(H));
+            for (auto& o : opaqueU) o.store(std::numeric_limits<float>::infinity(), std::memory_order_relaxed);
+            ctx.opaqueU = opaqueU.data();
+            if (options.ertPerRay && options.ert < 1) {
+                if (frontT.size() != opaqueU.size()) frontT = std::vector<std::atomic<std::uint64_t>>(opaqueU.size());
+                for (auto& f : frontT) f.store(kFrontNone, std::memory_order_relaxed);
+                ctx.frontT = frontT.data();
+            }
+        }
+        return ctx;
+    }
+
+    /// What a frame's casting reads and writes besides the technique's jobs.
+    struct Frame {
+        const FramePlan& plan;
+        const Camera& camera;
+        const FrameContext& ctx;
+        BrickSource& source;
+        MapperCounters& counters;
+        float* pixels; ///< rank 0: width * height premultiplied RGBA, every pixel written; else nullptr
+        RenderStats& stats;
+    };
+
+    template <class Tech>
+    void castOnCpu(TechniqueJobs<Tech>& jobs, Frame& f)
+    {
+        if (Tech::kTerminates && options.skipEmpty) f.source.setOcclusion(&f.ctx);
+        CpuMapper<Tech> mapper(jobs.tech, f.ctx, f.counters);
+        f.stats.mapReduce = runFrame(jobs.cpu, f.source, mapper, TechniqueReducer<Tech>{jobs.tech},
+                                     TechniqueStitch<Tech>{jobs.tech, f.ctx.tf, f.pixels});
+    }
+
+    template <class Tech>
+    void castOnGpu(TechniqueJobs<Tech>& jobs, Frame& f)
+    {
+        RenderStats& stats = f.stats;
+        stats.backend = "cuda";
+        stats.device = caster->describe();
+        gpu::FrameSetup frame;
+        frame.params = f.ctx;
+        frame.rays = f.camera.rayGen<float>();
+        frame.technique = int(options.technique.index());
+        frame.techniqueState = &jobs.tech;
+        for (const BrickTask& t : f.plan.bricks) frame.fragmentBound += std::uint64_t(t.footprintPixels());
+        const bool cull = Tech::kTerminates && options.skipEmpty; // as the CPU's occlusion
+        frame.occlusionSnapshots = cull;
+        const TechniqueReducer<Tech> reducer{jobs.tech};
+        const int W = f.ctx.width, H = f.ctx.height;
+        std::int64_t occluded = 0;
+        // Reduce on the device: a frame whose fragments overflow the buffer is cast again into
+        // the grown buffer (only ever the first frames).
+        for (int attempt = 0;; ++attempt) {
+            {
+                trace::ScopedSpan span("rays");
+                caster->beginFrame(frame);
+            }
+            f.counters.bricksCast = 0;
+            f.counters.bricksEmpty = 0;
+            residentFlags.assign(f.plan.bricks.size(), 0);
+            GpuBrickSource gpuSource(f.source, f.plan.bricks, brickRanges, *caster, f.ctx, traits, f.plan.bricksTotal, residentFlags,
+                                     f.counters, options.readAheadBricks);
+            gpuSource.setOcclusion(cull);
+            GpuMapper<typename Tech::Fragment> mapper(*caster, f.plan.bricks, reduceOnGpu);
+            bool complete = true;
+            if (reduceOnGpu) {
+                stats.mapReduce = runFrame(jobs.gpu, gpuSource, mapper, reducer, nullptr);
+                const gpu::Caster::Reduced reduced = caster->finishFrame();
+                complete = reduced.complete;
+                if (complete && f.pixels) {
+                    trace::ScopedSpan span("stitch");
+                    const std::size_t n = std::size_t(W) * std::size_t(H) * 4;
+                    tbb::parallel_for(tbb::blocked_range<std::size_t>(0, n, 1 << 16), [&](const tbb::blocked_range<std::size_t>& r) {
+                        std::memcpy(f.pixels + r.begin(), reduced.rgba + r.begin(), (r.end() - r.begin()) * sizeof(float));
+                    });
+                }
+            } else {
+                stats.mapReduce = runFrame(jobs.gpu, gpuSource, mapper, reducer, TechniqueStitch<Tech>{jobs.tech, f.ctx.tf, f.pixels});
+            }
+            occluded = gpuSource.occludedBricks();
+            if (complete) break;
+            VX_CHECK(attempt == 0); // the buffer grew to what the frame needs
+        }
+        stats.bricksRead -= occluded;
+        stats.bricksOccluded = occluded;
+        const gpu::CasterCounters gc = caster->counters();
+        stats.bricksResident = gc.bricksResident;
+        stats.bricksUploaded = gc.bricksUploaded;
+        stats.bytesUploaded = gc.bytesUploaded;
+        stats.bricksRead -= std::int64_t(std::count(residentFlags.begin(), residentFlags.end(), 1));
+        f.counters.samples = gc.samples;
+        if (reduceOnGpu) stats.mapReduce.valuesEmitted = std::size_t(gc.fragments);
     }
 
     pipeline::MapReduceConfig config() const
@@ -463,42 +637,68 @@ struct Renderer::State {
         cfg.slots = options.slots ? options.slots : (useCuda ? 2 * std::size_t(options.streams) + 2 : 2 * threads + 2);
         // Every slot may be loading at once: chunk reads are preads (HDF5 stores whose chunk
         // index voxstream reads, raw, NumPy, NRRD), decoding runs on every core, and where
-        // HDF5 itself reads the chunks its lock serializes them inside anyway. Two loads at a
-        // time kept 7 of 16 cores busy on a 1024^3 first frame.
+        // HDF5 itself reads the chunks its lock serializes them inside anyway; loads limited
+        // to two at a time kept half the cores of a first frame idle.
         cfg.loadConcurrency = 0;
         cfg.batchBytes = options.batchBytes;
         return cfg;
     }
 
+    /// One MapReduce of the frame; the results stitched into the image (rank 0 gathers every
+    /// rank's pixels) unless stitch is nullptr (a GPU composited the image).
     template <class Job, class Source, class Mapper, class Reducer, class Stitch>
-    pipeline::MapReduceStats runFrame(std::unique_ptr<Job>& job, Source& source, Mapper& mapper,
-                                      const Reducer& reducer, Stitch&& stitch)
+    pipeline::MapReduceStats runFrame(std::unique_ptr<Job>& job, Source& source, Mapper& mapper, const Reducer& reducer, Stitch&& stitch)
     {
-        if (!job) job = std::make_unique<Job>(config(), *partition, transport);
+        VX_CHECK(job != nullptr); // (prepareFrames made it for the frame size)
         const auto& out = job->run(source, mapper, reducer);
         if constexpr (std::is_null_pointer_v<std::decay_t<Stitch>>) {
-            return out.stats; // the results stay where they are (a GPU composited the image)
+            return out.stats;
         } else {
-        trace::ScopedSpan span("stitch");
-        const auto stitchAll = [&](int rank, const typename Reducer::Result* results, std::size_t n) {
-            tbb::parallel_for(tbb::blocked_range<std::size_t>(0, n, 4096), [&](const tbb::blocked_range<std::size_t>& r) {
-                for (std::size_t i = r.begin(); i != r.end(); ++i) stitch(partition->keyAt(rank, std::uint32_t(i)), results[i]);
-            });
-        };
-        if (transport.size() == 1) { // the only rank owns every pixel: no gather, no copy
-            stitchAll(0, out.results.data(), out.results.size());
+            trace::ScopedSpan span("stitch");
+            const auto stitchAll = [&](int rank, const typename Reducer::Result* results, std::size_t n) {
+                tbb::parallel_for(tbb::blocked_range<std::size_t>(0, n, 4096), [&](const tbb::blocked_range<std::size_t>& r) {
+                    for (std::size_t i = r.begin(); i != r.end(); ++i) stitch(partition->keyAt(rank, std::uint32_t(i)), results[i]);
+                });
+            };
+            if (transport.size() == 1) { // the only rank owns every pixel: no gather, no copy
+                stitchAll(0, out.results.data(), out.results.size());
+                return out.stats;
+            }
+            const auto parts = transport.gather(std::as_bytes(std::span(out.results)));
+            for (std::size_t rank = 0; rank < parts.size(); ++rank) {
+                const std::size_t n = parts[rank].size() / sizeof(typename Reducer::Result);
+                VX_CHECK(n == partition->ownedCount(int(rank)));
+                std::vector<typename Reducer::Result> results(n);
+                std::memcpy(static_cast<void*>(results.data()), parts[rank].data(), parts[rank].size());
+                stitchAll(int(rank), results.data(), n);
+            }
             return out.stats;
         }
-        const auto parts = transport.gather(std::as_bytes(std::span(out.results)));
-        for (std::size_t rank = 0; rank < parts.size(); ++rank) {
-            const std::size_t n = parts[rank].size() / sizeof(typename Reducer::Result);
-            VX_CHECK(n == partition->ownedCount(int(rank)));
-            std::vector<typename Reducer::Result> results(n);
-            std::memcpy(static_cast<void*>(results.data()), parts[rank].data(), parts[rank].size());
-            stitchAll(int(rank), results.data(), n);
+    }
+
+    /// The frame's image: the spare one when it has the size (every pixel is overwritten).
+    ImageRGBA frameImage(int W, int H)
+    {
+        if (spareImage.width != W || spareImage.height != H) {
+            spareImage = {};
+            return ImageRGBA(W, H);
         }
-        return out.stats;
-        }
+        ImageRGBA image = std::move(spareImage);
+        spareImage = {};
+        return image;
+    }
+
+    /// Fails the way options.testFault says, on its rank (the source's beforeLoad).
+    void injectFault(BrickSource& source) const
+    {
+        using K = RenderOptions::TestFault::Kind;
+        const RenderOptions::TestFault fault = options.testFault;
+        if (fault.kind == K::None || fault.rank != transport.rank()) return;
+        source.setBeforeLoad([fault](const BrickTask& t) {
+            if (fault.kind == K::Kill) std::raise(SIGKILL);
+            while (fault.kind == K::Hang) std::this_thread::sleep_for(std::chrono::seconds(1));
+            throw Error("test fault: rank " + std::to_string(fault.rank) + " failed on brick " + std::to_string(t.id));
+        });
     }
 };
 
@@ -518,95 +718,25 @@ RenderResult Renderer::render(const CameraOptions& cameraOptions)
 {
     validateCamera(cameraOptions);
     const std::uint64_t t0 = trace::nowNs();
-    // Spans feed stats.stages, so they are recorded unless the options say not to (profile
-    // --overhead measures frames without them); the caller's setting is restored below.
-    const bool tracing = trace::enabled();
-    if (tracing != m->options.recordSpans) trace::setEnabled(m->options.recordSpans);
-    trace::clear();
-
+    const FrameSpans spans(m->options.recordSpans);
     RenderResult result;
     RenderStats& stats = result.stats;
     stats.valueRange = m->range;
 
     const Camera camera(m->geometry.bounds(), cameraOptions);
-    FramePlan plan;
-    {
-        trace::ScopedSpan span("plan");
-        plan = planFrame(m->geometry, m->options.brickSize, camera);
-    }
-    stats.brickSize = m->options.brickSize;
-    stats.bricksTotal = plan.bricksTotal;
-    stats.bricksOutsideView = plan.bricksOutsideView;
-    if (m->apron > 0) // --preintegrate: level-0 bricks hold their segments' ends (assignLevels widens the others)
-        for (BrickTask& t : plan.bricks)
-            for (std::size_t a = 0; a < 3; ++a) {
-                const std::int64_t lo = std::max<std::int64_t>(0, t.lo[a] - m->apron);
-                const std::int64_t hi = std::min<std::int64_t>(m->geometry.dims[a] - 1, t.hi[a] + m->apron);
-                t.dataLo[a] = lo;
-                t.dataCount[a] = hi - lo + 1;
-            }
-    m->assignLevels(plan, camera, stats);
-    if (m->transport.size() > 1) { // this rank maps only its bricks (same plan on every rank)
-        const std::vector<int> owner = assignBricks(plan, m->transport.size(), m->options.assign);
-        std::vector<BrickTask> mine;
-        for (std::size_t i = 0; i < plan.bricks.size(); ++i)
-            if (owner[i] == m->transport.rank()) mine.push_back(plan.bricks[i]);
-        plan.bricks = std::move(mine);
-    }
+    const FramePlan plan = m->planBricks(camera, stats);
     if (m->brickRanges.size() != m->levels.size() || m->brickRanges[0].size() != std::size_t(plan.bricksTotal))
         m->brickRanges.assign(m->levels.size(), std::vector<BrickRange>(std::size_t(plan.bricksTotal)));
-    stats.bricksPerLevel.assign(m->levels.size(), 0);
-    for (const BrickTask& t : plan.bricks) ++stats.bricksPerLevel[std::size_t(t.level)];
-    stats.bricksRead = std::int64_t(plan.bricks.size());
     std::vector<storage::VolumeSource::IoCounters> ioBefore;
     for (const auto* level : m->levels) ioBefore.push_back(level->ioCounters());
-
     const int W = cameraOptions.width, H = cameraOptions.height;
-    if (!m->partition || m->partition->width() != std::uint32_t(W) || m->partition->height() != std::uint32_t(H)) {
-        // Jobs keep a reference to the partition (512x256 and 256x512 tile differently).
-        m->dvr.reset();
-        m->mip.reset();
-        m->gpuDvr.reset();
-        m->gpuMip.reset();
-        m->partition = std::make_unique<pipeline::KeyPartition>(std::uint32_t(W), std::uint32_t(H), m->transport.size(),
-                                                                m->options.partition);
-    }
-
-    FrameContext ctx;
-    const hd::VolumeFrame<double> vf = m->geometry.frame();
-    ctx.volume = {hd::Vec3f::from(vf.origin), hd::Vec3f::from(vf.invSpacing), hd::Vec3f::from(vf.extent)};
-    if (!m->useCuda) { // (the CUDA backend makes its ray table on the device)
-        // Every brick a ray crosses needs the same entry point and length: compute them once,
-        // for the pixels of the bricks' footprints only (nothing reads the others' rays; a
-        // volume seen whole covers less than half of the image).
-        trace::ScopedSpan span("rays");
-        m->rays.resize(std::size_t(W) * std::size_t(H));
-        int x0 = W, x1 = 0, y0 = H, y1 = 0;
-        for (const BrickTask& t : plan.bricks)
-            x0 = std::min(x0, t.px0), x1 = std::max(x1, t.px1), y0 = std::min(y0, t.py0), y1 = std::max(y1, t.py1);
-        const hd::RayGen<float> gen = camera.rayGen<float>();
-        tbb::parallel_for(y0, std::max(y0, y1), [&](int y) {
-            setupRayRow(gen, ctx.volume, y, x0, x1, m->rays.data() + std::size_t(y) * std::size_t(W));
-        });
-        ctx.rays = m->rays.data();
-    }
-    ctx.grid = {float(m->dt), float(m->dt)};
-    ctx.jitter = m->options.jitter;
-    if (m->preint) ctx.preint = m->preint->view();
-    ctx.skipMargin = m->skipMargin;
-    ctx.tf = m->table->view();
-    ctx.table = m->table.get();
-    ctx.invUnit = float(1.0 / m->unit);
-    ctx.stopT = float(1.0 - m->options.ert);
-    ctx.width = W;
-    ctx.height = H;
-    ctx.skipEmpty = m->options.skipEmpty;
-    ctx.packets = m->options.packets;
-    ctx.camera = &camera;
-    ctx.geometry = &m->geometry;
+    if (m->partition->width() != std::uint32_t(W) || m->partition->height() != std::uint32_t(H)) m->prepareFrames(W, H);
+    const FrameContext ctx = m->frameContext(plan, camera, W, H);
 
     m->brickCache.configure(m->levels.size(), std::size_t(plan.bricksTotal), m->options.brickCacheBytes);
     BrickSource source(m->levels, plan.bricks, m->brickRanges, m->brickCache);
+    source.setValueScale(m->valueScale);
+    m->injectFault(source);
     std::unique_ptr<storage::ProgressBar> progress;
     if (m->options.progress && m->transport.rank() == 0) {
         std::uint64_t voxelBytes = 0;
@@ -616,123 +746,12 @@ RenderResult Renderer::render(const CameraOptions& cameraOptions)
             source.setProgress(progress.get());
         }
     }
-    source.setValueScale(m->valueScale);
-    if (!m->useCuda) { // (the CUDA backend keeps its own on the device)
-        if (m->opaqueU.size() != std::size_t(W) * std::size_t(H)) m->opaqueU = std::vector<std::atomic<float>>(std::size_t(W) * std::size_t(H));
-        for (auto& o : m->opaqueU) o.store(std::numeric_limits<float>::infinity(), std::memory_order_relaxed);
-        ctx.opaqueU = m->opaqueU.data();
-        if (m->options.ertPerRay && m->options.mode == RenderMode::Dvr && m->options.ert < 1) {
-            if (m->frontT.size() != m->opaqueU.size()) m->frontT = std::vector<std::atomic<std::uint64_t>>(m->opaqueU.size());
-            for (auto& f : m->frontT) f.store(kFrontNone, std::memory_order_relaxed);
-            ctx.frontT = m->frontT.data();
-        }
-    }
-    if (m->options.mode == RenderMode::Dvr && m->options.skipEmpty && !m->useCuda) source.setOcclusion(&ctx);
     MapperCounters counters;
-    if (m->transport.rank() == 0) // the GPU's composite covers every pixel
-        // DVR overwrites every pixel (the GPU's composite, or stitch: every key has a result,
-        // identity where no fragment arrived); MIP's stitch writes only pixels with a hit.
-        result.image = m->frameImage(W, H, m->options.mode == RenderMode::Dvr);
-    float* pixels = result.image.rgba.data();
-    const TransferTable& table = *m->table;
-    const auto stitchDvr = [&](pipeline::Key key, const PixelRgba& p) {
-        float* px = pixels + std::size_t(key) * 4;
-        px[0] = p.r, px[1] = p.g, px[2] = p.b, px[3] = p.a;
-    };
-    const auto stitchMip = [&](pipeline::Key key, const PixelMax& p) {
-        if (!p.hit) return;
-        const auto rgb = table.color(p.value);
-        float* px = pixels + std::size_t(key) * 4;
-        px[0] = rgb[0], px[1] = rgb[1], px[2] = rgb[2], px[3] = 1.0f;
-    };
-
-    if (m->useCuda) {
-        stats.backend = "cuda";
-        stats.device = m->caster->describe();
-        gpu::FrameSetup frame;
-        frame.mode = m->options.mode == RenderMode::Dvr ? gpu::CastMode::Dvr : gpu::CastMode::Mip;
-        frame.rays = camera.rayGen<float>();
-        frame.volume = ctx.volume;
-        frame.grid = ctx.grid;
-        frame.tf = ctx.tf;
-        frame.invUnit = ctx.invUnit;
-        frame.stopT = ctx.stopT;
-        frame.macroCell = kMacroCell;
-        frame.jitter = ctx.jitter;
-        frame.preint = ctx.preint;
-        for (const BrickTask& t : plan.bricks) frame.fragmentBound += std::uint64_t(t.footprintPixels());
-        const bool cull = m->options.mode == RenderMode::Dvr && m->options.skipEmpty; // as the CPU's occlusion
-        frame.occlusionSnapshots = cull;
-        std::int64_t occluded = 0;
-        // Reduce on the device: a frame whose fragments overflow the buffer is cast again
-        // into the grown buffer (only ever the first frames).
-        for (int attempt = 0;; ++attempt) {
-            {
-                trace::ScopedSpan span("rays");
-                m->caster->beginFrame(frame);
-            }
-            counters.bricksCast = 0;
-            counters.bricksEmpty = 0;
-            m->residentFlags.assign(plan.bricks.size(), 0);
-            GpuBrickSource gpuSource(source, plan.bricks, m->brickRanges, *m->caster, ctx, m->options.mode, plan.bricksTotal,
-                                     m->residentFlags, counters);
-            gpuSource.setOcclusion(cull);
-            bool complete = true;
-            if (m->options.mode == RenderMode::Dvr) {
-                GpuMapper<hd::DvrFragment> mapper(*m->caster, plan.bricks, m->reduceOnGpu);
-                if (m->reduceOnGpu) {
-                    stats.mapReduce = m->runFrame(m->gpuDvr, gpuSource, mapper, OverReducer{}, nullptr);
-                    const gpu::Caster::Reduced reduced = m->caster->finishFrame();
-                    complete = reduced.complete;
-                    if (complete && pixels) {
-                        trace::ScopedSpan span("stitch");
-                        const std::size_t n = std::size_t(W) * std::size_t(H) * 4;
-                        tbb::parallel_for(tbb::blocked_range<std::size_t>(0, n, 1 << 16), [&](const tbb::blocked_range<std::size_t>& r) {
-                            std::memcpy(pixels + r.begin(), reduced.rgba + r.begin(), (r.end() - r.begin()) * sizeof(float));
-                        });
-                    }
-                } else {
-                    stats.mapReduce = m->runFrame(m->gpuDvr, gpuSource, mapper, OverReducer{}, stitchDvr);
-                }
-            } else {
-                GpuMapper<hd::MipFragment> mapper(*m->caster, plan.bricks, m->reduceOnGpu);
-                if (m->reduceOnGpu) {
-                    stats.mapReduce = m->runFrame(m->gpuMip, gpuSource, mapper, MaxReducer{}, nullptr);
-                    const gpu::Caster::Reduced reduced = m->caster->finishFrame();
-                    if (pixels) {
-                        trace::ScopedSpan span("stitch");
-                        tbb::parallel_for(std::size_t(0), std::size_t(W) * std::size_t(H), [&](std::size_t k) {
-                            float v;
-                            if (gpu::decodeMipBits(reduced.mipBits[k], v)) stitchMip(pipeline::Key(k), PixelMax{v, 1});
-                        });
-                    }
-                } else {
-                    stats.mapReduce = m->runFrame(m->gpuMip, gpuSource, mapper, MaxReducer{}, stitchMip);
-                }
-            }
-            occluded = gpuSource.occludedBricks();
-            if (complete) break;
-            VX_CHECK(attempt == 0); // the buffer grew to what the frame needs
-        }
-        stats.bricksRead -= occluded;
-        stats.bricksOccluded = occluded;
-        const gpu::CasterCounters gc = m->caster->counters();
-        stats.bricksResident = gc.bricksResident;
-        stats.bricksUploaded = gc.bricksUploaded;
-        stats.bytesUploaded = gc.bytesUploaded;
-        stats.bricksRead -= std::int64_t(std::count(m->residentFlags.begin(), m->residentFlags.end(), 1));
-        counters.samples = gc.samples;
-        if (m->reduceOnGpu) stats.mapReduce.valuesEmitted = std::size_t(gc.fragments);
-    } else if (m->options.mode == RenderMode::Dvr) {
-        DvrMapper inner(ctx, counters);
-        HookedMapper<DvrMapper> mapper{inner, m->testHook};
-        stats.mapReduce = m->runFrame(m->dvr, source, mapper, OverReducer{}, stitchDvr);
-    } else {
-        MipMapper inner(ctx, counters);
-        HookedMapper<MipMapper> mapper{inner, m->testHook};
-        stats.mapReduce = m->runFrame(m->mip, source, mapper, MaxReducer{}, stitchMip);
-    }
+    if (m->transport.rank() == 0) result.image = m->frameImage(W, H); // (rank 0 stitches every pixel)
+    State::Frame frame{plan, camera, ctx, source, counters, result.image.rgba.empty() ? nullptr : result.image.rgba.data(), stats};
+    std::visit([&](auto& jobs) { m->useCuda ? m->castOnGpu(jobs, frame) : m->castOnCpu(jobs, frame); }, m->jobs);
     if (progress) progress->finish();
+
     stats.bricksCast = counters.bricksCast.load();
     stats.bricksOccluded += source.occludedBricks();
     stats.bricksFromCache = source.cachedBricks();
@@ -751,8 +770,7 @@ RenderResult Renderer::render(const CameraOptions& cameraOptions)
     stats.fragments = std::int64_t(stats.mapReduce.valuesEmitted);
     stats.bytesAssembled = source.bytesRead();
     stats.wallMs = double(trace::nowNs() - t0) * 1e-6;
-    stats.stages = trace::summarizeRecorded();
-    if (tracing != m->options.recordSpans) trace::setEnabled(tracing);
+    stats.stages = spans.summary();
     if (m->transport.size() > 1) mergeRankStats(stats);
     return result;
 }
@@ -769,6 +787,7 @@ void Renderer::mergeRankStats(RenderStats& stats)
     w.put(std::uint64_t(mr.valuesSent));
     w.put(std::uint64_t(mr.valuesReceived));
     w.put(std::uint64_t(mr.bytesSent));
+    w.put(std::uint64_t(mr.bytesReceived));
     w.put(std::uint64_t(mr.batchesSent));
     for (double d : {stats.wallMs, mr.mapPhaseMs, mr.exchangeMs, mr.sortMs, mr.reduceMs}) w.put(d);
     w.put(std::uint32_t(stats.bricksPerLevel.size()));
@@ -782,7 +801,6 @@ void Renderer::mergeRankStats(RenderStats& stats)
     }
     const auto parts = m->transport.gather(w.bytes);
     if (m->transport.rank() != 0) return;
-    const std::size_t valueBytes = m->options.mode == RenderMode::Dvr ? sizeof(DvrMapper::Value) : sizeof(MipMapper::Value);
     RankTotals sum{};
     std::vector<std::int64_t> perLevel(stats.bricksPerLevel.size(), 0);
     stats.ranks.clear();
@@ -799,8 +817,8 @@ void Renderer::mergeRankStats(RenderStats& stats)
         rs.fragmentsSent = in.get<std::uint64_t>();
         rs.fragmentsReceived = in.get<std::uint64_t>();
         rs.bytesSent = in.get<std::uint64_t>();
+        rs.bytesReceived = in.get<std::uint64_t>();
         rs.batchesSent = in.get<std::uint64_t>();
-        rs.bytesReceived = rs.fragmentsReceived * valueBytes;
         rs.bytesRead = t.bytesRead;
         rs.wallMs = in.get<double>();
         rs.mapPhaseMs = in.get<double>();

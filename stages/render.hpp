@@ -16,16 +16,15 @@
 #include "pipeline/transport.hpp"
 #include "stages/camera.hpp"
 #include "stages/image_io.hpp"
+#include "stages/technique.hpp"
 #include "stages/transfer_function.hpp"
 #include "storage/store_reader.hpp"
 #include "storage/volume.hpp"
 
 namespace vx::stages {
 
-enum class RenderMode { Dvr, Mip };
-
 struct RenderOptions {
-    RenderMode mode = RenderMode::Dvr;
+    Technique technique = hd::Dvr{};                    ///< how rays are cast and composited (--mode)
     CameraOptions camera;
     TransferFunction transferFunction;                  ///< empty: the built-in "cool-warm"
     std::optional<std::pair<double, double>> tfRange;   ///< default: the data's value range
@@ -47,7 +46,10 @@ struct RenderOptions {
     std::optional<storage::Vec3d> spacing, origin;      ///< override the file's
     pipeline::KeyPartition::Kind partition = pipeline::KeyPartition::Kind::RoundRobin;
     bool skipEmpty = true; ///< skip bricks and macrocells that map to zero opacity (changes no pixel)
-    bool packets = true;   ///< CPU DVR: eight rays per AVX2 packet where built (changes no pixel)
+    bool packets = true;   ///< CPU DVR: rays marched in packets where built (changes no pixel)
+    /// CPU DVR packets: 8 (AVX2) or 16 (AVX-512, where the CPU has it); 0: the widest the CPU
+    /// runs. Benchmarks compare the two (--packet-lanes); the image is the same.
+    int packetLanes = 0;
     /// A brick store being rendered (its levels of detail and per-chunk statistics); the
     /// volume given to the Renderer is then its level 0.
     const storage::OpenedStore* store = nullptr;
@@ -85,6 +87,19 @@ struct RenderOptions {
     };
     BrickAssign assign = BrickAssign::Kd;
     std::size_t batchBytes = 1 << 20; ///< fragment batch sent to another rank when it fills
+
+    /// CUDA: bricks whose chunks are decoded ahead of the batch being cast (nullopt: about one
+    /// per thread, within a quarter of the chunk cache; 0: none). Benchmarks compare depths.
+    std::optional<std::size_t> readAheadBricks;
+
+    /// Failure handling under test (tests/mpi, the CLI's hidden --test-fault): on rank `rank`,
+    /// the first brick load of a frame throws, kills the process or hangs, on either backend.
+    struct TestFault {
+        enum class Kind { None, Throw, Kill, Hang };
+        Kind kind = Kind::None;
+        int rank = 0;
+    };
+    TestFault testFault;
 };
 
 /// What one rank did in a frame (RenderStats::ranks, gathered to rank 0).

@@ -192,6 +192,7 @@ nlohmann::json measureOverhead(const storage::VolumeSource& volume, stages::Rend
         stages::RenderResult result = r.render(cam);
         const double ms = double(trace::nowNs() - t0) * 1e-6;
         r.recycle(std::move(result.image));
+        trace::clear(); // (spans are not kept here: every frame starts with the buffers as empty)
         return ms;
     };
     frame(on, 0); // warm-up: caches and buffers for both
@@ -269,8 +270,10 @@ int runProfile(const ProfileArgs& p)
         const std::uint64_t t1 = trace::nowNs();
         trace::record(kFrameStage, t0, t1, f);
         rec.frameMs = double(t1 - t0) * 1e-6;
-        // Collected before the next render() clears the buffers; times stay absolute.
+        // Collected and cleared frame by frame, so that every frame records into buffers as
+        // empty as the first; times stay absolute.
         std::vector<trace::Span> frameSpans = trace::collect();
+        trace::clear();
         for (const trace::Span& s : frameSpans) ++rec.spanCounts[s.stage];
         spans.insert(spans.end(), frameSpans.begin(), frameSpans.end());
         rec.stats = std::move(result.stats);

@@ -4,6 +4,8 @@
 #include <algorithm>
 #include <charconv>
 #include <cstdio>
+#include <string>
+#include <variant>
 
 #include "pipeline/error.hpp"
 #include "stages/max_error.hpp"
@@ -52,7 +54,11 @@ void addRenderOptions(CLI::App* cmd, const std::shared_ptr<RenderArgs>& args)
     cmd->add_option("--tf-range", args->tfRange, "LO,HI data values the transfer function spans (default: the data's range)");
     cmd->add_option("--opacity-unit", args->opacityUnit, "distance over which the TF opacity applies (default: smallest spacing)");
     cmd->add_option("--step", args->step, "sample step in units of the smallest spacing")->capture_default_str();
-    cmd->add_option("--mode", args->mode, "dvr (emission-absorption) or mip (maximum intensity)")->capture_default_str();
+    std::string modes;
+    for (const stages::Technique& t : stages::allTechniques())
+        modes += (modes.empty() ? "" : ", ") + std::string(stages::techniqueName(t)) + " (" +
+                 std::visit([](const auto& tech) { return std::string(std::decay_t<decltype(tech)>::kSummary); }, t) + ")";
+    cmd->add_option("--mode", args->mode, "technique: " + modes)->capture_default_str();
     cmd->add_option("--ert", args->ert, "early ray termination opacity; 1 disables it")->capture_default_str();
     cmd->add_option("--ert-scope", args->ertScope,
                     "fragment: each brick's fragment terminates on its own opacity (the image is the same for any schedule); "
@@ -88,6 +94,14 @@ void addRenderOptions(CLI::App* cmd, const std::shared_ptr<RenderArgs>& args)
         ->capture_default_str();
     cmd->add_option("--device", args->device, "CUDA device index (default: the local rank index modulo the devices)");
     cmd->add_flag("--no-empty-skip", args->noEmptySkip, "cast every brick and sample, even where the TF is transparent or behind terminated rays (same image, slower)");
+    cmd->add_option("--packet-lanes", args->packetLanes,
+                    "benchmarks: CPU DVR packet width, 8 (AVX2) or 16 (AVX-512 where the CPU has it); default the widest (same image)")
+        ->group("Benchmark options");
+    cmd->add_option("--read-ahead", args->readAhead,
+                    "benchmarks: CUDA, bricks whose chunks are decoded ahead of the batch being cast (0: none; default about one per thread)")
+        ->group("Benchmark options");
+    // Failure handling under test (tests/mpi): not for users, so not listed.
+    cmd->add_option("--test-fault", args->testFault, "RANK:throw|kill|hang")->group("");
 }
 
 PreparedRender prepareRender(const RenderArgs& a, int rank, const char* command)
@@ -101,9 +115,19 @@ PreparedRender prepareRender(const RenderArgs& a, int rank, const char* command)
     if (!a.dtype.empty()) open.dtype = storage::parseDType(a.dtype);
 
     stages::RenderOptions& o = p.options;
-    if (a.mode == "dvr") o.mode = stages::RenderMode::Dvr;
-    else if (a.mode == "mip") o.mode = stages::RenderMode::Mip;
-    else throw InputError("--mode must be dvr or mip, got '" + a.mode + "'");
+    o.technique = stages::techniqueNamed(a.mode);
+    o.packetLanes = a.packetLanes;
+    if (a.readAhead >= 0) o.readAheadBricks = std::size_t(a.readAhead);
+    if (!a.testFault.empty()) {
+        using K = stages::RenderOptions::TestFault::Kind;
+        const std::size_t colon = a.testFault.find(':');
+        const std::string kind = colon == std::string::npos ? "" : a.testFault.substr(colon + 1);
+        int faultRank = -1;
+        const auto [end, err] = std::from_chars(a.testFault.data(), a.testFault.data() + std::min(colon, a.testFault.size()), faultRank);
+        if (err != std::errc() || end != a.testFault.data() + colon || faultRank < 0 || (kind != "throw" && kind != "kill" && kind != "hang"))
+            throw InputError("--test-fault must be RANK:throw, RANK:kill or RANK:hang");
+        o.testFault = {kind == "throw" ? K::Throw : kind == "kill" ? K::Kill : K::Hang, faultRank};
+    }
     o.camera.width = a.width;
     o.camera.height = a.height;
     o.camera.azimuth = a.azimuth;

@@ -52,6 +52,10 @@ struct RenderArgs {
     int device = -1;
     // ranks (MPI)
     std::string partition = "round-robin", assign = "kd", batch = "1M";
+    // benchmarks and tests
+    int packetLanes = 0;       ///< --packet-lanes (0: the widest the CPU runs)
+    int readAhead = -1;        ///< --read-ahead (-1: automatic)
+    std::string testFault;     ///< hidden --test-fault RANK:throw|kill|hang (tests/mpi)
 };
 
 /// Registers INPUT and the scene/camera/pipeline options on `cmd` (not -o, --stats,

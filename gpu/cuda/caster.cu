@@ -20,9 +20,11 @@
 #include <nvtx3/nvToolsExt.h>
 
 #include "gpu/caster.hpp"
+#include "gpu/hd/techniques.hpp"
 #include "gpu/cuda/buffers.hpp"
 #include "gpu/cuda/check.hpp"
 #include "gpu/cuda/texture.hpp"
+#include "pipeline/sort_within_key.hpp"
 #include "pipeline/trace.hpp"
 
 namespace vx::gpu {
@@ -32,7 +34,6 @@ namespace trace = pipeline::trace;
 
 constexpr int kTileW = 16, kTileH = 8, kTileThreads = kTileW * kTileH;
 constexpr int kMaxAtlases = 48;
-constexpr std::uint32_t kTerminated = 0x80000000u; // as stages::kTerminated
 
 struct NvtxRange {
     explicit NvtxRange(const char* name) noexcept { nvtxRangePushA(name); }
@@ -67,28 +68,16 @@ struct Atlases {
     cudaTextureObject_t tex[kMaxAtlases];
 };
 
-struct FrameConst {
-    const hd::RaySetup<float>* rays;
+/// The frame's constants with device pointers (rays, tf, preint), and the per-pixel stop offsets.
+struct FrameConst : hd::FrameParams {
     unsigned* opaqueU; ///< float bits per pixel: u where a fragment reached ert (non-negative: int order)
-    hd::SegmentGrid<float> grid;
-    hd::TfTable tf;    ///< device pointers
-    float invUnit, stopT;
-    int width, macroCell;
-    int jitter;
-    hd::PreintTable preint; ///< device table; rgba == nullptr: the midpoint rule
-
-    __device__ __forceinline__ hd::SegmentGrid<float> gridAt(int x, int y) const
-    {
-        return jitter ? hd::jitteredGrid(grid.dt, x, y) : grid;
-    }
 };
 
 struct Output {
     void* fragments;
     unsigned long long* count; ///< [0] appended (may pass capacity: overflow), [1] samples
     unsigned long long capacity;
-    unsigned* pixelCounts; ///< reduce on GPU, DVR: fragments per pixel
-    unsigned* mipMax;      ///< reduce on GPU, MIP: order-preserving bits of the max + 1 (0: none)
+    unsigned* pixelCounts; ///< reduce on GPU: fragments per pixel
 };
 
 /// Trilinear sample through the texture unit. Its interpolation weights have 8 fractional
@@ -119,12 +108,6 @@ struct TexScaledSampler {
         return s(q);
     }
 };
-
-__device__ __forceinline__ unsigned orderedBits(float v)
-{
-    const unsigned u = __float_as_uint(v);
-    return (u & 0x80000000u) ? ~u : (u | 0x80000000u);
-}
 
 /// Appends the block's valid records at one atomically reserved offset (cub::BlockScan), and
 /// adds the block's sample count. Called by every thread of the block.
@@ -173,18 +156,20 @@ __global__ void snapshotStops(const hd::RaySetup<float>* rays, const unsigned* o
     const int i = blockIdx.x * blockDim.x + threadIdx.x;
     if (i >= pixels) return;
     const hd::RaySetup<float> r = rays[i];
-    // (the same float sum as castDvr's depth test, so the host's test implies the kernel's)
+    // (the same float sum as castBricks' depth test, so the host's test implies the kernel's)
     stops[i] = r.length > 0.0f ? r.tEnter + __uint_as_float(__ldcg(opaqueU + i)) : -INFINITY;
 }
 
-template <bool kReduceOnGpu>
-__global__ void __launch_bounds__(kTileThreads) castDvr(FrameConst f, const DevBrick* bricks, const Tile* tiles,
-                                                          const unsigned char* cellFlags, Atlases atlases, Output out)
+/// One technique's cast of a batch: a thread per (brick, pixel) of the batch's tiles runs the
+/// technique's hd cast (hd::brickSpan, hd::castSpan), as the CPU's mappers do per pixel.
+template <class Tech, bool kReduceOnGpu>
+__global__ void __launch_bounds__(kTileThreads) castBricks(FrameConst f, Tech tech, const DevBrick* bricks, const Tile* tiles,
+                                                             const unsigned char* cellFlags, Atlases atlases, Output out)
 {
     const Tile tile = tiles[blockIdx.x];
     const DevBrick b = bricks[tile.brick];
     const int x = tile.x0 + int(threadIdx.x) % kTileW, y = tile.y0 + int(threadIdx.x) / kTileW;
-    hd::DvrFragment frag{};
+    typename Tech::Fragment frag{};
     bool valid = false;
     long taken = 0;
     if (x < b.px1 && y < b.py1) {
@@ -192,104 +177,80 @@ __global__ void __launch_bounds__(kTileThreads) castDvr(FrameConst f, const DevB
         const hd::RaySetup<float> ray = f.rays[key];
         // Half a step of margin keeps the cheap depth test conservative (as on the CPU).
         const float nearT = b.nearT - 0.5f * f.grid.dt;
-        const float stopU = __uint_as_float(__ldcg(f.opaqueU + key));
-        if (ray.length > 0.0f && !(ray.tEnter + stopU < nearT)) {
-            const hd::SegmentGrid<float> g = f.gridAt(x, y);
-            const int n = g.count(ray.length);
-            const auto mid = [&](int i) { return 0.5f * (g.start(i) + g.end(i, n, ray.length)); };
-            int a, last;
-            if (hd::ownedRange(b.box, ray, g, n, mid, a, last) && !(stopU < mid(a))) {
-                const hd::MacroCells cells{b.cellsAt >= 0 ? cellFlags + b.cellsAt : nullptr, b.mx, b.my, b.mz, f.macroCell,
-                                           b.dataLo, b.scale, b.offset};
-                float acc[4] = {0.0f, 0.0f, 0.0f, 1.0f};
-                const TexSampler tex{atlases.tex[b.atlas], b.dataLo, b.texOrigin};
-                const auto march = [&](const auto& sample) {
-                    return f.preint.rgba ? hd::marchDvrPreintegrated(ray, g, n, a, last, sample, f.tf, f.preint, f.invUnit, f.stopT, acc, taken)
-                                         : hd::marchDvr(ray, g, n, a, last, sample, f.tf, f.invUnit, f.stopT, acc, taken, &cells);
-                };
-                const int stopped = b.level == 0 ? march(tex) : march(TexScaledSampler{tex, b.scale, b.offset, b.levelExtent});
-                if (stopped >= 0) atomicMin(f.opaqueU + key, __float_as_uint(mid(stopped)));
-                if (acc[3] < 1.0f) {
-                    valid = true;
-                    frag = {key, unsigned(a) | (stopped >= 0 ? kTerminated : 0u), acc[0], acc[1], acc[2], 1.0f - acc[3]};
-                }
+        const float opaque = Tech::kTerminates ? __uint_as_float(__ldcg(f.opaqueU + key)) : INFINITY;
+        hd::RaySpan<float> span;
+        if (hd::brickSpan<Tech>(f, ray, x, y, b.box, nearT, opaque, span)) {
+            const hd::MacroCells cells{b.cellsAt >= 0 ? cellFlags + b.cellsAt : nullptr, b.mx, b.my, b.mz, f.macroCell,
+                                       b.dataLo, b.scale, b.offset};
+            const TexSampler tex{atlases.tex[b.atlas], b.dataLo, b.texOrigin};
+            float stopU;
+            valid = b.level == 0 ? hd::castSpan(tech, f, ray, span, key, tex, &cells, frag, stopU, taken)
+                                 : hd::castSpan(tech, f, ray, span, key, TexScaledSampler{tex, b.scale, b.offset, b.levelExtent}, &cells,
+                                                frag, stopU, taken);
+            if constexpr (Tech::kTerminates) {
+                if (stopU < opaque) atomicMin(f.opaqueU + key, __float_as_uint(stopU));
             }
         }
     }
     compactAppend(valid, frag, taken, out, kReduceOnGpu && valid ? out.pixelCounts + frag.key : nullptr);
 }
 
-template <bool kReduceOnGpu>
-__global__ void __launch_bounds__(kTileThreads) castMip(FrameConst f, const DevBrick* bricks, const Tile* tiles, Atlases atlases,
-                                                          Output out)
-{
-    const Tile tile = tiles[blockIdx.x];
-    const DevBrick b = bricks[tile.brick];
-    const int x = tile.x0 + int(threadIdx.x) % kTileW, y = tile.y0 + int(threadIdx.x) / kTileW;
-    hd::MipFragment frag{};
-    bool valid = false;
-    long taken = 0;
-    if (x < b.px1 && y < b.py1) {
-        const unsigned key = unsigned(y) * unsigned(f.width) + unsigned(x);
-        const hd::RaySetup<float> ray = f.rays[key];
-        if (ray.length > 0.0f) {
-            const hd::SegmentGrid<float> g = f.gridAt(x, y);
-            const int n = g.count(ray.length);
-            const auto point = [&](int i) { return i >= n ? ray.length : g.start(i); };
-            int a, last;
-            if (hd::ownedRange(b.box, ray, g, n + 1, point, a, last)) {
-                taken = last - a + 1;
-                float best = 0.0f;
-                const TexSampler tex{atlases.tex[b.atlas], b.dataLo, b.texOrigin};
-                const bool any = b.level == 0 ? hd::marchMip(ray, a, last, tex, point, best)
-                                              : hd::marchMip(ray, a, last, TexScaledSampler{tex, b.scale, b.offset, b.levelExtent}, point, best);
-                if (any) {
-                    valid = true;
-                    frag = {key, best};
-                    if (kReduceOnGpu) atomicMax(out.mipMax + key, orderedBits(best));
-                }
-            }
-        }
-    }
-    // Reduce on GPU: capacity 0, so nothing is written, but fragments and samples are counted.
-    compactAppend(valid, frag, taken, out, nullptr);
-}
-
-__global__ void scatterFragments(const hd::DvrFragment* in, unsigned n, const unsigned* offsets, unsigned* cursor, hd::DvrFragment* out)
+/// The counting sort's scatter: each fragment to its pixel's run (offsets from the scan).
+template <class Fragment>
+__global__ void scatterFragments(const Fragment* in, unsigned n, const unsigned* offsets, unsigned* cursor, Fragment* out)
 {
     const unsigned i = blockIdx.x * blockDim.x + threadIdx.x;
     if (i >= n) return;
-    const hd::DvrFragment f = in[i];
+    const Fragment f = in[i];
     out[offsets[f.key] + atomicAdd(cursor + f.key, 1u)] = f;
 }
 
-/// One pixel: its fragments in front-to-back order (first segment index), composited with
-/// "over" up to the first one in which the ray terminated (stages::OverReducer, on device).
-__global__ void compositeDvr(hd::DvrFragment* sorted, const unsigned* offsets, const unsigned* counts, unsigned pixels, float4* rgba)
+/// One pixel: its fragments ordered (ordered techniques) and reduced, then stitched, with the
+/// same hd code as the host's reducer and stitch.
+template <class Tech>
+__global__ void reducePixels(Tech tech, hd::TfTable tf, typename Tech::Fragment* sorted, const unsigned* offsets, const unsigned* counts,
+                             unsigned pixels, float4* rgba)
 {
+    using Fragment = typename Tech::Fragment;
     const unsigned k = blockIdx.x * blockDim.x + threadIdx.x;
     if (k >= pixels) return;
-    hd::DvrFragment* seg = sorted + offsets[k];
+    Fragment* seg = sorted + offsets[k];
     const unsigned n = counts[k];
-    for (unsigned i = 1; i < n; ++i) { // one fragment per brick the ray crosses: few
-        const hd::DvrFragment v = seg[i];
-        unsigned j = i;
-        while (j > 0 && (v.seq & ~kTerminated) < (seg[j - 1].seq & ~kTerminated)) {
-            seg[j] = seg[j - 1];
-            --j;
-        }
-        seg[j] = v;
-    }
-    float r = 0, g = 0, b = 0, t = 1;
-    for (unsigned i = 0; i < n; ++i) {
-        const hd::DvrFragment f = seg[i];
-        r += t * f.r;
-        g += t * f.g;
-        b += t * f.b;
-        t *= 1.0f - f.a;
-        if (f.seq & kTerminated) break;
-    }
-    rgba[k] = make_float4(r, g, b, 1.0f - t);
+    if constexpr (Tech::kOrdered) pipeline::sortWithinKey(seg, n, [](const Fragment& a, const Fragment& b) { return Tech::before(a, b); });
+    const typename Tech::template Pixel<float> p = n ? tech.reduce(seg, n) : typename Tech::template Pixel<float>{};
+    float c[4];
+    tech.stitch(p, tf, c);
+    rgba[k] = make_float4(c[0], c[1], c[2], c[3]);
+}
+
+/// Calls f(technique) with the technique at `index` of hd::Techniques, its value copied from state.
+template <class F, class... T>
+void dispatch(hd::TechniqueList<T...>, int index, const void* state, F&& f)
+{
+    int i = 0;
+    const auto load = [&](auto tag) {
+        decltype(tag) tech;
+        std::memcpy(static_cast<void*>(&tech), state, sizeof tech);
+        f(tech);
+        return true;
+    };
+    const bool found = ((i++ == index ? load(T{}) : false) || ...);
+    VX_CHECK(found);
+}
+
+/// Loads every kernel of every technique (the module loads lazily at first launch otherwise).
+template <class... T>
+void loadKernels(hd::TechniqueList<T...>)
+{
+    cudaFuncAttributes attributes{};
+    const auto one = [&](auto tag) {
+        using Tech = decltype(tag);
+        VX_CUDA_CHECK(cudaFuncGetAttributes(&attributes, castBricks<Tech, true>));
+        VX_CUDA_CHECK(cudaFuncGetAttributes(&attributes, castBricks<Tech, false>));
+        VX_CUDA_CHECK(cudaFuncGetAttributes(&attributes, scatterFragments<typename Tech::Fragment>));
+        VX_CUDA_CHECK(cudaFuncGetAttributes(&attributes, reducePixels<Tech>));
+    };
+    (one(T{}), ...);
 }
 
 template <class T>
@@ -548,12 +509,7 @@ public:
         cudaFuncAttributes attributes{};
         VX_CUDA_CHECK(cudaFuncGetAttributes(&attributes, makeRays));
         VX_CUDA_CHECK(cudaFuncGetAttributes(&attributes, snapshotStops));
-        VX_CUDA_CHECK(cudaFuncGetAttributes(&attributes, castDvr<true>));
-        VX_CUDA_CHECK(cudaFuncGetAttributes(&attributes, castDvr<false>));
-        VX_CUDA_CHECK(cudaFuncGetAttributes(&attributes, castMip<true>));
-        VX_CUDA_CHECK(cudaFuncGetAttributes(&attributes, castMip<false>));
-        VX_CUDA_CHECK(cudaFuncGetAttributes(&attributes, scatterFragments));
-        VX_CUDA_CHECK(cudaFuncGetAttributes(&attributes, compositeDvr));
+        loadKernels(hd::Techniques{});
         // One batch per pipeline slot, with staging for its most uploads and room for tables.
         const std::size_t stagingFloats = std::size_t(m_maxUploads) * (slotBytes / sizeof(float));
         constexpr std::size_t kTableBytes = std::size_t(64) << 10;
@@ -578,8 +534,6 @@ public:
             m_pixelCounts.reserve(pixels);
             m_pixelOffsets.reserve(pixels);
             m_cursor.reserve(pixels);
-            m_mipMax.reserve(pixels);
-            m_mipHost.reserve(pixels);
             m_image.reserve(pixels);
             m_imageHost.reserve(pixels);
             std::size_t tempBytes = 0;
@@ -637,50 +591,53 @@ public:
         VX_CUDA_CHECK(cudaSetDevice(m_config.device));
         rethrowPending();
         m_frame = frame;
+        m_frame.techniqueState = nullptr; // (the caller's; copied below)
+        dispatch(hd::Techniques{}, frame.technique, frame.techniqueState, [&](const auto& tech) {
+            m_fragmentBytes = sizeof(typename std::decay_t<decltype(tech)>::Fragment);
+            m_techniqueState.resize(sizeof tech);
+            std::memcpy(m_techniqueState.data(), static_cast<const void*>(&tech), sizeof tech);
+        });
+        const hd::FrameParams& params = frame.params;
         const int W = frame.rays.width, H = frame.rays.height;
         const std::size_t pixels = std::size_t(W) * std::size_t(H);
         m_rays.reserve(pixels);
         m_opaque.reserve(pixels);
-        m_tfStep.reserve(std::size_t(frame.tf.size) * 4);
-        m_tfUnit.reserve(std::size_t(frame.tf.size));
+        m_tfStep.reserve(std::size_t(params.tf.size) * 4);
+        m_tfUnit.reserve(std::size_t(params.tf.size));
         m_frameCounters.reserve(2);
         m_frameCountersHost.reserve(2);
         cudaStream_t s = m_streams[0];
-        VX_CUDA_CHECK(cudaMemcpyAsync(m_tfStep.data(), frame.tf.rgbaStep, std::size_t(frame.tf.size) * 4 * sizeof(float), cudaMemcpyHostToDevice, s));
-        VX_CUDA_CHECK(cudaMemcpyAsync(m_tfUnit.data(), frame.tf.alphaUnit, std::size_t(frame.tf.size) * sizeof(float), cudaMemcpyHostToDevice, s));
+        VX_CUDA_CHECK(cudaMemcpyAsync(m_tfStep.data(), params.tf.rgbaStep, std::size_t(params.tf.size) * 4 * sizeof(float), cudaMemcpyHostToDevice, s));
+        VX_CUDA_CHECK(cudaMemcpyAsync(m_tfUnit.data(), params.tf.alphaUnit, std::size_t(params.tf.size) * sizeof(float), cudaMemcpyHostToDevice, s));
         VX_CUDA_CHECK(cudaMemsetAsync(m_frameCounters.data(), 0, 2 * sizeof(unsigned long long), s));
-        if (frame.preint.rgba && (frame.preint.rgba != m_preintSource || m_preint.size() < std::size_t(frame.preint.size) * frame.preint.size * 4)) {
+        if (params.preint.rgba && (params.preint.rgba != m_preintSource || m_preint.size() < std::size_t(params.preint.size) * params.preint.size * 4)) {
             // The renderer's table, fixed for its lifetime: uploaded once.
-            const std::size_t floats = std::size_t(frame.preint.size) * std::size_t(frame.preint.size) * 4;
+            const std::size_t floats = std::size_t(params.preint.size) * std::size_t(params.preint.size) * 4;
             m_preint.reserve(floats);
-            VX_CUDA_CHECK(cudaMemcpyAsync(m_preint.data(), frame.preint.rgba, floats * sizeof(float), cudaMemcpyHostToDevice, s));
-            m_preintSource = frame.preint.rgba;
+            VX_CUDA_CHECK(cudaMemcpyAsync(m_preint.data(), params.preint.rgba, floats * sizeof(float), cudaMemcpyHostToDevice, s));
+            m_preintSource = params.preint.rgba;
         }
         if (m_config.reduceOnGpu) {
-            if (frame.mode == CastMode::Dvr) {
-                // Upper bound (footprints) unless it would crowd out the atlas; an overflow
-                // grows the buffers and the frame is rendered again.
-                const std::size_t room = (m_budget > m_atlas.bytes() ? m_budget - m_atlas.bytes() : 0) / (3 * sizeof(hd::DvrFragment));
-                std::size_t want = std::min<std::size_t>(frame.fragmentBound, std::max<std::size_t>(room, 1 << 20));
-                want = std::max<std::size_t>({want, m_fragmentsNeeded, 1024});
-                want = std::min<std::size_t>(want, 0xF0000000u); // offsets are 32-bit
-                m_frameFragments.reserve(want);
-                m_sortedFragments.reserve(want);
-                m_pixelCounts.reserve(pixels);
-                m_pixelOffsets.reserve(pixels);
-                m_cursor.reserve(pixels);
-                VX_CUDA_CHECK(cudaMemsetAsync(m_pixelCounts.data(), 0, pixels * sizeof(unsigned), s));
-            } else {
-                m_mipMax.reserve(pixels);
-                VX_CUDA_CHECK(cudaMemsetAsync(m_mipMax.data(), 0, pixels * sizeof(unsigned), s));
-            }
+            // Upper bound (footprints) unless it would crowd out the atlas; an overflow grows
+            // the buffers and the frame is rendered again.
+            const std::size_t room = (m_budget > m_atlas.bytes() ? m_budget - m_atlas.bytes() : 0) / (3 * m_fragmentBytes);
+            std::size_t want = std::min<std::size_t>(frame.fragmentBound, std::max<std::size_t>(room, 1 << 20));
+            want = std::max<std::size_t>({want, m_fragmentsNeeded, 1024});
+            want = std::min<std::size_t>(want, 0xF0000000u); // offsets are 32-bit
+            m_frameFragments.reserve(want * m_fragmentBytes);
+            m_sortedFragments.reserve(want * m_fragmentBytes);
+            m_fragmentCapacity = m_frameFragments.bytes() / m_fragmentBytes;
+            m_pixelCounts.reserve(pixels);
+            m_pixelOffsets.reserve(pixels);
+            m_cursor.reserve(pixels);
+            VX_CUDA_CHECK(cudaMemsetAsync(m_pixelCounts.data(), 0, pixels * sizeof(unsigned), s));
         }
         m_stopsValid.store(false);
-        if (frame.occlusionSnapshots && frame.mode == CastMode::Dvr) {
+        if (frame.occlusionSnapshots) {
             m_stops.reserve(pixels);
             m_stopsHost.reserve(pixels);
         }
-        makeRays<<<unsigned(ceilDiv(int(pixels), 256)), 256, 0, s>>>(frame.rays, frame.volume, m_rays.data(), m_opaque.data());
+        makeRays<<<unsigned(ceilDiv(int(pixels), 256)), 256, 0, s>>>(frame.rays, params.volume, m_rays.data(), m_opaque.data());
         VX_CUDA_CHECK_LAUNCH("makeRays");
         VX_CUDA_CHECK(cudaEventRecord(m_frameStart->get(), s));
         VX_CUDA_CHECK(cudaStreamSynchronize(s)); // main thread, between frames: batches start after this
@@ -776,17 +733,15 @@ public:
             VX_CUDA_CHECK(cudaMemcpyAsync(batch.tableDevice.data(), batch.tableHost.data(), tableBytes, cudaMemcpyHostToDevice, s));
             VX_CUDA_CHECK(cudaEventRecord(batch.uploaded.get(), s));
 
-            FrameConst f = frameConst();
+            const FrameConst f = frameConst();
             Output out{};
-            const bool dvr = m_frame.mode == CastMode::Dvr;
             if (m_config.reduceOnGpu) {
                 out.fragments = m_frameFragments.data();
-                out.capacity = dvr ? m_frameFragments.size() : 0;
+                out.capacity = m_fragmentCapacity;
                 out.count = m_frameCounters.data();
                 out.pixelCounts = m_pixelCounts.data();
-                out.mipMax = m_mipMax.data();
             } else {
-                const std::size_t bytes = footprint * (dvr ? sizeof(hd::DvrFragment) : sizeof(hd::MipFragment));
+                const std::size_t bytes = footprint * m_fragmentBytes;
                 batch.fragmentsDevice.reserve(std::max<std::size_t>(bytes, 64));
                 batch.fragmentsHost.reserve(std::max<std::size_t>(bytes, 64));
                 VX_CUDA_CHECK(cudaMemsetAsync(batch.countersDevice.data(), 0, 2 * sizeof(unsigned long long), s));
@@ -799,18 +754,16 @@ public:
             const auto* tilesDev = reinterpret_cast<const Tile*>(table + brickBytes);
             if (tiles > 0) {
                 const Atlases tex = m_atlas.textures();
-                if (dvr) {
-                    if (m_config.reduceOnGpu) castDvr<true><<<unsigned(tiles), kTileThreads, 0, s>>>(f, bricksDev, tilesDev, table, tex, out);
-                    else castDvr<false><<<unsigned(tiles), kTileThreads, 0, s>>>(f, bricksDev, tilesDev, table, tex, out);
-                } else {
-                    if (m_config.reduceOnGpu) castMip<true><<<unsigned(tiles), kTileThreads, 0, s>>>(f, bricksDev, tilesDev, tex, out);
-                    else castMip<false><<<unsigned(tiles), kTileThreads, 0, s>>>(f, bricksDev, tilesDev, tex, out);
-                }
-                VX_CUDA_CHECK_LAUNCH(dvr ? "castDvr" : "castMip");
+                dispatch(hd::Techniques{}, m_frame.technique, m_techniqueState.data(), [&](const auto& tech) {
+                    using Tech = std::decay_t<decltype(tech)>;
+                    if (m_config.reduceOnGpu) castBricks<Tech, true><<<unsigned(tiles), kTileThreads, 0, s>>>(f, tech, bricksDev, tilesDev, table, tex, out);
+                    else castBricks<Tech, false><<<unsigned(tiles), kTileThreads, 0, s>>>(f, tech, bricksDev, tilesDev, table, tex, out);
+                });
+                VX_CUDA_CHECK_LAUNCH("castBricks");
             }
             VX_CUDA_CHECK(cudaEventRecord(batch.cast.get(), s));
             // Only batches that upload: the host reads bricks only for those (resident frames copy nothing).
-            batch.snapshot = dvr && m_frame.occlusionSnapshots && batch.uploads > 0;
+            batch.snapshot = m_frame.occlusionSnapshots && batch.uploads > 0;
             if (batch.snapshot) {
                 // Streams share one device snapshot: an entry is written whole, and every value
                 // any copy sees is one of this frame's upper bounds (Caster::stopDistances).
@@ -860,16 +813,9 @@ public:
         const unsigned long long count = m_frameCountersHost.data()[0];
         m_samples = std::int64_t(m_frameCountersHost.data()[1]);
         m_fragments = std::int64_t(count);
-        trace::ScopedSpan span("reduce", -1, count * sizeof(hd::DvrFragment));
+        trace::ScopedSpan span("reduce", -1, count * m_fragmentBytes);
         Reduced out;
-        if (m_frame.mode == CastMode::Mip) {
-            m_mipHost.reserve(pixels);
-            VX_CUDA_CHECK(cudaMemcpyAsync(m_mipHost.data(), m_mipMax.data(), pixels * sizeof(unsigned), cudaMemcpyDeviceToHost, s));
-            VX_CUDA_CHECK(cudaStreamSynchronize(s));
-            out.mipBits = m_mipHost.data();
-            return out;
-        }
-        if (count > m_frameFragments.size()) {
+        if (count > m_fragmentCapacity) {
             m_fragmentsNeeded = std::size_t(double(count) * 1.2);
             out.complete = false;
             return out;
@@ -879,15 +825,20 @@ public:
         m_scanTemp.reserve(tempBytes);
         VX_CUDA_CHECK(cub::DeviceScan::ExclusiveSum(m_scanTemp.data(), tempBytes, m_pixelCounts.data(), m_pixelOffsets.data(), int(pixels), s));
         VX_CUDA_CHECK(cudaMemsetAsync(m_cursor.data(), 0, pixels * sizeof(unsigned), s));
-        if (count > 0) {
-            scatterFragments<<<unsigned(ceilDiv(int(count), 256)), 256, 0, s>>>(m_frameFragments.data(), unsigned(count), m_pixelOffsets.data(),
-                                                                              m_cursor.data(), m_sortedFragments.data());
-            VX_CUDA_CHECK_LAUNCH("scatterFragments");
-        }
         m_image.reserve(pixels);
-        compositeDvr<<<unsigned(ceilDiv(int(pixels), 256)), 256, 0, s>>>(m_sortedFragments.data(), m_pixelOffsets.data(), m_pixelCounts.data(),
-                                                                         pixels, m_image.data());
-        VX_CUDA_CHECK_LAUNCH("compositeDvr");
+        const hd::TfTable tf = frameConst().tf;
+        dispatch(hd::Techniques{}, m_frame.technique, m_techniqueState.data(), [&](const auto& tech) {
+            using Fragment = typename std::decay_t<decltype(tech)>::Fragment;
+            auto* sorted = reinterpret_cast<Fragment*>(m_sortedFragments.data());
+            if (count > 0) {
+                scatterFragments<<<unsigned(ceilDiv(int(count), 256)), 256, 0, s>>>(reinterpret_cast<const Fragment*>(m_frameFragments.data()),
+                                                                                  unsigned(count), m_pixelOffsets.data(), m_cursor.data(), sorted);
+                VX_CUDA_CHECK_LAUNCH("scatterFragments");
+            }
+            reducePixels<<<unsigned(ceilDiv(int(pixels), 256)), 256, 0, s>>>(tech, tf, sorted, m_pixelOffsets.data(), m_pixelCounts.data(), pixels,
+                                                                            m_image.data());
+            VX_CUDA_CHECK_LAUNCH("reducePixels");
+        });
         m_imageHost.reserve(pixels);
         VX_CUDA_CHECK(cudaMemcpyAsync(m_imageHost.data(), m_image.data(), pixels * sizeof(float4), cudaMemcpyDeviceToHost, s));
         VX_CUDA_CHECK(cudaStreamSynchronize(s));
@@ -912,19 +863,14 @@ private:
     FrameConst frameConst() const
     {
         FrameConst f{};
+        static_cast<hd::FrameParams&>(f) = m_frame.params;
         f.rays = m_rays.data();
         f.opaqueU = m_opaque.data();
-        f.grid = m_frame.grid;
-        f.tf = m_frame.tf;
         f.tf.rgbaStep = m_tfStep.data();
         f.tf.alphaUnit = m_tfUnit.data();
-        f.invUnit = m_frame.invUnit;
-        f.stopT = m_frame.stopT;
         f.width = m_frame.rays.width;
-        f.macroCell = m_frame.macroCell;
-        f.jitter = m_frame.jitter ? 1 : 0;
-        f.preint = m_frame.preint;
-        f.preint.rgba = m_frame.preint.rgba ? m_preint.data() : nullptr;
+        f.height = m_frame.rays.height;
+        f.preint.rgba = m_frame.params.preint.rgba ? m_preint.data() : nullptr;
         return f;
     }
 
@@ -948,7 +894,7 @@ private:
                     count = std::size_t(batch->countersHost.data()[0]);
                     m_samples.fetch_add(std::int64_t(batch->countersHost.data()[1]), std::memory_order_relaxed);
                     m_fragments.fetch_add(std::int64_t(count), std::memory_order_relaxed);
-                    const std::size_t size = m_frame.mode == CastMode::Dvr ? sizeof(hd::DvrFragment) : sizeof(hd::MipFragment);
+                    const std::size_t size = m_fragmentBytes;
                     VX_CHECK(count * size <= batch->fragmentsDevice.bytes());
                     cudaStream_t s = m_streams[std::size_t(batch->stream)];
                     if (count > 0) {
@@ -1000,7 +946,7 @@ private:
         trace::recordOnTrack(track, "map", t1, t2, b.id, 0);
         if (!m_config.reduceOnGpu) {
             const std::uint64_t t4 = at(b.copied);
-            const std::size_t size = m_frame.mode == CastMode::Dvr ? sizeof(hd::DvrFragment) : sizeof(hd::MipFragment);
+            const std::size_t size = m_fragmentBytes;
             if (t4) trace::recordOnTrack(track, "download", t2, std::max(t3, t4), b.id, count * size);
         }
     }
@@ -1037,9 +983,11 @@ private:
     const float* m_preintSource = nullptr;
     DeviceBuffer<unsigned long long> m_frameCounters;
     PinnedBuffer<unsigned long long> m_frameCountersHost;
-    DeviceBuffer<hd::DvrFragment> m_frameFragments, m_sortedFragments;
-    DeviceBuffer<unsigned> m_pixelCounts, m_pixelOffsets, m_cursor, m_mipMax;
-    PinnedBuffer<unsigned> m_mipHost;
+    std::vector<unsigned char> m_techniqueState; ///< the frame technique's value (FrameSetup::techniqueState)
+    std::size_t m_fragmentBytes = 0;             ///< sizeof its Fragment
+    DeviceBuffer<unsigned char> m_frameFragments, m_sortedFragments; ///< reduce on GPU: the frame's fragments
+    std::size_t m_fragmentCapacity = 0;          ///< fragments m_frameFragments holds
+    DeviceBuffer<unsigned> m_pixelCounts, m_pixelOffsets, m_cursor;
     DeviceBuffer<unsigned char> m_scanTemp;
     DeviceBuffer<float4> m_image;
     PinnedBuffer<float4> m_imageHost;

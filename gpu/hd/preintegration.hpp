@@ -1,8 +1,8 @@
 /// @file gpu/hd/preintegration.hpp
 /// @brief Pre-integrated transfer function (Engel, Kraus and Ertl 2001): a 2-D table over
 ///        (front value, back value) of the color and opacity of one interior segment (length
-///        dt) along which the value varies linearly, and the DVR march that reads it. g++ and
-///        nvcc (the CUDA kernel calls the same functions).
+///        dt) along which the value varies linearly (the DVR march that reads it is
+///        hd::marchDvrPreintegrated, gpu/hd/dvr.hpp). g++ and nvcc.
 ///
 /// Why: the midpoint rule (hd::marchDvr) sees the transfer function only at one value per
 /// segment, so a narrow opacity spike between two samples is missed outright at a coarse step.
@@ -117,69 +117,6 @@ VX_HD_INLINE void preintegrateEntry(const PreintPrefix& p, double xf, double xb,
         c0[0] = c1[0], c0[1] = c1[1], c0[2] = c1[2];
     }
     out[0] = float(r), out[1] = float(g), out[2] = float(b), out[3] = float(1.0 - t);
-}
-
-/// hd::marchDvr with pre-integrated interior segments: the end segments of the ray (partial
-/// lengths) keep the midpoint rule (dvrEndSegment with tf); interior segment i composites
-/// pre.lookup(value at start(i), value at end(i)). Consecutive segments share an end point,
-/// so each interior segment costs one sample, as in marchDvr. A NaN or infinite value at either
-/// end makes the segment transparent. Same arguments, stopping rule and return value as marchDvr.
-///
-/// The brick must hold voxels for the segment ends, up to dt / 2 beyond its owned box (the
-/// renderer widens the apron to ceil(step / 2) voxels on every side). No macrocell skipping:
-/// a segment's ends may lie in a neighbouring macrocell, and a linear run between two values
-/// of two transparent cells need not be transparent.
-template <class T, class Sampler, class Classifier>
-VX_HD_INLINE int marchDvrPreintegrated(const RaySetup<T>& ray, const SegmentGrid<T>& grid, int n, int a, int b,
-                                       const Sampler& sampler, const Classifier& tf, const PreintTable& pre, T invUnit,
-                                       T stopT, T out[4], long& taken)
-{
-    const RaySetup<T> r = ray;
-    const SegmentGrid<T> g = grid;
-    const Sampler sample = sampler;
-    int stopped = -1;
-    int i = a;
-    long evaluated = 0;
-    if (i == 0 && i <= b) {
-        ++evaluated;
-        if (dvrEndSegment(r, g, n, 0, sample, tf, invUnit, stopT, out)) stopped = 0;
-        ++i;
-    }
-    const int interiorEnd = b < n - 1 ? b : n - 2;
-    if (stopped < 0 && i <= interiorEnd) {
-        T cr = out[0], cg = out[1], cb = out[2], tr = out[3];
-        T front = sample(r.at(g.first + T(i - 1) * g.dt));
-        ++evaluated;
-        for (; i <= interiorEnd; ++i) {
-            const T back = sample(r.at(g.first + T(i) * g.dt));
-            ++evaluated;
-            if (finiteValue(front) && finiteValue(back)) {
-                T c[4];
-                pre.lookup(front, back, c);
-                cr += tr * c[0];
-                cg += tr * c[1];
-                cb += tr * c[2];
-                tr -= tr * c[3];
-                if (tr <= stopT) {
-                    stopped = i;
-                    front = back;
-                    ++i;
-                    break;
-                }
-            }
-            front = back;
-        }
-        out[0] = cr;
-        out[1] = cg;
-        out[2] = cb;
-        out[3] = tr;
-    }
-    if (stopped < 0 && i <= b && i == n - 1 && i > 0) {
-        ++evaluated;
-        if (dvrEndSegment(r, g, n, i, sample, tf, invUnit, stopT, out)) stopped = i;
-    }
-    taken += evaluated;
-    return stopped;
 }
 
 } // namespace vx::hd

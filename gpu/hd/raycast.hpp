@@ -1,7 +1,8 @@
 /// @file gpu/hd/raycast.hpp
 /// @brief The ray-cast core shared by the CPU backend, the CUDA kernels and the double-precision
 ///        reference: camera rays, volume entry/exit, the global sample grid, half-open brick
-///        ownership, trilinear sampling and front-to-back marching. g++ and nvcc.
+///        ownership, trilinear sampling, the transfer-function table and macrocells. The
+///        marches of each technique live in its own header (gpu/hd/techniques.hpp). g++ and nvcc.
 ///
 /// Accuracy invariants (DESIGN.md), and how this file keeps them:
 /// - One sample grid per ray, fixed by the ray alone: the ray's path through the whole volume,
@@ -374,115 +375,57 @@ struct MacroCells {
     }
 };
 
-/// Front-to-back emission-absorption over the owned segments [a, b] of one ray.
-/// out = premultiplied rgb and transmittance T; stops once T <= stopT (early termination;
-/// stopT = 1 - ert). Returns the segment index where it stopped, or -1 if it did not;
-/// `taken` grows by the number of samples actually evaluated (skipped ones excluded).
-///
-/// The two end segments of the ray (partial lengths, opacity from pow) are peeled off the
-/// loop; interior segments are exactly dt long, sampled at first + (i - 1/2) dt, and lie
-/// between two owned samples, hence inside the brick: no clamping, no branches on i. A first
-/// segment of a whole step is interior too (SegmentGrid::fullFirstSegment): its sample lies
-/// dt / 2 inside the entry face, owned by the brick whose box holds it (tested, as for every
-/// segment, on the clamped position); unclamped, a ray grazing the entry face can put it a
-/// rounding error outside, where the sampler's clamped cell extrapolates by that error.
-/// One end segment k (0 or n - 1) of a ray: the sample at its midpoint, weighted by its true
-/// length. Updates acc (premultiplied rgb, transmittance); returns true when the ray stops.
-template <class T, class Sampler, class Classifier>
-VX_HD_INLINE bool dvrEndSegment(const RaySetup<T>& r, const SegmentGrid<T>& g, int n, int k, const Sampler& sample,
-                                const Classifier& tf, T invUnit, T stopT, T acc[4])
-{
-    const T u0 = g.start(k), u1 = g.end(k, n, r.length);
-    const T v = sample(r.at(T(0.5) * (u0 + u1)));
-    T rgb[3] = {T(0), T(0), T(0)};
-    T alpha = T(0);
-    if (finiteValue(v)) { // NaN, +-Inf: transparent
-        T aStep, aUnit;
-        tf.classify(v, rgb, aStep, aUnit);
-        alpha = aUnit >= T(1) ? T(1) : T(1) - std::pow(T(1) - aUnit, (u1 - u0) * invUnit);
+
+/// Which points of a ray's sample grid a technique samples (hd::Technique::kSamples).
+enum class SampleAt {
+    Midpoints,  ///< segment i at its midpoint, weighted by its length: n samples for n segments
+    Boundaries, ///< the segment boundaries 0, first, first + dt, ..., L: n + 1 points (a voxel at a
+                ///< whole number of steps from the entry face is sampled exactly)
+};
+
+/// The samples of one ray that one brick owns: points [a, b] of the ray's grid.
+template <class T>
+struct RaySpan {
+    SegmentGrid<T> grid;
+    T length; ///< the ray's length inside the volume
+    int n;    ///< segments of the ray
+    int a, b; ///< owned sample indices, inclusive
+
+    VX_HD_INLINE T midpoint(int i) const { return T(0.5) * (grid.start(i) + grid.end(i, n, length)); }
+    VX_HD_INLINE T boundary(int i) const { return i >= n ? length : grid.start(i); }
+    /// World offset of sample i past the ray's entry.
+    template <SampleAt kAt>
+    VX_HD_INLINE T point(int i) const
+    {
+        return kAt == SampleAt::Midpoints ? midpoint(i) : boundary(i);
     }
-    const T w = acc[3] * alpha;
-    acc[0] += w * rgb[0];
-    acc[1] += w * rgb[1];
-    acc[2] += w * rgb[2];
-    acc[3] -= w;
-    return acc[3] <= stopT;
+    /// Samples on the whole ray.
+    template <SampleAt kAt>
+    VX_HD_INLINE int points() const
+    {
+        return kAt == SampleAt::Midpoints ? n : n + 1;
+    }
+};
+
+/// The samples of `ray` (cut by `grid`) that `box` owns, as RaySpan. False when it owns none.
+/// The one per-pixel set-up of a ray against a brick for every backend (the CPU's 16-lane
+/// set-up, stages setupRow16, repeats it for sixteen rays with the same bits).
+template <SampleAt kAt, class T>
+VX_HD_INLINE bool ownedSpan(const BrickBox<T>& box, const RaySetup<T>& ray, const SegmentGrid<T>& grid, RaySpan<T>& s)
+{
+    s.grid = grid;
+    s.length = ray.length;
+    s.n = grid.count(ray.length);
+    return ownedRange(box, ray, grid, s.template points<kAt>(), [&](int i) { return s.template point<kAt>(i); }, s.a, s.b);
 }
 
-template <class T, class Sampler, class Classifier>
-VX_HD_INLINE int marchDvr(const RaySetup<T>& ray, const SegmentGrid<T>& grid, int n, int a, int b,
-                          const Sampler& sampler, const Classifier& classifier, T invUnit, T stopT, T out[4],
-                          long& taken, const MacroCells* cells = nullptr)
+/// Every sample of the ray (one brick holding the whole volume: the reference).
+template <SampleAt kAt, class T>
+VX_HD_INLINE RaySpan<T> wholeSpan(const RaySetup<T>& ray, const SegmentGrid<T>& grid)
 {
-    // Local copies: the accumulators stay in registers and no store can alias the inputs.
-    const RaySetup<T> r = ray;
-    const SegmentGrid<T> g = grid;
-    const Sampler sample = sampler;
-    const Classifier tf = classifier;
-    int stopped = -1;
-    int i = a;
-    long evaluated = 0;
-    if (i == 0 && i <= b && !g.fullFirstSegment(n)) {
-        ++evaluated;
-        if (dvrEndSegment(r, g, n, 0, sample, tf, invUnit, stopT, out)) stopped = 0;
-        ++i;
-    }
-    T cr = out[0], cg = out[1], cb = out[2], tr = out[3];
-    const int interiorEnd = b < n - 1 ? b : n - 2;
-    const bool skipping = cells != nullptr && cells->empty != nullptr;
-    T checkAt = T(-1); // u from which the macrocell must be looked up again
-    for (; stopped < 0 && i <= interiorEnd; ++i) {
-        const T u = g.first + (T(i) - T(0.5)) * g.dt;
-        const Vec3<T> p{r.enter.x + r.dir.x * u, r.enter.y + r.dir.y * u, r.enter.z + r.dir.z * u};
-        if (skipping && u >= checkAt) {
-            T exitU;
-            if (cells->emptyAt(r, p, u, exitU)) {
-                // First sample at or past the exit, less a hair so that rounding never skips
-                // a sample of the next cell; at least the next one (progress).
-                const T next = std::ceil((exitU - T(1e-4) * g.dt - g.first) / g.dt + T(0.5));
-                const int j = next > T(2e9) ? interiorEnd + 1 : int(next);
-                i = (j > i + 1 ? j : i + 1) - 1;
-                continue;
-            }
-            checkAt = exitU;
-        }
-        const T v = sample(p);
-        ++evaluated;
-        if (!finiteValue(v)) continue;
-        T c[4];
-        tf.classifyStep(v, c);
-        const T w = tr * c[3];
-        cr += w * c[0];
-        cg += w * c[1];
-        cb += w * c[2];
-        tr -= w;
-        if (tr <= stopT) stopped = i;
-    }
-    out[0] = cr;
-    out[1] = cg;
-    out[2] = cb;
-    out[3] = tr;
-    if (stopped < 0 && i <= b && i == n - 1 && i > 0) {
-        ++evaluated;
-        if (dvrEndSegment(r, g, n, i, sample, tf, invUnit, stopT, out)) stopped = i;
-    }
-    taken += evaluated;
-    return stopped;
-}
-
-/// Maximum over the owned sample points [a, b] (NaN and +-Inf skipped). Returns false if
-/// every sample was.
-template <class T, class Sampler, class PointU>
-VX_HD_INLINE bool marchMip(const RaySetup<T>& r, int a, int b, const Sampler& sample, PointU pointU, T& best)
-{
-    bool any = false;
-    for (int i = a; i <= b; ++i) {
-        const T v = sample(r.at(pointU(i)));
-        if (!finiteValue(v)) continue;
-        if (!any || v > best) best = v;
-        any = true;
-    }
-    return any;
+    RaySpan<T> s{grid, ray.length, grid.count(ray.length), 0, 0};
+    s.b = s.template points<kAt>() - 1;
+    return s;
 }
 
 } // namespace vx::hd

@@ -34,10 +34,10 @@ stages::RenderOptions cuda(stages::RenderOptions o, stages::RenderOptions::Reduc
     return o;
 }
 
-stages::RenderOptions oblique(stages::RenderMode mode)
+stages::RenderOptions oblique(const stages::Technique& mode)
 {
     stages::RenderOptions o;
-    o.mode = mode;
+    o.technique = mode;
     o.camera.width = 96;
     o.camera.height = 96;
     o.camera.azimuth = 31;
@@ -61,9 +61,9 @@ TEST_CASE("CUDA images match the CPU backend on the brick-invariance scenes")
 {
     //! Same sample grid and ownership; the texture unit's 9-bit weights are the only difference (README: measured).
     const auto volume = test::MemoryVolume::synthetic(storage::SyntheticKind::MarschnerLobb, {97, 97, 97});
-    for (auto mode : {stages::RenderMode::Dvr, stages::RenderMode::Mip})
+    for (const stages::Technique& mode : stages::allTechniques())
         for (int brick : {16, 32, 64, 4096}) {
-            CAPTURE(int(mode));
+            CAPTURE(std::string(stages::techniqueName(mode)));
             CAPTURE(brick);
             stages::RenderOptions o = oblique(mode);
             o.brickSize = brick;
@@ -71,7 +71,7 @@ TEST_CASE("CUDA images match the CPU backend on the brick-invariance scenes")
             REQUIRE(coverage(cpu) > 2000);
             for (auto reduce : {stages::RenderOptions::ReduceOn::Gpu, stages::RenderOptions::ReduceOn::Cpu}) {
                 const double d = maxAbsDiff(test::renderWith(volume, cuda(o, reduce)), cpu);
-                MESSAGE("mode " << int(mode) << " brick " << brick << " reduce " << int(reduce) << ": max |cuda - cpu| = " << d);
+                MESSAGE("mode " << stages::techniqueName(mode) << " brick " << brick << " reduce " << int(reduce) << ": max |cuda - cpu| = " << d);
                 CHECK(d <= 2e-3);
             }
         }
@@ -81,7 +81,7 @@ TEST_CASE("brick size does not change the CUDA image")
 {
     //! Global sample grid + half-open ownership hold on the device: within 1e-4 of one brick.
     const auto volume = test::MemoryVolume::synthetic(storage::SyntheticKind::MarschnerLobb, {97, 97, 97});
-    for (auto mode : {stages::RenderMode::Dvr, stages::RenderMode::Mip}) {
+    for (const stages::Technique& mode : stages::allTechniques()) {
         stages::RenderOptions o = cuda(oblique(mode));
         o.brickSize = 4096;
         const auto one = test::renderWith(volume, o);
@@ -104,7 +104,7 @@ TEST_CASE("resident bricks: later frames upload nothing and repeat the image")
 {
     //! The GPU atlas is an LRU cache across frames; a frame from it equals the first.
     const auto volume = test::MemoryVolume::synthetic(storage::SyntheticKind::Supernova, {80, 72, 64});
-    stages::RenderOptions o = cuda(oblique(stages::RenderMode::Dvr));
+    stages::RenderOptions o = cuda(oblique(stages::Technique(vx::hd::Dvr{})));
     o.brickSize = 16;
     o.ert = 0.99;
     pipeline::LocalTransport t;
@@ -122,7 +122,7 @@ TEST_CASE("a GPU memory budget smaller than the volume streams bricks through th
 {
     //! Eviction within a frame (pins keep in-flight bricks) gives the same image as a roomy atlas.
     const auto volume = test::MemoryVolume::synthetic(storage::SyntheticKind::MarschnerLobb, {97, 97, 97});
-    stages::RenderOptions o = cuda(oblique(stages::RenderMode::Dvr));
+    stages::RenderOptions o = cuda(oblique(stages::Technique(vx::hd::Dvr{})));
     o.brickSize = 8; // 1728 bricks of 10^3 texels (4 KB each)
     const auto roomy = test::renderWith(volume, o);
     o.gpuMemoryBytes = std::size_t(1) << 20; // about 190 slots
@@ -139,7 +139,7 @@ TEST_CASE("early termination and empty-space skipping on the GPU change no more 
 {
     //! ert 0.99 stays within 1 - ert of ert 1; skipping changes nothing.
     const auto volume = test::MemoryVolume::synthetic(storage::SyntheticKind::Supernova, {80, 72, 64});
-    stages::RenderOptions o = cuda(oblique(stages::RenderMode::Dvr));
+    stages::RenderOptions o = cuda(oblique(stages::Technique(vx::hd::Dvr{})));
     o.transferFunction = stages::loadTransferFunction("cool-warm");
     o.opacityUnit.reset();
     o.brickSize = 16;
@@ -157,7 +157,7 @@ TEST_CASE("--jitter and --preintegrate on the GPU match the CPU backend")
     const auto volume = test::MemoryVolume::synthetic(storage::SyntheticKind::MarschnerLobb, {97, 97, 97});
     for (int variant = 0; variant < 3; ++variant) {
         CAPTURE(variant);
-        stages::RenderOptions o = oblique(stages::RenderMode::Dvr);
+        stages::RenderOptions o = oblique(stages::Technique(vx::hd::Dvr{}));
         o.step = 2.0;
         o.brickSize = 32;
         o.jitter = variant != 1;
@@ -173,7 +173,7 @@ TEST_CASE("occlusion culling on the GPU leaves bricks behind stopped rays unread
 {
     //! The device's stop distances come back with each uploading batch; bricks behind them are never read.
     const auto volume = test::MemoryVolume::synthetic(storage::SyntheticKind::MarschnerLobb, {97, 97, 97});
-    stages::RenderOptions o = oblique(stages::RenderMode::Dvr);
+    stages::RenderOptions o = oblique(stages::Technique(vx::hd::Dvr{}));
     o.opacityUnit.reset(); // opaque: rays stop within the first bricks
     o.ert = 0.998;
     o.brickSize = 16;
@@ -229,9 +229,9 @@ TEST_CASE("a CUDA renderer gives frames of other sizes than its own what fresh r
     //! size (the same pixel count transposed included) make new ones.
     const auto volume = test::MemoryVolume::synthetic(storage::SyntheticKind::MarschnerLobb, {40, 36, 32});
     using R = stages::RenderOptions::ReduceOn;
-    for (const auto mode : {stages::RenderMode::Dvr, stages::RenderMode::Mip})
+    for (const stages::Technique& mode : stages::allTechniques())
         for (const R reduce : {R::Gpu, R::Cpu}) {
-            CAPTURE(int(mode));
+            CAPTURE(std::string(stages::techniqueName(mode)));
             CAPTURE(int(reduce));
             stages::RenderOptions o = cuda(oblique(mode), reduce);
             o.camera.width = 64;

@@ -123,15 +123,15 @@ class MpiRender(unittest.TestCase):
 
     def test_a_rank_that_throws_ends_the_job_quickly(self):
         out = path("fail.npy")
-        p = run_mpi(3, "render", self.vol, "-o", out, *VIEW, check=False, timeout=60, VOXSTREAM_TEST_FAIL_RANK=1)
+        p = run_mpi(3, "render", self.vol, "-o", out, *VIEW, "--test-fault", "1:throw", check=False, timeout=60)
         self.assertNotEqual(p.returncode, 0)
         self.assertLess(p.seconds, 10)
-        self.assertEqual(p.stderr.count("voxstream render: error (rank 1): test hook"), 1, p.stderr)
+        self.assertEqual(p.stderr.count("voxstream render: error (rank 1): test fault"), 1, p.stderr)
         self.assertFalse(os.path.exists(out))
 
     def test_a_killed_rank_ends_the_job(self):
         out = path("kill.npy")
-        p = run_mpi(3, "render", self.vol, "-o", out, *VIEW, check=False, timeout=60, VOXSTREAM_TEST_KILL_RANK=2)
+        p = run_mpi(3, "render", self.vol, "-o", out, *VIEW, "--test-fault", "2:kill", check=False, timeout=60)
         self.assertNotEqual(p.returncode, 0)
         self.assertLess(p.seconds, 20)
         self.assertFalse(os.path.exists(out))
@@ -139,8 +139,8 @@ class MpiRender(unittest.TestCase):
     def test_the_watchdog_ends_a_job_with_a_silent_rank(self):
         """A rank that hangs (alive, sends nothing): VOXSTREAM_MPI_TIMEOUT makes the others abort."""
         out = path("hang.npy")
-        p = run_mpi(3, "render", self.vol, "-o", out, *VIEW, check=False, timeout=60,
-                    VOXSTREAM_TEST_HANG_RANK=2, VOXSTREAM_MPI_TIMEOUT=3)
+        p = run_mpi(3, "render", self.vol, "-o", out, *VIEW, "--test-fault", "2:hang", check=False, timeout=60,
+                    VOXSTREAM_MPI_TIMEOUT=3)
         self.assertNotEqual(p.returncode, 0)
         self.assertLess(p.seconds, 20)
         self.assertIn("no progress for 3 s waiting for the end of stream of rank(s) 2", p.stderr)

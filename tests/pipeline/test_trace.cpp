@@ -1,5 +1,5 @@
-// Stage summaries: over the recorded buffers (what render() reports per frame) and over a
-// collected span list (what profile reports) they must agree, stage by stage, with totals,
+// Stage summaries: over the spans recorded since a mark (what render() reports per frame) and
+// over a collected span list (what profile reports) they must agree, stage by stage, with totals,
 // counts, percentiles and bytes worked out here from the spans themselves.
 #include <doctest/doctest.h>
 
@@ -14,10 +14,15 @@
 
 using namespace vx::pipeline;
 
-TEST_CASE("Stage summaries over the recorded spans equal those over collected spans and the definitions")
+TEST_CASE("Stage summaries since a mark equal those over collected spans and the definitions")
 {
+    //! summarizeSince(mark) (what one frame reports) must leave out the spans recorded before
+    //! the mark, whoever recorded them, and truncate(mark) must drop exactly the later ones.
     trace::setEnabled(true);
     trace::clear();
+    std::thread([] { trace::record("before-mark", 1, 2); }).join();
+    trace::record("before-mark", 3, 5);
+    const trace::Mark mark = trace::mark();
     // Names from different pointers with the same text are one stage (string literals of two
     // translation units need not share an address).
     static const std::string copyOfDecode = "decode";
@@ -34,10 +39,15 @@ TEST_CASE("Stage summaries over the recorded spans equal those over collected sp
     const std::uint32_t track = trace::namedTrack("test stream");
     trace::recordOnTrack(track, "upload", 10, 20, -1, 5);
 
-    const std::vector<trace::Span> spans = trace::collect();
-    const std::vector<trace::StageSummary> recorded = trace::summarizeRecorded(), collected = trace::summarize(spans);
+    std::vector<trace::Span> spans = trace::collect();
+    std::erase_if(spans, [](const trace::Span& s) { return std::string(s.stage) == "before-mark"; });
+    const std::vector<trace::StageSummary> recorded = trace::summarizeSince(mark), collected = trace::summarize(spans);
+    trace::truncate(mark);
+    const std::vector<trace::Span> left = trace::collect();
     trace::setEnabled(false);
     trace::clear();
+    CHECK(left.size() == 2);
+    for (const trace::Span& s : left) CHECK(std::string(s.stage) == "before-mark");
 
     std::map<std::string, std::vector<double>> durations;
     std::map<std::string, std::uint64_t> bytes;

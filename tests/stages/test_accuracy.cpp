@@ -79,7 +79,7 @@ TEST_CASE("reference: MIP shows the exact TF color of the largest sample")
     auto volume = test::MemoryVolume::constant({9, 9, 9}, 0.0f);
     volume.at(4, 4, 4) = 1.0f;
     stages::RenderOptions o;
-    o.mode = stages::RenderMode::Mip;
+    o.technique = stages::Technique(vx::hd::Mip{});
     o.camera.width = o.camera.height = 9;
     o.camera.parallel = true;
     o.camera.zoom = 4.0 * std::sqrt(3.0) / 4.5; // parallel scale 4.5 voxels: pixel = 1 voxel

@@ -6,6 +6,7 @@
 #include <vector>
 
 #include "stages/camera.hpp"
+#include "stages/cpu/ray_table.hpp"
 
 using namespace vx;
 

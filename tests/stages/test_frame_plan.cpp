@@ -4,7 +4,7 @@
 #include <string>
 #include <unordered_map>
 
-#include "stages/dvr_packet.hpp"
+#include "stages/cpu/dvr_packet.hpp"
 #include "stages/frame_plan.hpp"
 
 using namespace vx;

@@ -10,8 +10,8 @@
 #include "memory_volume.hpp"
 #include "render_helpers.hpp"
 #include "pipeline/transport.hpp"
-#include "stages/dvr_packet.hpp"
-#include "stages/mappers.hpp"
+#include "stages/cpu/dvr_packet.hpp"
+#include "stages/macrocells.hpp"
 #include "stages/render.hpp"
 
 using namespace vx;
@@ -31,9 +31,9 @@ TEST_CASE("brick size does not change the image")
 {
     //! Global sample grid + half-open ownership: bricks of 16, 32, 64 and one brick agree within 1e-5.
     const auto volume = test::MemoryVolume::synthetic(storage::SyntheticKind::MarschnerLobb, {97, 97, 97});
-    for (auto mode : {stages::RenderMode::Dvr, stages::RenderMode::Mip}) {
+    for (const stages::Technique& mode : stages::allTechniques()) {
         stages::RenderOptions o;
-        o.mode = mode;
+        o.technique = mode;
         o.camera.width = 96;
         o.camera.height = 96;
         o.camera.azimuth = 31;
@@ -59,7 +59,7 @@ TEST_CASE("MIP of a constant volume is that constant on every covered pixel")
     //! MIP maps the maximum through the transfer function; gray over [0, 1] shows the value itself.
     const auto volume = test::MemoryVolume::constant({9, 9, 9}, 0.7f);
     stages::RenderOptions o;
-    o.mode = stages::RenderMode::Mip;
+    o.technique = stages::Technique(vx::hd::Mip{});
     o.camera.width = o.camera.height = 31;
     o.camera.azimuth = 20;
     o.transferFunction = grayRamp();
@@ -82,7 +82,7 @@ TEST_CASE("MIP finds a single bright voxel on an axis-aligned ray through it")
         auto volume = test::MemoryVolume::constant({9, 9, 9}, 0.0f);
         volume.at(4, 4, 4) = 0.9f;
         stages::RenderOptions o;
-        o.mode = stages::RenderMode::Mip;
+        o.technique = stages::Technique(vx::hd::Mip{});
         o.camera.width = o.camera.height = 9;
         o.camera.parallel = true;
         o.transferFunction = grayRamp();
@@ -266,7 +266,7 @@ TEST_CASE("eight- and sixteen-lane packets give the scalar loop's image bit for 
     const auto volume = test::MemoryVolume::synthetic(storage::SyntheticKind::Supernova, {81, 81, 81});
     stages::TransferFunction tf = grayRamp();
     tf.opacity = {{0, 0}, {0.2, 0}, {1, 1}};
-    const int widest = stages::setPacketLanes(16);
+    const int widest = stages::widestPacketLanes();
     // 70x61: under one ray per voxel column of a 32^3 brick, so sixteen lanes prefetch corner
     // rows; 4x that (about 3 a column): they do not (stages::kPrefetchRaysPerColumn).
     struct Case {
@@ -274,7 +274,7 @@ TEST_CASE("eight- and sixteen-lane packets give the scalar loop's image bit for 
         int lanes, scale;
     };
     for (const auto& [ert, lanes, scale] : {Case{1.0, 8, 1}, Case{0.95, 8, 1}, Case{1.0, 16, 1}, Case{0.95, 16, 1}, Case{0.95, 16, 4}}) {
-        if (stages::setPacketLanes(lanes) != lanes) continue; // no AVX-512 here
+        if (lanes > widest) continue; // no AVX-512 here
         CAPTURE(ert);
         CAPTURE(lanes);
         CAPTURE(scale);
@@ -288,12 +288,12 @@ TEST_CASE("eight- and sixteen-lane packets give the scalar loop's image bit for 
         o.opacityUnit = 2.0;
         o.brickSize = 32;
         o.ert = ert;
+        o.packetLanes = lanes;
         o.packets = false;
         const auto scalar = renderWith(volume, o);
         o.packets = true;
         CHECK(maxAbsDiff(renderWith(volume, o), scalar) == 0.0);
     }
-    stages::setPacketLanes(widest);
     MESSAGE("widest packet: " << widest << " lanes");
 }
 
@@ -303,7 +303,7 @@ TEST_CASE("setupRow16 takes the rays and segment ranges of the scalar set-up")
     //! Every lane that setupRow16 decides must match SegmentGrid::count + hd::ownedRange + the
     //! opaque tests; undecided lanes come back as scalar. Random rays through a 65^3 volume
     //! against bricks of several sizes (closed far faces included), two grids.
-    if (stages::setPacketLanes(16) != 16) return; // no AVX-512 here
+    if (stages::widestPacketLanes() != 16) return; // no AVX-512 here
     std::uint32_t state = 12345;
     const auto rnd = [&] {
         state = state * 1664525u + 1013904223u;
@@ -378,10 +378,10 @@ TEST_CASE("a recycled frame image gives the same next frame as a fresh one")
     //! may show through (MIP leaves uncovered pixels untouched, so its image is cleared; DVR
     //! writes every pixel, identity where no fragment arrived, and is not cleared).
     const auto volume = test::MemoryVolume::constant({9, 9, 9}, 0.7f);
-    for (const auto mode : {stages::RenderMode::Dvr, stages::RenderMode::Mip}) {
-        CAPTURE(int(mode));
+    for (const stages::Technique& mode : stages::allTechniques()) {
+        CAPTURE(std::string(stages::techniqueName(mode)));
         stages::RenderOptions o;
-        o.mode = mode;
+        o.technique = mode;
         o.camera.width = o.camera.height = 29;
         o.transferFunction = grayRamp();
         o.tfRange = std::make_pair(0.0, 1.0);
@@ -407,10 +407,10 @@ TEST_CASE("a renderer gives frames of other sizes than its own what fresh render
     //! The renderer makes its partition, job and image for its own size up front; a frame of
     //! another size (the same pixel count transposed included) makes new ones.
     const auto volume = test::MemoryVolume::synthetic(storage::SyntheticKind::MarschnerLobb, {17, 15, 13});
-    for (const auto mode : {stages::RenderMode::Dvr, stages::RenderMode::Mip}) {
-        CAPTURE(int(mode));
+    for (const stages::Technique& mode : stages::allTechniques()) {
+        CAPTURE(std::string(stages::techniqueName(mode)));
         stages::RenderOptions o;
-        o.mode = mode;
+        o.technique = mode;
         o.camera.width = 29;
         o.camera.height = 17;
         o.camera.azimuth = 25;

@@ -360,9 +360,9 @@ TEST_CASE("NaN and +-Inf voxels are transparent and counted once")
         o.packets = false; // the AVX2 packets test finiteness as the scalar loop does: same bits
         CHECK(test::maxAbsDiff(renderWith(volume, o), r.image) == 0);
         o.packets = true;
-        o.mode = stages::RenderMode::Mip;
+        o.technique = stages::Technique(vx::hd::Mip{});
         CHECK(allFinite(renderWith(volume, o)));
-        o.mode = stages::RenderMode::Dvr;
+        o.technique = stages::Technique(vx::hd::Dvr{});
         o.preintegrate = true;
         CHECK(allFinite(renderWith(volume, o)));
     }
@@ -407,12 +407,12 @@ TEST_CASE("1x1x1 and 2x2x2 volumes")
     const auto point = test::MemoryVolume::constant({1, 1, 1}, 1.0f);
     stages::RenderOptions o;
     o.camera.width = o.camera.height = 16;
-    for (auto mode : {stages::RenderMode::Dvr, stages::RenderMode::Mip}) {
-        o.mode = mode;
+    for (const stages::Technique& mode : stages::allTechniques()) {
+        o.technique = mode;
         CHECK(maxAlpha(renderWith(point, o)) == 0);
         CHECK(maxAlpha(stages::renderReference(point, o).image) == 0);
     }
-    o.mode = stages::RenderMode::Dvr;
+    o.technique = stages::Technique(vx::hd::Dvr{});
     test::MemoryVolume cell({2, 2, 2}, {0, 1, 0.25f, 0.5f, 1, 0, 0.75f, 0.125f});
     o.camera.azimuth = 30;
     o.camera.elevation = 20;
@@ -557,13 +557,13 @@ TEST_CASE("values near the limits of u8, u16 and f32")
         o.camera.elevation = 20;
         o.ert = 1.0;
         o.brickSize = 8;
-        for (auto mode : {stages::RenderMode::Dvr, stages::RenderMode::Mip}) {
-            o.mode = mode;
+        for (const stages::Technique& mode : stages::allTechniques()) {
+            o.technique = mode;
             const auto img = renderWith(*volume, o);
             CHECK(allFinite(img));
             CHECK(maxAlpha(img) > 0.1);
             const double d = test::maxAbsDiff(img, renderWith(expected, o));
-            MESSAGE(c.name << (mode == stages::RenderMode::Dvr ? " dvr" : " mip") << ": max difference to the [0, 1] volume "
+            MESSAGE(c.name << " " << stages::techniqueName(mode) << ": max difference to the [0, 1] volume "
                            << d / k255 << "/255");
             CHECK(d <= 0.05 * k255);
             const auto e = stages::compareImages(img, stages::renderReference(*volume, o).image);

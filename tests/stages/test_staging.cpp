@@ -11,7 +11,7 @@
 #include <vector>
 
 #include "gpu/caster.hpp"
-#include "stages/mappers.hpp"
+#include "stages/brick_source.hpp"
 #include "storage/brick_store.hpp"
 #include "storage/store_reader.hpp"
 #include "memory_volume.hpp"
@@ -105,7 +105,7 @@ TEST_CASE("Bricks assembled in staging's layout equal bricks packed after a dens
                 // to one pass over the assembled brick.
                 if (scale == 1.0f) {
                     stages::BrickRange whole;
-                    stages::BrickSource::measure(t, a, t.dataCount, whole);
+                    stages::measureBrick(t, a.base, a.strideY, a.strideZ, whole);
                     CHECK(sameBits(whole.macroLoHi, ra.macroLoHi));
                     CHECK(whole.lo == ra.lo);
                     CHECK(whole.hi == ra.hi);

@@ -1,8 +1,8 @@
-/// @file stages/dvr_packet_avx512.cpp
+/// @file stages/cpu/dvr_packet_avx512.cpp
 /// @brief marchJobs16: stages::marchPacket's loop on sixteen lanes with AVX-512 (F, VL, DQ,
 ///        BW), the same arithmetic lane by lane, so a pixel gets hd::marchDvr's bits.
 ///        Compiled alone with AVX-512 enabled (stages/CMakeLists.txt) and called only where
-///        the CPU has it (packetLanes()); host compilers only.
+///        the CPU has it (widestPacketLanes()); host compilers only.
 ///
 /// Lanes do not wait for each other: a lane whose ray is done hands it back and takes the
 /// next job (once kJobsRefill lanes are free: fewer hand-overs), which keeps about 93% of the
@@ -23,7 +23,7 @@
 /// Only intrinsics and data members of the shared structs are used here, and every helper is
 /// internal: no inline function of a shared header is instantiated with AVX-512 code, which
 /// the linker could otherwise pick for the AVX2 callers.
-#include "stages/dvr_packet.hpp"
+#include "stages/cpu/dvr_packet.hpp"
 
 #if defined(VX_HAVE_DVR_PACKET16)
 

@@ -1,4 +1,4 @@
-/// @file stages/dvr_packet.hpp
+/// @file stages/cpu/dvr_packet.hpp
 /// @brief The CPU backend's DVR inner loop for eight rays at once (AVX2), doing the
 ///        same arithmetic as hd::marchDvr's interior loop, lane by lane, in the same order:
 ///        a pixel gets the same bits from either. Host compilers only (g++ with AVX2).
@@ -15,7 +15,7 @@
 /// plane (corners) and one 8x8 transpose (entries): 1.3-1.5x faster frames than 16 gathers
 /// per sample. Macrocell look-ups are vectorized too.
 ///
-/// Where the CPU has AVX-512, marchJobs16 (stages/dvr_packet_avx512.cpp, chosen at run time)
+/// Where the CPU has AVX-512, marchJobs16 (stages/cpu/dvr_packet_avx512.cpp, chosen at run time)
 /// runs sixteen lanes over a tile's rays: a lane whose ray is done takes the next one, and the
 /// next sample's corners are loaded before the current one is classified.
 #pragma once
@@ -383,8 +383,8 @@ inline constexpr int kJobsRefill = 4;
 inline constexpr double kPrefetchRaysPerColumn = 1.2;
 
 /// Marches every job of `jobs` (marchPacket's arithmetic, same bits) sixteen lanes at a time
-/// with AVX-512 (stages/dvr_packet_avx512.cpp): a lane whose ray is done takes the next job,
-/// so lanes stay busy however long each ray runs. Call it only where packetLanes() is 16.
+/// with AVX-512 (stages/cpu/dvr_packet_avx512.cpp): a lane whose ray is done takes the next job,
+/// so lanes stay busy however long each ray runs. Call it only where widestPacketLanes() is 16.
 /// prefetch: fetch each lane's corner rows a few samples ahead (see kPrefetchRaysPerColumn;
 /// the same bits either way). Returns the number of samples evaluated; next/stopped/acc of
 /// each job are updated.
@@ -408,12 +408,9 @@ void setupRow16(const hd::RaySetup<float>* rays, const std::atomic<float>* opaqu
                 const hd::BrickBox<float>& box, const hd::SegmentGrid<float>& g, RowSetup16& out);
 #endif
 
-/// Lanes per packet of the CPU DVR loop: 16 where marchJobs16 is built and the CPU has
-/// AVX-512 F, VL, DQ and BW, else 8 (the AVX2 marchPacket). Thread-safe.
-int packetLanes() noexcept;
-/// Tests: run the 8-lane loop (lanes < 16) or the widest the CPU supports; returns
-/// the lanes now in use. Not for use while a frame renders.
-int setPacketLanes(int lanes) noexcept;
+/// Lanes of the widest CPU DVR packet loop this CPU runs: 16 where marchJobs16 is built and
+/// the CPU has AVX-512 F, VL, DQ and BW, else 8 (the AVX2 marchPacket). Thread-safe.
+int widestPacketLanes() noexcept;
 
 /// Whether a brick's voxel offsets fit the 32-bit gather indices.
 inline bool packetFits(const hd::BrickView& v)

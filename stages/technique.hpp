@@ -1,0 +1,107 @@
+/// @file stages/technique.hpp
+/// @brief The renderer's techniques as a closed set (a std::variant over hd::Techniques), their
+///        names, and the parts of the MapReduce both backends build from a technique: the
+///        reducer, the stitch and the "nothing to cast" test. Host compilers only.
+#pragma once
+
+#include <cstddef>
+#include <span>
+#include <string>
+#include <variant>
+#include <vector>
+
+#include "gpu/hd/techniques.hpp"
+#include "pipeline/partition.hpp"
+#include "stages/brick_ranges.hpp"
+#include "stages/frame_context.hpp"
+
+namespace vx::stages {
+
+namespace detail {
+template <class List>
+struct VariantOf;
+template <class... T>
+struct VariantOf<hd::TechniqueList<T...>> {
+    using type = std::variant<T...>;
+};
+} // namespace detail
+
+/// One of hd::Techniques, with its parameters. The index is the technique's place in the list
+/// (what the CUDA caster dispatches on).
+using Technique = typename detail::VariantOf<hd::Techniques>::type;
+
+/// The technique named `name` (--mode). @throw vx::InputError naming the known ones.
+Technique techniqueNamed(const std::string& name);
+const char* techniqueName(const Technique& technique);
+/// "dvr, mip, average": the names in list order.
+std::string techniqueNames();
+/// Every technique with default parameters, in list order (tests, --help).
+std::vector<Technique> allTechniques();
+
+/// What code that is not written per technique needs to know of one.
+struct TechniqueTraits {
+    bool terminates = false;    ///< hd technique kTerminates: early termination, occlusion culling
+    bool opacitySkips = false;  ///< kOpacitySkips: bricks and macrocells the TF leaves transparent are skipped
+    bool preintegrates = false; ///< kPreintegrates: --preintegrate applies
+    std::size_t fragmentBytes = 0;
+};
+template <class Tech>
+constexpr TechniqueTraits traitsOf()
+{
+    return {Tech::kTerminates, Tech::kOpacitySkips, Tech::kPreintegrates, sizeof(typename Tech::Fragment)};
+}
+TechniqueTraits traitsOf(const Technique& technique);
+/// The names of the techniques whose traits satisfy `has`, "dvr, ..." (messages).
+template <class Has>
+std::string techniqueNamesWhere(Has has)
+{
+    std::string out;
+    for (const Technique& t : allTechniques())
+        if (has(traitsOf(t))) out += (out.empty() ? "" : ", ") + std::string(techniqueName(t));
+    return out;
+}
+
+/// Nothing of a brick whose finite values span [lo, hi] (anyFinite: it has some) can show:
+/// no finite voxel, or, for techniques whose transparent samples add nothing, none the
+/// transfer function gives opacity (with ctx.skipEmpty).
+inline bool castsNothing(const TechniqueTraits& traits, const FrameContext& ctx, bool anyFinite, float lo, float hi)
+{
+    return !anyFinite || (traits.opacitySkips && ctx.skipEmpty && !ctx.anyOpacity(lo, hi));
+}
+template <class Tech, class Ranged>
+bool castsNothing(const FrameContext& ctx, const Ranged& r)
+{
+    return castsNothing(traitsOf<Tech>(), ctx, r.anyFinite, r.lo, r.hi);
+}
+
+/// The technique's reduce as a pipeline::MapReduce Reducer.
+template <class Tech>
+struct TechniqueReducer {
+    using Fragment = typename Tech::Fragment;
+    using Result = typename Tech::template Pixel<float>;
+    static constexpr bool kOrdered = Tech::kOrdered;
+
+    Tech tech;
+    bool before(const Fragment& x, const Fragment& y) const noexcept
+        requires Tech::kOrdered
+    {
+        return Tech::before(x, y);
+    }
+    Result identity() const noexcept { return Result{}; }
+    void reduce(pipeline::Key, std::span<Fragment> fs, Result& out) const noexcept { out = tech.reduce(fs.data(), unsigned(fs.size())); }
+};
+
+/// Writes reduced pixels into a frame's premultiplied RGBA (4 floats a pixel, every pixel
+/// written: identity results stitch to their own color).
+template <class Tech>
+struct TechniqueStitch {
+    Tech tech;
+    hd::TfTable tf;
+    float* pixels;
+    void operator()(pipeline::Key key, const typename Tech::template Pixel<float>& p) const
+    {
+        tech.stitch(p, tf, pixels + std::size_t(key) * 4);
+    }
+};
+
+} // namespace vx::stages
