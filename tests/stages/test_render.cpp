@@ -75,6 +75,58 @@ TEST_CASE("MIP of a constant volume is that constant on every covered pixel")
     CHECK(covered > 100);
 }
 
+TEST_CASE("average intensity projection is each ray's mean value, NaN voxels left out")
+{
+    //! A field linear in x and z seen down z in a parallel view: the length-weighted mean along
+    //! a ray is the field at mid depth (midpoint sampling and trilinear interpolation are exact
+    //! for linear fields), shown by a gray TF over [0, 1] as the pixel's gray, opaque. A z
+    //! range of NaN voxels is left out of the mean with its length, on any brick size.
+    const storage::Index3 dims{24, 20, 17};
+    const auto field = [](double x, double z) { return 0.1 + 0.015 * x + 0.02 * z; };
+    std::vector<float> values(std::size_t(dims[0] * dims[1] * dims[2]));
+    for (std::int64_t z = 0; z < dims[2]; ++z)
+        for (std::int64_t y = 0; y < dims[1]; ++y)
+            for (std::int64_t x = 0; x < dims[0]; ++x) values[std::size_t((z * dims[1] + y) * dims[0] + x)] = float(field(double(x), double(z)));
+    test::MemoryVolume clean(dims, values);
+    // z in [10, 16]: NaN; the cells touching them ([9, 16]) interpolate NaN, so the mean runs
+    // over z in [0, 9] (the NaN side's own samples excluded).
+    for (std::int64_t z = 10; z < dims[2]; ++z)
+        for (std::int64_t i = 0; i < dims[0] * dims[1]; ++i) values[std::size_t(z * dims[0] * dims[1] + i)] = NAN;
+    test::MemoryVolume holed(dims, values);
+    stages::RenderOptions o;
+    o.technique = hd::Average{};
+    o.camera.width = 60;
+    o.camera.height = 50;
+    o.camera.parallel = true;
+    o.transferFunction = grayRamp();
+    o.tfRange = std::make_pair(0.0, 1.0);
+    o.step = 0.5;
+    const stages::Bounds bounds{{0, 0, 0}, {23, 19, 16}};
+    const auto g = stages::Camera(bounds, o.camera).rayGen<double>();
+    for (const bool nan : {false, true})
+        for (int brick : {8, 64}) {
+            CAPTURE(nan);
+            CAPTURE(brick);
+            o.brickSize = brick;
+            const auto img = renderWith(nan ? holed : clean, o);
+            int checked = 0;
+            for (int y = 0; y < o.camera.height; ++y)
+                for (int x = 0; x < o.camera.width; ++x) {
+                    hd::Vec3d org, dir;
+                    g.ray(x, y, org, dir);
+                    if (!(org.x > 0.01 && org.x < 22.99 && org.y > 0.01 && org.y < 18.99)) continue;
+                    const float* p = &img.rgba[std::size_t(4 * (y * o.camera.width + x))];
+                    // (the grid's samples in the last NaN-free cell [8, 9] cut the mean's span
+                    // at a sample boundary: at most half a step past 9)
+                    const double expected = nan ? field(org.x, 4.5) : field(org.x, 8.0);
+                    CHECK(p[3] == 1.0f);
+                    CHECK(std::abs(p[0] - expected) < (nan ? 0.02 * 0.25 + 1e-5 : 1e-5));
+                    ++checked;
+                }
+            CHECK(checked > 800);
+        }
+}
+
 TEST_CASE("MIP finds a single bright voxel on an axis-aligned ray through it")
 {
     //! MIP samples the segment boundaries, so a voxel a whole number of steps from the entry face is hit exactly.
