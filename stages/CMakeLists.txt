@@ -8,13 +8,14 @@ add_library(vx_stages STATIC
   reference.cpp
   max_error.cpp
   technique.cpp
+  render_stats.cpp
   cpu/dvr_packet.cpp
   cpu/ray_table.cpp
 )
 target_include_directories(vx_stages PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(vx_stages
-  PUBLIC vx_pipeline vx_storage vx_gpu TBB::tbb
-  PRIVATE PNG::PNG nlohmann_json::nlohmann_json vx_warnings vx_flags)
+  PUBLIC vx_pipeline vx_storage vx_gpu TBB::tbb nlohmann_json::nlohmann_json
+  PRIVATE PNG::PNG vx_warnings vx_flags)
 
 # The AVX-512 packet loop (marchJobs16): its own translation unit with AVX-512 enabled,
 # chosen at run time (stages::packetLanes), so the binary still runs on AVX2-only CPUs.

@@ -122,58 +122,6 @@ std::vector<int> assignBricks(const FramePlan& plan, int ranks, RenderOptions::B
     return owner;
 }
 
-/// Flat bytes of a RankStats for the gather (host byte order: one job, one architecture).
-class StatsWriter {
-public:
-    template <class T>
-    void put(const T& v)
-    {
-        static_assert(std::is_trivially_copyable_v<T>);
-        const auto* p = reinterpret_cast<const std::byte*>(&v);
-        bytes.insert(bytes.end(), p, p + sizeof(T));
-    }
-    void put(const std::string& str)
-    {
-        put(std::uint32_t(str.size()));
-        const auto* p = reinterpret_cast<const std::byte*>(str.data());
-        bytes.insert(bytes.end(), p, p + str.size());
-    }
-    std::vector<std::byte> bytes;
-};
-
-class StatsReader {
-public:
-    explicit StatsReader(const std::vector<std::byte>& b) : m_b(b) {}
-    template <class T>
-    T get()
-    {
-        T v;
-        VX_CHECK(m_at + sizeof(T) <= m_b.size());
-        std::memcpy(&v, m_b.data() + m_at, sizeof(T));
-        m_at += sizeof(T);
-        return v;
-    }
-    std::string getString()
-    {
-        const auto n = get<std::uint32_t>();
-        VX_CHECK(m_at + n <= m_b.size());
-        std::string str(reinterpret_cast<const char*>(m_b.data() + m_at), n);
-        m_at += n;
-        return str;
-    }
-
-private:
-    const std::vector<std::byte>& m_b;
-    std::size_t m_at = 0;
-};
-
-struct RankTotals { // what rank 0 sums over ranks, besides RankStats
-    std::int64_t bricksRead, bricksCast, bricksEmptyCast, bricksOccluded, samples, fragments;
-    std::uint64_t bytesAssembled, bytesRead, bytesDecoded, cacheHits, cacheMisses;
-    std::int64_t nonFiniteVoxels;
-};
-
-
 /// A technique's MapReduce jobs, one per backend, made for the frame size and kept across frames.
 template <class Tech>
 struct TechniqueJobs {
@@ -560,16 +508,16 @@ struct Renderer::State {
     };
 
     template <class Tech>
-    void castOnCpu(TechniqueJobs<Tech>& jobs, Frame& f)
+    void castOnCpu(TechniqueJobs<Tech>& tj, Frame& f)
     {
         if (Tech::kTerminates && options.skipEmpty) f.source.setOcclusion(&f.ctx);
-        CpuMapper<Tech> mapper(jobs.tech, f.ctx, f.counters);
-        f.stats.mapReduce = runFrame(jobs.cpu, f.source, mapper, TechniqueReducer<Tech>{jobs.tech},
-                                     TechniqueStitch<Tech>{jobs.tech, f.ctx.tf, f.pixels});
+        CpuMapper<Tech> mapper(tj.tech, f.ctx, f.counters);
+        f.stats.mapReduce = runFrame(tj.cpu, f.source, mapper, TechniqueReducer<Tech>{tj.tech},
+                                     TechniqueStitch<Tech>{tj.tech, f.ctx.tf, f.pixels});
     }
 
     template <class Tech>
-    void castOnGpu(TechniqueJobs<Tech>& jobs, Frame& f)
+    void castOnGpu(TechniqueJobs<Tech>& tj, Frame& f)
     {
         RenderStats& stats = f.stats;
         stats.backend = "cuda";
@@ -578,11 +526,11 @@ struct Renderer::State {
         frame.params = f.ctx;
         frame.rays = f.camera.rayGen<float>();
         frame.technique = int(options.technique.index());
-        frame.techniqueState = &jobs.tech;
+        frame.techniqueState = &tj.tech;
         for (const BrickTask& t : f.plan.bricks) frame.fragmentBound += std::uint64_t(t.footprintPixels());
         const bool cull = Tech::kTerminates && options.skipEmpty; // as the CPU's occlusion
         frame.occlusionSnapshots = cull;
-        const TechniqueReducer<Tech> reducer{jobs.tech};
+        const TechniqueReducer<Tech> reducer{tj.tech};
         const int W = f.ctx.width, H = f.ctx.height;
         std::int64_t occluded = 0;
         // Reduce on the device: a frame whose fragments overflow the buffer is cast again into
@@ -601,7 +549,7 @@ struct Renderer::State {
             GpuMapper<typename Tech::Fragment> mapper(*caster, f.plan.bricks, reduceOnGpu);
             bool complete = true;
             if (reduceOnGpu) {
-                stats.mapReduce = runFrame(jobs.gpu, gpuSource, mapper, reducer, nullptr);
+                stats.mapReduce = runFrame(tj.gpu, gpuSource, mapper, reducer, nullptr);
                 const gpu::Caster::Reduced reduced = caster->finishFrame();
                 complete = reduced.complete;
                 if (complete && f.pixels) {
@@ -612,7 +560,7 @@ struct Renderer::State {
                     });
                 }
             } else {
-                stats.mapReduce = runFrame(jobs.gpu, gpuSource, mapper, reducer, TechniqueStitch<Tech>{jobs.tech, f.ctx.tf, f.pixels});
+                stats.mapReduce = runFrame(tj.gpu, gpuSource, mapper, reducer, TechniqueStitch<Tech>{tj.tech, f.ctx.tf, f.pixels});
             }
             occluded = gpuSource.occludedBricks();
             if (complete) break;
@@ -757,7 +705,7 @@ RenderResult Renderer::render(const CameraOptions& cameraOptions)
     stats.bricksFromCache = source.cachedBricks();
     stats.brickCacheBytes = m->brickCache.bytes();
     stats.bricksRead -= source.occludedBricks();
-    stats.bricksEmpty = counters.bricksEmpty.load() + stats.bricksSkippedByStats;
+    stats.bricksEmpty = counters.bricksEmpty.load();
     for (std::size_t k = 0; k < m->levels.size(); ++k) {
         const auto now = m->levels[k]->ioCounters();
         stats.io.bytesRead += now.bytesRead - ioBefore[k].bytesRead;
@@ -771,102 +719,15 @@ RenderResult Renderer::render(const CameraOptions& cameraOptions)
     stats.bytesAssembled = source.bytesRead();
     stats.wallMs = double(trace::nowNs() - t0) * 1e-6;
     stats.stages = spans.summary();
-    if (m->transport.size() > 1) mergeRankStats(stats);
+    if (m->transport.size() > 1) gatherRankStats(stats);
     return result;
 }
 
-/// Every rank's counters to rank 0: RenderStats::ranks, and the totals summed over ranks.
-void Renderer::mergeRankStats(RenderStats& stats)
+/// Every rank's part to rank 0: RenderStats::ranks, and the counters summed over ranks.
+void Renderer::gatherRankStats(RenderStats& stats)
 {
-    const pipeline::MapReduceStats& mr = stats.mapReduce;
-    StatsWriter w;
-    w.put(RankTotals{stats.bricksRead, stats.bricksCast, stats.bricksEmpty - stats.bricksSkippedByStats, stats.bricksOccluded,
-                     stats.samples, stats.fragments, stats.bytesAssembled, stats.io.bytesRead, stats.io.bytesDecoded,
-                     stats.io.cacheHits, stats.io.cacheMisses, stats.nonFiniteVoxels});
-    w.put(std::uint64_t(mr.valuesKept));
-    w.put(std::uint64_t(mr.valuesSent));
-    w.put(std::uint64_t(mr.valuesReceived));
-    w.put(std::uint64_t(mr.bytesSent));
-    w.put(std::uint64_t(mr.bytesReceived));
-    w.put(std::uint64_t(mr.batchesSent));
-    for (double d : {stats.wallMs, mr.mapPhaseMs, mr.exchangeMs, mr.sortMs, mr.reduceMs}) w.put(d);
-    w.put(std::uint32_t(stats.bricksPerLevel.size()));
-    for (std::int64_t c : stats.bricksPerLevel) w.put(c);
-    w.put(std::uint32_t(stats.stages.size()));
-    for (const auto& st : stats.stages) {
-        w.put(st.stage);
-        w.put(std::uint64_t(st.count));
-        w.put(st.totalMs);
-        w.put(std::uint64_t(st.bytes));
-    }
-    const auto parts = m->transport.gather(w.bytes);
-    if (m->transport.rank() != 0) return;
-    RankTotals sum{};
-    std::vector<std::int64_t> perLevel(stats.bricksPerLevel.size(), 0);
-    stats.ranks.clear();
-    for (std::size_t r = 0; r < parts.size(); ++r) {
-        StatsReader in(parts[r]);
-        const auto t = in.get<RankTotals>();
-        RankStats rs;
-        rs.rank = int(r);
-        rs.bricksAssigned = t.bricksRead + t.bricksOccluded;
-        rs.bricksCast = t.bricksCast;
-        rs.samples = t.samples;
-        rs.fragmentsProduced = std::uint64_t(t.fragments);
-        rs.fragmentsKept = in.get<std::uint64_t>();
-        rs.fragmentsSent = in.get<std::uint64_t>();
-        rs.fragmentsReceived = in.get<std::uint64_t>();
-        rs.bytesSent = in.get<std::uint64_t>();
-        rs.bytesReceived = in.get<std::uint64_t>();
-        rs.batchesSent = in.get<std::uint64_t>();
-        rs.bytesRead = t.bytesRead;
-        rs.wallMs = in.get<double>();
-        rs.mapPhaseMs = in.get<double>();
-        rs.exchangeMs = in.get<double>();
-        rs.sortMs = in.get<double>();
-        rs.reduceMs = in.get<double>();
-        const auto levels = in.get<std::uint32_t>();
-        for (std::uint32_t k = 0; k < levels; ++k) {
-            const auto c = in.get<std::int64_t>();
-            if (k < perLevel.size()) perLevel[k] += c;
-        }
-        const auto nStages = in.get<std::uint32_t>();
-        for (std::uint32_t k = 0; k < nStages; ++k) {
-            pipeline::trace::StageSummary st;
-            st.stage = in.getString();
-            st.count = in.get<std::uint64_t>();
-            st.totalMs = in.get<double>();
-            st.bytes = in.get<std::uint64_t>();
-            st.meanMs = st.count ? st.totalMs / double(st.count) : 0;
-            rs.stages.push_back(std::move(st));
-        }
-        sum.bricksRead += t.bricksRead;
-        sum.bricksCast += t.bricksCast;
-        sum.bricksEmptyCast += t.bricksEmptyCast;
-        sum.bricksOccluded += t.bricksOccluded;
-        sum.samples += t.samples;
-        sum.fragments += t.fragments;
-        sum.nonFiniteVoxels += t.nonFiniteVoxels;
-        sum.bytesAssembled += t.bytesAssembled;
-        sum.bytesRead += t.bytesRead;
-        sum.bytesDecoded += t.bytesDecoded;
-        sum.cacheHits += t.cacheHits;
-        sum.cacheMisses += t.cacheMisses;
-        stats.ranks.push_back(std::move(rs));
-    }
-    stats.bricksRead = sum.bricksRead;
-    stats.bricksCast = sum.bricksCast;
-    stats.bricksEmpty = sum.bricksEmptyCast + stats.bricksSkippedByStats;
-    stats.bricksOccluded = sum.bricksOccluded;
-    stats.samples = sum.samples;
-    stats.fragments = sum.fragments;
-    stats.nonFiniteVoxels = sum.nonFiniteVoxels;
-    stats.bytesAssembled = sum.bytesAssembled;
-    stats.io.bytesRead = sum.bytesRead;
-    stats.io.bytesDecoded = sum.bytesDecoded;
-    stats.io.cacheHits = sum.cacheHits;
-    stats.io.cacheMisses = sum.cacheMisses;
-    stats.bricksPerLevel = perLevel;
+    const auto parts = m->transport.gather(packRankStats(stats));
+    if (m->transport.rank() == 0) mergeRankStats(stats, parts);
 }
 
 RenderResult render(const storage::VolumeSource& volume, const RenderOptions& options, pipeline::Transport& transport)

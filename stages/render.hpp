@@ -16,6 +16,7 @@
 #include "pipeline/transport.hpp"
 #include "stages/camera.hpp"
 #include "stages/image_io.hpp"
+#include "stages/render_stats.hpp"
 #include "stages/technique.hpp"
 #include "stages/transfer_function.hpp"
 #include "storage/store_reader.hpp"
@@ -102,55 +103,6 @@ struct RenderOptions {
     TestFault testFault;
 };
 
-/// What one rank did in a frame (RenderStats::ranks, gathered to rank 0).
-struct RankStats {
-    int rank = 0;
-    std::int64_t bricksAssigned = 0;    ///< bricks of the frame plan this rank maps
-    std::int64_t bricksCast = 0;
-    std::int64_t samples = 0;
-    std::uint64_t fragmentsProduced = 0; ///< emitted by this rank's mappers
-    std::uint64_t fragmentsKept = 0;     ///< produced and reduced here
-    std::uint64_t fragmentsSent = 0;     ///< produced here, reduced elsewhere
-    std::uint64_t fragmentsReceived = 0; ///< produced elsewhere, reduced here
-    std::uint64_t bytesSent = 0;         ///< on the wire, to other ranks
-    std::uint64_t bytesReceived = 0;
-    std::uint64_t batchesSent = 0;
-    std::uint64_t bytesRead = 0;         ///< from the source files
-    double wallMs = 0, mapPhaseMs = 0, exchangeMs = 0, sortMs = 0, reduceMs = 0;
-    std::vector<pipeline::trace::StageSummary> stages; ///< count, total_ms, bytes (no percentiles)
-};
-
-struct RenderStats {
-    int brickSize = 0;                  ///< voxel cells per brick edge, as the backend chose (RenderOptions::brickAuto)
-    std::int64_t bricksTotal = 0;
-    std::int64_t bricksCast = 0;
-    std::int64_t bricksEmpty = 0;       ///< read, then found transparent under the TF
-    std::int64_t bricksOutsideView = 0; ///< never read
-    std::int64_t bricksRead = 0;        ///< loaded from the source (or viewed in place)
-    std::int64_t bricksSkippedByStats = 0; ///< empty by the store's statistics: never read
-    std::int64_t bricksOccluded = 0;       ///< behind rays that already terminated: never read
-    std::int64_t bricksFromCache = 0;      ///< taken from the brick cache (not assembled this frame)
-    std::uint64_t brickCacheBytes = 0;     ///< what the brick cache holds after the frame
-    std::vector<std::int64_t> bricksPerLevel; ///< bricks loaded at each level of detail
-    storage::VolumeSource::IoCounters io;     ///< of the source(s), this frame
-    std::int64_t samples = 0;
-    std::int64_t fragments = 0;
-    std::int64_t nonFiniteVoxels = 0; ///< NaN/Inf voxels in the level-0 bricks read (rendered transparent)
-    std::uint64_t bytesAssembled = 0; ///< float voxels copied into bricks (0 when viewed in place)
-    std::pair<double, double> valueRange{0, 0}; ///< what the TF was mapped over
-    std::string backend = "cpu";        ///< "cpu" or "cuda"
-    std::string device;                 ///< CUDA: which device, streams, atlas, reduce
-    std::int64_t bricksResident = 0;    ///< CUDA: already in the GPU atlas (not read, not uploaded)
-    std::int64_t bricksUploaded = 0;    ///< CUDA: copied to the GPU this frame
-    std::uint64_t bytesUploaded = 0;
-    double wallMs = 0;
-    pipeline::MapReduceStats mapReduce;
-    std::vector<pipeline::trace::StageSummary> stages;
-    /// On rank 0 of a multi-rank run: every rank's part, index = rank; the brick, sample,
-    /// fragment and io totals above are then sums over ranks (mapReduce and stages: rank 0's).
-    std::vector<RankStats> ranks;
-};
-
 struct RenderResult {
     ImageRGBA image; ///< complete on rank 0, empty elsewhere
     RenderStats stats;
@@ -176,7 +128,7 @@ public:
     void recycle(ImageRGBA&& image);
 
 private:
-    void mergeRankStats(RenderStats& stats); ///< gather to rank 0 (every rank calls it)
+    void gatherRankStats(RenderStats& stats); ///< to rank 0 (every rank calls it)
     struct State;
     std::unique_ptr<State> m;
 };

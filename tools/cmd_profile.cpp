@@ -150,28 +150,11 @@ struct FrameRecord {
 
 nlohmann::json frameJson(const FrameRecord& f)
 {
-    const auto& s = f.stats;
     return {{"frame", f.frame},
             {"azimuth", f.azimuth},
             {"frame_ms", f.frameMs},
-            {"render_wall_ms", s.wallMs},
-            {"bricks_total", s.bricksTotal},
-            {"bricks_read", s.bricksRead},
-            {"bricks_cast", s.bricksCast},
-            {"bricks_empty", s.bricksEmpty},
-            {"bricks_skipped_by_stats", s.bricksSkippedByStats},
-            {"bricks_occluded", s.bricksOccluded},
-            {"bricks_from_cache", s.bricksFromCache},
-            {"bricks_outside_view", s.bricksOutsideView},
-            {"samples", s.samples},
-            {"fragments", s.fragments},
-            {"bytes_read", s.io.bytesRead},
-            {"bytes_decoded", s.io.bytesDecoded},
-            {"bytes_assembled", s.bytesAssembled},
-            {"bytes_sent", s.mapReduce.bytesSent},
-            {"bricks_resident", s.bricksResident},
-            {"bricks_uploaded", s.bricksUploaded},
-            {"bytes_uploaded", s.bytesUploaded},
+            {"render_wall_ms", f.stats.wallMs},
+            {"stats", stages::statsJson(f.stats)},
             {"span_counts", f.spanCounts}};
 }
 
@@ -307,7 +290,7 @@ int runProfile(const ProfileArgs& p)
         samples += s.samples;
         fragments += s.fragments;
         if (s.ranks.empty()) bytesSent += s.mapReduce.bytesSent;
-        for (const auto& r : s.ranks) bytesSent += r.bytesSent;
+        for (const auto& r : s.ranks) bytesSent += r.mapReduce.bytesSent;
     }
     const double framesMs = sum(frameMs);
     const double medianMs = median(frameMs);
@@ -367,34 +350,24 @@ int runProfile(const ProfileArgs& p)
     for (const FrameRecord& f : frames) {
         if (perRank.size() < f.stats.ranks.size()) perRank.resize(f.stats.ranks.size());
         for (std::size_t r = 0; r < f.stats.ranks.size(); ++r) {
-            const auto& in = f.stats.ranks[r];
-            auto& acc = perRank[r];
+            const stages::RankStats& in = f.stats.ranks[r];
+            stages::RankStats& acc = perRank[r];
             acc.rank = in.rank;
-            acc.bricksAssigned += in.bricksAssigned;
-            acc.bricksCast += in.bricksCast;
-            acc.samples += in.samples;
-            acc.fragmentsProduced += in.fragmentsProduced;
-            acc.fragmentsSent += in.fragmentsSent;
-            acc.fragmentsReceived += in.fragmentsReceived;
-            acc.bytesSent += in.bytesSent;
-            acc.bytesRead += in.bytesRead;
+            stages::addCounters(acc.counters, in.counters);
+            stages::addMapReduceStats(acc.mapReduce, in.mapReduce);
             acc.wallMs += in.wallMs;
-            acc.mapPhaseMs += in.mapPhaseMs;
-            acc.exchangeMs += in.exchangeMs;
-            acc.sortMs += in.sortMs;
-            acc.reduceMs += in.reduceMs;
         }
     }
     if (!perRank.empty()) {
         std::map<int, double> busyByRank;
         for (const trace::Span& s : stageSpans) busyByRank[s.rank] += double(s.endNs - s.startNs) * 1e-6;
         nlohmann::json rj = nlohmann::json::array();
-        for (const auto& r : perRank)
-            rj.push_back({{"rank", r.rank}, {"bricks_assigned", r.bricksAssigned}, {"bricks_cast", r.bricksCast}, {"samples", r.samples},
-                          {"fragments_produced", r.fragmentsProduced}, {"fragments_sent", r.fragmentsSent},
-                          {"fragments_received", r.fragmentsReceived}, {"bytes_sent", r.bytesSent}, {"bytes_read", r.bytesRead},
-                          {"wall_ms", r.wallMs}, {"map_phase_ms", r.mapPhaseMs}, {"exchange_ms", r.exchangeMs},
-                          {"sort_ms", r.sortMs}, {"reduce_ms", r.reduceMs}, {"busy_ms", busyByRank[r.rank]}});
+        for (const auto& r : perRank) {
+            nlohmann::json one = stages::rankJson(r);
+            one.erase("stages"); // (the whole run's stages per rank: busy_ms and the trace)
+            one["busy_ms"] = busyByRank[r.rank];
+            rj.push_back(std::move(one));
+        }
         out["per_rank"] = rj;
     }
     if (!baseline.is_null()) {
@@ -428,9 +401,10 @@ int runProfile(const ProfileArgs& p)
         for (const auto& r : perRank)
             std::printf("rank %d: %lld bricks cast, %.1f Msamples, %llu fragments (%llu sent), %.1f MB sent, map %.1f ms, "
                         "exchange %.1f ms, sort %.1f ms, reduce %.1f ms, wall %.1f ms\n",
-                        r.rank, (long long)r.bricksCast, double(r.samples) * 1e-6, (unsigned long long)r.fragmentsProduced,
-                        (unsigned long long)r.fragmentsSent, double(r.bytesSent) * 1e-6, r.mapPhaseMs, r.exchangeMs, r.sortMs,
-                        r.reduceMs, r.wallMs);
+                        r.rank, (long long)r.counters.bricksCast, double(r.counters.samples) * 1e-6,
+                        (unsigned long long)r.mapReduce.valuesEmitted, (unsigned long long)r.mapReduce.valuesSent,
+                        double(r.mapReduce.bytesSent) * 1e-6, r.mapReduce.mapPhaseMs, r.mapReduce.exchangeMs, r.mapReduce.sortMs,
+                        r.mapReduce.reduceMs, r.wallMs);
         if (out.contains("parallel_efficiency"))
             std::printf("parallel efficiency: %.2f (T1 %.2f ms / (%d x %.2f ms))\n", out["parallel_efficiency"].get<double>(),
                         out["baseline"]["median_frame_ms"].get<double>(), ranks, medianMs);

@@ -41,105 +41,31 @@ double median(std::vector<double> v)
     return n % 2 ? v[n / 2] : 0.5 * (v[n / 2 - 1] + v[n / 2]);
 }
 
-/// Per-rank part of the stats (RenderStats::ranks, rank 0 of a multi-rank run).
-nlohmann::json ranksJson(const stages::RenderStats& s)
-{
-    nlohmann::json out = nlohmann::json::array();
-    for (const auto& r : s.ranks) {
-        nlohmann::json stagesJson = nlohmann::json::object();
-        for (const auto& st : r.stages)
-            stagesJson[st.stage] = {{"count", st.count}, {"total_ms", st.totalMs}, {"bytes", st.bytes}};
-        out.push_back({{"rank", r.rank},
-                       {"bricks_assigned", r.bricksAssigned},
-                       {"bricks_cast", r.bricksCast},
-                       {"samples", r.samples},
-                       {"fragments_produced", r.fragmentsProduced},
-                       {"fragments_kept", r.fragmentsKept},
-                       {"fragments_sent", r.fragmentsSent},
-                       {"fragments_received", r.fragmentsReceived},
-                       {"bytes_sent", r.bytesSent},
-                       {"bytes_received", r.bytesReceived},
-                       {"batches_sent", r.batchesSent},
-                       {"bytes_read", r.bytesRead},
-                       {"wall_ms", r.wallMs},
-                       {"map_phase_ms", r.mapPhaseMs},
-                       {"exchange_ms", r.exchangeMs},
-                       {"sort_ms", r.sortMs},
-                       {"reduce_ms", r.reduceMs},
-                       {"stages", stagesJson}});
-    }
-    return out;
-}
-
+/// The frame's figures (stages::statsJson) and what this command rendered.
 nlohmann::json statsJson(const RenderArgs& a, const stages::RenderStats& s, const std::vector<double>& frameMs, bool resident)
 {
-    nlohmann::json stagesJson = nlohmann::json::array();
-    for (const auto& st : s.stages)
-        stagesJson.push_back({{"stage", st.stage}, {"count", st.count}, {"total_ms", st.totalMs}, {"mean_ms", st.meanMs},
-                              {"p50_ms", st.p50Ms}, {"p95_ms", st.p95Ms}, {"bytes", st.bytes}});
-    const auto& m = s.mapReduce;
-    return {{"input", a.input},
-            {"output", a.output},
-            {"width", a.width},
-            {"height", a.height},
-            {"mode", a.mode},
-            {"step", a.step},
-            {"brick", s.brickSize},
-            {"value_range", {s.valueRange.first, s.valueRange.second}},
-            {"bricks", {{"total", s.bricksTotal}, {"cast", s.bricksCast}, {"empty", s.bricksEmpty},
-                        {"skipped_by_stats", s.bricksSkippedByStats}, {"occluded", s.bricksOccluded}, {"from_cache", s.bricksFromCache}, {"outside_view", s.bricksOutsideView},
-                        {"read", s.bricksRead}, {"per_level", s.bricksPerLevel}}},
-            {"io", {{"bytes_read", s.io.bytesRead}, {"bytes_decoded", s.io.bytesDecoded}, {"cache_hits", s.io.cacheHits},
-                    {"cache_misses", s.io.cacheMisses}}},
-            {"samples", s.samples},
-            {"fragments", s.fragments},
-            {"non_finite_voxels", s.nonFiniteVoxels},
-            {"bytes_assembled", s.bytesAssembled},
-            {"backend", s.backend},
-            {"device", s.device},
-            {"gpu", {{"bricks_resident", s.bricksResident}, {"bricks_uploaded", s.bricksUploaded}, {"bytes_uploaded", s.bytesUploaded}}},
-            {"wall_ms", s.wallMs},
-            {"mapreduce", {{"map_phase_ms", m.mapPhaseMs}, {"exchange_ms", m.exchangeMs}, {"sort_ms", m.sortMs},
-                           {"reduce_ms", m.reduceMs}, {"values_emitted", m.valuesEmitted}, {"values_kept", m.valuesKept},
-                           {"values_sent", m.valuesSent}, {"values_received", m.valuesReceived},
-                           {"bytes_sent", m.bytesSent}, {"peak_slots", m.peakSlots}}},
-            {"frames", frameMs.size()},
-            {"frame_ms", frameMs},
-            {"median_frame_ms", median(frameMs)},
-            {"resident", resident},
-            {"stages", stagesJson},
-            {"transport", pipeline::describeTransport(&pipeline::processTransport())},
-            {"partition", a.partition},
-            {"assign", a.assign},
-            {"batch_bytes", parseBytes(a.batch, "--batch")},
-            {"ranks", ranksJson(s)}};
+    nlohmann::json j = stages::statsJson(s);
+    j["input"] = a.input;
+    j["output"] = a.output;
+    j["width"] = a.width;
+    j["height"] = a.height;
+    j["mode"] = a.mode;
+    j["step"] = a.step;
+    j["frames"] = frameMs.size();
+    j["frame_ms"] = frameMs;
+    j["median_frame_ms"] = median(frameMs);
+    j["resident"] = resident;
+    j["transport"] = pipeline::describeTransport(&pipeline::processTransport());
+    j["partition"] = a.partition;
+    j["assign"] = a.assign;
+    j["batch_bytes"] = parseBytes(a.batch, "--batch");
+    return j;
 }
 
 void printSummary(const RenderArgs& a, const stages::RenderStats& s)
 {
-    std::fprintf(stderr, "%s: %dx%d %s, %.1f ms\n", a.output.c_str(), a.width, a.height, a.mode.c_str(), s.wallMs);
-    std::fprintf(stderr,
-                 "bricks: %lld total, %lld read, %lld cast, %lld empty (%lld skipped unread), %lld occluded (unread), "
-                 "%lld outside the view\n",
-                 (long long)s.bricksTotal, (long long)s.bricksRead, (long long)s.bricksCast, (long long)s.bricksEmpty,
-                 (long long)s.bricksSkippedByStats, (long long)s.bricksOccluded, (long long)s.bricksOutsideView);
-    std::fprintf(stderr, "io: %.1f MB read from the file, %.1f MB decoded, chunk cache %llu hits / %llu misses\n",
-                 double(s.io.bytesRead) * 1e-6, double(s.io.bytesDecoded) * 1e-6, (unsigned long long)s.io.cacheHits,
-                 (unsigned long long)s.io.cacheMisses);
-    if (s.backend == "cuda")
-        std::fprintf(stderr, "backend: %s; bricks %lld resident on the GPU, %lld uploaded (%.1f MB)\n", s.device.c_str(),
-                     (long long)s.bricksResident, (long long)s.bricksUploaded, double(s.bytesUploaded) * 1e-6);
-    if (s.bricksPerLevel.size() > 1) {
-        std::fprintf(stderr, "levels of detail:");
-        for (std::size_t k = 0; k < s.bricksPerLevel.size(); ++k) std::fprintf(stderr, " L%zu=%lld", k, (long long)s.bricksPerLevel[k]);
-        std::fprintf(stderr, "\n");
-    }
-    std::fprintf(stderr, "samples: %lld (%.1f M/s), fragments: %lld\n", (long long)s.samples,
-                 s.wallMs > 0 ? double(s.samples) / s.wallMs * 1e-3 : 0.0, (long long)s.fragments);
-    std::fprintf(stderr, "%-10s %8s %10s %10s %10s\n", "stage", "count", "total ms", "mean ms", "p95 ms");
-    for (const auto& st : s.stages)
-        std::fprintf(stderr, "%-10s %8llu %10.2f %10.3f %10.3f\n", st.stage.c_str(), (unsigned long long)st.count,
-                     st.totalMs, st.meanMs, st.p95Ms);
+    std::fprintf(stderr, "%s: %dx%d %s, %.1f ms\n%s", a.output.c_str(), a.width, a.height, a.mode.c_str(), s.wallMs,
+                 stages::statsSummary(s).c_str());
 }
 
 /// Fails before any work if the output cannot be written: wrong extension, missing folder,

@@ -66,15 +66,16 @@ class Profile(unittest.TestCase):
             self.assertTrue(CORE_STAGES <= {e["name"] for e in self.spans_of_frame(f)})
 
     def test_map_spans_match_bricks_cast_and_empty(self):
-        for f, stats in zip(self.frames, self.prof["per_frame"]):
+        for f, frame in zip(self.frames, self.prof["per_frame"]):
             maps = sum(1 for e in self.spans_of_frame(f) if e["name"] == "map")
+            bricks = frame["stats"]["bricks"]
             # The mapper sees every brick of the plan: cast, empty once read, or occluded (not
             # read: the mapper only skips it); bricks empty by the store's statistics never get there.
-            loaded = stats["bricks_cast"] + stats["bricks_empty"] - stats["bricks_skipped_by_stats"]
-            self.assertEqual(maps, loaded + stats["bricks_occluded"], stats)
-            self.assertEqual(maps, stats["bricks_read"] + stats["bricks_occluded"], stats)
-            self.assertEqual(maps, stats["span_counts"]["map"])
-            self.assertGreater(stats["bricks_cast"], 0)
+            self.assertEqual(maps, bricks["cast"] + bricks["empty"] + bricks["occluded"], bricks)
+            self.assertEqual(maps, bricks["read"] + bricks["occluded"], bricks)
+            self.assertEqual(maps, bricks["total"] - bricks["outside_view"] - bricks["skipped_by_stats"], bricks)
+            self.assertEqual(maps, frame["span_counts"]["map"])
+            self.assertGreater(bricks["cast"], 0)
         table = {s["stage"]: s for s in self.prof["stages"]}
         self.assertEqual(table["map"]["count"], sum(1 for e in self.events if e["name"] == "map"))
         self.assertEqual(table["stitch"]["count"], 4)
@@ -104,10 +105,10 @@ class Profile(unittest.TestCase):
         moving = run("profile", self.vol, *COMMON, "--ert", 1, "--frames", 3, "--orbit", 20,
                      "--json", path("orbit.json"), "-q")
         self.assertEqual(moving.stdout, "")
-        frag = [(f["fragments"], f["samples"]) for f in load("orbit.json")["per_frame"]]
+        frag = [(f["stats"]["fragments"], f["stats"]["samples"]) for f in load("orbit.json")["per_frame"]]
         self.assertEqual(len(set(frag)), 3, frag)
         run("profile", self.vol, *COMMON, "--ert", 1, "--frames", 3, "--json", path("still.json"), "-q")
-        frag = [(f["fragments"], f["samples"]) for f in load("still.json")["per_frame"]]
+        frag = [(f["stats"]["fragments"], f["stats"]["samples"]) for f in load("still.json")["per_frame"]]
         self.assertEqual(len(set(frag)), 1, frag)
 
     def test_frames_gives_n_frames(self):

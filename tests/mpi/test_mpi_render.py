@@ -101,15 +101,19 @@ class MpiRender(unittest.TestCase):
         self.assertTrue(s["transport"].startswith("mpi (rank 0 of 3"), s["transport"])
         ranks = s["ranks"]
         self.assertEqual([r["rank"] for r in ranks], [0, 1, 2])
-        self.assertEqual(sum(r["fragments_produced"] for r in ranks), s["fragments"])
-        self.assertEqual(sum(r["fragments_sent"] for r in ranks), sum(r["fragments_received"] for r in ranks))
-        self.assertEqual(sum(r["bytes_sent"] for r in ranks), sum(r["bytes_received"] for r in ranks))
-        self.assertEqual(sum(r["bricks_assigned"] for r in ranks), s["bricks"]["read"] + s["bricks"]["occluded"])
-        for r in ranks:
-            self.assertEqual(r["fragments_produced"], r["fragments_kept"] + r["fragments_sent"])
-            self.assertGreater(r["bricks_assigned"], 0)
-            self.assertGreater(r["batches_sent"], 10)  # 256-byte batches
-            self.assertIn("map", r["stages"])
+        mr = [r["mapreduce"] for r in ranks]
+        self.assertEqual(sum(r["fragments"] for r in ranks), s["fragments"])
+        self.assertEqual(sum(m["values_sent"] for m in mr), sum(m["values_received"] for m in mr))
+        self.assertEqual(sum(m["bytes_sent"] for m in mr), sum(m["bytes_received"] for m in mr))
+        # Every brick of the plan is some rank's, once.
+        b = s["bricks"]
+        self.assertEqual(sum(r["bricks"]["read"] + r["bricks"]["occluded"] for r in ranks),
+                         b["total"] - b["outside_view"] - b["skipped_by_stats"])
+        for r, m in zip(ranks, mr):
+            self.assertEqual(m["values_emitted"], m["values_kept"] + m["values_sent"])
+            self.assertGreater(r["bricks"]["read"] + r["bricks"]["occluded"], 0)
+            self.assertGreater(m["batches_sent"], 10)  # 256-byte batches
+            self.assertIn("map", [st["stage"] for st in r["stages"]])
 
     def test_without_a_launcher_mpi_is_not_initialized(self):
         """A plain process uses the local transport and never calls MPI_Init."""
