@@ -1,5 +1,6 @@
 add_library(vx_stages STATIC
   transfer_function.cpp
+  transfer_function_builtins.cpp
   image_io.cpp
   camera.cpp
   frame_plan.cpp

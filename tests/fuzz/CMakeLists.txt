@@ -24,6 +24,7 @@ endif()
 # here so that a fuzz build need not build the renderer or the GPU library.
 add_library(vx_fuzz_stages STATIC
   ${PROJECT_SOURCE_DIR}/stages/transfer_function.cpp
+  ${PROJECT_SOURCE_DIR}/stages/transfer_function_builtins.cpp
   ${PROJECT_SOURCE_DIR}/stages/transfer_table.cpp
   ${PROJECT_SOURCE_DIR}/stages/camera.cpp
   ${PROJECT_SOURCE_DIR}/stages/frame_plan.cpp)
