@@ -19,6 +19,7 @@
 #include "gpu/hd/dvr.hpp"
 #include "pipeline/mapreduce.hpp"
 #include "stages/brick_source.hpp"
+#include "stages/cpu/brick_cast.hpp"
 #include "stages/cpu/dvr_packet.hpp"
 #include "stages/frame_context.hpp"
 #include "stages/macrocells.hpp"
@@ -66,35 +67,9 @@ public:
 
     void map(const BrickTask& t, const BrickSlot& slot, pipeline::Emitter<Value>& out)
     {
-        if (slot.occluded) return;
-        if (castsNothing<hd::Dvr>(m_ctx, slot)) {
-            m_counters.bricksEmpty.fetch_add(1, std::memory_order_relaxed);
-            return;
-        }
-        m_counters.bricksCast.fetch_add(1, std::memory_order_relaxed);
-        const hd::BrickView view = brickView(t, slot);
-        // The transfer function decides which macrocells are empty (worked out once a brick:
-        // the flags and their reach were 1-2% of a resident frame). Pre-integrated segments
-        // read values up to half a step outside their macrocell: no macrocell skipping then
-        // (see hd::marchDvrPreintegrated); whole bricks still are.
-        BrickRange& range = *slot.range;
-        const bool skipping = m_ctx.skipEmpty && m_ctx.preint.rgba == nullptr;
-        if (skipping) knowCells(m_ctx, range, true);
-        const bool cellSkip = skipping && range.emptyCellCount > 0;
-        hd::MacroCells cells{cellSkip ? range.emptyCells.data() : nullptr, range.mx, range.my, range.mz, kMacroCell, view.lo};
-        if (cellSkip) cells.reach = range.cellReach.data();
-        if (t.level == 0) {
-            BrickArea area = BrickArea::of(t);
-            if (cellSkip && !cutToOccupied(m_ctx, range, view.lo, area)) return;
-            cast(t, area, view, cells, out);
-            return;
-        }
-        hd::ScaledView scaled{view, {}, {}, {}};
-        levelTransform(t.level, scaled.scale, scaled.offset);
-        scaled.extent = {float(t.levelDims[0] - 1), float(t.levelDims[1] - 1), float(t.levelDims[2] - 1)};
-        cells.scale = scaled.scale;
-        cells.offset = scaled.offset;
-        cast(t, BrickArea::of(t), scaled, cells, out);
+        castBrick<hd::Dvr>(m_ctx, m_counters, t, slot, true, [&](const BrickArea& area, const auto& sampler, const hd::MacroCells& cells) {
+            cast(t, area, sampler, cells, out);
+        });
     }
 
 private:

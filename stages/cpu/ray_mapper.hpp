@@ -17,6 +17,7 @@
 #include "pipeline/error.hpp"
 #include "pipeline/mapreduce.hpp"
 #include "stages/brick_source.hpp"
+#include "stages/cpu/brick_cast.hpp"
 #include "stages/frame_context.hpp"
 #include "stages/macrocells.hpp"
 #include "stages/technique.hpp"
@@ -40,35 +41,9 @@ public:
 
     void map(const BrickTask& t, const BrickSlot& slot, pipeline::Emitter<Value>& out)
     {
-        if (slot.occluded) return;
-        if (castsNothing<Tech>(m_ctx, slot)) {
-            m_counters.bricksEmpty.fetch_add(1, std::memory_order_relaxed);
-            return;
-        }
-        m_counters.bricksCast.fetch_add(1, std::memory_order_relaxed);
-        const hd::BrickView view = brickView(t, slot);
-        BrickRange& range = *slot.range;
-        bool cellSkip = false;
-        if constexpr (Tech::kOpacitySkips) {
-            // (pre-integrated segments reach into neighbouring cells, as DvrMapper says)
-            if (m_ctx.skipEmpty && m_ctx.preint.rgba == nullptr) {
-                knowCells(m_ctx, range, false);
-                cellSkip = range.emptyCellCount > 0;
-            }
-        }
-        hd::MacroCells cells{cellSkip ? range.emptyCells.data() : nullptr, range.mx, range.my, range.mz, kMacroCell, view.lo};
-        if (t.level == 0) {
-            BrickArea area = BrickArea::of(t);
-            if (cellSkip && !cutToOccupied(m_ctx, range, view.lo, area)) return;
-            cast(t, area, view, cells, out);
-            return;
-        }
-        hd::ScaledView scaled{view, {}, {}, {}};
-        levelTransform(t.level, scaled.scale, scaled.offset);
-        scaled.extent = {float(t.levelDims[0] - 1), float(t.levelDims[1] - 1), float(t.levelDims[2] - 1)};
-        cells.scale = scaled.scale;
-        cells.offset = scaled.offset;
-        cast(t, BrickArea::of(t), scaled, cells, out);
+        castBrick<Tech>(m_ctx, m_counters, t, slot, false, [&](const BrickArea& area, const auto& sampler, const hd::MacroCells& cells) {
+            cast(t, area, sampler, cells, out);
+        });
     }
 
 private:
