@@ -74,6 +74,21 @@ VX_HD_INLINE bool dvrEndSegment(const RaySetup<T>& r, const SegmentGrid<T>& g, i
     return acc[3] <= stopT;
 }
 
+/// How both DVR marches end: segment i, when it is the ray's last (and not also its first) and
+/// [a, b] owns it and the ray has not stopped, by the midpoint rule weighted by its true length
+/// (dvrEndSegment). Returns the stop index; taken grows by the samples evaluated.
+template <class T, class Sampler, class Classifier>
+VX_HD_INLINE int dvrLastSegment(const RaySetup<T>& r, const SegmentGrid<T>& g, int n, int i, int b, const Sampler& sample,
+                                const Classifier& tf, T invUnit, T stopT, T out[4], int stopped, long evaluated, long& taken)
+{
+    if (stopped < 0 && i <= b && i == n - 1 && i > 0) {
+        ++evaluated;
+        if (dvrEndSegment(r, g, n, i, sample, tf, invUnit, stopT, out)) stopped = i;
+    }
+    taken += evaluated;
+    return stopped;
+}
+
 template <class T, class Sampler, class Classifier>
 VX_HD_INLINE int marchDvr(const RaySetup<T>& ray, const SegmentGrid<T>& grid, int n, int a, int b,
                           const Sampler& sampler, const Classifier& classifier, T invUnit, T stopT, T out[4],
@@ -127,12 +142,7 @@ VX_HD_INLINE int marchDvr(const RaySetup<T>& ray, const SegmentGrid<T>& grid, in
     out[1] = cg;
     out[2] = cb;
     out[3] = tr;
-    if (stopped < 0 && i <= b && i == n - 1 && i > 0) {
-        ++evaluated;
-        if (dvrEndSegment(r, g, n, i, sample, tf, invUnit, stopT, out)) stopped = i;
-    }
-    taken += evaluated;
-    return stopped;
+    return dvrLastSegment(r, g, n, i, b, sample, tf, invUnit, stopT, out, stopped, evaluated, taken);
 }
 
 /// hd::marchDvr with pre-integrated interior segments: the end segments of the ray (partial
@@ -190,12 +200,7 @@ VX_HD_INLINE int marchDvrPreintegrated(const RaySetup<T>& ray, const SegmentGrid
         out[2] = cb;
         out[3] = tr;
     }
-    if (stopped < 0 && i <= b && i == n - 1 && i > 0) {
-        ++evaluated;
-        if (dvrEndSegment(r, g, n, i, sample, tf, invUnit, stopT, out)) stopped = i;
-    }
-    taken += evaluated;
-    return stopped;
+    return dvrLastSegment(r, g, n, i, b, sample, tf, invUnit, stopT, out, stopped, evaluated, taken);
 }
 
 struct Dvr {

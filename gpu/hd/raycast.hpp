@@ -91,6 +91,21 @@ struct RaySetup {
     }
 };
 
+/// Narrows [t0, t1] to where the line o + t / inv (one axis of a ray, inv = 1 / direction)
+/// lies in the slab [lo, hi].
+template <class T>
+VX_HD_INLINE void clipToSlab(T lo, T hi, T o, T inv, T& t0, T& t1)
+{
+    T ta = (lo - o) * inv, tb = (hi - o) * inv;
+    if (ta > tb) {
+        const T s = ta;
+        ta = tb;
+        tb = s;
+    }
+    t0 = maxv(t0, ta);
+    t1 = minv(t1, tb);
+}
+
 /// Intersects the ray (o, d) with the volume, keeping only t >= 0 (in front of the eye).
 /// @return false when the ray misses or only grazes it (length 0).
 template <class T>
@@ -109,14 +124,7 @@ VX_HD_INLINE bool setupRay(const Vec3<T>& o, const Vec3<T>& d, const VolumeFrame
         }
         const T inv = T(1) / da;
         r.invDir[a] = inv;
-        T ta = (T(0) - oa) * inv, tb = (ea - oa) * inv;
-        if (ta > tb) {
-            const T s = ta;
-            ta = tb;
-            tb = s;
-        }
-        t0 = maxv(t0, ta);
-        t1 = minv(t1, tb);
+        clipToSlab(T(0), ea, oa, inv, t0, t1);
     }
     if (!(t1 > t0)) return false;
     r.enter = ov + dv * t0;
@@ -216,15 +224,7 @@ VX_HD_INLINE bool ownedRange(const BrickBox<T>& box, const RaySetup<T>& r, const
             if (v < lo || v > hi) return false;
             continue;
         }
-        const T inv = r.invDir[a];
-        T ta = (lo - r.enter[a]) * inv, tb = (hi - r.enter[a]) * inv;
-        if (ta > tb) {
-            const T s = ta;
-            ta = tb;
-            tb = s;
-        }
-        ua = maxv(ua, ta);
-        ub = minv(ub, tb);
+        clipToSlab(lo, hi, r.enter[a], r.invDir[a], ua, ub);
     }
     if (ub < ua) return false;
     // Two indices of slack on each side absorb rounding in the estimate; the exact
