@@ -133,8 +133,8 @@ namespace {
 
 /// Durations per stage. Stage names are string literals, so spans of one call site share a
 /// pointer: entries are found by pointer (the last one first) and merged by content only on a
-/// pointer not seen yet. (A std::map<std::string> look-up per span, twice, cost 2.4 ms over
-/// the 35,000 spans of a 1024^3 first frame; copying and sorting them for it as much again.)
+/// pointer not seen yet: a first frame of a large volume has tens of thousands of spans, and a
+/// string-keyed map (or copying and sorting them) would cost the frame milliseconds.
 class StageTable {
 public:
     void add(const Span& s)

@@ -22,8 +22,7 @@ namespace vx::stages {
 ///
 /// The bricks live in large blocks backed by transparent huge pages where the system grants
 /// them (madvise): a ray crosses a brick's z-slices 17 KiB apart at 64^3, one 4 KiB page
-/// each, and the CPU DVR mapper spent a good share of its time on TLB misses (frames 10-15%
-/// faster with huge pages).
+/// each, so with small pages the CPU mappers spend a good share of their time on TLB misses.
 class BrickCache {
 public:
     using Brick = std::shared_ptr<const float>;

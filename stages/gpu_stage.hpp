@@ -167,8 +167,7 @@ public:
             float* staging = floats ? slot.resources->staging(floats) : nullptr;
             // Isolated: a thread waiting for this batch's bricks takes only this batch's work
             // (its bricks and their chunks), never another batch's load, which would hold this
-            // one back (a 128^3 brick of a 1024^3 first frame took 1.6 s that way). With each
-            // brick's chunk reads isolated as well, about 7 of 16 threads were decoding.
+            // one back for as long as that whole load takes.
             tbb::this_task_arena::isolate([&] {
                 tbb::parallel_for(std::size_t(0), reads.size(), [&](std::size_t r) {
                     const std::size_t i = reads[r];

@@ -40,8 +40,7 @@ struct RenderOptions {
     int brickSize = 64;                                 ///< voxel cells per brick edge
     /// brickSize is the CLI's default, not asked for: the CUDA backend takes bricks of 128
     /// (a brick store's chunk multiple nearest it), where per-brick host work and fragments
-    /// per pixel cost more than the finer culling saves (tools/bench/gpu: 1024^3 at 512x512,
-    /// 4.2 ms with 64^3 bricks, 1.45 ms with 128^3 on an H100).
+    /// per pixel cost more than the finer culling saves (tools/bench/gpu compares them).
     bool brickAuto = false;
     std::size_t slots = 0;                              ///< bricks in flight; 0: 2 per thread + 2
     std::optional<storage::Vec3d> spacing, origin;      ///< override the file's

@@ -52,7 +52,7 @@ private:
 
 /// The pre-integrated transfer function (hd::PreintTable) of a TransferTable, for interior
 /// segments of one full step (the table's stepOverUnit = dt / unit): size x size entries over
-/// the same value range. Built once per renderer (about 20 ms at size 256 on two cores).
+/// the same value range. Built once per renderer: size^2 entries, each an integral.
 class PreintegratedTable {
 public:
     static constexpr int kDefaultSize = 512;

@@ -501,9 +501,8 @@ public:
     }
 
     /// Ready before the first frame: kernels load lazily at their first launch, and
-    /// cudaMallocHost / cudaMalloc synchronize the device. A first frame that met them held
-    /// every batch behind the first one (a 75 ms module load and 61 ms of allocations at
-    /// 1024^3, no brick read meanwhile); here they count as set-up.
+    /// cudaMallocHost / cudaMalloc synchronize the device. A first frame that met them would
+    /// hold every batch behind the first one while no brick is read; here they count as set-up.
     void warmUp(std::size_t slotBytes)
     {
         cudaFuncAttributes attributes{};
@@ -520,8 +519,8 @@ public:
             batch->tableDevice.reset(kTableBytes);
             m_readyBatches.push_back(std::move(batch));
         }
-        // The per-pixel buffers beginFrame and finishFrame would otherwise make in the first
-        // frame (1.4 ms of its ray set-up and 2.6 ms of its composite at 512x512 on the H200).
+        // The per-pixel buffers beginFrame and finishFrame would otherwise make (and the first
+        // frame wait for) in the first frame.
         const std::size_t pixels = std::size_t(std::max(0, m_config.frameWidth)) * std::size_t(std::max(0, m_config.frameHeight));
         if (pixels == 0) return;
         m_rays.reserve(pixels);

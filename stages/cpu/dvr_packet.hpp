@@ -9,11 +9,11 @@
 /// corners of a sample whose cells are all the previous sample's are not loaded again). The
 /// end segments of a ray (partial lengths, pow) stay scalar, in hd::marchDvr's code.
 ///
-/// Memory access: AVX2 gathers are slow on the CPUs measured (AMD EPYC, Zen 5): per lane,
-/// the trilinear corners are four 64-bit loads (x and x + 1 of four rows) and the two
+/// Memory access: AVX2 gathers are slow on the x86 cores this runs on, so per lane the
+/// trilinear corners are four 64-bit loads (x and x + 1 of four rows) and the two
 /// transfer-function entries one 256-bit load, turned into lanes by two 4x4 transposes per
-/// plane (corners) and one 8x8 transpose (entries): 1.3-1.5x faster frames than 16 gathers
-/// per sample. Macrocell look-ups are vectorized too.
+/// plane (corners) and one 8x8 transpose (entries), fewer micro-ops than 16 gathers per
+/// sample (tools/bench/README.md has the comparison). Macrocell look-ups are vectorized too.
 ///
 /// Where the CPU has AVX-512, marchJobs16 (stages/cpu/dvr_packet_avx512.cpp, chosen at run time)
 /// runs sixteen lanes over a tile's rays: a lane whose ray is done takes the next one, and the
@@ -376,10 +376,10 @@ struct PacketJobs {
 inline constexpr int kJobsRefill = 4;
 
 /// Rays per voxel column of a brick below which marchJobs16 prefetches corner rows: where
-/// neighbouring rays share few cache lines, the lines a ray reaches are cold (1.3x faster
-/// frames at 512^3 seen whole at 512x512, 0.4 rays a column); where they share many, the
-/// hardware prefetchers and the tile's other rays have them in cache and the prefetches only
-/// cost (5% slower loop at 256^3, 1.7 a column; even at 1.1).
+/// neighbouring rays share few cache lines (a large volume seen whole), the lines a ray
+/// reaches are cold; where they share many, the hardware prefetchers and the tile's other
+/// rays have them in cache and the prefetches only cost. The threshold lies between the
+/// benchmark scenes' cases (tools/bench/README.md).
 inline constexpr double kPrefetchRaysPerColumn = 1.2;
 
 /// Marches every job of `jobs` (marchPacket's arithmetic, same bits) sixteen lanes at a time

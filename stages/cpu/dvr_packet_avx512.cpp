@@ -5,20 +5,20 @@
 ///        the CPU has it (widestPacketLanes()); host compilers only.
 ///
 /// Lanes do not wait for each other: a lane whose ray is done hands it back and takes the
-/// next job (once kJobsRefill lanes are free: fewer hand-overs), which keeps about 93% of the
-/// lanes busy on the benchmark scenes against 54% for sixteen fixed rays (75% for eight).
+/// next job (once kJobsRefill lanes are free: fewer hand-overs), so rays of very different
+/// lengths keep most lanes busy, where sixteen fixed rays leave them idle behind the longest.
 /// Corners are loaded per lane and row as one 64-bit masked broadcast (no shuffle uop) and
-/// deinterleaved by two-source permutes; 64-bit gathers measured slower.
+/// deinterleaved by two-source permutes, cheaper than 64-bit gathers.
 ///
-/// At 512^3 the volume is far larger than the caches and a brick's lines are cold when a ray
-/// first reaches them: the loop prefetches each lane's corner rows six samples ahead (every
-/// other sample, only lines it has not just prefetched), 1.2-1.3x faster frames there. Where
-/// a brick has more rays than voxel columns (256^3 at 512x512) the lines are in cache and
-/// the prefetches cost 5% of the loop: the caller says which (kPrefetchRaysPerColumn).
+/// Where the volume is far larger than the caches a brick's lines are cold when a ray first
+/// reaches them: the loop then prefetches each lane's corner rows six samples ahead (every
+/// other sample, only lines it has not just prefetched). Where a brick has more rays than
+/// voxel columns the lines are in cache and the prefetches only cost: the caller says which
+/// (kPrefetchRaysPerColumn).
 ///
 /// setupRow16 does DvrMapper::cast's per-pixel set-up against a brick (count, ownedRange, the
-/// depth and opaque tests) for sixteen pixels of a row, the same float operations per lane;
-/// it took 10-14% of a frame at 256^3 when done pixel by pixel.
+/// depth and opaque tests) for sixteen pixels of a row, the same float operations per lane:
+/// pixel by pixel, the set-up is a large share of a frame whose rays are short.
 ///
 /// Only intrinsics and data members of the shared structs are used here, and every helper is
 /// internal: no inline function of a shared header is instantiated with AVX-512 code, which
@@ -122,8 +122,8 @@ long marchJobs16(PacketJobs& jobs, const hd::SegmentGrid<float>& g, const hd::Br
     // Flags of the lanes in `look` only (the others' are not used): about two lanes a look-up
     // reach a new macrocell, and sixteen flag loads each time were the loop's scalar hot spot.
     // Reach (hd::MacroCells::reach): a lane goes on to the faces of the cube of cells within
-    // reach - 1 of its own, all of its kind, before it looks again: on supernova 256^3 37% fewer
-    // look-ups and 53% fewer skips than cell by cell (the same samples; 4% faster loop).
+    // reach - 1 of its own, all of its kind, before it looks again: fewer look-ups and skips
+    // than cell by cell, for the same samples.
     const unsigned char* reach = cells.reach;
     const auto lookUp = [&](__m512 u, const __m512 p[3], __mmask16 look) __attribute__((always_inline)) {
         const __m512 ddirs[3] = {vdx, vdy, vdz};
@@ -286,7 +286,7 @@ long marchJobs16(PacketJobs& jobs, const hd::SegmentGrid<float>& g, const hd::Br
         // A block of up to kBlock samples a lane: first their values (skipping, corners,
         // interpolation), then their classification and compositing. The table look-ups of a
         // block depend on none of each other nor on the next block's corner loads, so they
-        // overlap: 6-8% faster on the benchmark scenes than one sample at a time. A ray that
+        // overlap, where one sample at a time waits for each. A ray that
         // stops early in a block leaves the rest of its values unused.
         alignas(64) float values[kBlock][16];
         alignas(64) std::int32_t sampleAt[kBlock][16];
