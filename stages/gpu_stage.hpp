@@ -54,9 +54,10 @@ public:
     /// bricks whose chunks are decoded ahead of the batch handed out (nullopt: as many as the
     /// threads, within a quarter of the chunk cache; 0: none).
     GpuBrickSource(BrickSource& host, const std::vector<BrickTask>& bricks, std::vector<std::vector<BrickRange>>& ranges,
-                   gpu::Caster& caster, const FrameContext& ctx, const TechniqueTraits& traits, std::int64_t bricksTotal,
+                   gpu::Caster& caster, const FrameContext& ctx, const Technique& technique, std::int64_t bricksTotal,
                    std::vector<unsigned char>& resident, MapperCounters& counters, std::optional<std::size_t> readAhead)
-        : m_host(host), m_bricks(bricks), m_ranges(ranges), m_caster(caster), m_ctx(ctx), m_traits(traits),
+        : m_host(host), m_bricks(bricks), m_ranges(ranges), m_caster(caster), m_ctx(ctx), m_technique(technique),
+          m_traits(traitsOf(technique)),
           m_bricksTotal(bricksTotal), m_resident(resident), m_counters(counters)
     {
         VX_CHECK(resident.size() == bricks.size());
@@ -216,7 +217,7 @@ public:
 
 private:
     /// Nothing of the brick can show (castsNothing). Thread-safe (reads the ranges and the fixed table).
-    bool isEmpty(const BrickRange& r) const { return castsNothing(m_traits, m_ctx, r.anyFinite, r.lo, r.hi); }
+    bool isEmpty(const BrickRange& r) const { return castsNothing(m_technique, m_ctx, r.anyFinite, r.lo, r.hi); }
 
     /// Every ray of the footprint stopped in front of the brick (half a step of margin, as the
     /// kernel's per-pixel test, which then skips each of them).
@@ -265,6 +266,7 @@ private:
     std::vector<std::vector<BrickRange>>& m_ranges;
     gpu::Caster& m_caster;
     const FrameContext& m_ctx;
+    const Technique& m_technique;
     TechniqueTraits m_traits;
     std::int64_t m_bricksTotal;
     std::vector<unsigned char>& m_resident;
@@ -283,8 +285,9 @@ class GpuMapper {
 public:
     using Value = V;
 
-    GpuMapper(gpu::Caster& caster, const std::vector<BrickTask>& bricks, bool reduceOnGpu)
-        : m_caster(caster), m_bricks(bricks), m_reduceOnGpu(reduceOnGpu)
+    /// perPixel: the most fragments one brick makes of one ray (the technique's kMaxFragments).
+    GpuMapper(gpu::Caster& caster, const std::vector<BrickTask>& bricks, bool reduceOnGpu, int perPixel)
+        : m_caster(caster), m_bricks(bricks), m_reduceOnGpu(reduceOnGpu), m_perPixel(std::size_t(perPixel))
     {
     }
 
@@ -294,7 +297,7 @@ public:
         if (m_reduceOnGpu) return 0;
         std::size_t n = 0;
         for (std::size_t i = item.first; i < item.first + item.count; ++i) n += std::size_t(m_bricks[i].footprintPixels());
-        return n;
+        return n * m_perPixel;
     }
 
     void mapAsync(const GpuBatchItem&, GpuBatchSlot& slot, pipeline::Emitter<V>& out, pipeline::AsyncDone done)
@@ -315,6 +318,7 @@ private:
     gpu::Caster& m_caster;
     const std::vector<BrickTask>& m_bricks;
     bool m_reduceOnGpu;
+    std::size_t m_perPixel;
 };
 
 } // namespace vx::stages

@@ -166,7 +166,9 @@ ImageRGBA64 renderReferenceDouble(const storage::VolumeSource& volume, const Ren
     tbb::combinable<long> samples([] { return 0L; });
     // The technique's own march over the whole ray, in double, with the exact transfer
     // function; the whole ray's result is the pixel.
-    const hd::MarchParams<double, ExactClassifier> march{classifier, hd::PreintTable{nullptr, 0, 0, 0}, invUnit, stopT};
+    validateTechnique(options.technique);
+    const hd::MarchParams<double, ExactClassifier> march{classifier, hd::PreintTable{nullptr, 0, 0, 0}, invUnit, stopT,
+                                                          camera.direction() * -1.0, vf.invSpacing};
     std::visit(
         [&](const auto& tech) {
             using Tech = std::decay_t<decltype(tech)>;

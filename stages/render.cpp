@@ -187,7 +187,8 @@ struct Renderer::State {
     std::pair<double, double> range;
     std::unique_ptr<TransferTable> table;
     std::unique_ptr<PreintegratedTable> preint; ///< --preintegrate
-    int apron = 0;      ///< extra voxels around each brick's box: pre-integrated segment ends (ceil(step / 2) + 1)
+    int apron = 0;      ///< extra voxels around each brick's box: pre-integrated segment ends (ceil(step / 2) + 1), the technique's
+    int levelApron = 0; ///< coarser levels: extra voxels of the level (the technique's gradient probes)
     float skipMargin = 0; ///< value margin of the transparency tests (one pre-integration table cell)
     float valueScale = 1; ///< power of two applied to voxels on load (and to the table's range)
     std::vector<std::vector<BrickRange>> brickRanges; ///< [level][brick]
@@ -208,10 +209,11 @@ struct Renderer::State {
     ImageRGBA spareImage; ///< Renderer::recycle
 
     State(const storage::VolumeSource& v, const RenderOptions& o, pipeline::Transport& t)
-        : volume(v), options(o), transport(t), geometry(geometryOf(v.info(), o)), traits(traitsOf(o.technique)), jobs(jobsFor(o.technique))
+        : volume(v), options(o), transport(t), geometry(geometryOf(v.info(), o)), traits(traitsOf(o.technique))
     {
         dt = o.step * geometry.minSpacing();
         validate(o, geometry, dt);
+        validateTechnique(o.technique);
         unit = o.opacityUnit.value_or(geometry.minSpacing());
         if (o.tfRange) {
             range = *o.tfRange;
@@ -231,6 +233,8 @@ struct Renderer::State {
         else if (!std::isfinite(span))
             valueScale = 0x1p-64f;
         table = std::make_unique<TransferTable>(tf, range.first * valueScale, range.second * valueScale, dt / unit);
+        scaleTechniqueValues(options.technique, valueScale);
+        jobs = jobsFor(options.technique);
         if (o.preintegrate) {
             if (!traits.preintegrates)
                 throw InputError(std::string("--preintegrate applies to --mode ") +
@@ -243,6 +247,12 @@ struct Renderer::State {
             // The table is bilinear over its nodes: a value range is transparent only when the
             // node cells around it are.
             skipMargin = float(1.0 / double(preint->view().scale));
+        }
+        // Samples or gradient probes the technique reads outside a brick's box: its apron, and
+        // for a coarser level two voxels of that level (gradient probes one level voxel away).
+        if (const int a = apronVoxels(options.technique, o.step); a > 0) {
+            apron = std::max(apron, a);
+            levelApron = 2;
         }
         if (o.ertPerRay && !castsWholeRays(o.technique))
             throw InputError(std::string("--ert-scope ray is not available for --mode ") + techniqueName(o.technique));
@@ -342,7 +352,7 @@ struct Renderer::State {
         c.frameHeight = options.camera.height;
         // Level 0 holds brickSize + 1 voxels per axis (plus the pre-integration apron); a
         // coarser level at most half of it plus rounding and its own one-voxel apron.
-        const int b = options.brickSize, most = std::max(b + 1 + 2 * apron, (b + 1) / 2 + 4 + apron);
+        const int b = options.brickSize, most = std::max(b + 1 + 2 * apron, (b + 1) / 2 + 4 + apron + 2 * levelApron);
         for (int a = 0; a < 3; ++a) c.maxBrickDims[a] = int(std::min<std::int64_t>(most, geometry.dims[std::size_t(a)]));
         caster = gpu::makeCudaCaster(c);
     }
@@ -359,7 +369,7 @@ struct Renderer::State {
         stats.brickSize = options.brickSize;
         stats.bricksTotal = plan.bricksTotal;
         stats.bricksOutsideView = plan.bricksOutsideView;
-        if (apron > 0) // --preintegrate: level-0 bricks hold their segments' ends (assignLevels widens the others)
+        if (apron > 0) // level-0 bricks hold what their samples read outside the box (assignLevels widens the others)
             for (BrickTask& t : plan.bricks)
                 for (std::size_t a = 0; a < 3; ++a) {
                     const std::int64_t lo = std::max<std::int64_t>(0, t.lo[a] - apron);
@@ -403,9 +413,10 @@ struct Renderer::State {
                 const storage::Index3& n = levels[std::size_t(k)]->info().dims;
                 const double f = std::ldexp(1.0, -k), off = -0.5 * (1.0 - f);
                 for (std::size_t a = 0; a < 3; ++a) {
-                    const std::int64_t d0 = std::max<std::int64_t>(0, std::int64_t(std::floor(double(t.lo[a] - apron) * f + off)));
+                    const std::int64_t d0 =
+                        std::max<std::int64_t>(0, std::int64_t(std::floor(double(t.lo[a] - apron) * f + off)) - levelApron);
                     const std::int64_t d1 =
-                        std::min<std::int64_t>(n[a] - 1, std::int64_t(std::ceil(double(t.hi[a] + apron) * f + off)) + 1);
+                        std::min<std::int64_t>(n[a] - 1, std::int64_t(std::ceil(double(t.hi[a] + apron) * f + off)) + 1 + levelApron);
                     t.dataLo[a] = std::min(d0, n[a] - 1);
                     t.dataCount[a] = std::max<std::int64_t>(1, d1 - t.dataLo[a] + 1);
                     t.levelDims[a] = n[a];
@@ -419,6 +430,16 @@ struct Renderer::State {
             kept.push_back(t);
         }
         plan.bricks = std::move(kept);
+    }
+
+    /// Whether values in [lo, hi] (scaled) can show under the technique and transfer function.
+    bool shows(float lo, float hi) const
+    {
+        return std::visit(
+            [&](const auto& tech) {
+                return techniqueShows(tech, lo, hi, [&](float a, float b) { return table->anyAlpha(a - skipMargin, b + skipMargin); });
+            },
+            options.technique);
     }
 
     bool isEmptyByStats(const BrickTask& t) const
@@ -438,9 +459,7 @@ struct Renderer::State {
             for (std::int64_t y = c0[1]; y <= c1[1]; ++y)
                 for (std::int64_t x = c0[0]; x <= c1[0]; ++x) {
                     const std::size_t i = std::size_t((z * grid[1] + y) * grid[0] + x) * 2;
-                    if (st[i] <= st[i + 1] &&
-                        (!traits.opacitySkips || table->anyAlpha(st[i] * valueScale - skipMargin, st[i + 1] * valueScale + skipMargin)))
-                        return false;
+                    if (st[i] <= st[i + 1] && shows(st[i] * valueScale, st[i + 1] * valueScale)) return false;
                 }
         return true;
     }
@@ -467,6 +486,7 @@ struct Renderer::State {
         ctx.packetLanes = options.packetLanes ? options.packetLanes : widestPacketLanes();
         ctx.camera = &camera;
         ctx.geometry = &geometry;
+        ctx.light = hd::Vec3f::from(camera.direction() * -1.0); // the headlight
         if (useCuda) return ctx; // (the CUDA backend makes its ray table and stop state on the device)
         {
             // Every brick a ray crosses needs the same entry point and length: compute them once,
@@ -527,7 +547,7 @@ struct Renderer::State {
         frame.rays = f.camera.rayGen<float>();
         frame.technique = int(options.technique.index());
         frame.techniqueState = &tj.tech;
-        for (const BrickTask& t : f.plan.bricks) frame.fragmentBound += std::uint64_t(t.footprintPixels());
+        for (const BrickTask& t : f.plan.bricks) frame.fragmentBound += std::uint64_t(t.footprintPixels()) * Tech::kMaxFragments;
         const bool cull = Tech::kTerminates && options.skipEmpty; // as the CPU's occlusion
         frame.occlusionSnapshots = cull;
         const TechniqueReducer<Tech> reducer{tj.tech};
@@ -543,10 +563,10 @@ struct Renderer::State {
             f.counters.bricksCast = 0;
             f.counters.bricksEmpty = 0;
             residentFlags.assign(f.plan.bricks.size(), 0);
-            GpuBrickSource gpuSource(f.source, f.plan.bricks, brickRanges, *caster, f.ctx, traits, f.plan.bricksTotal, residentFlags,
-                                     f.counters, options.readAheadBricks);
+            GpuBrickSource gpuSource(f.source, f.plan.bricks, brickRanges, *caster, f.ctx, options.technique, f.plan.bricksTotal,
+                                     residentFlags, f.counters, options.readAheadBricks);
             gpuSource.setOcclusion(cull);
-            GpuMapper<typename Tech::Fragment> mapper(*caster, f.plan.bricks, reduceOnGpu);
+            GpuMapper<typename Tech::Fragment> mapper(*caster, f.plan.bricks, reduceOnGpu, Tech::kMaxFragments);
             bool complete = true;
             if (reduceOnGpu) {
                 stats.mapReduce = runFrame(tj.gpu, gpuSource, mapper, reducer, nullptr);

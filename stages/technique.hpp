@@ -35,7 +35,7 @@ Technique techniqueNamed(const std::string& name);
 const char* techniqueName(const Technique& technique);
 /// "dvr, mip, average": the names in list order.
 std::string techniqueNames();
-/// Every technique with default parameters, in list order (tests, --help).
+/// Every technique that is a --mode, with default parameters, in list order (--help, tests).
 std::vector<Technique> allTechniques();
 
 /// What code that is not written per technique needs to know of one.
@@ -61,17 +61,65 @@ std::string techniqueNamesWhere(Has has)
     return out;
 }
 
-/// Nothing of a brick whose finite values span [lo, hi] (anyFinite: it has some) can show:
-/// no finite voxel, or, for techniques whose transparent samples add nothing, none the
-/// transfer function gives opacity (with ctx.skipEmpty).
-inline bool castsNothing(const TechniqueTraits& traits, const FrameContext& ctx, bool anyFinite, float lo, float hi)
+/// Whether values in [lo, hi] can show under the technique: its own test (Iso: a value of
+/// some opacity in the range) or, by default, some opacity for techniques whose transparent
+/// samples add nothing, else always. anyOpacity(lo, hi): the transfer function's test.
+template <class Tech, class AnyOpacity>
+bool techniqueShows(const Tech& tech, float lo, float hi, const AnyOpacity& anyOpacity)
 {
-    return !anyFinite || (traits.opacitySkips && ctx.skipEmpty && !ctx.anyOpacity(lo, hi));
+    if constexpr (requires { tech.shows(lo, hi, anyOpacity); }) return tech.shows(lo, hi, anyOpacity);
+    else if constexpr (Tech::kOpacitySkips) return anyOpacity(lo, hi);
+    else return true;
 }
-template <class Tech, class Ranged>
-bool castsNothing(const FrameContext& ctx, const Ranged& r)
+
+/// Nothing of a brick whose finite values span [lo, hi] (anyFinite: it has some) can show:
+/// no finite voxel, or (with ctx.skipEmpty) none that shows under the technique.
+template <class Tech>
+bool castsNothing(const Tech& tech, const FrameContext& ctx, bool anyFinite, float lo, float hi)
 {
-    return castsNothing(traitsOf<Tech>(), ctx, r.anyFinite, r.lo, r.hi);
+    return !anyFinite ||
+           (ctx.skipEmpty && !techniqueShows(tech, lo, hi, [&](float a, float b) { return ctx.anyOpacity(a, b); }));
+}
+inline bool castsNothing(const Technique& technique, const FrameContext& ctx, bool anyFinite, float lo, float hi)
+{
+    return std::visit([&](const auto& tech) { return castsNothing(tech, ctx, anyFinite, lo, hi); }, technique);
+}
+
+/// Voxels every brick needs around its owned box: the technique's (its samples or gradient
+/// probes reaching outside the box), by default none.
+inline int apronVoxels(const Technique& technique, double step)
+{
+    return std::visit(
+        [&](const auto& tech) {
+            if constexpr (requires { tech.apronVoxels(step); }) return tech.apronVoxels(step);
+            else return 0;
+        },
+        technique);
+}
+
+/// The technique lit with `lighting` (--shade): DVR becomes ShadedDvr; a technique that lights
+/// itself (Iso) takes the coefficients. @throw vx::InputError for a technique that cannot be lit.
+Technique litTechnique(const Technique& technique, const hd::Lighting& lighting);
+
+/// @throw vx::InputError when the technique's parameters are not valid (its invalid()).
+void validateTechnique(const Technique& technique);
+
+/// Scales the technique's parameters in data units (iso values) with the renderer's samples.
+inline void scaleTechniqueValues(Technique& technique, float scale)
+{
+    std::visit(
+        [&](auto& tech) {
+            if constexpr (requires { tech.scaleValues(scale); }) tech.scaleValues(scale);
+        },
+        technique);
+}
+
+/// Whether the technique is a --mode of its own (ShadedDvr is reached through --shade).
+template <class Tech>
+constexpr bool isMode()
+{
+    if constexpr (requires { Tech::kMode; }) return Tech::kMode;
+    else return true;
 }
 
 /// The technique's reduce as a pipeline::MapReduce Reducer.

@@ -3,6 +3,7 @@
 
 #include <algorithm>
 #include <charconv>
+#include <cmath>
 #include <cstdio>
 #include <string>
 #include <variant>
@@ -59,6 +60,12 @@ void addRenderOptions(CLI::App* cmd, const std::shared_ptr<RenderArgs>& args)
         modes += (modes.empty() ? "" : ", ") + std::string(stages::techniqueName(t)) + " (" +
                  std::visit([](const auto& tech) { return std::string(std::decay_t<decltype(tech)>::kSummary); }, t) + ")";
     cmd->add_option("--mode", args->mode, "technique: " + modes)->capture_default_str();
+    cmd->add_flag("--shade", args->shade, "light samples by their gradient (Blinn-Phong under a headlight, as ParaView's Shade); --mode dvr");
+    cmd->add_option("--ambient", args->ambient, "shading: ambient coefficient (default 0.1, as vtkVolumeProperty)");
+    cmd->add_option("--diffuse", args->diffuse, "shading: diffuse coefficient (default 0.7)");
+    cmd->add_option("--specular", args->specular, "shading: specular coefficient (default 0.2)");
+    cmd->add_option("--specular-power", args->specularPower, "shading: specular power (default 10)");
+    cmd->add_option("--iso", args->iso, "--mode iso: V[,V2,...] the isosurface values (up to 8), in data units");
     cmd->add_option("--ert", args->ert, "early ray termination opacity; 1 disables it")->capture_default_str();
     cmd->add_option("--ert-scope", args->ertScope,
                     "fragment: each brick's fragment terminates on its own opacity (the image is the same for any schedule); "
@@ -116,6 +123,34 @@ PreparedRender prepareRender(const RenderArgs& a, int rank, const char* command)
 
     stages::RenderOptions& o = p.options;
     o.technique = stages::techniqueNamed(a.mode);
+    if (!a.iso.empty()) {
+        auto* iso = std::get_if<hd::Iso>(&o.technique);
+        if (!iso) throw InputError("--iso applies to --mode iso");
+        std::size_t at = 0;
+        while (at <= a.iso.size()) {
+            const std::size_t comma = std::min(a.iso.find(',', at), a.iso.size());
+            if (iso->count == hd::kMaxIsoValues) throw InputError("--iso takes at most 8 values");
+            iso->values[iso->count++] = float(parseDoubles<1>(a.iso.substr(at, comma - at), "--iso")[0]);
+            at = comma + 1;
+        }
+    }
+    const bool lightingGiven = a.ambient || a.diffuse || a.specular || a.specularPower;
+    if (a.shade || lightingGiven) {
+        hd::Lighting lighting;
+        const auto coefficient = [](const std::optional<double>& v, const char* name, float fallback) {
+            if (!v) return fallback;
+            if (!(*v >= 0) || !std::isfinite(*v)) throw InputError(std::string(name) + " must be a number >= 0");
+            return float(*v);
+        };
+        lighting.ambient = coefficient(a.ambient, "--ambient", lighting.ambient);
+        lighting.diffuse = coefficient(a.diffuse, "--diffuse", lighting.diffuse);
+        lighting.specular = coefficient(a.specular, "--specular", lighting.specular);
+        lighting.power = coefficient(a.specularPower, "--specular-power", lighting.power);
+        if (!a.shade && !std::holds_alternative<hd::Iso>(o.technique))
+            throw InputError("--ambient, --diffuse, --specular and --specular-power need --shade (or --mode iso)");
+        o.technique = stages::litTechnique(o.technique, lighting);
+    }
+    stages::validateTechnique(o.technique);
     o.packetLanes = a.packetLanes;
     if (a.readAhead >= 0) o.readAheadBricks = std::size_t(a.readAhead);
     if (!a.testFault.empty()) {

@@ -6,6 +6,7 @@
 #include <array>
 #include <cstdint>
 #include <memory>
+#include <optional>
 #include <string>
 
 #include <CLI/CLI.hpp>
@@ -28,6 +29,9 @@ struct RenderArgs {
     double opacityUnit = 0;
     double step = 0.5;
     std::string mode = "dvr";
+    bool shade = false;                            ///< --shade
+    std::optional<double> ambient, diffuse, specular, specularPower; ///< lighting (defaults: hd::Lighting's)
+    std::string iso;                               ///< --iso V[,V2,...]
     double ert = 0.998;
     std::string ertScope = "fragment";
     int brick = 64;

@@ -90,6 +90,7 @@ struct TexSampler {
     cudaTextureObject_t tex;
     hd::Vec3f lo, origin;
     __device__ __forceinline__ static float snap(float v) { return rintf(v * 256.0f) * (1.0f / 256.0f); }
+    __device__ __forceinline__ float voxel() const { return 1.0f; }
     __device__ __forceinline__ float operator()(const hd::Vec3<float>& p) const
     {
         return tex3D<float>(tex, snap(p.x - lo.x) + origin.x, snap(p.y - lo.y) + origin.y, snap(p.z - lo.z) + origin.z);
@@ -100,6 +101,7 @@ struct TexSampler {
 struct TexScaledSampler {
     TexSampler s;
     hd::Vec3f scale, offset, extent;
+    __device__ __forceinline__ float voxel() const { return 1.0f / scale.x; }
     __device__ __forceinline__ float operator()(const hd::Vec3<float>& p) const
     {
         const hd::Vec3<float> q{hd::clampv(p.x * scale.x + offset.x, 0.0f, extent.x),
@@ -169,8 +171,8 @@ __global__ void __launch_bounds__(kTileThreads) castBricks(FrameConst f, Tech te
     const Tile tile = tiles[blockIdx.x];
     const DevBrick b = bricks[tile.brick];
     const int x = tile.x0 + int(threadIdx.x) % kTileW, y = tile.y0 + int(threadIdx.x) / kTileW;
-    typename Tech::Fragment frag{};
-    bool valid = false;
+    typename Tech::Fragment frag[Tech::kMaxFragments] = {};
+    int made = 0;
     long taken = 0;
     if (x < b.px1 && y < b.py1) {
         const unsigned key = unsigned(y) * unsigned(f.width) + unsigned(x);
@@ -184,15 +186,19 @@ __global__ void __launch_bounds__(kTileThreads) castBricks(FrameConst f, Tech te
                                        b.dataLo, b.scale, b.offset};
             const TexSampler tex{atlases.tex[b.atlas], b.dataLo, b.texOrigin};
             float stopU;
-            valid = b.level == 0 ? hd::castSpan(tech, f, ray, span, key, tex, &cells, frag, stopU, taken)
-                                 : hd::castSpan(tech, f, ray, span, key, TexScaledSampler{tex, b.scale, b.offset, b.levelExtent}, &cells,
-                                                frag, stopU, taken);
+            made = b.level == 0 ? hd::castSpan(tech, f, ray, span, key, tex, &cells, frag, stopU, taken)
+                                : hd::castSpan(tech, f, ray, span, key, TexScaledSampler{tex, b.scale, b.offset, b.levelExtent}, &cells,
+                                               frag, stopU, taken);
             if constexpr (Tech::kTerminates) {
                 if (stopU < opaque) atomicMin(f.opaqueU + key, __float_as_uint(stopU));
             }
         }
     }
-    compactAppend(valid, frag, taken, out, kReduceOnGpu && valid ? out.pixelCounts + frag.key : nullptr);
+    // (every thread of the block appends kMaxFragments times: compactAppend is a block-wide scan)
+    for (int k = 0; k < Tech::kMaxFragments; ++k) {
+        const bool valid = k < made;
+        compactAppend(valid, frag[k], k == 0 ? taken : 0, out, kReduceOnGpu && valid ? out.pixelCounts + frag[k].key : nullptr);
+    }
 }
 
 /// The counting sort's scatter: each fragment to its pixel's run (offsets from the scan).

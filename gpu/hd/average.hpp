@@ -38,6 +38,7 @@ struct Average {
     using Fragment = AverageFragment;
     static constexpr SampleAt kSamples = SampleAt::Midpoints;
     static constexpr bool kOrdered = true, kTerminates = false, kOpacitySkips = false, kPreintegrates = false;
+    static constexpr int kMaxFragments = 1; ///< fragments a brick makes of one ray
 
     template <class T>
     struct Partial {
@@ -69,11 +70,11 @@ struct Average {
         p.sum = sum;
         p.length = length;
     }
-    VX_HD_INLINE bool fragment(const Partial<float>& p, std::uint32_t key, const RaySpan<float>& s, Fragment& out) const
+    VX_HD_INLINE int fragments(const Partial<float>& p, std::uint32_t key, const RaySpan<float>& s, Fragment* out) const
     {
-        if (!(p.length > 0.0f)) return false;
-        out = {key, std::uint32_t(s.a), p.sum, p.length};
-        return true;
+        if (!(p.length > 0.0f)) return 0;
+        *out = {key, std::uint32_t(s.a), p.sum, p.length};
+        return 1;
     }
     VX_HD_INLINE static bool before(const Fragment& x, const Fragment& y) { return x.seq < y.seq; }
     VX_HD_INLINE Pixel<float> reduce(const Fragment* fs, unsigned n) const

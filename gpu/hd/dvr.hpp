@@ -39,6 +39,16 @@ struct alignas(8) DvrFragment {
 };
 static_assert(std::is_trivially_copyable_v<DvrFragment> && sizeof(DvrFragment) == 24);
 
+/// No shading: a sample keeps its transfer-function color (the marches' default; the shaded
+/// technique passes a ShadeContext, gpu/hd/lighting.hpp).
+struct NoShade {
+    static constexpr bool kOn = false;
+    template <class T, class Sampler>
+    VX_HD_INLINE void operator()(T*, const Sampler&, const Vec3<T>&) const
+    {
+    }
+};
+
 /// Front-to-back emission-absorption over the owned segments [a, b] of one ray.
 /// out = premultiplied rgb and transmittance T; stops once T <= stopT (early termination;
 /// stopT = 1 - ert). Returns the segment index where it stopped, or -1 if it did not;
@@ -53,18 +63,22 @@ static_assert(std::is_trivially_copyable_v<DvrFragment> && sizeof(DvrFragment) =
 /// rounding error outside, where the sampler's clamped cell extrapolates by that error.
 /// One end segment k (0 or n - 1) of a ray: the sample at its midpoint, weighted by its true
 /// length. Updates acc (premultiplied rgb, transmittance); returns true when the ray stops.
-template <class T, class Sampler, class Classifier>
+template <class T, class Sampler, class Classifier, class Shade = NoShade>
 VX_HD_INLINE bool dvrEndSegment(const RaySetup<T>& r, const SegmentGrid<T>& g, int n, int k, const Sampler& sample,
-                                const Classifier& tf, T invUnit, T stopT, T acc[4])
+                                const Classifier& tf, T invUnit, T stopT, T acc[4], const Shade& shade = Shade{})
 {
     const T u0 = g.start(k), u1 = g.end(k, n, r.length);
-    const T v = sample(r.at(T(0.5) * (u0 + u1)));
+    const Vec3<T> at = r.at(T(0.5) * (u0 + u1));
+    const T v = sample(at);
     T rgb[3] = {T(0), T(0), T(0)};
     T alpha = T(0);
     if (finiteValue(v)) { // NaN, +-Inf: transparent
         T aStep, aUnit;
         tf.classify(v, rgb, aStep, aUnit);
         alpha = aUnit >= T(1) ? T(1) : T(1) - std::pow(T(1) - aUnit, (u1 - u0) * invUnit);
+        if constexpr (Shade::kOn) {
+            if (alpha > T(0)) shade(rgb, sample, at);
+        }
     }
     const T w = acc[3] * alpha;
     acc[0] += w * rgb[0];
@@ -77,22 +91,23 @@ VX_HD_INLINE bool dvrEndSegment(const RaySetup<T>& r, const SegmentGrid<T>& g, i
 /// How both DVR marches end: segment i, when it is the ray's last (and not also its first) and
 /// [a, b] owns it and the ray has not stopped, by the midpoint rule weighted by its true length
 /// (dvrEndSegment). Returns the stop index; taken grows by the samples evaluated.
-template <class T, class Sampler, class Classifier>
+template <class T, class Sampler, class Classifier, class Shade = NoShade>
 VX_HD_INLINE int dvrLastSegment(const RaySetup<T>& r, const SegmentGrid<T>& g, int n, int i, int b, const Sampler& sample,
-                                const Classifier& tf, T invUnit, T stopT, T out[4], int stopped, long evaluated, long& taken)
+                                const Classifier& tf, T invUnit, T stopT, T out[4], int stopped, long evaluated, long& taken,
+                                const Shade& shade = Shade{})
 {
     if (stopped < 0 && i <= b && i == n - 1 && i > 0) {
         ++evaluated;
-        if (dvrEndSegment(r, g, n, i, sample, tf, invUnit, stopT, out)) stopped = i;
+        if (dvrEndSegment(r, g, n, i, sample, tf, invUnit, stopT, out, shade)) stopped = i;
     }
     taken += evaluated;
     return stopped;
 }
 
-template <class T, class Sampler, class Classifier>
+template <class T, class Sampler, class Classifier, class Shade = NoShade>
 VX_HD_INLINE int marchDvr(const RaySetup<T>& ray, const SegmentGrid<T>& grid, int n, int a, int b,
                           const Sampler& sampler, const Classifier& classifier, T invUnit, T stopT, T out[4],
-                          long& taken, const MacroCells* cells = nullptr)
+                          long& taken, const MacroCells* cells = nullptr, const Shade& shade = Shade{})
 {
     // Local copies: the accumulators stay in registers and no store can alias the inputs.
     const RaySetup<T> r = ray;
@@ -104,7 +119,7 @@ VX_HD_INLINE int marchDvr(const RaySetup<T>& ray, const SegmentGrid<T>& grid, in
     long evaluated = 0;
     if (i == 0 && i <= b && !g.fullFirstSegment(n)) {
         ++evaluated;
-        if (dvrEndSegment(r, g, n, 0, sample, tf, invUnit, stopT, out)) stopped = 0;
+        if (dvrEndSegment(r, g, n, 0, sample, tf, invUnit, stopT, out, shade)) stopped = 0;
         ++i;
     }
     T cr = out[0], cg = out[1], cb = out[2], tr = out[3];
@@ -131,6 +146,9 @@ VX_HD_INLINE int marchDvr(const RaySetup<T>& ray, const SegmentGrid<T>& grid, in
         if (!finiteValue(v)) continue;
         T c[4];
         tf.classifyStep(v, c);
+        if constexpr (Shade::kOn) {
+            if (c[3] > T(0)) shade(c, sample, p);
+        }
         const T w = tr * c[3];
         cr += w * c[0];
         cg += w * c[1];
@@ -142,7 +160,7 @@ VX_HD_INLINE int marchDvr(const RaySetup<T>& ray, const SegmentGrid<T>& grid, in
     out[1] = cg;
     out[2] = cb;
     out[3] = tr;
-    return dvrLastSegment(r, g, n, i, b, sample, tf, invUnit, stopT, out, stopped, evaluated, taken);
+    return dvrLastSegment(r, g, n, i, b, sample, tf, invUnit, stopT, out, stopped, evaluated, taken, shade);
 }
 
 /// hd::marchDvr with pre-integrated interior segments: the end segments of the ray (partial
@@ -209,6 +227,7 @@ struct Dvr {
     using Fragment = DvrFragment;
     static constexpr SampleAt kSamples = SampleAt::Midpoints;
     static constexpr bool kOrdered = true, kTerminates = true, kOpacitySkips = true, kPreintegrates = true;
+    static constexpr int kMaxFragments = 1; ///< fragments a brick makes of one ray
 
     /// Premultiplied rgb and transmittance; the segment where the ray reached ert, or -1.
     template <class T>
@@ -234,11 +253,11 @@ struct Dvr {
         p.stopped = m.preint.rgba ? marchDvrPreintegrated(ray, s.grid, s.n, s.a, s.b, sample, m.tf, m.preint, m.invUnit, m.stopT, p.acc, taken)
                                   : marchDvr(ray, s.grid, s.n, s.a, s.b, sample, m.tf, m.invUnit, m.stopT, p.acc, taken, cells);
     }
-    VX_HD_INLINE bool fragment(const Partial<float>& p, std::uint32_t key, const RaySpan<float>& s, Fragment& out) const
+    VX_HD_INLINE int fragments(const Partial<float>& p, std::uint32_t key, const RaySpan<float>& s, Fragment* out) const
     {
-        if (!(p.acc[3] < 1.0f)) return false; // nothing absorbed
-        out = {key, std::uint32_t(s.a) | (p.stopped >= 0 ? kTerminated : 0u), p.acc[0], p.acc[1], p.acc[2], 1.0f - p.acc[3]};
-        return true;
+        if (!(p.acc[3] < 1.0f)) return 0; // nothing absorbed
+        *out = {key, std::uint32_t(s.a) | (p.stopped >= 0 ? kTerminated : 0u), p.acc[0], p.acc[1], p.acc[2], 1.0f - p.acc[3]};
+        return 1;
     }
     VX_HD_INLINE static bool before(const Fragment& x, const Fragment& y) { return (x.seq & ~kTerminated) < (y.seq & ~kTerminated); }
     /// Front-to-back "over" of fragments ordered by before(), up to and including the first

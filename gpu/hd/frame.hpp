@@ -21,6 +21,8 @@ struct MarchParams {
     PreintTable preint; ///< rgba == nullptr: the midpoint rule (DVR)
     T invUnit;          ///< 1 / opacity unit (world)
     T stopT;            ///< transmittance at which a ray stops (1 - ert); < 0: never
+    Vec3<T> light;      ///< shading: unit direction toward the light (world)
+    Vec3<T> invSpacing; ///< world = index / invSpacing per axis (gradients)
 };
 
 /// One frame's constants. Pointers are host memory on the CPU and device memory in a kernel's
@@ -36,10 +38,11 @@ struct FrameParams {
     float stopT = 0;                  ///< transmittance at which a ray stops (1 - ert)
     int width = 0, height = 0;
     int macroCell = 8;                ///< voxel cells per macrocell edge (MacroCells::size)
+    Vec3f light{0, 0, 1};             ///< shading: unit direction toward the light (world; the headlight)
 
     /// The sample grid of pixel (x, y): the same for every brick (hd::jitteredGrid).
     VX_HD_INLINE SegmentGrid<float> gridAt(int x, int y) const { return jitter ? jitteredGrid(grid.dt, x, y) : grid; }
-    VX_HD_INLINE MarchParams<float, TfTable> marchParams() const { return {tf, preint, invUnit, stopT}; }
+    VX_HD_INLINE MarchParams<float, TfTable> marchParams() const { return {tf, preint, invUnit, stopT, light, volume.invSpacing}; }
 };
 static_assert(std::is_trivially_copyable_v<FrameParams>);
 

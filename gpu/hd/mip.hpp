@@ -46,6 +46,7 @@ struct Mip {
     using Fragment = MipFragment;
     static constexpr SampleAt kSamples = SampleAt::Boundaries;
     static constexpr bool kOrdered = false, kTerminates = false, kOpacitySkips = false, kPreintegrates = false;
+    static constexpr int kMaxFragments = 1; ///< fragments a brick makes of one ray
 
     template <class T>
     struct Partial {
@@ -70,11 +71,11 @@ struct Mip {
         taken += s.b - s.a + 1;
         p.any = marchMip(ray, s.a, s.b, sample, [&](int i) { return s.boundary(i); }, p.best);
     }
-    VX_HD_INLINE bool fragment(const Partial<float>& p, std::uint32_t key, const RaySpan<float>&, Fragment& out) const
+    VX_HD_INLINE int fragments(const Partial<float>& p, std::uint32_t key, const RaySpan<float>&, Fragment* out) const
     {
-        if (!p.any) return false;
-        out = {key, p.best};
-        return true;
+        if (!p.any) return 0;
+        *out = {key, p.best};
+        return 1;
     }
     VX_HD_INLINE Pixel<float> reduce(const Fragment* fs, unsigned n) const
     {

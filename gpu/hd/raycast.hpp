@@ -250,6 +250,9 @@ struct BrickView {
     long strideY, strideZ; ///< elements between rows / slices
     Vec3f lo;
 
+    /// Voxel edge in level-0 index units (gradient probes: hd::ShadeContext::h).
+    VX_HD_INLINE float voxel() const { return 1.0f; }
+
     template <class T>
     VX_HD_INLINE T operator()(const Vec3<T>& p) const
     {
@@ -280,6 +283,8 @@ struct BrickView {
 struct ScaledView {
     BrickView view;
     Vec3f scale, offset, extent;
+
+    VX_HD_INLINE float voxel() const { return 1.0f / scale.x; }
 
     template <class T>
     VX_HD_INLINE T operator()(const Vec3<T>& p) const

@@ -22,11 +22,19 @@
 ///   Partial<T>, start<T>()     a ray's running result over owned samples, and its start
 ///   march(ray, span, sampler, MarchParams, cells, partial, taken)
 ///                              the owned samples [span.a, span.b]; taken += samples evaluated
-///   fragment(partial, key, span, out) -> bool   the fragment, or false when the brick adds nothing
+///   kMaxFragments, fragments(partial, key, span, out) -> count
+///                              the brick's fragments of the ray (at most kMaxFragments; 0 when it
+///                              adds nothing)
 ///   before(x, y)               (kOrdered) x composites in front of y
 ///   Pixel<T>, reduce(fragments, n) -> Pixel<float>   a pixel's fragments (n >= 1; Pixel<T>{} for none)
 ///   resolve(partial) -> Pixel<T>                      the whole ray's partial as a pixel (the reference)
 ///   stitch(pixel, classifier, rgba)                   the pixel's premultiplied RGBA
+/// and, where the defaults do not fit (stages/technique.hpp):
+///   kMode = false              reached through another mode's option (--shade), not a --mode itself
+///   apronVoxels(step)          voxels every brick needs around its box (default 0): samples or
+///                              gradient probes reaching outside it
+///   shows(lo, hi, anyOpacity)  whether values in [lo, hi] can show (default: anyOpacity(lo, hi)
+///                              with kOpacitySkips, else true); false skips the brick unread
 #pragma once
 
 #include <cmath>
@@ -63,12 +71,13 @@ VX_HD_INLINE bool brickSpan(const FrameParams& f, const RaySetup<float>& ray, in
     return true;
 }
 
-/// The march over span and the fragment it makes. stopU: the offset of the sample where the
-/// ray stopped (terminating techniques), else +inf. False when the brick adds nothing.
+/// The march over span and the fragments it makes (out: room for Tech::kMaxFragments); returns
+/// how many. stopU: the offset of the sample where the ray stopped (terminating techniques),
+/// else +inf.
 template <class Tech, class Sampler>
-VX_HD_INLINE bool castSpan(const Tech& tech, const FrameParams& f, const RaySetup<float>& ray, const RaySpan<float>& s,
-                           std::uint32_t key, const Sampler& sample, const MacroCells* cells, typename Tech::Fragment& out,
-                           float& stopU, long& taken)
+VX_HD_INLINE int castSpan(const Tech& tech, const FrameParams& f, const RaySetup<float>& ray, const RaySpan<float>& s,
+                          std::uint32_t key, const Sampler& sample, const MacroCells* cells, typename Tech::Fragment* out,
+                          float& stopU, long& taken)
 {
     auto partial = tech.template start<float>();
     tech.march(ray, s, sample, f.marchParams(), cells, partial, taken);
@@ -76,7 +85,7 @@ VX_HD_INLINE bool castSpan(const Tech& tech, const FrameParams& f, const RaySetu
     if constexpr (Tech::kTerminates) {
         if (partial.stopped >= 0) stopU = s.template point<Tech::kSamples>(partial.stopped);
     }
-    return tech.fragment(partial, key, s, out);
+    return tech.fragments(partial, key, s, out);
 }
 
 } // namespace vx::hd

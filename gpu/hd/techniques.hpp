@@ -9,10 +9,12 @@
 
 #include "gpu/hd/average.hpp"
 #include "gpu/hd/dvr.hpp"
+#include "gpu/hd/iso.hpp"
 #include "gpu/hd/mip.hpp"
+#include "gpu/hd/shaded_dvr.hpp"
 
 namespace vx::hd {
 
-using Techniques = TechniqueList<Dvr, Mip, Average>;
+using Techniques = TechniqueList<Dvr, Mip, Average, Iso, ShadedDvr>;
 
 } // namespace vx::hd

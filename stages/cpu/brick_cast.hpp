@@ -19,10 +19,11 @@ namespace vx::stages {
 /// reach: the cells' reach too (the 16-lane loop takes it). Nothing is called for an occluded
 /// brick, one that shows nothing, or a cut that leaves no pixel.
 template <class Tech, class Cast>
-void castBrick(const FrameContext& ctx, MapperCounters& counters, const BrickTask& t, const BrickSlot& slot, bool reach, Cast&& cast)
+void castBrick(const Tech& tech, const FrameContext& ctx, MapperCounters& counters, const BrickTask& t, const BrickSlot& slot, bool reach,
+               Cast&& cast)
 {
     if (slot.occluded) return;
-    if (castsNothing<Tech>(ctx, slot)) {
+    if (castsNothing(tech, ctx, slot.anyFinite, slot.lo, slot.hi)) {
         counters.bricksEmpty.fetch_add(1, std::memory_order_relaxed);
         return;
     }

@@ -67,7 +67,7 @@ public:
 
     void map(const BrickTask& t, const BrickSlot& slot, pipeline::Emitter<Value>& out)
     {
-        castBrick<hd::Dvr>(m_ctx, m_counters, t, slot, true, [&](const BrickArea& area, const auto& sampler, const hd::MacroCells& cells) {
+        castBrick(hd::Dvr{}, m_ctx, m_counters, t, slot, true, [&](const BrickArea& area, const auto& sampler, const hd::MacroCells& cells) {
             cast(t, area, sampler, cells, out);
         });
     }

@@ -37,11 +37,11 @@ public:
         if constexpr (Tech::kTerminates) VX_CHECK(ctx.opaqueU != nullptr);
     }
 
-    std::size_t maxValues(const BrickTask& t) const { return std::size_t(t.footprintPixels()); }
+    std::size_t maxValues(const BrickTask& t) const { return std::size_t(t.footprintPixels()) * std::size_t(Tech::kMaxFragments); }
 
     void map(const BrickTask& t, const BrickSlot& slot, pipeline::Emitter<Value>& out)
     {
-        castBrick<Tech>(m_ctx, m_counters, t, slot, false, [&](const BrickArea& area, const auto& sampler, const hd::MacroCells& cells) {
+        castBrick(m_tech, m_ctx, m_counters, t, slot, false, [&](const BrickArea& area, const auto& sampler, const hd::MacroCells& cells) {
             cast(t, area, sampler, cells, out);
         });
     }
@@ -54,7 +54,7 @@ private:
         // Half a step of margin keeps the cheap depth test conservative under rounding.
         const float nearT = float(t.nearT) - 0.5f * c.grid.dt;
         tbb::parallel_for(tbb::blocked_range2d<int>(area.py0, area.py1, 8, area.px0, area.px1, 32), [&](const tbb::blocked_range2d<int>& r) {
-            std::array<Value, 256> local;
+            std::array<Value, 256 + Tech::kMaxFragments> local;
             std::size_t count = 0;
             long samples = 0;
             for (int y = r.rows().begin(); y != r.rows().end(); ++y)
@@ -66,12 +66,12 @@ private:
                     hd::RaySpan<float> s;
                     if (!hd::brickSpan<Tech>(c, ray, x, y, area.box, nearT, opaque, s)) continue;
                     float stopU;
-                    if (!hd::castSpan(m_tech, c, ray, s, key, view, &cells, local[count], stopU, samples)) continue;
+                    count += std::size_t(hd::castSpan(m_tech, c, ray, s, key, view, &cells, local.data() + count, stopU, samples));
                     if constexpr (Tech::kTerminates) {
                         // A plain store, as DvrMapper's: a race keeps the larger value, which culls less.
                         if (stopU < opaque) c.opaqueU[key].store(stopU, std::memory_order_relaxed);
                     }
-                    if (++count == local.size()) {
+                    if (count + Tech::kMaxFragments > local.size()) {
                         out.emit(std::span<const Value>(local.data(), count));
                         count = 0;
                     }

@@ -61,7 +61,7 @@ TEST_CASE("CUDA images match the CPU backend on the brick-invariance scenes")
 {
     //! Same sample grid and ownership; the texture unit's 9-bit weights are the only difference (README: measured).
     const auto volume = test::MemoryVolume::synthetic(storage::SyntheticKind::MarschnerLobb, {97, 97, 97});
-    for (const stages::Technique& mode : stages::allTechniques())
+    for (const stages::Technique& mode : test::everyTechnique())
         for (int brick : {16, 32, 64, 4096}) {
             CAPTURE(std::string(stages::techniqueName(mode)));
             CAPTURE(brick);
@@ -81,7 +81,7 @@ TEST_CASE("brick size does not change the CUDA image")
 {
     //! Global sample grid + half-open ownership hold on the device: within 1e-4 of one brick.
     const auto volume = test::MemoryVolume::synthetic(storage::SyntheticKind::MarschnerLobb, {97, 97, 97});
-    for (const stages::Technique& mode : stages::allTechniques()) {
+    for (const stages::Technique& mode : test::everyTechnique()) {
         stages::RenderOptions o = cuda(oblique(mode));
         o.brickSize = 4096;
         const auto one = test::renderWith(volume, o);
@@ -229,7 +229,7 @@ TEST_CASE("a CUDA renderer gives frames of other sizes than its own what fresh r
     //! size (the same pixel count transposed included) make new ones.
     const auto volume = test::MemoryVolume::synthetic(storage::SyntheticKind::MarschnerLobb, {40, 36, 32});
     using R = stages::RenderOptions::ReduceOn;
-    for (const stages::Technique& mode : stages::allTechniques())
+    for (const stages::Technique& mode : test::everyTechnique())
         for (const R reduce : {R::Gpu, R::Cpu}) {
             CAPTURE(std::string(stages::techniqueName(mode)));
             CAPTURE(int(reduce));

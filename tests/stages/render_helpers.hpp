@@ -3,6 +3,8 @@
 
 #include <algorithm>
 #include <cmath>
+#include <variant>
+#include <vector>
 
 #include <doctest/doctest.h>
 
@@ -29,6 +31,22 @@ inline stages::TransferFunction grayRamp()
     tf.colors = {{0, 0, 0, 0}, {1, 1, 1, 1}};
     tf.opacity = {{0, 0}, {1, 1}};
     return tf;
+}
+
+/// Every technique, with parameters for volumes of values in about [0, 1]: the --mode ones,
+/// shaded DVR and isosurfaces at 0.3 and 0.55.
+inline std::vector<stages::Technique> everyTechnique()
+{
+    std::vector<stages::Technique> all;
+    for (const stages::Technique& t : stages::allTechniques())
+        if (!std::holds_alternative<hd::Iso>(t)) all.push_back(t);
+    all.push_back(hd::ShadedDvr{});
+    hd::Iso iso;
+    iso.values[0] = 0.3f;
+    iso.values[1] = 0.55f;
+    iso.count = 2;
+    all.push_back(iso);
+    return all;
 }
 
 inline stages::ImageRGBA renderWith(const storage::VolumeSource& v, const stages::RenderOptions& o)

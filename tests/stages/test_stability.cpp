@@ -407,7 +407,7 @@ TEST_CASE("1x1x1 and 2x2x2 volumes")
     const auto point = test::MemoryVolume::constant({1, 1, 1}, 1.0f);
     stages::RenderOptions o;
     o.camera.width = o.camera.height = 16;
-    for (const stages::Technique& mode : stages::allTechniques()) {
+    for (const stages::Technique& mode : test::everyTechnique()) {
         o.technique = mode;
         CHECK(maxAlpha(renderWith(point, o)) == 0);
         CHECK(maxAlpha(stages::renderReference(point, o).image) == 0);
@@ -557,16 +557,20 @@ TEST_CASE("values near the limits of u8, u16 and f32")
         o.camera.elevation = 20;
         o.ert = 1.0;
         o.brickSize = 8;
-        for (const stages::Technique& mode : stages::allTechniques()) {
+        for (const stages::Technique& mode : test::everyTechnique()) {
             o.technique = mode;
-            const auto img = renderWith(*volume, o);
+            // Iso values are data values: the file's are the [0, 1] volume's mapped onto [lo, hi].
+            stages::RenderOptions inData = o;
+            if (auto* iso = std::get_if<hd::Iso>(&inData.technique))
+                for (int k = 0; k < iso->count; ++k) iso->values[k] = float(lo + (hi - lo) * double(iso->values[k]));
+            const auto img = renderWith(*volume, inData);
             CHECK(allFinite(img));
             CHECK(maxAlpha(img) > 0.1);
             const double d = test::maxAbsDiff(img, renderWith(expected, o));
-            MESSAGE(c.name << " " << stages::techniqueName(mode) << ": max difference to the [0, 1] volume "
-                           << d / k255 << "/255");
+            MESSAGE(std::string(c.name) << " " << std::string(stages::techniqueName(mode)) << ": max difference to the [0, 1] volume "
+                                        << d / k255 << "/255");
             CHECK(d <= 0.05 * k255);
-            const auto e = stages::compareImages(img, stages::renderReference(*volume, o).image);
+            const auto e = stages::compareImages(img, stages::renderReference(*volume, inData).image);
             CHECK(e.nonFinite == 0);
         }
     }
