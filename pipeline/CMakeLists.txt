@@ -4,6 +4,7 @@ add_library(vx_pipeline STATIC
   trace.cpp
   transport.cpp
   launch.cpp
+  atomic_file.cpp
 )
 target_include_directories(vx_pipeline PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(vx_pipeline PUBLIC TBB::tbb Threads::Threads PRIVATE vx_warnings vx_flags)

@@ -4,14 +4,13 @@
 #include <atomic>
 #include <cstdio>
 #include <cstring>
-#include <filesystem>
-#include <fstream>
 #include <limits>
 #include <memory>
 #include <mutex>
 #include <set>
 #include <utility>
 
+#include "pipeline/atomic_file.hpp"
 #include "pipeline/error.hpp"
 
 namespace vx::pipeline::trace {
@@ -236,7 +235,7 @@ std::string jsonString(const char* text)
 
 } // namespace
 
-void writeChromeTrace(const std::string& path, const std::vector<Span>& spans, std::uint64_t originNs, const char* mainStage)
+void writeChromeTrace(AtomicFile& file, const std::vector<Span>& spans, std::uint64_t originNs, const char* mainStage)
 {
     if (originNs == 0 && !spans.empty()) {
         originNs = spans.front().startNs;
@@ -249,24 +248,20 @@ void writeChromeTrace(const std::string& path, const std::vector<Span>& spans, s
         tracks.insert({s.rank, s.thread});
         if (!mainName.empty() && mainName == s.stage) mainTracks.insert({s.rank, s.thread});
     }
-    const std::string tmp = path + ".tmp";
-    std::ofstream f(tmp);
-    if (!f) throw Error(path + ": cannot write the trace");
-    f << "{\"displayTimeUnit\":\"ms\",\"traceEvents\":[\n";
+    file.stream(); // buffered: one event is one small write
+    file.write("{\"displayTimeUnit\":\"ms\",\"traceEvents\":[\n");
     bool first = true;
-    const auto sep = [&] {
-        if (!first) f << ",\n";
+    const auto event = [&](const std::string& text) {
+        if (!first) file.write(",\n");
         first = false;
+        file.write(text);
     };
     std::set<std::int32_t> ranks;
     for (const auto& [rank, thread] : tracks) {
+        const std::string pid = std::to_string(rank);
         if (ranks.insert(rank).second) {
-            sep();
-            f << "{\"name\":\"process_name\",\"ph\":\"M\",\"pid\":" << rank << ",\"tid\":0,\"args\":{\"name\":\"rank "
-              << rank << "\"}}";
-            sep();
-            f << "{\"name\":\"process_sort_index\",\"ph\":\"M\",\"pid\":" << rank << ",\"tid\":0,\"args\":{\"sort_index\":"
-              << rank << "}}";
+            event("{\"name\":\"process_name\",\"ph\":\"M\",\"pid\":" + pid + ",\"tid\":0,\"args\":{\"name\":\"rank " + pid + "\"}}");
+            event("{\"name\":\"process_sort_index\",\"ph\":\"M\",\"pid\":" + pid + ",\"tid\":0,\"args\":{\"sort_index\":" + pid + "}}");
         }
         const bool isMain = mainTracks.count({rank, thread}) != 0;
         std::string name = std::string(isMain ? "main" : "thread") + " " + std::to_string(thread);
@@ -275,28 +270,29 @@ void writeChromeTrace(const std::string& path, const std::vector<Span>& spans, s
             std::lock_guard lock(r.mutex);
             if (thread - kTrackBase < r.trackNames.size()) name = r.trackNames[thread - kTrackBase];
         }
-        sep();
-        f << "{\"name\":\"thread_name\",\"ph\":\"M\",\"pid\":" << rank << ",\"tid\":" << thread
-          << ",\"args\":{\"name\":" << jsonString(name.c_str()) << "}}";
-        sep();
-        f << "{\"name\":\"thread_sort_index\",\"ph\":\"M\",\"pid\":" << rank << ",\"tid\":" << thread
-          << ",\"args\":{\"sort_index\":" << (isMain ? -1 : std::int64_t(thread)) << "}}";
+        const std::string tid = std::to_string(thread);
+        event("{\"name\":\"thread_name\",\"ph\":\"M\",\"pid\":" + pid + ",\"tid\":" + tid + ",\"args\":{\"name\":" +
+              jsonString(name.c_str()) + "}}");
+        event("{\"name\":\"thread_sort_index\",\"ph\":\"M\",\"pid\":" + pid + ",\"tid\":" + tid +
+              ",\"args\":{\"sort_index\":" + std::to_string(isMain ? -1 : std::int64_t(thread)) + "}}");
     }
     char buf[96];
     for (const Span& s : spans) {
-        sep();
         const double ts = (double(s.startNs) - double(originNs)) * 1e-3;
         const double dur = double(s.endNs - s.startNs) * 1e-3;
         std::snprintf(buf, sizeof buf, "\"ts\":%.3f,\"dur\":%.3f", ts, dur);
-        f << "{\"name\":" << jsonString(s.stage) << ",\"cat\":\"voxstream\",\"ph\":\"X\"," << buf << ",\"pid\":" << s.rank
-          << ",\"tid\":" << s.thread << ",\"args\":{\"item\":" << s.item << ",\"bytes\":" << s.bytes << "}}";
+        event("{\"name\":" + jsonString(s.stage) + ",\"cat\":\"voxstream\",\"ph\":\"X\"," + buf + ",\"pid\":" +
+              std::to_string(s.rank) + ",\"tid\":" + std::to_string(s.thread) + ",\"args\":{\"item\":" + std::to_string(s.item) +
+              ",\"bytes\":" + std::to_string(s.bytes) + "}}");
     }
-    f << "\n]}\n";
-    f.close();
-    if (!f) throw Error(path + ": cannot write the trace");
-    std::error_code ec;
-    std::filesystem::rename(tmp, path, ec);
-    if (ec) throw Error(path + ": cannot write the trace (" + ec.message() + ")");
+    file.write("\n]}\n");
+}
+
+void writeChromeTrace(const std::string& path, const std::vector<Span>& spans, std::uint64_t originNs, const char* mainStage)
+{
+    AtomicFile file(path);
+    writeChromeTrace(file, spans, originNs, mainStage);
+    file.commit();
 }
 
 } // namespace vx::pipeline::trace

@@ -13,6 +13,10 @@
 #include <string>
 #include <vector>
 
+namespace vx::pipeline {
+class AtomicFile;
+}
+
 namespace vx::pipeline::trace {
 
 struct Span {
@@ -106,9 +110,12 @@ std::vector<StageSummary> summarizeRecorded();
 /// complete ("X") event per span with name = stage and args {item, bytes}; pid = rank and
 /// tid = thread, each named by metadata events ("rank R", "thread T"; "main" for the thread
 /// that recorded `mainStage`). Times are microseconds from `originNs` (0: the earliest
-/// span). Written to a temporary file, then renamed.
-/// @throw vx::Error when the file cannot be written.
+/// span). Written atomically (pipeline/atomic_file.hpp).
+/// @throw vx::InputError for an unusable path, vx::Error when the file cannot be written.
 void writeChromeTrace(const std::string& path, const std::vector<Span>& spans, std::uint64_t originNs = 0,
+                      const char* mainStage = "frame");
+/// As above, into file, which the caller commits (with the other outputs of its command).
+void writeChromeTrace(AtomicFile& file, const std::vector<Span>& spans, std::uint64_t originNs = 0,
                       const char* mainStage = "frame");
 
 } // namespace vx::pipeline::trace

@@ -7,6 +7,10 @@
 #include <string>
 #include <vector>
 
+namespace vx::pipeline {
+class AtomicFile;
+}
+
 namespace vx::stages {
 
 /// Premultiplied RGBA, float32, row 0 is the top row, x fastest: pixel (x, y) at
@@ -26,12 +30,14 @@ enum class ImageFormat { PNG, NPY };
 /// @throw vx::InputError for any other extension, naming the path.
 ImageFormat imageFormatFor(const std::string& path);
 
-/// Writes atomically: a temporary file in the same folder, renamed into place when complete,
-/// so a failure leaves no file at path.
+/// Writes atomically (pipeline::AtomicFile): a failure or a signal leaves no file at path.
 /// PNG: 8-bit RGB, color = rgb + (1 - a) * background, rounded and clamped.
 /// NPY: float32 array of shape (height, width, 4), premultiplied RGBA before the background.
 /// @throw vx::InputError if the folder is missing or unwritable, vx::Error on write failure.
 void writeImage(const std::string& path, const ImageRGBA& image, std::array<float, 3> background);
+/// As above, into file (its target's extension picks the format), which the caller commits
+/// with the other outputs of its command.
+void writeImage(pipeline::AtomicFile& file, const ImageRGBA& image, std::array<float, 3> background);
 
 /// Reads a float32 (height, width, 4) .npy written by writeImage (or NumPy, C order,
 /// little-endian '<f4').

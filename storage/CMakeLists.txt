@@ -6,6 +6,9 @@ add_library(vx_storage STATIC
   volume_raw.cpp
   volume_open.cpp
   volume_nrrd.cpp
+  nrrd_header.cpp
+  npy.cpp
+  posix_file.cpp
   volume_npy.cpp
   value_range.cpp
   synthetic.cpp
@@ -13,6 +16,7 @@ add_library(vx_storage STATIC
   codec.cpp
   chunk_memory.cpp
   brick_writer.cpp
+  brick_pyramid.cpp
   xdmf.cpp
   progress.cpp
 )

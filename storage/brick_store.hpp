@@ -59,25 +59,15 @@ struct BrickStoreReport {
 };
 
 /// Writes the store at `output` (a path ending .h5/.hdf5) from any volume source, never
-/// holding more than options.memoryBytes of it. Written under a temporary name in the same
-/// folder and renamed when complete; on any error or SIGINT/SIGTERM the temporary is removed
-/// and nothing is left at `output`. Refuses to overwrite the input file.
+/// holding more than options.memoryBytes of it. Written as pipeline::AtomicFile temporaries
+/// (the store and STORE.xdmf) renamed when complete: on any error, and on SIGINT, SIGTERM,
+/// SIGHUP or SIGQUIT (which then end the process), the temporaries are removed and nothing is
+/// left at `output`. Refuses (before any work) to overwrite the input or any file it reads.
 /// @throw vx::InputError for bad options or target, vx::Error on write failure (ENOSPC included).
 BrickStoreReport writeBrickStore(const VolumeSource& input, const std::string& output, const BrickStoreOptions& options);
 
 /// True when the HDF5 file at path has the store's root attributes (cheap; no throw).
 bool isBrickStore(const std::string& path) noexcept;
-
-/// What writeBrickStore throws when SIGINT or SIGTERM arrived while it wrote: the temporary
-/// is already removed and nothing is at the target. Callers usually exit 128 + signal().
-class BrickStoreInterrupted : public Error {
-public:
-    explicit BrickStoreInterrupted(int signal);
-    int signal() const noexcept { return m_signal; }
-
-private:
-    int m_signal;
-};
 
 /// The chunk-cache capacity to give a chunked input (VolumeSource::setCacheCapacity, before
 /// the first read) so that writeBrickStore stays inside options.memoryBytes: it counts this

@@ -16,30 +16,23 @@
 // voxel); /stats/K is assembled from those at the end, exactly.
 //
 // Error tiers (STYLE.md habit 4): bad options and targets are vx::InputError, thrown before
-// anything is created; HDF5 and I/O failures are vx::Error naming the target; signals end the
-// write with BrickStoreInterrupted. Every exit but success removes the temporaries.
+// anything is created; HDF5 and I/O failures are vx::Error naming the target. The store and
+// its XDMF sidecar are pipeline::AtomicFile temporaries until both are complete: every exit but
+// success (a signal included) removes them.
+//
+// Geometry, statistics and the box filter are in brick_pyramid.cpp; the HDF5 write calls
+// (direct chunk writes with room checks, attributes) in hdf5_util.cpp.
 #include "storage/brick_store.hpp"
 
-#include <fcntl.h>
-#include <signal.h>
-#include <sys/resource.h>
-#include <sys/stat.h>
-#include <sys/statvfs.h>
-#include <unistd.h>
 // For ZSTD_estimateCCtxSize_usingCParams (sizing the memory budget; exported by libzstd 1.5).
 #define ZSTD_STATIC_LINKING_ONLY
 #include <zstd.h>
 
 #include <algorithm>
-#include <array>
 #include <atomic>
-#include <cerrno>
 #include <chrono>
-#include <cmath>
 #include <condition_variable>
-#include <cstring>
 #include <filesystem>
-#include <limits>
 #include <memory>
 #include <mutex>
 #include <optional>
@@ -50,13 +43,13 @@
 #include <tbb/parallel_for.h>
 #include <tbb/task_arena.h>
 
+#include "pipeline/atomic_file.hpp"
 #include "pipeline/error.hpp"
+#include "storage/brick_pyramid.hpp"
 #include "storage/codec.hpp"
 #include "storage/dtype.hpp"
-#include "storage/float_range.hpp"
 #include "storage/hdf5_util.hpp"
 #include "storage/progress.hpp"
-#include "storage/volume_detail.hpp"
 #include "storage/volume_spec.hpp"
 #include "storage/xdmf.hpp"
 
@@ -64,15 +57,9 @@ namespace vx::storage {
 
 namespace fs = std::filesystem;
 
-BrickStoreInterrupted::BrickStoreInterrupted(int signal)
-    : Error(std::string("interrupted by ") + (signal == SIGTERM  ? "SIGTERM"
-                                              : signal == SIGINT ? "SIGINT"
-                                                                 : "a signal")),
-      m_signal(signal)
-{
-}
-
 namespace {
+
+using namespace brick;
 
 constexpr int kMinChunk = 8;
 constexpr int kMaxChunk = 1024;
@@ -82,570 +69,6 @@ constexpr int kMaxSuperLevel = 3;
 constexpr std::uint64_t kMaxInputCacheBytes = 256ull << 20;
 
 using Clock = std::chrono::steady_clock;
-
-// ---- signals: a flag the chunk loop checks (the handler does nothing else: async-signal-safe) ----
-
-std::atomic<int> g_signal{0};
-static_assert(std::atomic<int>::is_always_lock_free, "the signal flag must be lock-free");
-
-extern "C" void onStopSignal(int sig)
-{
-    g_signal.store(sig, std::memory_order_relaxed);
-}
-
-/// Installs the SIGINT/SIGTERM handlers for one write and restores the previous ones. A signal
-/// that was ignored (nohup, a background job) stays ignored.
-class SignalGuard {
-public:
-    SignalGuard()
-    {
-        g_signal.store(0);
-        struct sigaction sa {};
-        sa.sa_handler = onStopSignal;
-        sigemptyset(&sa.sa_mask);
-        // SA_RESTART: reads and writes in flight complete; the flag is seen at the next chunk.
-        sa.sa_flags = SA_RESTART;
-        for (std::size_t i = 0; i < kSignals.size(); ++i) {
-            struct sigaction old {};
-            // sigaction fails only for an invalid signal number; these are valid.
-            sigaction(kSignals[i], nullptr, &old);
-            m_saved[i] = old;
-            if (old.sa_handler != SIG_IGN) {
-                sigaction(kSignals[i], &sa, nullptr);
-            }
-        }
-    }
-    SignalGuard(const SignalGuard&) = delete;
-    SignalGuard& operator=(const SignalGuard&) = delete;
-    ~SignalGuard()
-    {
-        for (std::size_t i = 0; i < kSignals.size(); ++i) {
-            sigaction(kSignals[i], &m_saved[i], nullptr);
-        }
-    }
-
-private:
-    static constexpr std::array<int, 2> kSignals{SIGINT, SIGTERM};
-    std::array<struct sigaction, 2> m_saved{};
-};
-
-void checkInterrupted()
-{
-    if (const int sig = g_signal.load(std::memory_order_relaxed); sig != 0) {
-        throw BrickStoreInterrupted(sig);
-    }
-}
-
-// ---- geometry helpers ----
-
-std::int64_t ceilDiv(std::int64_t a, std::int64_t b)
-{
-    return (a + b - 1) / b;
-}
-
-std::int64_t product(const Index3& v)
-{
-    return v[0] * v[1] * v[2];
-}
-
-Index3 chunkGrid(const Index3& dims, int chunk)
-{
-    return {ceilDiv(dims[0], chunk), ceilDiv(dims[1], chunk), ceilDiv(dims[2], chunk)};
-}
-
-/// Voxels of chunk c: [c * C, c * C + count) with count clamped at the level's edge.
-Index3 chunkCount(const Index3& c, const Index3& dims, int chunk)
-{
-    Index3 n;
-    for (int a = 0; a < 3; ++a) {
-        n[a] = std::min<std::int64_t>(chunk, dims[a] - c[a] * chunk);
-    }
-    return n;
-}
-
-/// Chunks of a cube of side 2^s chunks starting at `base`, in Morton (Z-curve) order, those
-/// outside the grid n left out: neighbours in space stay neighbours in time, which keeps the
-/// input's chunk cache warm.
-std::vector<Index3> mortonChunks(const Index3& base, int s, const Index3& n)
-{
-    std::vector<Index3> out;
-    const std::uint64_t count = std::uint64_t(1) << (3 * s);
-    for (std::uint64_t t = 0; t < count; ++t) {
-        Index3 c = base;
-        for (int bit = 0; bit < s; ++bit) {
-            c[0] += static_cast<std::int64_t>((t >> (3 * bit)) & 1u) << bit;
-            c[1] += static_cast<std::int64_t>((t >> (3 * bit + 1)) & 1u) << bit;
-            c[2] += static_cast<std::int64_t>((t >> (3 * bit + 2)) & 1u) << bit;
-        }
-        if (c[0] < n[0] && c[1] < n[1] && c[2] < n[2]) {
-            out.push_back(c);
-        }
-    }
-    return out;
-}
-
-/// A box of float voxels of one level held in memory: voxel v (level coordinates) sits at
-/// data[((v.z - lo.z) * dims.y + (v.y - lo.y)) * dims.x + (v.x - lo.x)].
-struct View {
-    float* data = nullptr;
-    Index3 lo{0, 0, 0};
-    Index3 dims{0, 0, 0};
-
-    float* row(std::int64_t y, std::int64_t z) const { return data + ((z - lo[2]) * dims[1] + (y - lo[1])) * dims[0]; }
-};
-
-// ---- per-chunk statistics: min/max of 8 parts, combined with the neighbours' at the end ----
-
-/// part[mask]: the voxels whose local coordinate is 0 on every axis in mask (bit 0: x, 1: y,
-/// 2: z); part[0] is the whole chunk. A chunk's apron on the high side is exactly the parts
-/// `mask` of its neighbours at offset `mask`.
-struct Summary {
-    std::array<float, 8> lo;
-    std::array<float, 8> hi;
-
-    Summary()
-    {
-        lo.fill(std::numeric_limits<float>::infinity());
-        hi.fill(-std::numeric_limits<float>::infinity());
-    }
-};
-static_assert(sizeof(Summary) == 64);
-
-struct MinMax {
-    float lo = std::numeric_limits<float>::infinity();
-    float hi = -std::numeric_limits<float>::infinity();
-};
-
-template <bool kCheckFinite> void accumulate(MinMax& m, const float* v, std::size_t n)
-{
-    // kCheckFinite: NaN and +-inf are skipped; else NaN fails the comparisons, infinities count.
-    const auto [lo, hi] = floatRange<kCheckFinite>(v, n);
-    m.lo = std::min(m.lo, lo);
-    m.hi = std::max(m.hi, hi);
-}
-
-template <bool kCheckFinite> Summary summarizeT(const float* v, const Index3& n)
-{
-    const auto at = [&](std::int64_t x, std::int64_t y, std::int64_t z) { return v + (z * n[1] + y) * n[0] + x; };
-    std::array<MinMax, 8> part;
-    accumulate<kCheckFinite>(part[0], v, static_cast<std::size_t>(product(n)));
-    for (std::int64_t z = 0; z < n[2]; ++z) {
-        for (std::int64_t y = 0; y < n[1]; ++y) {
-            accumulate<kCheckFinite>(part[1], at(0, y, z), 1); // x = 0 face
-        }
-        accumulate<kCheckFinite>(part[2], at(0, 0, z), static_cast<std::size_t>(n[0])); // y = 0 face
-        accumulate<kCheckFinite>(part[3], at(0, 0, z), 1);                              // x = y = 0 edge
-    }
-    for (std::int64_t y = 0; y < n[1]; ++y) {
-        accumulate<kCheckFinite>(part[4], at(0, y, 0), static_cast<std::size_t>(n[0])); // z = 0 face
-        accumulate<kCheckFinite>(part[5], at(0, y, 0), 1);                              // x = z = 0 edge
-    }
-    accumulate<kCheckFinite>(part[6], at(0, 0, 0), static_cast<std::size_t>(n[0])); // y = z = 0 edge
-    accumulate<kCheckFinite>(part[7], at(0, 0, 0), 1);
-    Summary s;
-    for (std::size_t i = 0; i < 8; ++i) {
-        s.lo[i] = part[i].lo;
-        s.hi[i] = part[i].hi;
-    }
-    return s;
-}
-
-bool isIntegral(DType t)
-{
-    return t != DType::F32 && t != DType::F64;
-}
-
-Summary summarize(DType t, const float* v, const Index3& n)
-{
-    return isIntegral(t) ? summarizeT<false>(v, n) : summarizeT<true>(v, n);
-}
-
-// ---- the 2x box filter ----
-
-/// The value level K + 1 stores for the mean of its children: integers round half away from
-/// zero and saturate (as convertFromFloat), floats round to float32 (the working precision).
-template <class T> float storedMean(double mean)
-{
-    if constexpr (std::is_floating_point_v<T>) {
-        return static_cast<float>(mean);
-    } else {
-        constexpr double lo = static_cast<double>(std::numeric_limits<T>::lowest());
-        constexpr double hi = static_cast<double>(std::numeric_limits<T>::max());
-        return static_cast<float>(std::clamp(std::round(mean), lo, hi));
-    }
-}
-
-/// Writes the parents of a chunk's voxels (box [lo, lo + n) of level K, lo even) into dst
-/// (level K + 1): parent i averages the children 2i, 2i + 1 that exist, so an odd edge voxel
-/// averages itself alone. Children are summed in double in a fixed order: deterministic bits.
-template <class T> void downsampleT(const float* src, const Index3& lo, const Index3& n, const View& dst)
-{
-    const Index3 plo{lo[0] / 2, lo[1] / 2, lo[2] / 2};
-    const Index3 pn{(n[0] + 1) / 2, (n[1] + 1) / 2, (n[2] + 1) / 2};
-    const std::int64_t fullX = n[0] / 2;
-    for (std::int64_t pz = 0; pz < pn[2]; ++pz) {
-        const std::int64_t nz = std::min<std::int64_t>(2, n[2] - 2 * pz);
-        for (std::int64_t py = 0; py < pn[1]; ++py) {
-            const std::int64_t ny = std::min<std::int64_t>(2, n[1] - 2 * py);
-            std::array<const float*, 4> rows{};
-            int nrows = 0;
-            for (std::int64_t dz = 0; dz < nz; ++dz) {
-                for (std::int64_t dy = 0; dy < ny; ++dy) {
-                    rows[static_cast<std::size_t>(nrows++)] = src + ((2 * pz + dz) * n[1] + (2 * py + dy)) * n[0];
-                }
-            }
-            float* out = dst.row(plo[1] + py, plo[2] + pz) + (plo[0] - dst.lo[0]);
-            if (nrows == 4) {
-                for (std::int64_t px = 0; px < fullX; ++px) {
-                    const std::int64_t x = 2 * px;
-                    const double s = (static_cast<double>(rows[0][x]) + rows[0][x + 1]) +
-                                     (static_cast<double>(rows[1][x]) + rows[1][x + 1]) +
-                                     (static_cast<double>(rows[2][x]) + rows[2][x + 1]) +
-                                     (static_cast<double>(rows[3][x]) + rows[3][x + 1]);
-                    out[px] = storedMean<T>(s * 0.125);
-                }
-            } else {
-                for (std::int64_t px = 0; px < fullX; ++px) {
-                    const std::int64_t x = 2 * px;
-                    double s = 0;
-                    for (int r = 0; r < nrows; ++r) {
-                        s += static_cast<double>(rows[static_cast<std::size_t>(r)][x]) +
-                             rows[static_cast<std::size_t>(r)][x + 1];
-                    }
-                    out[px] = storedMean<T>(s / (2.0 * nrows));
-                }
-            }
-            if (n[0] % 2 != 0) { // the odd last column
-                const std::int64_t x = n[0] - 1;
-                double s = 0;
-                for (int r = 0; r < nrows; ++r) {
-                    s += rows[static_cast<std::size_t>(r)][x];
-                }
-                out[fullX] = storedMean<T>(s / nrows);
-            }
-        }
-    }
-}
-
-void downsample(DType t, const float* src, const Index3& lo, const Index3& n, const View& dst)
-{
-    switch (t) {
-    case DType::U8:
-        return downsampleT<std::uint8_t>(src, lo, n, dst);
-    case DType::I8:
-        return downsampleT<std::int8_t>(src, lo, n, dst);
-    case DType::U16:
-        return downsampleT<std::uint16_t>(src, lo, n, dst);
-    case DType::I16:
-        return downsampleT<std::int16_t>(src, lo, n, dst);
-    case DType::U32:
-        return downsampleT<std::uint32_t>(src, lo, n, dst);
-    case DType::I32:
-        return downsampleT<std::int32_t>(src, lo, n, dst);
-    case DType::F32:
-    case DType::F64:
-        return downsampleT<float>(src, lo, n, dst);
-    }
-}
-
-// ---- HDF5 pieces the shared wrappers do not cover ----
-
-/// "File too large" out of HDF5's "... errno = 27, error message = 'File too large' ..."; empty
-/// when the message carries no errno (then the HDF5 text itself is the best explanation).
-std::string ioReason(const std::string& hdf5Message)
-{
-    const std::size_t at = hdf5Message.find("errno = ");
-    if (at == std::string::npos) {
-        return {};
-    }
-    const int code = std::atoi(hdf5Message.c_str() + at + 8);
-    return code > 0 ? std::string(std::strerror(code)) : std::string();
-}
-
-/// The one-line error for a failed write: "<target>: cannot write: No space left on device".
-[[noreturn]] void throwWriteError(const fs::path& target, const std::string& what, const std::string& hdf5Message)
-{
-    const std::string reason = ioReason(hdf5Message);
-    throw Error(target.string() + ": cannot write" + (what.empty() ? "" : " " + what) + ": " +
-                (reason.empty() ? hdf5Message : reason));
-}
-
-/// Checks an HDF5 result with the Lock held; failures become throwWriteError.
-template <class T> T checkedWrite(T result, const char* call, const fs::path& target, const std::string& what)
-{
-    if (result < 0) {
-        std::string stack = h5::errorStackMessage();
-        if (stack.empty()) {
-            stack = std::string(call) + " failed";
-        }
-        throwWriteError(target, what, stack);
-    }
-    return result;
-}
-
-/// The output file: closed quietly on error paths (the temporary is being removed anyway,
-/// and a failing flush must not add lines to the one-line error), checked on success.
-class OutputFile {
-public:
-    OutputFile() = default;
-    OutputFile(const OutputFile&) = delete;
-    OutputFile& operator=(const OutputFile&) = delete;
-    ~OutputFile() { closeQuietly(); }
-
-    void create(const fs::path& path, const fs::path& target)
-    {
-        h5::Lock lock;
-        const h5::Id fapl(checkedWrite(H5Pcreate(H5P_FILE_ACCESS), "H5Pcreate", target, ""));
-        // The 1.10 format: fixed-size chunked datasets get a fixed-array chunk index (O(1)
-        // lookups for the renderer's direct chunk reads). Readers need HDF5 >= 1.10.
-        checkedWrite(H5Pset_libver_bounds(fapl.get(), H5F_LIBVER_V110, H5F_LIBVER_V110), "H5Pset_libver_bounds", target,
-                     "");
-        m_id = checkedWrite(H5Fcreate(path.c_str(), H5F_ACC_TRUNC, H5P_DEFAULT, fapl.get()), "H5Fcreate", target, "");
-    }
-    hid_t get() const noexcept { return m_id; }
-    /// Flushes and closes: write errors (disk full) surface here.
-    void close(const fs::path& target)
-    {
-        h5::Lock lock;
-        const hid_t id = std::exchange(m_id, H5I_INVALID_HID);
-        checkedWrite(H5Fclose(id), "H5Fclose", target, "");
-    }
-    void closeQuietly() noexcept
-    {
-        if (m_id < 0) {
-            return;
-        }
-        try {
-            h5::Lock lock;
-            H5Fclose(std::exchange(m_id, H5I_INVALID_HID)); // result unchecked: see the class comment
-            H5Eclear2(H5E_DEFAULT);
-        } catch (...) {
-            m_id = H5I_INVALID_HID;
-        }
-    }
-
-private:
-    hid_t m_id = H5I_INVALID_HID;
-};
-
-/// "512 bytes", "1.5 KiB", "32.0 MiB", "2.0 GiB".
-std::string sizeText(std::uint64_t bytes)
-{
-    char buf[32];
-    const double b = static_cast<double>(bytes);
-    if (bytes < 1024) {
-        std::snprintf(buf, sizeof buf, "%llu bytes", static_cast<unsigned long long>(bytes));
-    } else if (bytes < (1u << 20)) {
-        std::snprintf(buf, sizeof buf, "%.1f KiB", b / 1024);
-    } else if (bytes < (1ull << 30)) {
-        std::snprintf(buf, sizeof buf, "%.1f MiB", b / (1 << 20));
-    } else {
-        std::snprintf(buf, sizeof buf, "%.1f GiB", b / (1 << 30));
-    }
-    return buf;
-}
-
-/// Stops the write before the system refuses it (the file-size limit, a full disk), keeping
-/// room for what HDF5 still writes when it closes the file.
-///
-/// Why not let the write fail: HDF5 before 1.14.1 frees a file whose H5Fclose fails to flush
-/// but keeps its id, and its atexit handler then crashes on that id (HDFGroup/hdf5#2291).
-/// A write error from the system also leaves dirty metadata no API can discard, so the close
-/// would fail. Checked before every chunk, the failure is ours and the close still succeeds.
-/// Free space is checked too, best effort: another writer may take it meanwhile.
-class WriteRoom {
-public:
-    WriteRoom(const fs::path& target, std::uint64_t reserve) : m_reserve(reserve)
-    {
-        m_folder = target.parent_path().empty() ? fs::path(".") : target.parent_path();
-        struct rlimit rl {};
-        if (::getrlimit(RLIMIT_FSIZE, &rl) == 0 && rl.rlim_cur != RLIM_INFINITY) {
-            m_fileLimit = static_cast<std::uint64_t>(rl.rlim_cur);
-        }
-    }
-
-    /// With the Lock held, before `bytes` more go into the file (file < 0: before it exists).
-    void check(hid_t file, std::uint64_t bytes, const fs::path& target, const std::string& what) const
-    {
-        hsize_t size = 0;
-        if (file >= 0 && H5Fget_filesize(file, &size) < 0) {
-            H5Eclear2(H5E_DEFAULT);
-            return; // no size, no check: the write itself will report a failure
-        }
-        const std::uint64_t after = static_cast<std::uint64_t>(size) + bytes + m_reserve;
-        const std::string where = target.string() + ": cannot write" + (what.empty() ? "" : " " + what) + ": ";
-        if (after > m_fileLimit) {
-            throw Error(where + std::strerror(EFBIG) + " (the file size limit is " + sizeText(m_fileLimit) +
-                        ", the store needs more)");
-        }
-        struct statvfs fsStat {};
-        if (::statvfs(m_folder.c_str(), &fsStat) == 0) {
-            const std::uint64_t free = static_cast<std::uint64_t>(fsStat.f_bavail) * fsStat.f_frsize;
-            if (bytes + m_reserve > free) {
-                throw Error(where + std::strerror(ENOSPC) + " (" + sizeText(free) + " free in " + m_folder.string() +
-                            ")");
-            }
-        }
-    }
-
-private:
-    fs::path m_folder;
-    std::uint64_t m_fileLimit = std::numeric_limits<std::uint64_t>::max();
-    std::uint64_t m_reserve;
-};
-
-void writeChunk(hid_t file, hid_t dset, const Index3& lo, std::span<const std::byte> bytes, const WriteRoom& room,
-                const fs::path& target, const std::string& level)
-{
-    const hsize_t offset[3] = {static_cast<hsize_t>(lo[2]), static_cast<hsize_t>(lo[1]), static_cast<hsize_t>(lo[0])};
-    h5::Lock lock;
-    room.check(file, bytes.size(), target, level);
-    // Filter mask 0: every filter of the pipeline (shuffle, zstd) was applied, by us.
-    checkedWrite(H5Dwrite_chunk(dset, H5P_DEFAULT, 0, offset, bytes.size(), bytes.data()), "H5Dwrite_chunk", target,
-                 level);
-}
-
-void writeIntAttribute(hid_t obj, const char* name, long long value, const fs::path& target)
-{
-    h5::Lock lock;
-    h5::Id space(checkedWrite(H5Screate(H5S_SCALAR), "H5Screate", target, name));
-    h5::Id attr(checkedWrite(H5Acreate2(obj, name, H5T_STD_I64LE, space.get(), H5P_DEFAULT, H5P_DEFAULT), "H5Acreate2",
-                             target, name));
-    checkedWrite(H5Awrite(attr.get(), H5T_NATIVE_LLONG, &value), "H5Awrite", target, name);
-}
-
-/// A variable-length UTF-8 string attribute (h5py reads it as str).
-void writeStringAttribute(hid_t obj, const char* name, const std::string& value, const fs::path& target)
-{
-    h5::Lock lock;
-    h5::Id space(checkedWrite(H5Screate(H5S_SCALAR), "H5Screate", target, name));
-    h5::Id type(checkedWrite(H5Tcopy(H5T_C_S1), "H5Tcopy", target, name));
-    checkedWrite(H5Tset_size(type.get(), H5T_VARIABLE), "H5Tset_size", target, name);
-    checkedWrite(H5Tset_cset(type.get(), H5T_CSET_UTF8), "H5Tset_cset", target, name);
-    h5::Id attr(checkedWrite(H5Acreate2(obj, name, type.get(), space.get(), H5P_DEFAULT, H5P_DEFAULT), "H5Acreate2",
-                             target, name));
-    const char* text = value.c_str();
-    checkedWrite(H5Awrite(attr.get(), type.get(), &text), "H5Awrite", target, name);
-}
-
-/// A string attribute of either kind (fixed or variable length); nullopt when absent or not a
-/// string. @throw vx::Error when HDF5 fails on an attribute that exists.
-std::optional<std::string> readStringAttribute(hid_t obj, const char* name)
-{
-    if (!h5::attributeExists(obj, name, name)) {
-        return std::nullopt;
-    }
-    h5::Id attr = h5::attributeOpen(obj, name, name);
-    h5::Id type = h5::attributeType(attr.get(), name);
-    if (h5::typeClass(type.get(), name) != H5T_STRING) {
-        return std::nullopt;
-    }
-    h5::Lock lock;
-    if (H5Tis_variable_str(type.get()) > 0) {
-        h5::Id mem(H5Tcopy(H5T_C_S1));
-        if (!mem || H5Tset_size(mem.get(), H5T_VARIABLE) < 0) {
-            return std::nullopt;
-        }
-        H5Tset_cset(mem.get(), H5Tget_cset(type.get())); // a failure leaves ASCII, which still converts
-        char* text = nullptr;
-        if (H5Aread(attr.get(), mem.get(), &text) < 0 || text == nullptr) {
-            H5Eclear2(H5E_DEFAULT);
-            return std::nullopt;
-        }
-        std::string value(text);
-        H5free_memory(text);
-        return value;
-    }
-    const std::size_t size = H5Tget_size(type.get());
-    std::string value(size, '\0');
-    if (size == 0 || H5Aread(attr.get(), type.get(), value.data()) < 0) {
-        H5Eclear2(H5E_DEFAULT);
-        return std::nullopt;
-    }
-    value.resize(std::strlen(value.c_str()));
-    return value;
-}
-
-// ---- temporaries ----
-
-/// Removes ".<name>.tmp-<pid>" files beside target left by runs that no longer exist (killed
-/// with SIGKILL, power loss). A pid that is alive, or not ours to signal, is left alone.
-void removeStaleTemporaries(const fs::path& target)
-{
-    const fs::path folder = target.parent_path().empty() ? fs::path(".") : target.parent_path();
-    // Appended piecewise: GCC 12 at -O3 warns falsely (-Wrestrict) on "." + std::string&&.
-    std::string prefix = ".";
-    prefix += target.filename().string();
-    prefix += ".tmp-";
-    std::error_code ec;
-    for (const fs::directory_entry& entry : fs::directory_iterator(folder, ec)) {
-        const std::string name = entry.path().filename().string();
-        if (name.size() <= prefix.size() || name.compare(0, prefix.size(), prefix) != 0) {
-            continue;
-        }
-        const std::string digits = name.substr(prefix.size());
-        if (digits.find_first_not_of("0123456789") != std::string::npos || digits.size() > 9) {
-            continue;
-        }
-        const long pid = std::stol(digits);
-        if (pid <= 0 || pid == static_cast<long>(::getpid())) {
-            continue;
-        }
-        if (::kill(static_cast<pid_t>(pid), 0) != 0 && errno == ESRCH) {
-            std::error_code rm;
-            fs::remove(entry.path(), rm); // best effort: another run may be removing it too
-        }
-    }
-}
-
-/// Removes the temporaries unless committed; after a failed rename also what was moved.
-class Temporaries {
-public:
-    explicit Temporaries(std::vector<fs::path> paths) : m_paths(std::move(paths)) {}
-    Temporaries(const Temporaries&) = delete;
-    Temporaries& operator=(const Temporaries&) = delete;
-    ~Temporaries()
-    {
-        if (m_committed) {
-            return;
-        }
-        for (const fs::path& p : m_paths) {
-            std::error_code ec;
-            fs::remove(p, ec); // best effort: nothing else to do about a failure here
-        }
-    }
-    void commit() noexcept { m_committed = true; }
-    void also(fs::path p) { m_paths.push_back(std::move(p)); }
-
-private:
-    std::vector<fs::path> m_paths;
-    bool m_committed = false;
-};
-
-std::optional<std::pair<dev_t, ino_t>> fileIdentity(const fs::path& p)
-{
-    struct stat st {};
-    if (::stat(p.c_str(), &st) != 0) {
-        return std::nullopt;
-    }
-    return std::pair{st.st_dev, st.st_ino};
-}
-
-/// fsync on a file by name (the HDF5 library does not sync), so the rename that follows
-/// publishes data that is on the disk.
-void syncFile(const fs::path& p, const fs::path& target)
-{
-    const int fd = ::open(p.c_str(), O_RDONLY | O_CLOEXEC);
-    if (fd < 0) {
-        throw Error(target.string() + ": cannot reopen " + p.string() + " to sync: " + std::strerror(errno));
-    }
-    const int rc = ::fsync(fd);
-    const int saved = errno;
-    ::close(fd);
-    if (rc != 0 && saved != EINVAL && saved != EROFS) {
-        throw Error(target.string() + ": cannot write: " + std::strerror(saved));
-    }
-}
 
 // ---- working sets: tokens that are the buffers (STYLE.md habit 7) ----
 
@@ -734,6 +157,11 @@ std::string lowerExtension(const fs::path& p)
     return ext;
 }
 
+fs::path xdmfTargetOf(const fs::path& target)
+{
+    return fs::path(target).replace_extension(".xdmf");
+}
+
 void checkTarget(const VolumeSource& input, const fs::path& target)
 {
     const std::string name = target.string();
@@ -747,16 +175,13 @@ void checkTarget(const VolumeSource& input, const fs::path& target)
     if (ext != ".h5" && ext != ".hdf5") {
         throw InputError(name + ": the store must be named .h5 or .hdf5");
     }
-    detail::checkWritableFolder(target);
-    const std::string inputName = input.info().name;
-    if (!inputName.empty()) {
-        const std::string inputFile = splitVolumeSpec(inputName).file;
-        const auto in = fileIdentity(inputFile);
-        const auto out = fileIdentity(target);
-        if (in && out && *in == *out) {
-            throw InputError(name + ": is the input file (" + inputName + "); write the store elsewhere");
-        }
-    }
+    // The store and its sidecar against the input and every file it reads (a raw file behind
+    // a sidecar, a detached NRRD data file, external storage).
+    const VolumeInfo& info = input.info();
+    std::vector<pipeline::ReadFile> inputs;
+    if (!info.name.empty()) inputs.push_back({splitVolumeSpec(info.name).file, ""});
+    for (const std::string& f : info.files) inputs.push_back({f, info.name});
+    pipeline::checkOutputs(inputs, {name, xdmfTargetOf(target).string()});
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -806,16 +231,15 @@ private:
     BrickStoreOptions m_options;
     fs::path m_target;
     fs::path m_xdmfTarget;
-    fs::path m_temp;
-    fs::path m_xdmfTemp;
     DType m_dtype;
     std::size_t m_esize;
     int m_chunk;
 
     // Declared before the HDF5 objects (m_levels holds the datasets), so destroyed after them:
     // datasets close, then the file, then the temporaries are removed.
-    Temporaries m_temporaries;
-    OutputFile m_file;
+    std::unique_ptr<pipeline::AtomicFile> m_storeFile;
+    std::unique_ptr<pipeline::AtomicFile> m_xdmfFile;
+    h5::OutputFile m_file;
 
     std::vector<Level> m_levels;
     int m_top = 0;   ///< L: the last level
@@ -827,7 +251,7 @@ private:
     std::unique_ptr<WorkPool> m_pool;
     std::unique_ptr<tbb::task_arena> m_arena;
     std::unique_ptr<ProgressBar> m_progress;
-    std::unique_ptr<WriteRoom> m_room;
+    std::unique_ptr<h5::WriteRoom> m_room;
 
     std::atomic<std::int64_t> m_chunksWritten{0};
     std::atomic<std::uint64_t> m_bytesIn{0};
@@ -837,9 +261,8 @@ private:
 
 BrickWriter::BrickWriter(const VolumeSource& input, const fs::path& target, const BrickStoreOptions& options)
     : m_input(input), m_info(input.info()), m_options(options), m_target(target),
-      m_xdmfTarget(fs::path(target).replace_extension(".xdmf")), m_temp(detail::temporaryPath(target)),
-      m_xdmfTemp(detail::temporaryPath(m_xdmfTarget)), m_dtype(m_info.dtype), m_esize(dtypeSize(m_info.dtype)),
-      m_chunk(options.chunk), m_temporaries({m_temp, m_xdmfTemp})
+      m_xdmfTarget(xdmfTargetOf(target)), m_dtype(m_info.dtype), m_esize(dtypeSize(m_info.dtype)),
+      m_chunk(options.chunk)
 {
     LevelGeometry g0{m_info.dims, m_info.spacing, m_info.origin};
     const int maxLevels = options.levels < 0 ? 64 : options.levels - 1;
@@ -946,11 +369,11 @@ void BrickWriter::createDatasets()
         {
             h5::Lock lock;
             if (m_options.shuffle) {
-                checkedWrite(H5Pset_shuffle(dcpl.get()), "H5Pset_shuffle", m_target, level.name);
+                h5::checkedWrite(H5Pset_shuffle(dcpl.get()), "H5Pset_shuffle", m_target, level.name);
             }
             // Optional: HDF5 accepts the pipeline without a zstd filter registered in this
             // process; we apply it ourselves and write the chunks directly.
-            checkedWrite(H5Pset_filter(dcpl.get(), kFilterZstd, H5Z_FLAG_OPTIONAL, 1, &zstdLevel), "H5Pset_filter",
+            h5::checkedWrite(H5Pset_filter(dcpl.get(), kFilterZstd, H5Z_FLAG_OPTIONAL, 1, &zstdLevel), "H5Pset_filter",
                          m_target, level.name);
         }
         level.dset = h5::datasetCreate(m_file.get(), level.name, h5::fileType(m_dtype), space.get(), lcpl.get(), dcpl.get(),
@@ -962,8 +385,9 @@ void BrickWriter::createDatasets()
 BrickStoreReport BrickWriter::run()
 {
     const auto start = Clock::now();
-    removeStaleTemporaries(m_target);
-    removeStaleTemporaries(m_xdmfTarget);
+    // The temporaries first (AtomicFile also removes those that dead runs left here).
+    m_storeFile = std::make_unique<pipeline::AtomicFile>(m_target);
+    m_xdmfFile = std::make_unique<pipeline::AtomicFile>(m_xdmfTarget);
 
     // Memory is taken up front, all of it: the regions and parents at their largest, the
     // working sets as they first fill (then reused, so the allocator never churns).
@@ -990,9 +414,9 @@ BrickStoreReport BrickWriter::run()
     for (const Level& l : m_levels) {
         chunksAll += static_cast<std::uint64_t>(product(l.grid));
     }
-    m_room = std::make_unique<WriteRoom>(m_target, (1u << 20) + 64 * chunksAll);
+    m_room = std::make_unique<h5::WriteRoom>(m_target, (1u << 20) + 64 * chunksAll);
     m_room->check(H5I_INVALID_HID, 0, m_target, "");
-    m_file.create(m_temp, m_target);
+    m_file.create(m_storeFile->temporary(), m_target, true);
     createDatasets();
 
     const std::uint64_t inputBytes = static_cast<std::uint64_t>(m_info.voxelCount()) * m_esize;
@@ -1020,7 +444,6 @@ BrickStoreReport BrickWriter::run()
             }
         }
     }
-    checkInterrupted();
     writeStats();
     writeAttributes();
     commit();
@@ -1090,7 +513,6 @@ void BrickWriter::superblock(const Index3& b)
                        chunkCount(pp, m_levels[static_cast<std::size_t>(j + 1)].geo.dims, m_chunk)};
         }
         parallel(chunks.size(), [&](std::size_t i) {
-            checkInterrupted();
             const Index3& c = chunks[i];
             const Index3 lo{c[0] * m_chunk, c[1] * m_chunk, c[2] * m_chunk};
             const Index3 n = chunkCount(c, level.geo.dims, m_chunk);
@@ -1151,8 +573,7 @@ void BrickWriter::emit(int k, const Index3& c, const float* data, const Index3& 
         plain = w.shuffled;
     }
     zstdCompress(plain, m_options.zstdLevel, w.compressed);
-    checkInterrupted();
-    writeChunk(m_file.get(), level.dset.get(), {c[0] * m_chunk, c[1] * m_chunk, c[2] * m_chunk}, w.compressed, *m_room,
+    h5::writeChunk(m_file.get(), level.dset.get(), {c[0] * m_chunk, c[1] * m_chunk, c[2] * m_chunk}, w.compressed, *m_room,
                m_target, level.name);
     m_chunksWritten.fetch_add(1, std::memory_order_relaxed);
     m_bytesIn.fetch_add(level.chunkBytes, std::memory_order_relaxed);
@@ -1164,7 +585,6 @@ void BrickWriter::writeStats()
     const std::string ctx = m_target.string();
     m_levelRanges.clear();
     for (std::size_t k = 0; k < m_levels.size(); ++k) {
-        checkInterrupted();
         const Level& level = m_levels[k];
         const Index3& g = level.grid;
         const std::string name = "/stats/" + std::to_string(k);
@@ -1181,21 +601,10 @@ void BrickWriter::writeStats()
         for (std::int64_t cz = 0; cz < g[2]; ++cz) {
             for (std::int64_t cy = 0; cy < g[1]; ++cy) {
                 for (std::int64_t cx = 0; cx < g[0]; ++cx) {
-                    const Index3 c{cx, cy, cz};
-                    const Summary& own = level.summaries[level.index(c)];
-                    float lo = own.lo[0];
-                    float hi = own.hi[0];
+                    const Summary& own = level.summaries[level.index({cx, cy, cz})];
                     range.lo = std::min(range.lo, own.lo[0]);
                     range.hi = std::max(range.hi, own.hi[0]);
-                    for (unsigned mask = 1; mask < 8; ++mask) {
-                        const Index3 q{cx + (mask & 1u), cy + ((mask >> 1) & 1u), cz + ((mask >> 2) & 1u)};
-                        if (q[0] >= g[0] || q[1] >= g[1] || q[2] >= g[2]) {
-                            continue;
-                        }
-                        const Summary& s = level.summaries[level.index(q)];
-                        lo = std::min(lo, s.lo[mask]);
-                        hi = std::max(hi, s.hi[mask]);
-                    }
+                    const auto [lo, hi] = chunkStats(level.summaries, g, {cx, cy, cz});
                     const std::size_t at = static_cast<std::size_t>(cy * g[0] + cx) * 2;
                     layer[at] = lo;
                     layer[at + 1] = hi;
@@ -1226,26 +635,24 @@ void BrickWriter::writeAttributes()
         h5::attributeWriteDoubles(level.dset.get(), "origin", {g.origin[0], g.origin[1], g.origin[2]}, lctx);
         h5::attributeWriteDoubles(level.dset.get(), "value_range", {m_levelRanges[k].first, m_levelRanges[k].second},
                                   lctx);
-        writeIntAttribute(level.dset.get(), "level", static_cast<long long>(k), m_target);
+        h5::attributeWriteInt(level.dset.get(), "level", static_cast<long long>(k), m_target);
         level.dset.close(lctx);
     }
     const hid_t root = m_file.get();
     const LevelGeometry& g0 = m_levels[0].geo;
-    writeStringAttribute(root, "format", kStoreFormatName, m_target);
-    writeIntAttribute(root, "format_version", kStoreFormatVersion, m_target);
-    writeIntAttribute(root, "chunk", m_chunk, m_target);
-    writeIntAttribute(root, "levels", static_cast<long long>(m_levels.size()), m_target);
+    h5::attributeWriteString(root, "format", kStoreFormatName, m_target);
+    h5::attributeWriteInt(root, "format_version", kStoreFormatVersion, m_target);
+    h5::attributeWriteInt(root, "chunk", m_chunk, m_target);
+    h5::attributeWriteInt(root, "levels", static_cast<long long>(m_levels.size()), m_target);
     h5::attributeWriteDoubles(root, "spacing", {g0.spacing[0], g0.spacing[1], g0.spacing[2]}, ctx);
     h5::attributeWriteDoubles(root, "origin", {g0.origin[0], g0.origin[1], g0.origin[2]}, ctx);
     h5::attributeWriteDoubles(root, "value_range", {m_levelRanges[0].first, m_levelRanges[0].second}, ctx);
-    writeStringAttribute(root, "source", m_info.name, m_target);
+    h5::attributeWriteString(root, "source", m_info.name, m_target);
 }
 
 void BrickWriter::commit()
 {
-    checkInterrupted();
     m_file.close(m_target);
-    syncFile(m_temp, m_target);
 
     std::vector<LevelGeometry> geometry;
     for (const Level& l : m_levels) {
@@ -1257,45 +664,21 @@ void BrickWriter::commit()
     if (spec.isHdf5()) {
         attribute = spec.dataset.substr(spec.dataset.find_last_of('/') + 1);
     }
-    writeTextFile(m_xdmfTemp, brickStoreXdmf(m_target.filename().string(), attribute, m_dtype, geometry));
-    checkInterrupted();
+    m_xdmfFile->write(brickStoreXdmf(m_target.filename().string(), attribute, m_dtype, geometry));
 
     // The sidecar first, the store last: a store at the target is always complete, with its
     // sidecar beside it.
-    std::error_code ec;
-    fs::rename(m_xdmfTemp, m_xdmfTarget, ec);
-    if (ec) {
-        throw Error(m_xdmfTarget.string() + ": cannot move " + m_xdmfTemp.string() + " into place: " + ec.message());
+    m_xdmfFile->commit();
+    try {
+        m_storeFile->commit();
+    } catch (...) {
+        std::error_code ec;
+        fs::remove(m_xdmfTarget, ec); // best effort: a sidecar without its store describes nothing
+        throw;
     }
-    m_temporaries.also(m_xdmfTarget);
-    fs::rename(m_temp, m_target, ec);
-    if (ec) {
-        throw Error(m_target.string() + ": cannot move " + m_temp.string() + " into place: " + ec.message());
-    }
-    m_temporaries.commit();
 }
 
 } // namespace
-
-std::vector<LevelGeometry> levelPyramid(const LevelGeometry& level0, int chunk, int maxLevels)
-{
-    VX_CHECK(chunk >= 1);
-    std::vector<LevelGeometry> levels{level0};
-    const auto fits = [&](const LevelGeometry& g) {
-        return g.dims[0] <= chunk && g.dims[1] <= chunk && g.dims[2] <= chunk;
-    };
-    while (static_cast<int>(levels.size()) <= std::max(maxLevels, 0) && !fits(levels.back())) {
-        const LevelGeometry& f = levels.back();
-        LevelGeometry c;
-        for (int a = 0; a < 3; ++a) {
-            c.dims[a] = (f.dims[a] + 1) / 2;
-            c.spacing[a] = 2 * f.spacing[a];
-            c.origin[a] = f.origin[a] + 0.5 * f.spacing[a];
-        }
-        levels.push_back(c);
-    }
-    return levels;
-}
 
 std::uint64_t brickInputCacheBytes(const VolumeInfo& info, const BrickStoreOptions& options) noexcept
 {
@@ -1322,20 +705,16 @@ BrickStoreReport writeBrickStore(const VolumeSource& input, const std::string& o
     checkOptions(options);
     const fs::path target(output);
     checkTarget(input, target);
-    const SignalGuard signals; // before the temporary exists, restored after it is gone
     try {
         BrickWriter writer(input, target, options);
         return writer.run();
     } catch (const InputError&) {
         throw;
     } catch (const Error& e) {
-        // The writer is gone, and with it the temporaries. A signal explains any failure that
-        // followed it; a write that failed for a system reason says just that reason.
-        if (const int sig = g_signal.load(); sig != 0) {
-            throw BrickStoreInterrupted(sig);
-        }
+        // The writer is gone, and with it the temporaries. A write that failed for a system
+        // reason says just that reason.
         const std::string message = e.what();
-        const std::string reason = ioReason(message);
+        const std::string reason = h5::ioReason(message);
         if (!reason.empty() && message.compare(0, target.string().size(), target.string()) == 0 &&
             message.find(": cannot write") == std::string::npos) {
             throw Error(target.string() + ": cannot write: " + reason);
@@ -1351,7 +730,7 @@ bool isBrickStore(const std::string& path) noexcept
             return false;
         }
         h5::Id file = h5::fileOpenReadOnly(path);
-        const std::optional<std::string> format = readStringAttribute(file.get(), "format");
+        const std::optional<std::string> format = h5::attributeReadString(file.get(), "format");
         return format && *format == kStoreFormatName;
     } catch (...) {
         return false;

@@ -4,6 +4,7 @@
 #include <bit>
 #include <charconv>
 #include <cmath>
+#include <cstdio>
 #include <cstring>
 #include <limits>
 #include <vector>
@@ -215,6 +216,22 @@ std::int64_t checkedVoxelCount(const Index3& dims, DType t, std::string_view wha
 std::string dimsText(const Index3& dims)
 {
     return std::to_string(dims[0]) + "x" + std::to_string(dims[1]) + "x" + std::to_string(dims[2]);
+}
+
+std::string sizeText(std::uint64_t bytes)
+{
+    char buf[32];
+    const double b = static_cast<double>(bytes);
+    if (bytes < 1024) {
+        std::snprintf(buf, sizeof buf, "%llu bytes", static_cast<unsigned long long>(bytes));
+    } else if (bytes < (1u << 20)) {
+        std::snprintf(buf, sizeof buf, "%.1f KiB", b / 1024);
+    } else if (bytes < (1ull << 30)) {
+        std::snprintf(buf, sizeof buf, "%.1f MiB", b / (1 << 20));
+    } else {
+        std::snprintf(buf, sizeof buf, "%.1f GiB", b / (1 << 30));
+    }
+    return buf;
 }
 
 std::string printableText(std::string_view text)

@@ -43,6 +43,9 @@ std::int64_t checkedVoxelCount(const Index3& dims, DType t, std::string_view wha
 /// "100x37x25".
 std::string dimsText(const Index3& dims);
 
+/// "512 bytes", "1.5 KiB", "32.0 MiB", "2.0 GiB".
+std::string sizeText(std::uint64_t bytes);
+
 /// Text from a file or the command line as quoted in a one-line message: control bytes as
 /// '?', at most 60 characters ("..." marks the cut).
 std::string printableText(std::string_view text);

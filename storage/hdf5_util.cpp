@@ -1,13 +1,30 @@
 #include "storage/hdf5_util.hpp"
 
+#include <sys/resource.h>
+#include <sys/statvfs.h>
+
+#include <cerrno>
+#include <cstdlib>
+#include <cstring>
 #include <iostream>
+#include <limits>
 
 #include "pipeline/error.hpp"
 #include "pipeline/trace.hpp"
+#include "storage/dtype.hpp"
 
 namespace vx::storage::h5 {
 
+namespace fs = std::filesystem;
+
 namespace {
+
+/// HDF5's atexit handler closes what is still open, and crashes on a file whose flush failed
+/// at H5Fclose (HDF5 before 1.14.1 frees it but keeps its id: HDFGroup/hdf5#2291; a disk that
+/// fills up during a write does that). voxstream closes every file it opens itself, and a
+/// file still open at exit is a temporary being discarded, so the handler is not installed.
+/// H5dont_atexit works only before the library initializes, hence at static initialization.
+const bool kNoAtexit = (H5dont_atexit(), true); // (fails only when called twice)
 
 /// Throws vx::Error when an HDF5 call returned a negative value (herr_t, htri_t, hid_t, ...).
 /// Must run with the Lock held, right after the call, so the error stack is still its own.
@@ -175,11 +192,16 @@ namespace {
 struct VisitState {
     std::size_t maxCount;
     std::vector<std::string> names;
+    bool datasetsOnly = true;
 };
 
 herr_t visitLink(hid_t group, const char* name, const H5L_info_t* info, void* data)
 {
     auto* state = static_cast<VisitState*>(data);
+    if (!state->datasetsOnly) {
+        state->names.push_back(std::string("/") + name);
+        return state->names.size() >= state->maxCount ? 1 : 0;
+    }
     if (info->type != H5L_TYPE_HARD) {
         return 0;
     }
@@ -203,6 +225,14 @@ std::vector<std::string> listDatasets(hid_t file, std::size_t maxCount, std::str
     Lock lock;
     check(H5Lvisit(file, H5_INDEX_NAME, H5_ITER_INC, visitLink, &state), "H5Lvisit", context);
     H5Eclear2(H5E_DEFAULT); // skipped links may have left entries behind
+    return state.names;
+}
+
+std::vector<std::string> listLinks(hid_t file, std::size_t maxCount, std::string_view context)
+{
+    VisitState state{maxCount, {}, false};
+    Lock lock;
+    check(H5Lvisit(file, H5_INDEX_NAME, H5_ITER_INC, visitLink, &state), "H5Lvisit", context);
     return state.names;
 }
 
@@ -465,6 +495,45 @@ std::vector<FilterInfo> plistFilters(hid_t dcpl, std::string_view context)
     return filters;
 }
 
+void plistSetEfilePrefix(hid_t dapl, const std::string& prefix, std::string_view context)
+{
+    Lock lock;
+    check(H5Pset_efile_prefix(dapl, prefix.c_str()), "H5Pset_efile_prefix", context);
+}
+
+std::vector<std::string> plistExternalFiles(hid_t dcpl, std::string_view context)
+{
+    Lock lock;
+    const int n = check(H5Pget_external_count(dcpl), "H5Pget_external_count", context);
+    std::vector<std::string> names;
+    for (int i = 0; i < n; ++i) {
+        std::vector<char> name(4096, '\0');
+        off_t offset = 0;
+        hsize_t size = 0;
+        check(H5Pget_external(dcpl, unsigned(i), name.size(), name.data(), &offset, &size), "H5Pget_external", context);
+        name.back() = '\0';
+        names.emplace_back(name.data());
+    }
+    return names;
+}
+
+std::vector<std::string> plistVirtualFiles(hid_t dcpl, std::string_view context)
+{
+    Lock lock;
+    if (check(H5Pget_layout(dcpl), "H5Pget_layout", context) != H5D_VIRTUAL) return {};
+    std::size_t n = 0;
+    check(H5Pget_virtual_count(dcpl, &n), "H5Pget_virtual_count", context);
+    std::vector<std::string> names;
+    for (std::size_t i = 0; i < n; ++i) {
+        const ssize_t length = check(H5Pget_virtual_filename(dcpl, i, nullptr, 0), "H5Pget_virtual_filename", context);
+        std::string name(std::size_t(length) + 1, '\0');
+        check(H5Pget_virtual_filename(dcpl, i, name.data(), name.size()), "H5Pget_virtual_filename", context);
+        name.resize(std::size_t(length));
+        names.push_back(std::move(name));
+    }
+    return names;
+}
+
 bool filterAvailable(H5Z_filter_t id) noexcept
 {
     try {
@@ -524,6 +593,155 @@ void attributeWriteDoubles(hid_t obj, const std::string& name, const std::vector
                       "H5Acreate2", context);
     check(H5Awrite(attr.get(), H5T_NATIVE_DOUBLE, values.data()), "H5Awrite", context);
     attr.close(context);
+}
+
+
+// ---- writing files ----
+
+std::string ioReason(const std::string& hdf5Message)
+{
+    const std::size_t at = hdf5Message.find("errno = ");
+    if (at == std::string::npos) {
+        return {};
+    }
+    const int code = std::atoi(hdf5Message.c_str() + at + 8);
+    return code > 0 ? std::string(std::strerror(code)) : std::string();
+}
+
+void throwWriteError(const fs::path& target, const std::string& what, const std::string& hdf5Message)
+{
+    const std::string reason = ioReason(hdf5Message);
+    throw Error(target.string() + ": cannot write" + (what.empty() ? "" : " " + what) + ": " +
+                (reason.empty() ? hdf5Message : reason));
+}
+
+void OutputFile::create(const fs::path& path, const fs::path& target, bool v110)
+{
+    Lock lock;
+    const Id fapl(checkedWrite(H5Pcreate(H5P_FILE_ACCESS), "H5Pcreate", target, ""));
+    if (v110) {
+        checkedWrite(H5Pset_libver_bounds(fapl.get(), H5F_LIBVER_V110, H5F_LIBVER_V110), "H5Pset_libver_bounds", target, "");
+    }
+    m_id = checkedWrite(H5Fcreate(path.c_str(), H5F_ACC_TRUNC, H5P_DEFAULT, fapl.get()), "H5Fcreate", target, "");
+}
+
+void OutputFile::close(const fs::path& target)
+{
+    Lock lock;
+    const hid_t id = std::exchange(m_id, H5I_INVALID_HID);
+    checkedWrite(H5Fclose(id), "H5Fclose", target, "");
+}
+
+void OutputFile::closeQuietly() noexcept
+{
+    if (m_id < 0) {
+        return;
+    }
+    try {
+        Lock lock;
+        H5Fclose(std::exchange(m_id, H5I_INVALID_HID)); // result unchecked: see the class comment
+        H5Eclear2(H5E_DEFAULT);
+    } catch (...) {
+        m_id = H5I_INVALID_HID;
+    }
+}
+
+WriteRoom::WriteRoom(const fs::path& target, std::uint64_t reserve) : m_reserve(reserve)
+{
+    m_folder = target.parent_path().empty() ? fs::path(".") : target.parent_path();
+    struct rlimit rl {};
+    if (::getrlimit(RLIMIT_FSIZE, &rl) == 0 && rl.rlim_cur != RLIM_INFINITY) {
+        m_fileLimit = static_cast<std::uint64_t>(rl.rlim_cur);
+    }
+}
+
+void WriteRoom::check(hid_t file, std::uint64_t bytes, const fs::path& target, const std::string& what) const
+{
+    hsize_t size = 0;
+    if (file >= 0 && H5Fget_filesize(file, &size) < 0) {
+        H5Eclear2(H5E_DEFAULT);
+        return; // no size, no check: the write itself will report a failure
+    }
+    const std::uint64_t after = static_cast<std::uint64_t>(size) + bytes + m_reserve;
+    const std::string where = target.string() + ": cannot write" + (what.empty() ? "" : " " + what) + ": ";
+    if (after > m_fileLimit) {
+        throw Error(where + std::strerror(EFBIG) + " (the file size limit is " + sizeText(m_fileLimit) + ", the file needs more)");
+    }
+    struct statvfs fsStat {};
+    if (::statvfs(m_folder.c_str(), &fsStat) == 0) {
+        const std::uint64_t free = static_cast<std::uint64_t>(fsStat.f_bavail) * fsStat.f_frsize;
+        if (bytes + m_reserve > free) {
+            throw Error(where + std::strerror(ENOSPC) + " (" + sizeText(free) + " free in " + m_folder.string() + ")");
+        }
+    }
+}
+
+void writeChunk(hid_t file, hid_t dset, const Index3& lo, std::span<const std::byte> bytes, const WriteRoom& room,
+                const fs::path& target, const std::string& what)
+{
+    const hsize_t offset[3] = {static_cast<hsize_t>(lo[2]), static_cast<hsize_t>(lo[1]), static_cast<hsize_t>(lo[0])};
+    Lock lock;
+    room.check(file, bytes.size(), target, what);
+    // Filter mask 0: every filter of the pipeline (shuffle, zstd) was applied, by the caller.
+    checkedWrite(H5Dwrite_chunk(dset, H5P_DEFAULT, 0, offset, bytes.size(), bytes.data()), "H5Dwrite_chunk", target, what);
+}
+
+void attributeWriteInt(hid_t obj, const char* name, long long value, const fs::path& target)
+{
+    Lock lock;
+    Id space(checkedWrite(H5Screate(H5S_SCALAR), "H5Screate", target, name));
+    Id attr(checkedWrite(H5Acreate2(obj, name, H5T_STD_I64LE, space.get(), H5P_DEFAULT, H5P_DEFAULT), "H5Acreate2", target,
+                         name));
+    checkedWrite(H5Awrite(attr.get(), H5T_NATIVE_LLONG, &value), "H5Awrite", target, name);
+}
+
+void attributeWriteString(hid_t obj, const char* name, const std::string& value, const fs::path& target)
+{
+    Lock lock;
+    Id space(checkedWrite(H5Screate(H5S_SCALAR), "H5Screate", target, name));
+    Id type(checkedWrite(H5Tcopy(H5T_C_S1), "H5Tcopy", target, name));
+    checkedWrite(H5Tset_size(type.get(), H5T_VARIABLE), "H5Tset_size", target, name);
+    checkedWrite(H5Tset_cset(type.get(), H5T_CSET_UTF8), "H5Tset_cset", target, name);
+    Id attr(checkedWrite(H5Acreate2(obj, name, type.get(), space.get(), H5P_DEFAULT, H5P_DEFAULT), "H5Acreate2", target,
+                         name));
+    const char* text = value.c_str();
+    checkedWrite(H5Awrite(attr.get(), type.get(), &text), "H5Awrite", target, name);
+}
+
+std::optional<std::string> attributeReadString(hid_t obj, const char* name)
+{
+    if (!attributeExists(obj, name, name)) {
+        return std::nullopt;
+    }
+    Id attr = attributeOpen(obj, name, name);
+    Id type = attributeType(attr.get(), name);
+    if (typeClass(type.get(), name) != H5T_STRING) {
+        return std::nullopt;
+    }
+    Lock lock;
+    if (H5Tis_variable_str(type.get()) > 0) {
+        Id mem(H5Tcopy(H5T_C_S1));
+        if (!mem || H5Tset_size(mem.get(), H5T_VARIABLE) < 0) {
+            return std::nullopt;
+        }
+        H5Tset_cset(mem.get(), H5Tget_cset(type.get())); // a failure leaves ASCII, which still converts
+        char* text = nullptr;
+        if (H5Aread(attr.get(), mem.get(), &text) < 0 || text == nullptr) {
+            H5Eclear2(H5E_DEFAULT);
+            return std::nullopt;
+        }
+        std::string value(text);
+        H5free_memory(text);
+        return value;
+    }
+    const std::size_t size = H5Tget_size(type.get());
+    std::string value(size, '\0');
+    if (size == 0 || H5Aread(attr.get(), type.get(), value.data()) < 0) {
+        H5Eclear2(H5E_DEFAULT);
+        return std::nullopt;
+    }
+    value.resize(std::strlen(value.c_str()));
+    return value;
 }
 
 } // namespace vx::storage::h5

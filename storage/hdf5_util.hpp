@@ -13,8 +13,13 @@
 
 #include <hdf5.h>
 
+#include <cstddef>
 #include <cstdint>
+#include <filesystem>
+#include <limits>
 #include <mutex>
+#include <optional>
+#include <span>
 #include <string>
 #include <string_view>
 #include <utility>
@@ -80,6 +85,9 @@ Id objectOpen(hid_t loc, const std::string& name, std::string_view context);
 H5I_type_t identifierType(hid_t id) noexcept;
 /// Names (with a leading "/") of all datasets below the root, up to maxCount.
 std::vector<std::string> listDatasets(hid_t file, std::size_t maxCount, std::string_view context);
+/// Paths (with a leading "/") of every link below the root, of any kind (groups, datasets,
+/// soft and external links), up to maxCount.
+std::vector<std::string> listLinks(hid_t file, std::size_t maxCount, std::string_view context);
 
 // ---- datasets ----
 Id datasetOpen(hid_t loc, const std::string& name, hid_t dapl, std::string_view context);
@@ -134,6 +142,14 @@ struct FilterInfo {
     std::vector<unsigned> cdValues; ///< client data (deflate: level; zstd: level)
 };
 std::vector<FilterInfo> plistFilters(hid_t dcpl, std::string_view context);
+/// H5Pset_efile_prefix: where relative names of external storage resolve ("${ORIGIN}": the
+/// folder of the file that holds the dataset).
+void plistSetEfilePrefix(hid_t dapl, const std::string& prefix, std::string_view context);
+/// The files of a dataset's external storage, as stored (H5Pget_external); empty: none.
+std::vector<std::string> plistExternalFiles(hid_t dcpl, std::string_view context);
+/// The source files of a virtual dataset's mappings, as stored ("." is the file itself);
+/// empty for any other layout.
+std::vector<std::string> plistVirtualFiles(hid_t dcpl, std::string_view context);
 /// H5Zfilter_avail (may load a plugin from HDF5_PLUGIN_PATH); false when the check fails.
 bool filterAvailable(H5Z_filter_t id) noexcept;
 
@@ -146,5 +162,88 @@ void attributeRead(hid_t attr, hid_t memType, void* buf, std::string_view contex
 /// Creates (replacing an existing one) a 1-D float64 attribute holding values.
 void attributeWriteDoubles(hid_t obj, const std::string& name, const std::vector<double>& values,
                            std::string_view context);
+
+// ---- writing files: checked calls that name the target and say why a write failed ----
+//
+// Messages are "<target>: cannot write[ <what>]: <reason>", the reason taken from the errno
+// HDF5 quotes ("No space left on device") when it quotes one.
+
+/// "File too large" out of HDF5's "... errno = 27, error message = 'File too large' ..."; empty
+/// when the message carries no errno (then the HDF5 text itself is the best explanation).
+std::string ioReason(const std::string& hdf5Message);
+
+/// @throw vx::Error "<target>: cannot write[ what]: <reason>".
+[[noreturn]] void throwWriteError(const std::filesystem::path& target, const std::string& what,
+                                  const std::string& hdf5Message);
+
+/// Checks an HDF5 result with the Lock held; failures become throwWriteError.
+template <class T> T checkedWrite(T result, const char* call, const std::filesystem::path& target, const std::string& what)
+{
+    if (result < 0) {
+        std::string stack = errorStackMessage();
+        if (stack.empty()) {
+            stack = std::string(call) + " failed";
+        }
+        throwWriteError(target, what, stack);
+    }
+    return result;
+}
+
+/// An HDF5 file being written under a temporary name: closed quietly on error paths (the
+/// temporary is being removed anyway, and a failing flush must not add lines to the one-line
+/// error), checked on success.
+class OutputFile {
+public:
+    OutputFile() = default;
+    OutputFile(const OutputFile&) = delete;
+    OutputFile& operator=(const OutputFile&) = delete;
+    ~OutputFile() { closeQuietly(); }
+
+    /// Creates (truncates) path; target names it in messages. v110: the 1.10 file format,
+    /// whose fixed-size chunked datasets get a fixed-array chunk index (O(1) lookups for the
+    /// renderer's direct chunk reads); readers then need HDF5 >= 1.10.
+    void create(const std::filesystem::path& path, const std::filesystem::path& target, bool v110);
+    hid_t get() const noexcept { return m_id; }
+    /// Flushes and closes: write errors (disk full) surface here.
+    void close(const std::filesystem::path& target);
+    void closeQuietly() noexcept;
+
+private:
+    hid_t m_id = H5I_INVALID_HID;
+};
+
+/// Stops a write before the system refuses it (the file-size limit, a full disk), keeping room
+/// for what HDF5 still writes when it closes the file.
+///
+/// Why not let the write fail: HDF5 before 1.14.1 frees a file whose H5Fclose fails to flush
+/// but keeps its id (HDFGroup/hdf5#2291), and a write error from the system leaves dirty
+/// metadata no API can discard, so the close fails too. Checked before every write, the
+/// failure is ours and the close still succeeds. Free space is checked best effort: another
+/// writer may take it meanwhile.
+class WriteRoom {
+public:
+    /// reserve: bytes kept free beyond each write (chunk index, object headers, attributes).
+    WriteRoom(const std::filesystem::path& target, std::uint64_t reserve);
+    /// With the Lock held, before `bytes` more go to the disk for file (file < 0: before it
+    /// exists). @throw vx::Error "<target>: cannot write[ what]: File too large|No space ...".
+    void check(hid_t file, std::uint64_t bytes, const std::filesystem::path& target, const std::string& what) const;
+
+private:
+    std::filesystem::path m_folder;
+    std::uint64_t m_fileLimit = std::numeric_limits<std::uint64_t>::max();
+    std::uint64_t m_reserve;
+};
+
+/// H5Dwrite_chunk of chunk bytes at voxel lo (x, y, z) with every filter applied (mask 0),
+/// after room.check.
+void writeChunk(hid_t file, hid_t dset, const Index3& lo, std::span<const std::byte> bytes, const WriteRoom& room,
+                const std::filesystem::path& target, const std::string& what);
+/// A scalar int64 attribute.
+void attributeWriteInt(hid_t obj, const char* name, long long value, const std::filesystem::path& target);
+/// A variable-length UTF-8 string attribute (h5py reads it as str).
+void attributeWriteString(hid_t obj, const char* name, const std::string& value, const std::filesystem::path& target);
+/// A string attribute of either kind (fixed or variable length); nullopt when absent or not a
+/// string. @throw vx::Error when HDF5 fails on an attribute that exists.
+std::optional<std::string> attributeReadString(hid_t obj, const char* name);
 
 } // namespace vx::storage::h5

@@ -1,24 +1,25 @@
 /// @file storage/posix_file.hpp
-/// @brief The POSIX file pieces the raw, NRRD and NPY back-ends share: a move-only
-///        descriptor and checked positional reads and writes. Host compilers only.
+/// @brief The POSIX file pieces storage/ shares (and stages/ for images it reads): a move-only
+///        descriptor, the one way input files are opened, checked positional reads and
+///        writes, and the one read-only file mapping. Host compilers only.
 ///
 /// Error tier: short reads of what the header promised are the input's fault (InputError,
 /// "truncated?"); failing system calls are vx::Error. pread/pwrite need no lock, so readers
 /// that use them are thread-safe.
 #pragma once
 
-#include <sys/mman.h>
-#include <sys/stat.h>
 #include <unistd.h>
 
-#include <atomic>
-#include <span>
-
 #include <cerrno>
+#include <cstddef>
 #include <cstdint>
 #include <cstring>
+#include <filesystem>
+#include <span>
+#include <streambuf>
 #include <string>
 #include <utility>
+#include <vector>
 
 #include "pipeline/error.hpp"
 
@@ -101,32 +102,69 @@ inline void pwriteAll(int fd, const void* src, std::size_t n, std::int64_t offse
     }
 }
 
+/// An input file open for reading, and its size when it was opened.
+struct InputFile {
+    Fd fd;
+    std::int64_t size = 0;
+};
+
+/// The one way voxstream opens a file it reads: without blocking (O_NONBLOCK: open() of a FIFO
+/// waits for a writer, forever), then only a regular file is accepted (a FIFO, device or
+/// socket would block or never end on read). `suffix` ends each message (who named the file).
+/// @throw vx::InputError "<path>: no such file", "is a folder, not a regular file", "not a
+///        regular file (a FIFO)", "cannot open (...)"; vx::Error when fstat fails.
+InputFile openInput(const std::filesystem::path& path, const std::string& suffix = {});
+
+/// The whole of a small input file (opened with openInput). @throw vx::InputError naming it,
+/// with tooLarge ("larger than 1 MiB, not a raw sidecar") when it holds more than maxBytes.
+std::string readSmallFile(const std::filesystem::path& path, std::size_t maxBytes, const std::string& tooLarge);
+
+/// An istream's buffer over a descriptor, from its first byte (parsers that read a header as
+/// a stream). Read errors end the stream; tellg() works, other seeks do not.
+class FdStreamBuf : public std::streambuf {
+public:
+    explicit FdStreamBuf(int fd) : m_fd(fd), m_buffer(64u << 10) {}
+
+protected:
+    int_type underflow() override;
+    pos_type seekoff(off_type off, std::ios_base::seekdir dir, std::ios_base::openmode which) override;
+
+private:
+    int m_fd;
+    std::int64_t m_pos = 0; ///< file offset of the byte after the buffer's contents
+    std::vector<char> m_buffer;
+};
+
 /// A whole file mapped read-only (move-only). Reading a mapped range costs page-table updates
-/// instead of a copy out of the page cache (pread): an 800 KB zstd chunk took 0.10-0.12 ms to
-/// pread on this machine and 0.007 ms to fault in mapped. The file must not shrink while it is
-/// mapped (see populate()).
+/// instead of a copy out of the page cache (pread), which matters for chunk-sized reads.
+///
+/// A file may shrink while it is mapped (another program truncates or rewrites it): touching
+/// a page past its new end raises SIGBUS, which would kill the process. Every MappedFile is
+/// registered with one SIGBUS handler (installed with the first mapping; it passes faults
+/// outside our mappings on to the handler before it, or to the default action): a fault inside
+/// a mapping maps a page of zeros over the lost page, so the read completes, and marks the
+/// mapping lost. Readers check intact() after they used the bytes and report the file as
+/// truncated instead of using them. mmap is not on POSIX's list of async-signal-safe calls,
+/// but on Linux it is a plain system call that takes no user-space lock.
 class MappedFile {
 public:
     MappedFile() noexcept = default;
-    /// Maps fd's file; an empty mapping (false) when it cannot be mapped (empty file, no address space).
-    explicit MappedFile(int fd) noexcept
-    {
-        struct stat st {};
-        if (::fstat(fd, &st) != 0 || st.st_size <= 0) return;
-        void* p = ::mmap(nullptr, std::size_t(st.st_size), PROT_READ, MAP_SHARED, fd, 0);
-        if (p == MAP_FAILED) return;
-        m_base = static_cast<const std::byte*>(p);
-        m_size = std::size_t(st.st_size);
-    }
+    /// Maps fd's file; an empty mapping (false) when it cannot be mapped (empty file, no address
+    /// space, more live mappings than the SIGBUS handler tracks): read with pread then.
+    explicit MappedFile(int fd) noexcept;
     MappedFile(const MappedFile&) = delete;
     MappedFile& operator=(const MappedFile&) = delete;
-    MappedFile(MappedFile&& o) noexcept : m_base(std::exchange(o.m_base, nullptr)), m_size(std::exchange(o.m_size, 0)) {}
+    MappedFile(MappedFile&& o) noexcept
+        : m_base(std::exchange(o.m_base, nullptr)), m_size(std::exchange(o.m_size, 0)), m_slot(std::exchange(o.m_slot, -1))
+    {
+    }
     MappedFile& operator=(MappedFile&& o) noexcept
     {
         if (this != &o) {
             unmap();
             m_base = std::exchange(o.m_base, nullptr);
             m_size = std::exchange(o.m_size, 0);
+            m_slot = std::exchange(o.m_slot, -1);
         }
         return *this;
     }
@@ -136,40 +174,21 @@ public:
     std::size_t size() const noexcept { return m_size; }
     /// Bytes [offset, offset + n) of the file; the caller checked them against size().
     std::span<const std::byte> bytes(std::uint64_t offset, std::size_t n) const noexcept { return {m_base + offset, n}; }
+    /// False once a read touched a page the file no longer holds (see the class comment):
+    /// bytes read from the mapping since may be zeros instead of the file's.
+    bool intact() const noexcept;
 
     /// Maps the pages of `range` (a bytes() span) now, so that whoever reads them next does
     /// not take the page faults. false: the file no longer holds them (it shrank since it was
-    /// mapped), where the kernel can tell (MADV_POPULATE_READ, Linux 5.14 on; before it the
-    /// pages are touched, and a missing one raises SIGBUS).
-    bool populate(std::span<const std::byte> range) const noexcept
-    {
-        if (range.empty()) return true;
-        const std::uintptr_t page = std::uintptr_t(::sysconf(_SC_PAGESIZE));
-        const std::uintptr_t first = std::uintptr_t(range.data()) & ~(page - 1);
-        const std::uintptr_t end = std::uintptr_t(range.data() + range.size());
-#ifdef MADV_POPULATE_READ
-        static std::atomic<bool> unsupported{false};
-        if (!unsupported.load(std::memory_order_relaxed)) {
-            if (::madvise(reinterpret_cast<void*>(first), end - first, MADV_POPULATE_READ) == 0) return true;
-            if (errno == EFAULT || errno == ENOMEM) return false;
-            unsupported.store(true, std::memory_order_relaxed); // (EINVAL: an older kernel)
-        }
-#endif
-        for (std::uintptr_t p = std::uintptr_t(range.data()); p < end; p = (p & ~(page - 1)) + page)
-            (void)*reinterpret_cast<const volatile std::byte*>(p);
-        return true;
-    }
+    /// mapped).
+    bool populate(std::span<const std::byte> range) const noexcept;
 
 private:
-    void unmap() noexcept
-    {
-        if (m_base) ::munmap(const_cast<std::byte*>(m_base), m_size);
-        m_base = nullptr;
-        m_size = 0;
-    }
+    void unmap() noexcept;
 
     const std::byte* m_base = nullptr;
     std::size_t m_size = 0;
+    int m_slot = -1; ///< the SIGBUS handler's entry for this mapping
 };
 
 } // namespace vx::storage::posix

@@ -247,7 +247,7 @@ std::vector<float> statsToFloat(std::span<const double> values, const std::strin
 
 } // namespace store_checks
 
-std::unique_ptr<OpenedStore> openStore(const std::string& path)
+std::unique_ptr<OpenedStore> openStore(const std::string& path, const OpenOptions& options)
 {
     auto store = std::make_unique<OpenedStore>();
     store->path = path;
@@ -265,7 +265,7 @@ std::unique_ptr<OpenedStore> openStore(const std::string& path)
     }
     for (int k = 0; k < levels; ++k) {
         const std::string name = path + ":/levels/" + std::to_string(k);
-        auto level = openVolume(name);
+        auto level = openVolume(name, options);
         const VolumeInfo& info = level->info();
         const Index3 grid = store_checks::checkLevel(name, k, info.dims, info.chunk,
                                                      k > 0 ? &store->geometry.back().dims : nullptr, store->chunk);

@@ -54,8 +54,9 @@ std::vector<float> statsToFloat(std::span<const double> values, const std::strin
 
 } // namespace store_checks
 
+/// options apply to every level (dims and dtype must be unset: a store describes itself).
 /// @throw vx::InputError when path is not a brick store or its metadata is inconsistent
 ///        (level shapes, chunk sizes, stats shapes), naming the file and object.
-std::unique_ptr<OpenedStore> openStore(const std::string& path);
+std::unique_ptr<OpenedStore> openStore(const std::string& path, const OpenOptions& options = {});
 
 } // namespace vx::storage

@@ -44,7 +44,8 @@ struct VolumeInfo {
     std::string name;                                   ///< what the user named: "f.h5:/density"
     std::string readPath;                               ///< how read() gets voxels, for info/notes
     /// Every file the volume reads besides the one named (a raw file behind its sidecar, the
-    /// sidecar beside a raw file, a detached NRRD data file): outputs must not overwrite them.
+    /// sidecar beside a raw file, a detached NRRD data file, HDF5 external storage): outputs
+    /// must not overwrite them.
     std::vector<std::string> files;
 
     std::int64_t voxelCount() const noexcept { return dims[0] * dims[1] * dims[2]; }
@@ -129,16 +130,32 @@ public:
 };
 
 
-/// How to interpret a raw file that has no JSON sidecar.
+/// How chunks of an HDF5 dataset whose chunk index voxstream reads itself are read (the
+/// paths give the same values; benchmarks and tests compare them).
+enum class ChunkReads : std::uint8_t {
+    Mapped, ///< from the file mapped read-only, no HDF5 call (the default)
+    Pread,  ///< one pread per chunk, no HDF5 call
+    Locked, ///< H5Dread_chunk under the HDF5 lock, as for indexes voxstream does not read
+};
+
+/// How to open an input.
 struct OpenOptions {
+    /// A raw file that has no JSON sidecar: its dims and dtype.
     std::optional<Index3> dims;
     std::optional<DType> dtype;
+    /// Files an input refers to (a sidecar's "file", an NRRD "data file", HDF5 external
+    /// storage) must lie inside the input's own folder once symlinks are resolved, unless this
+    /// is set (`--allow-external-files`): a file the user did not name is read only from
+    /// beside the one they did.
+    bool allowExternalFiles = false;
+    ChunkReads chunkReads = ChunkReads::Mapped;
 };
 
 /// Opens "file.h5:/path/to/dataset", "file.json" (a raw sidecar), or a raw file (with
 /// "file.json"/"file.raw.json" beside it, or OpenOptions dims+dtype).
 /// Validates before trusting: 3-D numeric dataset, sizes that fit in memory arithmetic,
-/// raw file size == product(dims) * dtype size.
+/// raw file size == product(dims) * dtype size, regular files only (a FIFO is refused, not
+/// waited on), referenced files inside the input's folder (OpenOptions::allowExternalFiles).
 /// @throw vx::InputError with a one-line message naming the input.
 std::unique_ptr<VolumeSource> openVolume(std::string_view spec, const OpenOptions& options = {});
 
@@ -148,8 +165,8 @@ std::unique_ptr<VolumeSource> openVolume(std::string_view spec, const OpenOption
 std::pair<double, double> valueRange(const VolumeSource& source, std::size_t maxSlabBytes = 64u << 20);
 
 /// Writes a volume slab by slab (memory does not grow with its size).
-/// Output appears at its name only after commit(): written under a temporary name in the
-/// same folder and renamed, so a failure leaves nothing behind.
+/// Output appears at its name only after commit(): written as pipeline::AtomicFile temporaries
+/// and renamed, so a failure or a signal leaves nothing behind.
 class VolumeWriter {
 public:
     virtual ~VolumeWriter() = default;
@@ -164,10 +181,19 @@ public:
     virtual void commit() = 0;
 };
 
-/// "file.h5:/name" -> chunked HDF5 dataset (chunk min(64, dim) per axis);
+/// How createVolume treats an HDF5 file that exists.
+enum class ExistingFile : std::uint8_t {
+    Refuse,  ///< unless it holds nothing but the dataset being written (a run done again)
+    Replace, ///< the whole file is replaced (`make --overwrite`), whatever else it held
+};
+
+/// "file.h5:/name" -> chunked HDF5 dataset (chunk min(64, dim) per axis), in a new file that
+/// replaces file.h5 when committed (HDF5 files hold other objects: see ExistingFile);
 /// anything else -> raw little-endian file plus "<file>.json" sidecar.
 /// info.dims, dtype, spacing, origin and valueRange are written.
-/// @throw vx::InputError for an unusable target (bad spec, unwritable folder).
-std::unique_ptr<VolumeWriter> createVolume(std::string_view spec, const VolumeInfo& info);
+/// @throw vx::InputError for an unusable target (bad spec, unwritable folder, an existing
+///        HDF5 file with other objects under ExistingFile::Refuse).
+std::unique_ptr<VolumeWriter> createVolume(std::string_view spec, const VolumeInfo& info,
+                                           ExistingFile existing = ExistingFile::Refuse);
 
 } // namespace vx::storage

@@ -1,6 +1,6 @@
 /// @file storage/volume_detail.hpp
 /// @brief Internal to storage/: the HDF5, raw, NRRD and .npy back-ends behind openVolume/createVolume,
-///        and the temporary-file helpers both writers share. Host compilers only.
+///        and the checks they share. Host compilers only.
 #pragma once
 
 #include <bit>
@@ -21,14 +21,15 @@ namespace vx::storage::detail {
 
 /// @throw vx::InputError naming file or file:dataset (see openVolume).
 std::unique_ptr<VolumeSource> openHdf5Volume(const std::string& file, const std::string& dataset,
-                                             const std::string& name);
+                                             const std::string& name, const OpenOptions& options);
 /// path is a raw file or a ".json" sidecar.
 std::unique_ptr<VolumeSource> openRawVolume(const std::string& path, const OpenOptions& options,
                                             const std::string& name);
 /// path is a NRRD file: attached header (.nrrd) or detached (.nhdr naming its data file);
 /// raw or gzip encoding. @throw vx::InputError naming the header or data file.
-std::unique_ptr<VolumeSource> openNrrdVolume(const std::string& path, const std::string& name);
-/// path is a NumPy .npy file holding a C-order 3-D array of shape (z, y, x), memory-mapped.
+std::unique_ptr<VolumeSource> openNrrdVolume(const std::string& path, const std::string& name,
+                                             const OpenOptions& options);
+/// path is a NumPy .npy file holding a C-order 3-D array of shape (z, y, x), read with pread.
 /// @throw vx::InputError naming the file.
 std::unique_ptr<VolumeSource> openNpyVolume(const std::string& path, const std::string& name);
 
@@ -46,7 +47,8 @@ struct NrrdHeader {
     Vec3d origin{0.0, 0.0, 0.0};
     std::int64_t byteSkip = 0;
     std::int64_t lineSkip = 0;
-    std::optional<std::filesystem::path> dataFile; ///< detached data; resolved against the header's folder
+    std::optional<std::filesystem::path> dataName; ///< detached data: "data file" as written
+    std::optional<std::filesystem::path> dataFile; ///< dataName resolved against the header's folder (see referencedFile)
     std::int64_t headerEnd = -1;                   ///< attached data: first byte after the blank line
 };
 /// Parses the header at the start of `in`; path names it in messages and anchors a relative
@@ -57,8 +59,9 @@ NrrdHeader parseNrrdHeader(std::istream& in, const std::filesystem::path& path, 
 
 /// A raw volume's JSON sidecar as read (storage/volume_raw.cpp).
 struct RawSidecar {
-    std::filesystem::path path; ///< the sidecar itself
-    std::filesystem::path rawFile;
+    std::filesystem::path path;    ///< the sidecar itself
+    std::filesystem::path rawName; ///< "file" as written
+    std::filesystem::path rawFile; ///< rawName resolved against the sidecar's folder (see referencedFile)
     std::optional<Index3> dims;
     std::optional<DType> dtype;
     Vec3d spacing{1.0, 1.0, 1.0};
@@ -78,18 +81,19 @@ bool looksLikeHdf5(const std::string& path) noexcept;
 [[noreturn]] void throwMissingDatasetPath(const std::string& file);
 
 std::unique_ptr<VolumeWriter> createHdf5Volume(const std::string& file, const std::string& dataset,
-                                               const VolumeInfo& info);
+                                               const VolumeInfo& info, ExistingFile existing);
 std::unique_ptr<VolumeWriter> createRawVolume(const std::string& path, const VolumeInfo& info);
 
 /// The contract of VolumeSource::read(): the box lies inside dims and dst holds it exactly
 /// (VX_CHECK, these guard memory). Returns false for an empty box (nothing to read).
 bool checkReadBox(const VolumeInfo& info, const Index3& lo, const Index3& count, std::span<float> dst);
 
-/// Checks that target's folder exists and is writable.
-/// @throw vx::InputError naming the folder.
-void checkWritableFolder(const std::filesystem::path& target);
-/// "<dir>/.<name>.tmp-<pid>": same folder, so rename() is atomic.
-std::filesystem::path temporaryPath(const std::filesystem::path& target);
+/// A file that `input` (a sidecar, a detached NRRD header, an HDF5 file with external storage)
+/// refers to, `named` as written there: relative names resolve against input's folder. Unless
+/// allowExternal, the file must lie inside that folder once symlinks are resolved.
+/// @throw vx::InputError "<input>: refers to <file>, outside its folder ...".
+std::filesystem::path referencedFile(const std::filesystem::path& input, const std::filesystem::path& named,
+                                     bool allowExternal);
 /// Validates a writer's VolumeInfo (dims, spacing, origin, value range).
 /// @throw vx::InputError naming what.
 void checkWriterInfo(const VolumeInfo& info, const std::string& what);

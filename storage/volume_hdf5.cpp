@@ -1,5 +1,6 @@
-// HDF5 back-end: a 3-D numeric dataset read through hyperslabs (HDF5 converts to float32),
-// and a chunked dataset written slab by slab under a temporary name.
+// HDF5 back-end: a 3-D numeric dataset read through hyperslabs (HDF5 converts to float32) or,
+// for filters voxstream decodes, chunk by chunk (its own chunk index, the chunk cache), and a
+// chunked dataset written slab by slab into a new file under a temporary name.
 #include <fcntl.h>
 #include <unistd.h>
 
@@ -16,6 +17,7 @@
 
 #include <tbb/parallel_for.h>
 
+#include "pipeline/atomic_file.hpp"
 #include "pipeline/error.hpp"
 #include "pipeline/trace.hpp"
 #include "storage/chunk_cache.hpp"
@@ -36,12 +38,6 @@ constexpr H5Z_filter_t kZstdFilterId = 32015; // registered id of the zstd HDF5 
 constexpr std::size_t kReadCacheBytes = 64u << 20;
 constexpr std::size_t kWriteCacheMaxBytes = 256u << 20;
 constexpr std::uint64_t kMaxChunkBytes = 256u << 20; ///< largest chunk read (see readLayout)
-/// Set (to anything but "0") to read every chunk through H5Dread_chunk under the HDF5 lock,
-/// as for datasets whose chunk index voxstream does not read itself (tests compare the two).
-constexpr const char* kLockedChunkReadsEnv = "VOXSTREAM_H5_LOCKED_CHUNK_READS";
-/// Set to "0" to pread chunks from the index voxstream reads instead of mapping the file
-/// (benchmarks compare the two).
-constexpr const char* kMappedChunkReadsEnv = "VOXSTREAM_H5_MAPPED_CHUNKS";
 
 /// Stored bytes beyond what a chunk decodes to, plus compressors' worst-case growth (zstd and
 /// deflate add well under 1%, and HDF5 stores a chunk its filters expanded unfiltered), mean
@@ -202,7 +198,8 @@ std::optional<std::vector<double>> readDoubles(hid_t obj, const std::string& att
 
 class Hdf5VolumeSource final : public VolumeSource {
 public:
-    Hdf5VolumeSource(const std::string& file, const std::string& dataset, const std::string& name);
+    Hdf5VolumeSource(const std::string& file, const std::string& dataset, const std::string& name,
+                     const OpenOptions& options);
 
     const VolumeInfo& info() const noexcept override { return m_info; }
     void read(const Index3& lo, const Index3& count, std::span<float> dst) const override;
@@ -238,11 +235,15 @@ private:
     void readShapeAndType();
     void readLayout();
     void readAttributes();
+    /// Files the dataset's storage lies in besides this one (external storage, a virtual
+    /// dataset's sources): checked before HDF5 opens any (OpenOptions::allowExternalFiles).
+    void checkOtherFiles(const std::string& file);
     /// Builds m_chunkTable from the file's own chunk index when it is one voxstream reads
     /// (h5::readChunkTable); otherwise leaves it empty: chunks then go through H5Dread_chunk.
-    void readChunkIndex(const std::string& file);
+    void readChunkIndex();
 
     VolumeInfo m_info;
+    OpenOptions m_options;
     std::string m_dataset;
     std::string m_missingFilter; ///< a filter HDF5 cannot apply here; reads will fail
     h5::Id m_file;
@@ -251,7 +252,8 @@ private:
     bool m_fastPath = false;
     /// Set: chunk linear index -> place in the file, read from m_map (else with pread on m_fd), no HDF5 call.
     std::vector<h5::ChunkLocation> m_chunkTable;
-    posix::Fd m_fd;
+    posix::Fd m_fd; ///< from openFile; kept when the chunk table reads through it
+    bool m_keepFd = false;
     posix::MappedFile m_map;
     bool m_nativeOrder = true; ///< stored little-endian (or one byte): chunk bytes convert as they are
     std::size_t m_cacheBytes = std::size_t(256) << 20;
@@ -261,13 +263,15 @@ private:
     mutable std::atomic<std::uint64_t> m_bytesRead{0}, m_bytesDecoded{0};
 };
 
-Hdf5VolumeSource::Hdf5VolumeSource(const std::string& file, const std::string& dataset, const std::string& name)
-    : m_dataset(dataset)
+Hdf5VolumeSource::Hdf5VolumeSource(const std::string& file, const std::string& dataset, const std::string& name,
+                                   const OpenOptions& options)
+    : m_options(options), m_dataset(dataset)
 {
     m_info.name = name;
     openFile(file);
     checkPath(dataset);
     m_dset = h5::datasetOpen(m_file.get(), dataset, H5P_DEFAULT, name);
+    checkOtherFiles(file);
     readShapeAndType();
     readLayout();
     readAttributes();
@@ -284,18 +288,51 @@ Hdf5VolumeSource::Hdf5VolumeSource(const std::string& file, const std::string& d
         m_dset = h5::datasetOpen(m_file.get(), dataset, dapl.get(), name);
     }
     if (m_fastPath) {
-        readChunkIndex(file);
+        readChunkIndex();
+    }
+    if (!m_keepFd) m_fd.closeNothrow();
+}
+
+void Hdf5VolumeSource::checkOtherFiles(const std::string& file)
+{
+    const std::string& name = m_info.name;
+    h5::Id dcpl = h5::datasetCreatePlist(m_dset.get(), name);
+    const std::vector<std::string> externalFiles = h5::plistExternalFiles(dcpl.get(), name);
+    const std::vector<std::string> virtualFiles = h5::plistVirtualFiles(dcpl.get(), name);
+    // A virtual dataset's sources are looked up along a search path (HDF5_VDS_PREFIX, the
+    // file's folder, the working directory), so where one would be read from is not known here.
+    if (!virtualFiles.empty() && !m_options.allowExternalFiles) {
+        throw InputError(name + ": a virtual dataset, which reads other files (" + printableText(virtualFiles.front()) +
+                         (virtualFiles.size() > 1 ? ", ..." : "") + "); pass --allow-external-files to read it");
+    }
+    // External storage: HDF5_EXTFILE_PREFIX, when set, overrides the prefix set at open.
+    std::string prefix = "${ORIGIN}";
+    if (const char* env = std::getenv("HDF5_EXTFILE_PREFIX"); env && *env) prefix = env;
+    const fs::path folder = fs::path(file).has_parent_path() ? fs::path(file).parent_path() : fs::path(".");
+    if (prefix.rfind("${ORIGIN}", 0) == 0) prefix = folder.string() + prefix.substr(9);
+    for (const std::string& external : externalFiles) {
+        const fs::path named(external);
+        const fs::path where = named.is_absolute() ? named : fs::absolute(fs::path(prefix) / named);
+        const fs::path path = referencedFile(file, where, m_options.allowExternalFiles);
+        posix::openInput(path, " (external storage of " + name + ")"); // a FIFO would block HDF5's read forever
+        m_info.files.push_back(path.string());
+    }
+    if (!externalFiles.empty() && std::getenv("HDF5_EXTFILE_PREFIX") == nullptr) {
+        // Relative names resolve against this file's folder, as checked above (HDF5's default
+        // is the working directory). Only here: HDF5 refuses a second open of a dataset under
+        // another prefix, so datasets without external storage keep the default.
+        dcpl = h5::Id();
+        m_dset.close(name);
+        h5::Id dapl = h5::plistCreate(H5P_DATASET_ACCESS, name);
+        h5::plistSetEfilePrefix(dapl.get(), "${ORIGIN}", name);
+        m_dset = h5::datasetOpen(m_file.get(), m_dataset, dapl.get(), name);
     }
 }
 
-void Hdf5VolumeSource::readChunkIndex(const std::string& file)
+void Hdf5VolumeSource::readChunkIndex()
 {
-    if (const char* v = std::getenv(kLockedChunkReadsEnv); v && *v && std::string_view(v) != "0") {
+    if (m_options.chunkReads == ChunkReads::Locked || m_fd.get() < 0) {
         return;
-    }
-    posix::Fd fd(::open(file.c_str(), O_RDONLY | O_CLOEXEC));
-    if (fd.get() < 0) {
-        return; // HDF5 opened it, so this is rare (descriptors exhausted); H5Dread_chunk still works
     }
     const Index3& C = *m_info.chunk;
     const Index3& d = m_info.dims;
@@ -307,14 +344,14 @@ void Hdf5VolumeSource::readChunkIndex(const std::string& file)
     expect.maxStoredBytes = maxStoredBytes(std::size_t(C[0] * C[1] * C[2]) * expect.elementSize);
     // Quietly: whatever readChunkTable does not take, H5Dread_chunk reads correctly (and
     // reports a corrupt index as it always did).
-    std::optional<h5::ChunkTable> table = h5::readChunkTable(m_dset.get(), fd.get(), expect);
+    std::optional<h5::ChunkTable> table = h5::readChunkTable(m_dset.get(), m_fd.get(), expect);
     if (!table) {
         return;
     }
     m_chunkTable = std::move(table->chunks);
-    m_fd = std::move(fd);
+    m_keepFd = true;
     m_info.readPath = "chunks decoded by voxstream, read without the HDF5 lock";
-    if (const char* v = std::getenv(kMappedChunkReadsEnv); v && std::string_view(v) == "0") return;
+    if (m_options.chunkReads == ChunkReads::Pread) return;
     posix::MappedFile map(m_fd.get());
     // (the table holds no address past the end of the file; checked again against the mapping)
     const bool covered = std::all_of(m_chunkTable.begin(), m_chunkTable.end(), [&](const h5::ChunkLocation& at) {
@@ -328,16 +365,9 @@ void Hdf5VolumeSource::readChunkIndex(const std::string& file)
 
 void Hdf5VolumeSource::openFile(const std::string& file)
 {
-    std::error_code ec;
-    if (!fs::exists(file, ec)) {
-        throw InputError(file + ": no such file");
-    }
-    if (fs::is_directory(file, ec)) {
-        throw InputError(file + ": is a folder, not an HDF5 file");
-    }
-    if (::access(file.c_str(), R_OK) != 0) {
-        throw InputError(file + ": cannot read (" + std::strerror(errno) + ")");
-    }
+    // Opened here first, as every input is (a FIFO would block HDF5's open forever); the
+    // descriptor then serves the chunk table's reads.
+    m_fd = posix::openInput(file).fd;
     bool isHdf5 = false;
     try {
         isHdf5 = h5::fileIsHdf5(file);
@@ -573,6 +603,8 @@ void Hdf5VolumeSource::loadChunk(const Index3& ci, std::uint64_t key, ChunkCache
     std::span<const std::byte> storedBytes;  // raw, or the chunk's bytes in the mapped file
     std::uint32_t mask = 0;
     bool stored = false;
+    bool mapped = false; // storedBytes lie in m_map: the file may shrink under them (MappedFile)
+    static constexpr const char* kShrank = "the file no longer holds it (truncated while open?)";
     const auto where = [&] {
         return m_info.name + ": chunk at (" + std::to_string(ci[0] * C[0]) + ", " + std::to_string(ci[1] * C[1]) + ", " +
                std::to_string(ci[2] * C[2]) + ")";
@@ -585,8 +617,9 @@ void Hdf5VolumeSource::loadChunk(const Index3& ci, std::uint64_t key, ChunkCache
         stored = at.size != 0;
         if (stored && m_map) {
             storedBytes = m_map.bytes(at.address, at.size);
+            mapped = true;
             // Its pages mapped here, so that the decode span times decoding alone.
-            if (!m_map.populate(storedBytes)) throw InputError(where() + ": the file no longer holds it (truncated while open?)");
+            if (!m_map.populate(storedBytes)) throw InputError(where() + ": " + kShrank);
         } else if (stored) {
             raw.resize(at.size); // reused buffer: grows only the first times
             posix::preadAll(m_fd.get(), raw.data(), at.size, std::int64_t(at.address), where());
@@ -629,8 +662,10 @@ void Hdf5VolumeSource::loadChunk(const Index3& ci, std::uint64_t key, ChunkCache
                 decodeChunk(storedBytes, m_pipeline, mask, elem, bytes, std::span<std::byte>(decoded.data(), bytes));
             }
         } catch (const InputError& e) {
+            if (mapped && !m_map.intact()) throw InputError(where() + ": " + kShrank); // decoded zeros, not the file
             throw InputError(where() + ": " + e.what());
         }
+        if (mapped && !m_map.intact()) throw InputError(where() + ": " + kShrank);
     }
     m_bytesDecoded.fetch_add(bytes, std::memory_order_relaxed);
     // While the chunk is still in this core's cache (a check of each read box afterwards was
@@ -797,7 +832,7 @@ void Hdf5VolumeSource::readChunked(const Index3& lo, const Index3& count, float*
 
 class Hdf5VolumeWriter final : public VolumeWriter {
 public:
-    Hdf5VolumeWriter(const std::string& file, const std::string& dataset, const VolumeInfo& info);
+    Hdf5VolumeWriter(const std::string& file, const std::string& dataset, const VolumeInfo& info, ExistingFile existing);
     ~Hdf5VolumeWriter() override;
 
     void writeSlab(std::int64_t z0, std::int64_t nz, std::span<const float> values) override;
@@ -808,67 +843,98 @@ private:
     VolumeInfo m_info;
     std::string m_name;
     fs::path m_target;
-    fs::path m_temp;
-    h5::Id m_file;
+    // Declared before the HDF5 objects, so destroyed after them: the dataset closes, then the
+    // file, then the temporary is removed.
+    std::unique_ptr<pipeline::AtomicFile> m_temp;
+    h5::OutputFile m_file;
     h5::Id m_dset;
-    std::mutex m_mutex; ///< guards m_written and m_committed
+    std::unique_ptr<h5::WriteRoom> m_room;
+    std::uint64_t m_bytesWritten = 0; ///< given to H5Dwrite so far (HDF5 may hold some in its cache)
+    std::mutex m_mutex;               ///< guards m_written, m_writtenCount, m_bytesWritten and m_committed
     std::vector<std::uint8_t> m_written;
     std::int64_t m_writtenCount = 0;
     bool m_committed = false;
 };
 
-Hdf5VolumeWriter::Hdf5VolumeWriter(const std::string& file, const std::string& dataset, const VolumeInfo& info)
-    : m_info(info), m_name(file + ":" + dataset), m_target(file), m_temp(temporaryPath(file))
+/// Refuses to replace an existing file that holds more than `dataset` (and the groups above
+/// it), unless told to: an HDF5 file is a container, and the user named one of its datasets.
+void checkExistingFile(const std::string& file, const std::string& dataset, ExistingFile existing)
 {
-    checkWritableFolder(m_target);
-    m_file = h5::fileCreateTruncate(m_temp.string());
-    try {
-        const Index3& d = m_info.dims;
-        const std::vector<hsize_t> dims{static_cast<hsize_t>(d[2]), static_cast<hsize_t>(d[1]),
-                                        static_cast<hsize_t>(d[0])};
-        std::vector<hsize_t> chunk(3);
-        for (std::size_t a = 0; a < 3; ++a) {
-            chunk[a] = std::min<hsize_t>(64, dims[a]);
-        }
-        m_info.chunk = Index3{static_cast<std::int64_t>(chunk[2]), static_cast<std::int64_t>(chunk[1]),
-                              static_cast<std::int64_t>(chunk[0])};
-        m_info.filters.clear();
-
-        h5::Id space = h5::spaceCreateSimple(dims, m_name);
-        h5::Id lcpl = h5::plistCreate(H5P_LINK_CREATE, m_name);
-        h5::plistSetCreateIntermediateGroup(lcpl.get(), true, m_name);
-        h5::Id dcpl = h5::plistCreate(H5P_DATASET_CREATE, m_name);
-        h5::plistSetChunk(dcpl.get(), chunk, m_name);
-        // Slabs rarely align with chunk layers: a cache holding one whole layer of chunks keeps
-        // partly written chunks in memory until complete (w0 = 1 evicts complete ones first).
-        const std::size_t chunkBytes =
-            static_cast<std::size_t>(chunk[0] * chunk[1] * chunk[2]) * dtypeSize(m_info.dtype);
-        const std::size_t layerChunks =
-            static_cast<std::size_t>(((dims[1] + chunk[1] - 1) / chunk[1]) * ((dims[2] + chunk[2] - 1) / chunk[2]));
-        const std::size_t cacheBytes = std::clamp<std::size_t>((layerChunks + 1) * chunkBytes, 1u << 20,
-                                                               std::max(kWriteCacheMaxBytes, chunkBytes));
-        h5::Id dapl = h5::plistCreate(H5P_DATASET_ACCESS, m_name);
-        h5::plistSetChunkCache(dapl.get(), chunkCacheSlots(cacheBytes, chunkBytes), cacheBytes, 1.0, m_name);
-        m_dset = h5::datasetCreate(m_file.get(), dataset, h5::fileType(m_info.dtype), space.get(), lcpl.get(), dcpl.get(),
-                                   dapl.get(), m_name);
-        m_written.assign(static_cast<std::size_t>(d[2]), 0);
-    } catch (...) {
-        m_dset.closeNothrow();
-        m_file.closeNothrow();
-        std::error_code ec;
-        fs::remove(m_temp, ec);
-        throw;
+    std::error_code ec;
+    if (existing == ExistingFile::Replace || !fs::exists(file, ec)) return;
+    const std::string name = file + ":" + dataset;
+    const std::string advice = "; name a new file, or pass --overwrite to replace the whole file";
+    if (!fs::is_regular_file(file, ec) || !looksLikeHdf5(file)) {
+        throw InputError(name + ": " + file + " exists and is not an HDF5 file" + advice);
     }
+    std::vector<std::string> others;
+    try {
+        h5::Id f = h5::fileOpenReadOnly(file);
+        for (const std::string& link : h5::listLinks(f.get(), 1000, file)) {
+            const bool ancestor = dataset.size() > link.size() && dataset.compare(0, link.size(), link) == 0 &&
+                                  dataset[link.size()] == '/';
+            if (link != dataset && !ancestor) others.push_back(link);
+        }
+    } catch (const Error&) {
+        throw InputError(name + ": " + file + " exists and cannot be read as HDF5" + advice);
+    }
+    if (!others.empty()) {
+        throw InputError(name + ": " + file + " exists and holds other objects (" + printableText(others.front()) +
+                         (others.size() > 1 ? ", ..." : "") + ")" + advice);
+    }
+}
+
+Hdf5VolumeWriter::Hdf5VolumeWriter(const std::string& file, const std::string& dataset, const VolumeInfo& info,
+                                   ExistingFile existing)
+    : m_info(info), m_name(file + ":" + dataset), m_target(file)
+{
+    pipeline::checkOutputs({}, {file});
+    checkExistingFile(file, dataset, existing);
+    const Index3& d = m_info.dims;
+    const std::vector<hsize_t> dims{static_cast<hsize_t>(d[2]), static_cast<hsize_t>(d[1]), static_cast<hsize_t>(d[0])};
+    std::vector<hsize_t> chunk(3);
+    for (std::size_t a = 0; a < 3; ++a) {
+        chunk[a] = std::min<hsize_t>(64, dims[a]);
+    }
+    m_info.chunk = Index3{static_cast<std::int64_t>(chunk[2]), static_cast<std::int64_t>(chunk[1]),
+                          static_cast<std::int64_t>(chunk[0])};
+    m_info.filters.clear();
+    const std::size_t chunkBytes = static_cast<std::size_t>(chunk[0] * chunk[1] * chunk[2]) * dtypeSize(m_info.dtype);
+    const std::uint64_t chunks = std::uint64_t((dims[0] + chunk[0] - 1) / chunk[0]) * ((dims[1] + chunk[1] - 1) / chunk[1]) *
+                                 ((dims[2] + chunk[2] - 1) / chunk[2]);
+
+    // Room kept for what the close writes after the data: the chunk index (a few dozen bytes a
+    // chunk), object headers and attributes. The file holds no more than that beyond its
+    // (uncompressed) data, so a volume that cannot fit is refused before anything is written.
+    m_room = std::make_unique<h5::WriteRoom>(m_target, (256u << 10) + 64 * chunks);
+    {
+        h5::Lock lock;
+        m_room->check(H5I_INVALID_HID, chunks * chunkBytes, m_target, "");
+    }
+    m_temp = std::make_unique<pipeline::AtomicFile>(m_target);
+    m_file.create(m_temp->temporary(), m_target, false);
+    h5::Id space = h5::spaceCreateSimple(dims, m_name);
+    h5::Id lcpl = h5::plistCreate(H5P_LINK_CREATE, m_name);
+    h5::plistSetCreateIntermediateGroup(lcpl.get(), true, m_name);
+    h5::Id dcpl = h5::plistCreate(H5P_DATASET_CREATE, m_name);
+    h5::plistSetChunk(dcpl.get(), chunk, m_name);
+    // Slabs rarely align with chunk layers: a cache holding one whole layer of chunks keeps
+    // partly written chunks in memory until complete (w0 = 1 evicts complete ones first).
+    const std::size_t layerChunks =
+        static_cast<std::size_t>(((dims[1] + chunk[1] - 1) / chunk[1]) * ((dims[2] + chunk[2] - 1) / chunk[2]));
+    const std::size_t cacheBytes = std::clamp<std::size_t>((layerChunks + 1) * chunkBytes, 1u << 20,
+                                                           std::max(kWriteCacheMaxBytes, chunkBytes));
+    h5::Id dapl = h5::plistCreate(H5P_DATASET_ACCESS, m_name);
+    h5::plistSetChunkCache(dapl.get(), chunkCacheSlots(cacheBytes, chunkBytes), cacheBytes, 1.0, m_name);
+    m_dset = h5::datasetCreate(m_file.get(), dataset, h5::fileType(m_info.dtype), space.get(), lcpl.get(), dcpl.get(),
+                               dapl.get(), m_name);
+    m_written.assign(static_cast<std::size_t>(d[2]), 0);
 }
 
 Hdf5VolumeWriter::~Hdf5VolumeWriter()
 {
     m_dset.closeNothrow();
-    m_file.closeNothrow();
-    if (!m_committed) {
-        std::error_code ec;
-        fs::remove(m_temp, ec); // best effort: nothing else to do about a failure here
-    }
+    m_file.closeQuietly(); // a failed write's flush fails too; the one-line error is said already
 }
 
 void Hdf5VolumeWriter::writeSlab(std::int64_t z0, std::int64_t nz, std::span<const float> values)
@@ -895,10 +961,25 @@ void Hdf5VolumeWriter::writeSlab(std::int64_t z0, std::int64_t nz, std::span<con
         data = converted.data();
         memType = memoryType(m_info.dtype);
     }
+    const std::uint64_t slabBytes = values.size() * dtypeSize(m_info.dtype);
+    {
+        // Before HDF5 writes (or caches) the slab: what is not in the file yet must still fit.
+        std::lock_guard lock(m_mutex);
+        h5::Lock h5lock;
+        hsize_t size = 0;
+        if (H5Fget_filesize(m_file.get(), &size) < 0) H5Eclear2(H5E_DEFAULT); // (then counted as empty)
+        const std::uint64_t pending = m_bytesWritten + slabBytes > size ? m_bytesWritten + slabBytes - size : 0;
+        m_room->check(m_file.get(), pending, m_target, "");
+        m_bytesWritten += slabBytes;
+    }
     h5::Id fileSpace = h5::datasetSpace(m_dset.get(), m_name);
     h5::spaceSelectHyperslab(fileSpace.get(), start, count, m_name);
     h5::Id memSpace = h5::spaceCreateSimple(count, m_name);
-    h5::datasetWrite(m_dset.get(), memType, memSpace.get(), fileSpace.get(), data, m_name);
+    try {
+        h5::datasetWrite(m_dset.get(), memType, memSpace.get(), fileSpace.get(), data, m_name);
+    } catch (const Error& e) {
+        h5::throwWriteError(m_target, "", e.what());
+    }
 
     std::lock_guard lock(m_mutex);
     for (std::int64_t z = z0; z < z0 + nz; ++z) {
@@ -927,34 +1008,34 @@ void Hdf5VolumeWriter::commit()
     }
     const Vec3d& s = m_info.spacing;
     const Vec3d& o = m_info.origin;
-    h5::attributeWriteDoubles(m_dset.get(), "spacing", {s[0], s[1], s[2]}, m_name);
-    h5::attributeWriteDoubles(m_dset.get(), "origin", {o[0], o[1], o[2]}, m_name);
-    if (m_info.valueRange) {
-        h5::attributeWriteDoubles(m_dset.get(), "value_range", {m_info.valueRange->first, m_info.valueRange->second},
-                                  m_name);
+    try {
+        h5::attributeWriteDoubles(m_dset.get(), "spacing", {s[0], s[1], s[2]}, m_name);
+        h5::attributeWriteDoubles(m_dset.get(), "origin", {o[0], o[1], o[2]}, m_name);
+        if (m_info.valueRange) {
+            h5::attributeWriteDoubles(m_dset.get(), "value_range", {m_info.valueRange->first, m_info.valueRange->second},
+                                      m_name);
+        }
+        m_dset.close(m_name);
+    } catch (const Error& e) {
+        h5::throwWriteError(m_target, "", e.what());
     }
-    m_dset.close(m_name);
-    m_file.close(m_name); // flushes: write errors surface here, before the rename
-    std::error_code ec;
-    fs::rename(m_temp, m_target, ec);
-    if (ec) {
-        throw Error(m_name + ": cannot move " + m_temp.string() + " into place: " + ec.message());
-    }
+    m_file.close(m_target); // flushes: write errors surface here, before the rename
+    m_temp->commit();
     m_committed = true;
 }
 
 } // namespace
 
 std::unique_ptr<VolumeSource> openHdf5Volume(const std::string& file, const std::string& dataset,
-                                             const std::string& name)
+                                             const std::string& name, const OpenOptions& options)
 {
-    return std::make_unique<Hdf5VolumeSource>(file, dataset, name);
+    return std::make_unique<Hdf5VolumeSource>(file, dataset, name, options);
 }
 
 std::unique_ptr<VolumeWriter> createHdf5Volume(const std::string& file, const std::string& dataset,
-                                               const VolumeInfo& info)
+                                               const VolumeInfo& info, ExistingFile existing)
 {
-    return std::make_unique<Hdf5VolumeWriter>(file, dataset, info);
+    return std::make_unique<Hdf5VolumeWriter>(file, dataset, info, existing);
 }
 
 void throwMissingDatasetPath(const std::string& file)

@@ -16,21 +16,16 @@
 //    Measured, 256^3 f32 in 64^3 bricks, 2 cores: raw 0.06 s, gzip 6 s (full scan: 0.5 s).
 //    For out-of-core rendering of a gzip NRRD, convert it once (an HDF5 or brick-store writer
 //    reads it in z order) or let the renderer hold it in memory.
-#include <fcntl.h>
-#include <sys/stat.h>
-#include <unistd.h>
 #include <zlib.h>
 
 #include <algorithm>
 #include <bit>
 #include <cctype>
 #include <cerrno>
-#include <charconv>
-#include <cmath>
 #include <condition_variable>
 #include <cstring>
 #include <filesystem>
-#include <fstream>
+#include <istream>
 #include <limits>
 #include <memory>
 #include <mutex>
@@ -41,6 +36,7 @@
 
 #include "pipeline/error.hpp"
 #include "pipeline/trace.hpp"
+#include "storage/dense_box.hpp"
 #include "storage/dtype.hpp"
 #include "storage/posix_file.hpp"
 #include "storage/volume_detail.hpp"
@@ -49,21 +45,8 @@ namespace vx::storage::detail {
 
 namespace fs = std::filesystem;
 
-void byteSwapInPlace(std::span<std::byte> data, std::size_t elemSize) noexcept
-{
-    if (elemSize < 2) {
-        return;
-    }
-    for (std::size_t i = 0; i + elemSize <= data.size(); i += elemSize) {
-        std::reverse(data.begin() + static_cast<std::ptrdiff_t>(i),
-                     data.begin() + static_cast<std::ptrdiff_t>(i + elemSize));
-    }
-}
-
 namespace {
 
-constexpr std::size_t kReadBlockBytes = 8u << 20;   ///< largest single fetch into a staging buffer
-constexpr std::size_t kMaxHeaderLine = 1u << 20;    ///< longer lines mean a missing blank line
 constexpr std::size_t kGzipInputBytes = 64u << 10; ///< compressed bytes per pread
 constexpr std::size_t kGzipSkipBytes = 64u << 10;  ///< scratch for inflating bytes nobody wants
 /// Decoders per gzip volume, created as needed (about 170 KiB each). Idle decoders act as
@@ -71,444 +54,10 @@ constexpr std::size_t kGzipSkipBytes = 64u << 10;  ///< scratch for inflating by
 /// e.g. bricks read layer by layer with up to this many bricks per z-layer.
 constexpr std::size_t kMaxGzipDecoders = 32;
 
-using posix::errnoText;
+using Encoding = NrrdEncoding;
 using posix::Fd;
 using posix::preadAll;
 using posix::preadSome;
-
-/// Opens a regular file for reading. @throw vx::InputError naming it.
-Fd openRegular(const fs::path& path, std::int64_t& size)
-{
-    Fd fd(::open(path.c_str(), O_RDONLY | O_CLOEXEC));
-    if (fd.get() < 0) {
-        if (errno == ENOENT) {
-            throw InputError(path.string() + ": no such file");
-        }
-        throw InputError(path.string() + ": cannot open (" + errnoText() + ")");
-    }
-    struct stat st {};
-    if (::fstat(fd.get(), &st) != 0) {
-        throw Error(path.string() + ": stat failed: " + errnoText());
-    }
-    if (!S_ISREG(st.st_mode)) {
-        throw InputError(path.string() + (S_ISDIR(st.st_mode) ? ": is a folder, not a volume" : ": not a regular file"));
-    }
-    size = static_cast<std::int64_t>(st.st_size);
-    return fd;
-}
-
-// ---- header ----
-
-using Encoding = NrrdEncoding;
-
-std::string lower(std::string_view s)
-{
-    std::string out(s);
-    for (char& c : out) {
-        c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
-    }
-    return out;
-}
-
-std::string_view trim(std::string_view s)
-{
-    while (!s.empty() && std::isspace(static_cast<unsigned char>(s.front()))) {
-        s.remove_prefix(1);
-    }
-    while (!s.empty() && std::isspace(static_cast<unsigned char>(s.back()))) {
-        s.remove_suffix(1);
-    }
-    return s;
-}
-
-std::vector<std::string_view> words(std::string_view s)
-{
-    std::vector<std::string_view> out;
-    std::size_t i = 0;
-    while (i < s.size()) {
-        while (i < s.size() && std::isspace(static_cast<unsigned char>(s[i]))) {
-            ++i;
-        }
-        const std::size_t start = i;
-        while (i < s.size() && !std::isspace(static_cast<unsigned char>(s[i]))) {
-            ++i;
-        }
-        if (i > start) {
-            out.push_back(s.substr(start, i - start));
-        }
-    }
-    return out;
-}
-
-/// "unsigned   Short" -> "unsigned short".
-std::string normalizedWords(std::string_view s)
-{
-    std::string out;
-    for (std::string_view w : words(s)) {
-        if (!out.empty()) {
-            out += ' '; // piecewise: GCC 12 warns falsely (-Wrestrict) on "x" + std::string&&
-        }
-        out += lower(w);
-    }
-    return out;
-}
-
-std::optional<double> parseDouble(std::string_view s)
-{
-    s = trim(s);
-    if (!s.empty() && s.front() == '+') {
-        s.remove_prefix(1);
-    }
-    double v = 0;
-    const auto [end, ec] = std::from_chars(s.data(), s.data() + s.size(), v);
-    if (s.empty() || ec != std::errc() || end != s.data() + s.size()) {
-        return std::nullopt;
-    }
-    return v;
-}
-
-std::optional<std::int64_t> parseInt(std::string_view s)
-{
-    s = trim(s);
-    if (!s.empty() && s.front() == '+') {
-        s.remove_prefix(1);
-    }
-    std::int64_t v = 0;
-    const auto [end, ec] = std::from_chars(s.data(), s.data() + s.size(), v);
-    if (s.empty() || ec != std::errc() || end != s.data() + s.size()) {
-        return std::nullopt;
-    }
-    return v;
-}
-
-DType parseNrrdType(std::string_view value, const std::string& what)
-{
-    struct Name {
-        std::string_view text;
-        DType type;
-    };
-    static constexpr Name kNames[] = {
-        {"signed char", DType::I8},         {"int8", DType::I8},
-        {"int8_t", DType::I8},              {"uchar", DType::U8},
-        {"unsigned char", DType::U8},       {"uint8", DType::U8},
-        {"uint8_t", DType::U8},             {"short", DType::I16},
-        {"short int", DType::I16},          {"signed short", DType::I16},
-        {"signed short int", DType::I16},   {"int16", DType::I16},
-        {"int16_t", DType::I16},            {"ushort", DType::U16},
-        {"unsigned short", DType::U16},     {"unsigned short int", DType::U16},
-        {"uint16", DType::U16},             {"uint16_t", DType::U16},
-        {"int", DType::I32},                {"signed int", DType::I32},
-        {"int32", DType::I32},              {"int32_t", DType::I32},
-        {"uint", DType::U32},               {"unsigned int", DType::U32},
-        {"uint32", DType::U32},             {"uint32_t", DType::U32},
-        {"float", DType::F32},              {"double", DType::F64},
-    };
-    const std::string t = normalizedWords(value);
-    for (const Name& n : kNames) {
-        if (t == n.text) {
-            return n.type;
-        }
-    }
-    if (t.find("long") != std::string::npos || t.find("64") != std::string::npos) {
-        throw InputError(what + ": type '" + printableText(value) + "' (64-bit integers) is not supported");
-    }
-    throw InputError(what + ": type '" + printableText(value) +
-                     "' is not supported (need an 8-, 16- or 32-bit integer, float or double)");
-}
-
-Encoding parseEncoding(std::string_view value, const std::string& what)
-{
-    const std::string e = lower(trim(value));
-    if (e == "raw") {
-        return Encoding::Raw;
-    }
-    if (e == "gzip" || e == "gz") {
-        return Encoding::Gzip;
-    }
-    throw InputError(what + ": unsupported encoding '" + printableText(value) + "' (need raw or gzip)");
-}
-
-/// "(1,0,0)" -> {1, 0, 0}; nullopt when not a 3-vector.
-std::optional<Vec3d> parseVector(std::string_view s)
-{
-    s = trim(s);
-    if (s.size() < 2 || s.front() != '(' || s.back() != ')') {
-        return std::nullopt;
-    }
-    s = s.substr(1, s.size() - 2);
-    Vec3d v{};
-    for (int a = 0; a < 3; ++a) {
-        const std::size_t comma = s.find(',');
-        if ((a < 2) != (comma != std::string_view::npos)) {
-            return std::nullopt;
-        }
-        const std::optional<double> x = parseDouble(s.substr(0, comma));
-        if (!x) {
-            return std::nullopt;
-        }
-        v[static_cast<std::size_t>(a)] = *x;
-        s = comma == std::string_view::npos ? std::string_view() : s.substr(comma + 1);
-    }
-    return v;
-}
-
-/// "(a,b,c) (d,e,f) (g,h,i)": vectors may hold spaces, so split at ")" rather than at blanks.
-std::vector<std::string_view> vectorTexts(std::string_view s)
-{
-    std::vector<std::string_view> out;
-    s = trim(s);
-    while (!s.empty()) {
-        std::size_t end = s.front() == '(' ? s.find(')') : s.find_first_of(" \t");
-        end = end == std::string_view::npos ? s.size() : end + (s.front() == '(' ? 1 : 0);
-        out.push_back(s.substr(0, end));
-        s = trim(s.substr(end));
-    }
-    return out;
-}
-
-/// A header line fit for a one-line message: at most 60 characters, control bytes as '?'
-/// (a header missing its blank line runs into binary data).
-std::string printable(std::string_view line)
-{
-    std::string out(line.substr(0, 60));
-    for (char& c : out) {
-        if (!std::isprint(static_cast<unsigned char>(c))) {
-            c = '?';
-        }
-    }
-    return line.size() > 60 ? out + "..." : out;
-}
-
-/// Reads one line (without "\n" or "\r\n"); false at end of file with nothing read.
-bool readLine(std::istream& in, std::string& line, const std::string& what)
-{
-    line.clear();
-    char c = 0;
-    bool any = false;
-    while (in.get(c)) {
-        any = true;
-        if (c == '\n') {
-            break;
-        }
-        line.push_back(c);
-        if (line.size() > kMaxHeaderLine) {
-            throw InputError(what + ": header line longer than 1 MiB (missing blank line before the data?)");
-        }
-    }
-    if (!line.empty() && line.back() == '\r') {
-        line.pop_back();
-    }
-    return any;
-}
-
-void applyField(NrrdHeader& h, const std::string& field, std::string_view value, const fs::path& headerPath)
-{
-    const std::string& what = h.what;
-    const auto bad = [&](const std::string& why) {
-        return InputError(what + ": field '" + field + ": " + printable(value) + "': " + why);
-    };
-    if (field == "type") {
-        h.dtype = parseNrrdType(value, what);
-    } else if (field == "dimension") {
-        const std::optional<std::int64_t> d = parseInt(value);
-        if (!d) {
-            throw bad("not an integer");
-        }
-        if (*d != 3) {
-            throw InputError(what + ": dimension " + std::to_string(*d) + " is not supported (need a 3-D volume)");
-        }
-        h.dimension = 3;
-    } else if (field == "sizes") {
-        const std::vector<std::string_view> w = words(value);
-        if (w.size() != 3) {
-            throw bad("need three sizes (x y z) for a 3-D volume");
-        }
-        Index3 s{};
-        for (int a = 0; a < 3; ++a) {
-            const std::optional<std::int64_t> v = parseInt(w[static_cast<std::size_t>(a)]);
-            if (!v) {
-                throw bad("'" + std::string(w[static_cast<std::size_t>(a)]) + "' is not an integer");
-            }
-            s[static_cast<std::size_t>(a)] = *v;
-        }
-        h.sizes = s;
-    } else if (field == "endian") {
-        const std::string e = lower(trim(value));
-        if (e == "little") {
-            h.endian = std::endian::little;
-        } else if (e == "big") {
-            h.endian = std::endian::big;
-        } else {
-            throw bad("need little or big");
-        }
-    } else if (field == "encoding") {
-        h.encoding = parseEncoding(value, what);
-    } else if (field == "spacings") {
-        const std::vector<std::string_view> w = words(value);
-        if (w.size() != 3) {
-            throw bad("need three spacings");
-        }
-        Vec3d s{};
-        for (int a = 0; a < 3; ++a) {
-            const std::optional<double> v = parseDouble(w[static_cast<std::size_t>(a)]);
-            if (!v) {
-                throw bad("'" + std::string(w[static_cast<std::size_t>(a)]) + "' is not a number");
-            }
-            s[static_cast<std::size_t>(a)] = std::isnan(*v) ? 1.0 : *v; // NaN: spacing unknown
-        }
-        h.spacings = s;
-    } else if (field == "space directions") {
-        const std::vector<std::string_view> v = vectorTexts(value);
-        if (v.size() != 3) {
-            throw bad("need three direction vectors");
-        }
-        Vec3d diagonal{};
-        for (std::size_t a = 0; a < 3; ++a) {
-            const std::optional<Vec3d> d = parseVector(v[a]);
-            if (!d) {
-                throw bad("'" + std::string(v[a]) + "' is not a vector (x,y,z)");
-            }
-            for (std::size_t b = 0; b < 3; ++b) {
-                if (b != a && (*d)[b] != 0.0) {
-                    throw InputError(what + ": oblique space directions are not supported (need a diagonal matrix)");
-                }
-            }
-            if ((*d)[a] < 0.0) {
-                throw InputError(what + ": space directions with a negative entry (a flipped axis) are not supported");
-            }
-            diagonal[a] = (*d)[a];
-        }
-        h.directions = diagonal;
-    } else if (field == "space origin") {
-        const std::optional<Vec3d> o = parseVector(value);
-        if (!o) {
-            throw bad("need a vector (x,y,z)");
-        }
-        h.origin = *o;
-    } else if (field == "space dimension") {
-        const std::optional<std::int64_t> d = parseInt(value);
-        if (d != std::optional<std::int64_t>(3)) {
-            throw bad("need a 3-D space");
-        }
-    } else if (field == "byte skip") {
-        const std::optional<std::int64_t> v = parseInt(value);
-        if (!v || *v < -1) {
-            throw bad("need an integer >= -1");
-        }
-        h.byteSkip = *v;
-    } else if (field == "line skip") {
-        const std::optional<std::int64_t> v = parseInt(value);
-        if (!v || *v < 0) {
-            throw bad("need an integer >= 0");
-        }
-        h.lineSkip = *v;
-    } else if (field == "data file" || field == "datafile") {
-        const std::string_view name = trim(value);
-        const std::vector<std::string_view> w = words(name);
-        if (name.empty()) {
-            throw bad("no file name");
-        }
-        if (w.front() == "LIST" || (name.find('%') != std::string_view::npos && w.size() >= 4)) {
-            throw InputError(what + ": several data files ('data file: " + printableText(name) + "') are not supported");
-        }
-        const fs::path p(name);
-        h.dataFile = p.is_absolute() ? p : headerPath.parent_path() / p;
-    }
-    // Other fields (kinds, centers, labels, units, space, axis mins, content, min/max, ...)
-    // do not change how voxels are read or placed here.
-}
-
-} // namespace
-
-NrrdHeader parseNrrdHeader(std::istream& in, const fs::path& path, bool detachedName)
-{
-    NrrdHeader h;
-    h.what = path.string();
-    char magic[8] = {};
-    in.read(magic, sizeof magic);
-    if (in.gcount() != 8 || std::memcmp(magic, "NRRD000", 7) != 0 || magic[7] < '1' || magic[7] > '5') {
-        throw InputError(h.what + ": not a NRRD file (no 'NRRD0001'..'NRRD0005' magic)");
-    }
-    std::string line;
-    readLine(in, line, h.what); // rest of the magic line
-    bool blank = false;
-    while (readLine(in, line, h.what)) {
-        if (line.empty()) {
-            blank = true;
-            break;
-        }
-        if (line.front() == '#') {
-            continue;
-        }
-        const std::size_t colon = line.find(':');
-        if (colon == std::string::npos) {
-            throw InputError(h.what + ": malformed header line '" + printable(line) + "' (need 'field: value')");
-        }
-        if (colon + 1 < line.size() && line[colon + 1] == '=') {
-            continue; // "key:=value" pairs carry no geometry
-        }
-        applyField(h, lower(trim(std::string_view(line).substr(0, colon))), trim(std::string_view(line).substr(colon + 1)),
-                   path);
-    }
-    if (blank && !h.dataFile) {
-        h.headerEnd = static_cast<std::int64_t>(in.tellg());
-    }
-    if (!h.dataFile) {
-        if (detachedName) {
-            throw InputError(h.what + ": detached header has no 'data file' field");
-        }
-        if (!blank) {
-            throw InputError(h.what + ": no blank line ends the header, so no data follows it");
-        }
-    }
-    if (!h.dtype) {
-        throw InputError(h.what + ": no 'type' field");
-    }
-    if (!h.dimension) {
-        throw InputError(h.what + ": no 'dimension' field");
-    }
-    if (!h.sizes) {
-        throw InputError(h.what + ": no 'sizes' field");
-    }
-    if (!h.encoding) {
-        throw InputError(h.what + ": no 'encoding' field");
-    }
-    if (!h.endian) {
-        if (dtypeSize(*h.dtype) > 1) {
-            throw InputError(h.what + ": no 'endian' field (required for type " + std::string(dtypeName(*h.dtype)) + ")");
-        }
-        h.endian = std::endian::little;
-    }
-    if (h.byteSkip == -1 && *h.encoding != Encoding::Raw) {
-        throw InputError(h.what + ": 'byte skip: -1' works only with raw encoding");
-    }
-    // Sizes and geometry are checked here, before anything is sized from them.
-    VolumeInfo probe;
-    probe.dims = *h.sizes;
-    probe.dtype = *h.dtype;
-    probe.spacing = h.directions ? *h.directions : h.spacings.value_or(Vec3d{1.0, 1.0, 1.0});
-    probe.origin = h.origin;
-    checkedVoxelCount(probe.dims, probe.dtype, h.what);
-    checkedVoxelCount(probe.dims, DType::F64, h.what); // float buffers sized from dims must fit too
-    checkGeometry(probe, h.what);
-    return h;
-}
-
-namespace {
-
-/// Reads the header of the file at path. @throw vx::InputError naming it.
-NrrdHeader readHeader(const fs::path& path, bool detachedName)
-{
-    std::ifstream in(path, std::ios::binary);
-    if (!in) {
-        std::error_code ec;
-        if (!fs::exists(path, ec)) {
-            throw InputError(path.string() + ": no such file");
-        }
-        throw InputError(path.string() + ": cannot read (" + errnoText() + ")");
-    }
-    return parseNrrdHeader(in, path, detachedName);
-}
 
 // ---- zlib: thin checked wrappers (STYLE.md habit 5) ----
 
@@ -782,79 +331,11 @@ private:
     std::uint64_t m_tick = 0;
 };
 
-// ---- reading boxes ----
-
-/// Reads box [lo, lo + count) of a dense x-fastest array of info.dtype (byte-swapped when
-/// swap) into dst. fetch(byteOffset, span) supplies the stored bytes; it is called with
-/// strictly increasing, non-overlapping offsets, so a sequential decoder can serve it.
-template <class Fetch>
-void readBox(const VolumeInfo& info, bool swap, const Index3& lo, const Index3& count, std::span<float> dst,
-             Fetch&& fetch)
-{
-    const Index3& d = info.dims;
-    const std::size_t esize = dtypeSize(info.dtype);
-    const bool direct = info.dtype == DType::F32 && !swap;
-    std::vector<std::byte> staging;
-    const auto toFloat = [&](std::span<std::byte> bytes, float* out) {
-        if (swap) {
-            byteSwapInPlace(bytes, esize);
-        }
-        convertToFloat(info.dtype, bytes, std::span<float>(out, bytes.size() / esize));
-    };
-    // n contiguous stored values starting at element index first -> out.
-    const auto run = [&](std::int64_t first, std::size_t n, float* out) {
-        const std::int64_t offset = first * static_cast<std::int64_t>(esize);
-        if (direct) {
-            fetch(offset, std::span<std::byte>(reinterpret_cast<std::byte*>(out), n * esize));
-            return;
-        }
-        staging.resize(n * esize);
-        fetch(offset, std::span<std::byte>(staging));
-        toFloat(staging, out);
-    };
-    const auto index = [&](std::int64_t x, std::int64_t y, std::int64_t z) { return (z * d[1] + y) * d[0] + x; };
-    const std::int64_t blockElems = std::max<std::int64_t>(1, static_cast<std::int64_t>(kReadBlockBytes / esize));
-    float* out = dst.data();
-
-    if (lo[0] == 0 && count[0] == d[0] && (count[2] == 1 || (lo[1] == 0 && count[1] == d[1]))) {
-        // One contiguous range (whole slices, or rows of one slice): blocks of kReadBlockBytes.
-        const std::int64_t total = count[0] * count[1] * count[2];
-        const std::int64_t first = index(0, lo[1], lo[2]);
-        for (std::int64_t i = 0; i < total; i += blockElems) {
-            const std::size_t n = static_cast<std::size_t>(std::min(blockElems, total - i));
-            run(first + i, n, out);
-            out += n;
-        }
-        return;
-    }
-    // Part rows (a brick): one fetch per z-slice spanning all its rows when that reads at most
-    // 8x the bytes needed (a call per short row costs more than the extra copy), else per row.
-    const std::int64_t spanElems = (count[1] - 1) * d[0] + count[0];
-    const bool spanRead = spanElems <= 8 * count[0] * count[1] && spanElems <= blockElems;
-    for (std::int64_t z = lo[2]; z < lo[2] + count[2]; ++z) {
-        if (spanRead) {
-            staging.resize(static_cast<std::size_t>(spanElems) * esize);
-            fetch(index(lo[0], lo[1], z) * static_cast<std::int64_t>(esize), std::span<std::byte>(staging));
-            for (std::int64_t j = 0; j < count[1]; ++j) {
-                toFloat(std::span<std::byte>(staging).subspan(static_cast<std::size_t>(j * d[0]) * esize,
-                                                              static_cast<std::size_t>(count[0]) * esize),
-                        out);
-                out += count[0];
-            }
-            continue;
-        }
-        for (std::int64_t y = lo[1]; y < lo[1] + count[1]; ++y) {
-            run(index(lo[0], y, z), static_cast<std::size_t>(count[0]), out);
-            out += count[0];
-        }
-    }
-}
-
 // ---------------------------------------------------------------------------------------------
 
 class NrrdVolumeSource final : public VolumeSource {
 public:
-    NrrdVolumeSource(const fs::path& headerPath, const std::string& name);
+    NrrdVolumeSource(const fs::path& headerPath, const std::string& name, const OpenOptions& options);
 
     const VolumeInfo& info() const noexcept override { return m_info; }
     void read(const Index3& lo, const Index3& count, std::span<float> dst) const override;
@@ -890,10 +371,17 @@ std::int64_t skipLines(int fd, std::int64_t offset, std::int64_t lines, std::int
     return std::min(offset, fileSize);
 }
 
-NrrdVolumeSource::NrrdVolumeSource(const fs::path& headerPath, const std::string& name)
+NrrdVolumeSource::NrrdVolumeSource(const fs::path& headerPath, const std::string& name, const OpenOptions& options)
 {
-    const std::string ext = lower(headerPath.extension().string());
-    const NrrdHeader h = readHeader(headerPath, ext == ".nhdr");
+    std::string ext = headerPath.extension().string();
+    std::transform(ext.begin(), ext.end(), ext.begin(), [](unsigned char c) { return char(std::tolower(c)); });
+    posix::InputFile header = posix::openInput(headerPath);
+    NrrdHeader h;
+    {
+        posix::FdStreamBuf buffer(header.fd.get());
+        std::istream in(&buffer);
+        h = parseNrrdHeader(in, headerPath, ext == ".nhdr");
+    }
     m_info.name = name;
     m_info.dims = *h.sizes;
     m_info.dtype = *h.dtype;
@@ -907,16 +395,12 @@ NrrdVolumeSource::NrrdVolumeSource(const fs::path& headerPath, const std::string
     const std::int64_t count = checkedVoxelCount(m_info.dims, m_info.dtype, h.what); // checked by parseNrrdHeader
     const std::int64_t payload = count * static_cast<std::int64_t>(dtypeSize(m_info.dtype));
 
-    const fs::path dataPath = h.dataFile ? *h.dataFile : headerPath;
+    const fs::path dataPath = h.dataName ? referencedFile(headerPath, *h.dataName, options.allowExternalFiles) : headerPath;
     m_dataName = dataPath.string();
     m_info.files = {headerPath.string(), m_dataName};
-    std::int64_t fileSize = 0;
-    try {
-        m_fd = openRegular(dataPath, fileSize);
-    } catch (const InputError& e) {
-        if (!h.dataFile) throw;
-        throw InputError(std::string(e.what()) + " (the data file " + h.what + " names)");
-    }
+    posix::InputFile data = h.dataName ? posix::openInput(dataPath, " (the data file " + h.what + " names)") : std::move(header);
+    m_fd = std::move(data.fd);
+    const std::int64_t fileSize = data.size;
     std::int64_t start = h.dataFile ? 0 : h.headerEnd;
     start = skipLines(m_fd.get(), start, h.lineSkip, fileSize, m_dataName);
     const std::string described = " for " + dimsText(m_info.dims) + " " + std::string(dtypeName(m_info.dtype)) +
@@ -989,7 +473,7 @@ void NrrdVolumeSource::read(const Index3& lo, const Index3& count, std::span<flo
         return;
     }
     if (m_encoding == Encoding::Raw) {
-        readBox(m_info, m_swap, lo, count, dst, [&](std::int64_t offset, std::span<std::byte> bytes) {
+        readDenseBox(m_info.dims, m_info.dtype, m_swap, lo, count, dst, [&](std::int64_t offset, std::span<std::byte> bytes) {
             preadAll(m_fd.get(), bytes.data(), bytes.size(), m_dataStart + offset, m_dataName);
         });
         return;
@@ -997,7 +481,7 @@ void NrrdVolumeSource::read(const Index3& lo, const Index3& count, std::span<flo
     const Index3& d = m_info.dims;
     const std::int64_t first = ((lo[2] * d[1] + lo[1]) * d[0] + lo[0]) * static_cast<std::int64_t>(dtypeSize(m_info.dtype));
     const GzipPool::Lease cursor = m_gzip->acquire(m_skip + first);
-    readBox(m_info, m_swap, lo, count, dst, [&](std::int64_t offset, std::span<std::byte> bytes) {
+    readDenseBox(m_info.dims, m_info.dtype, m_swap, lo, count, dst, [&](std::int64_t offset, std::span<std::byte> bytes) {
         cursor->seek(m_skip + offset);
         cursor->read(bytes);
     });
@@ -1005,9 +489,10 @@ void NrrdVolumeSource::read(const Index3& lo, const Index3& count, std::span<flo
 
 } // namespace
 
-std::unique_ptr<VolumeSource> openNrrdVolume(const std::string& path, const std::string& name)
+std::unique_ptr<VolumeSource> openNrrdVolume(const std::string& path, const std::string& name, const OpenOptions& options)
 {
-    return std::make_unique<NrrdVolumeSource>(fs::path(path), name);
+    return std::make_unique<NrrdVolumeSource>(fs::path(path), name, options);
 }
 
 } // namespace vx::storage::detail
+

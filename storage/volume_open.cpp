@@ -1,5 +1,5 @@
-// openVolume / createVolume: choose the back-end from the spec, plus the checks and
-// temporary-file naming both writers share.
+// openVolume / createVolume: choose the back-end from the spec, plus the checks the back-ends
+// share.
 #include <unistd.h>
 
 #include <cctype>
@@ -7,11 +7,12 @@
 #include <charconv>
 #include <cmath>
 #include <cstring>
-#include <fstream>
+#include <algorithm>
 #include <limits>
 
 #include "pipeline/error.hpp"
 #include "storage/dtype.hpp"
+#include "storage/posix_file.hpp"
 #include "storage/volume.hpp"
 #include "storage/brick_store.hpp"
 #include "storage/store_reader.hpp"
@@ -56,7 +57,7 @@ std::unique_ptr<VolumeSource> openVolume(std::string_view spec, const OpenOption
         if (options.dims || options.dtype) {
             throw InputError(name + ": dims and dtype options apply to raw files only");
         }
-        return detail::openHdf5Volume(parts.file, parts.dataset, name);
+        return detail::openHdf5Volume(parts.file, parts.dataset, name, options);
     }
     const std::string ext = lowerExtension(parts.file);
     if (ext == ".nrrd" || ext == ".nhdr" || ext == ".npy") {
@@ -64,18 +65,18 @@ std::unique_ptr<VolumeSource> openVolume(std::string_view spec, const OpenOption
         if (options.dims || options.dtype) {
             throw InputError(name + ": dims and dtype options apply to raw files only");
         }
-        return ext == ".npy" ? detail::openNpyVolume(parts.file, name) : detail::openNrrdVolume(parts.file, name);
+        return ext == ".npy" ? detail::openNpyVolume(parts.file, name) : detail::openNrrdVolume(parts.file, name, options);
     }
     if (detail::looksLikeHdf5(parts.file)) {
         // A brick store needs no dataset path: its full-resolution level is the volume.
         // Its metadata is checked whole (openStore), and reads are checked against its statistics.
-        if (isBrickStore(parts.file)) return std::move(openStore(parts.file)->levels[0]);
+        if (isBrickStore(parts.file)) return std::move(openStore(parts.file, options)->levels[0]);
         detail::throwMissingDatasetPath(parts.file);
     }
     return detail::openRawVolume(parts.file, options, name);
 }
 
-std::unique_ptr<VolumeWriter> createVolume(std::string_view spec, const VolumeInfo& info)
+std::unique_ptr<VolumeWriter> createVolume(std::string_view spec, const VolumeInfo& info, ExistingFile existing)
 {
     const std::string name(spec);
     const VolumeSpec parts = splitVolumeSpec(spec);
@@ -87,7 +88,7 @@ std::unique_ptr<VolumeWriter> createVolume(std::string_view spec, const VolumeIn
         if (parts.dataset == "/" || parts.dataset.back() == '/') {
             throw InputError(name + ": name a dataset after ':/', e.g. " + parts.file + ":/density");
         }
-        return detail::createHdf5Volume(parts.file, parts.dataset, info);
+        return detail::createHdf5Volume(parts.file, parts.dataset, info, existing);
     }
     // A raw file named like HDF5 is almost always a forgotten ":/dataset".
     const std::string ext = lowerExtension(parts.file);
@@ -120,6 +121,17 @@ void VolumeSource::readStrided(const Index3& lo, const Index3& count, float* dst
 
 namespace detail {
 
+void byteSwapInPlace(std::span<std::byte> data, std::size_t elemSize) noexcept
+{
+    if (elemSize < 2) {
+        return;
+    }
+    for (std::size_t i = 0; i + elemSize <= data.size(); i += elemSize) {
+        std::reverse(data.begin() + static_cast<std::ptrdiff_t>(i),
+                     data.begin() + static_cast<std::ptrdiff_t>(i + elemSize));
+    }
+}
+
 bool checkReadBox(const VolumeInfo& info, const Index3& lo, const Index3& count, std::span<float> dst)
 {
     for (int a = 0; a < 3; ++a) {
@@ -134,44 +146,36 @@ bool looksLikeHdf5(const std::string& path) noexcept
     // The signature sits at offset 0 unless a user block precedes it (then at 512, 1024, ...);
     // offset 0 covers every file the tools write and h5py's default.
     static constexpr unsigned char kSignature[8] = {0x89, 'H', 'D', 'F', '\r', '\n', 0x1a, '\n'};
-    std::ifstream in(path, std::ios::binary);
-    unsigned char head[8] = {};
-    if (!in.read(reinterpret_cast<char*>(head), sizeof head)) {
-        return false;
+    try {
+        const posix::InputFile in = posix::openInput(path);
+        unsigned char head[8] = {};
+        return posix::preadSome(in.fd.get(), head, sizeof head, 0, path) == sizeof head &&
+               std::memcmp(head, kSignature, sizeof head) == 0;
+    } catch (const Error&) {
+        return false; // the back-end that opens it next reports why
     }
-    return std::memcmp(head, kSignature, sizeof head) == 0;
 }
 
-void checkWritableFolder(const fs::path& target)
+fs::path referencedFile(const fs::path& input, const fs::path& named, bool allowExternal)
 {
-    fs::path folder = target.parent_path();
-    if (folder.empty()) {
-        folder = ".";
+    const fs::path folder = input.has_parent_path() ? input.parent_path() : fs::path(".");
+    const fs::path file = named.is_absolute() ? named : folder / named;
+    if (allowExternal) {
+        return file;
     }
     std::error_code ec;
-    const fs::file_status status = fs::status(folder, ec);
-    if (ec || !fs::exists(status)) {
-        throw InputError(folder.string() + ": no such folder");
+    const fs::path root = fs::weakly_canonical(folder, ec);
+    const fs::path where = ec ? fs::path() : fs::weakly_canonical(file, ec);
+    // Inside: the folder's components are a prefix of the file's (symlinks resolved in both).
+    const auto r = std::mismatch(root.begin(), root.end(), where.begin(), where.end()).first;
+    if (ec || root.empty() || r != root.end()) {
+        // The path as written, one line: control bytes shown as '?'.
+        std::string shown = named.string().substr(0, 1024);
+        for (char& c : shown) c = std::iscntrl(static_cast<unsigned char>(c)) ? '?' : c;
+        throw InputError(input.string() + ": refers to " + shown + ", which lies outside its folder " + folder.string() +
+                         " (pass --allow-external-files to read it)");
     }
-    if (!fs::is_directory(status)) {
-        throw InputError(folder.string() + ": not a folder");
-    }
-    if (::access(folder.c_str(), W_OK | X_OK) != 0) {
-        throw InputError(folder.string() + ": folder is not writable (" + std::strerror(errno) + ")");
-    }
-    if (fs::is_directory(target, ec)) {
-        throw InputError(target.string() + ": is a folder");
-    }
-}
-
-fs::path temporaryPath(const fs::path& target)
-{
-    // Appended piecewise: GCC 12 at -O3 warns falsely (-Wrestrict) on "." + std::string&&.
-    std::string name = ".";
-    name += target.filename().string();
-    name += ".tmp-";
-    name += std::to_string(::getpid());
-    return target.parent_path() / name;
+    return file;
 }
 
 namespace {

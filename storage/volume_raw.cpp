@@ -1,23 +1,20 @@
 // Raw back-end: a headerless little-endian file, x fastest, described by a JSON sidecar
 // ({"format": "voxstream-raw", "version": 1, ...}) or by OpenOptions.
-#include <fcntl.h>
-#include <sys/stat.h>
 #include <unistd.h>
 
 #include <algorithm>
-#include <cerrno>
 #include <cmath>
-#include <cstring>
 #include <filesystem>
-#include <fstream>
+#include <memory>
 #include <mutex>
 #include <optional>
-#include <sstream>
 
 #include <nlohmann/json.hpp>
 
+#include "pipeline/atomic_file.hpp"
 #include "pipeline/error.hpp"
 #include "pipeline/trace.hpp"
+#include "storage/dense_box.hpp"
 #include "storage/dtype.hpp"
 #include "storage/posix_file.hpp"
 #include "storage/volume_detail.hpp"
@@ -29,7 +26,6 @@ namespace fs = std::filesystem;
 namespace {
 
 constexpr int kSidecarVersion = 1;
-constexpr std::size_t kReadBlockBytes = 8u << 20; ///< largest single pread into the staging buffer
 
 using posix::errnoText;
 using posix::Fd;
@@ -105,6 +101,7 @@ RawSidecar parseRawSidecar(std::string_view text, const fs::path& path)
         if (name.empty()) {
             throw InputError(what + ": \"file\" is empty");
         }
+        s.rawName = name;
         s.rawFile = fs::path(name).is_absolute() ? fs::path(name) : path.parent_path() / name;
         if (j.contains("dims")) {
             const nlohmann::json& d = j.at("dims");
@@ -162,27 +159,9 @@ namespace {
 
 Sidecar readSidecar(const fs::path& path)
 {
-    const std::string what = path.string();
-    std::ifstream in(path, std::ios::binary);
-    if (!in) {
-        throw InputError(what + ": cannot read (" + errnoText() + ")");
-    }
     // A sidecar is a few hundred bytes; a large file named .json is not one (and is not read whole).
-    constexpr std::uintmax_t kMaxSidecarBytes = 1u << 20;
-    std::error_code ec;
-    const std::uintmax_t size = fs::file_size(path, ec);
-    if (ec) {
-        throw InputError(what + ": cannot read (" + ec.message() + ")");
-    }
-    if (size > kMaxSidecarBytes) {
-        throw InputError(what + ": larger than 1 MiB, not a raw sidecar");
-    }
-    std::string text(static_cast<std::size_t>(size), '\0');
-    in.read(text.data(), static_cast<std::streamsize>(size));
-    if (in.bad() || in.gcount() != static_cast<std::streamsize>(size)) {
-        throw InputError(what + ": cannot read (" + errnoText() + ")");
-    }
-    return parseRawSidecar(text, path);
+    constexpr std::size_t kMaxSidecarBytes = 1u << 20;
+    return parseRawSidecar(posix::readSmallFile(path, kMaxSidecarBytes, "larger than 1 MiB, not a raw sidecar"), path);
 }
 
 /// The sidecar describing raw file `path`: "<path>.json", then "<stem>.json" — each only if it
@@ -244,7 +223,7 @@ RawVolumeSource::RawVolumeSource(const std::string& spec, const OpenOptions& opt
     fs::path rawPath = path;
     if (lowerExtension(path) == ".json") {
         sidecar = readSidecar(path);
-        rawPath = sidecar->rawFile;
+        rawPath = referencedFile(path, sidecar->rawName, options.allowExternalFiles);
     } else {
         sidecar = findSidecar(path);
     }
@@ -276,23 +255,11 @@ RawVolumeSource::RawVolumeSource(const std::string& spec, const OpenOptions& opt
 
     // A raw file a sidecar names is named with the sidecar: that is where the mistake may be.
     const std::string namedBy = sidecar ? " (the raw file " + sidecar->path.string() + " names)" : std::string();
-    m_fd = Fd(::open(rawPath.c_str(), O_RDONLY | O_CLOEXEC));
-    if (m_fd.get() < 0) {
-        if (errno == ENOENT) {
-            throw InputError(m_rawName + ": no such file" + namedBy);
-        }
-        throw InputError(m_rawName + ": cannot open (" + errnoText() + ")" + namedBy);
-    }
-    struct stat st {};
-    if (::fstat(m_fd.get(), &st) != 0) {
-        throw Error(m_rawName + ": stat failed: " + errnoText());
-    }
-    if (!S_ISREG(st.st_mode)) {
-        throw InputError(m_rawName + ": not a regular file" + namedBy);
-    }
+    posix::InputFile raw = posix::openInput(rawPath, namedBy);
+    m_fd = std::move(raw.fd);
     const std::int64_t expected = count * static_cast<std::int64_t>(dtypeSize(m_info.dtype));
-    if (static_cast<std::int64_t>(st.st_size) != expected) {
-        throw InputError(m_rawName + ": size " + std::to_string(st.st_size) + " bytes, expected " +
+    if (raw.size != expected) {
+        throw InputError(m_rawName + ": size " + std::to_string(raw.size) + " bytes, expected " +
                          std::to_string(expected) + " for " + dimsText(m_info.dims) + " " +
                          std::string(dtypeName(m_info.dtype)) + namedBy);
     }
@@ -304,68 +271,10 @@ void RawVolumeSource::read(const Index3& lo, const Index3& count, std::span<floa
     if (!detail::checkReadBox(m_info, lo, count, dst)) {
         return;
     }
-    const Index3& d = m_info.dims;
-    const std::size_t esize = dtypeSize(m_info.dtype);
-    const auto bytesAt = [&](std::int64_t x, std::int64_t y, std::int64_t z) {
-        return ((z * d[1] + y) * d[0] + x) * static_cast<std::int64_t>(esize);
-    };
-    const bool direct = m_info.dtype == DType::F32; // little-endian f32: read straight into dst
-    std::vector<std::byte> staging;
-    float* out = dst.data();
-
-    // Whole rows: each y-range of a z-slice is one contiguous run; read runs of up to
-    // kReadBlockBytes at once.
-    if (lo[0] == 0 && count[0] == d[0]) {
-        const std::int64_t rowsPerRun =
-            std::max<std::int64_t>(1, static_cast<std::int64_t>(kReadBlockBytes / (esize * d[0])));
-        for (std::int64_t z = lo[2]; z < lo[2] + count[2]; ++z) {
-            for (std::int64_t y = lo[1]; y < lo[1] + count[1];) {
-                const std::int64_t rows = std::min(rowsPerRun, lo[1] + count[1] - y);
-                const std::size_t n = static_cast<std::size_t>(rows * count[0]);
-                if (direct) {
-                    preadAll(m_fd.get(), out, n * esize, bytesAt(0, y, z), m_rawName);
-                } else {
-                    staging.resize(n * esize);
-                    preadAll(m_fd.get(), staging.data(), staging.size(), bytesAt(0, y, z), m_rawName);
-                    convertToFloat(m_info.dtype, staging, std::span<float>(out, n));
-                }
-                out += n;
-                y += rows;
-            }
-        }
-        return;
-    }
-
-    // Part rows (a brick): one pread per z-slice spanning all its rows, when that reads at most
-    // 8x the bytes needed — a syscall per 65-voxel row costs far more than the extra copy —
-    // else one pread per row.
-    const std::int64_t spanElems = (count[1] - 1) * d[0] + count[0];
-    const bool spanRead =
-        spanElems <= 8 * count[0] * count[1] && static_cast<std::size_t>(spanElems) * esize <= kReadBlockBytes;
-    const std::size_t rowBytes = static_cast<std::size_t>(count[0]) * esize;
-    for (std::int64_t z = lo[2]; z < lo[2] + count[2]; ++z) {
-        if (spanRead) {
-            staging.resize(static_cast<std::size_t>(spanElems) * esize);
-            preadAll(m_fd.get(), staging.data(), staging.size(), bytesAt(lo[0], lo[1], z), m_rawName);
-            for (std::int64_t j = 0; j < count[1]; ++j) {
-                const std::span<const std::byte> row(staging.data() + static_cast<std::size_t>(j * d[0]) * esize,
-                                                     rowBytes);
-                convertToFloat(m_info.dtype, row, std::span<float>(out, static_cast<std::size_t>(count[0])));
-                out += count[0];
-            }
-            continue;
-        }
-        for (std::int64_t y = lo[1]; y < lo[1] + count[1]; ++y) {
-            if (direct) {
-                preadAll(m_fd.get(), out, rowBytes, bytesAt(lo[0], y, z), m_rawName);
-            } else {
-                staging.resize(rowBytes);
-                preadAll(m_fd.get(), staging.data(), rowBytes, bytesAt(lo[0], y, z), m_rawName);
-                convertToFloat(m_info.dtype, staging, std::span<float>(out, static_cast<std::size_t>(count[0])));
-            }
-            out += count[0];
-        }
-    }
+    // Little-endian, as the sidecar says and the host is (storage/dtype.cpp): no swap.
+    readDenseBox(m_info.dims, m_info.dtype, false, lo, count, dst, [&](std::int64_t offset, std::span<std::byte> bytes) {
+        preadAll(m_fd.get(), bytes.data(), bytes.size(), offset, m_rawName);
+    });
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -373,7 +282,6 @@ void RawVolumeSource::read(const Index3& lo, const Index3& count, std::span<floa
 class RawVolumeWriter final : public VolumeWriter {
 public:
     RawVolumeWriter(const std::string& path, const VolumeInfo& info);
-    ~RawVolumeWriter() override;
 
     void writeSlab(std::int64_t z0, std::int64_t nz, std::span<const float> values) override;
     void setValueRange(std::pair<double, double> range) override;
@@ -383,9 +291,8 @@ private:
     VolumeInfo m_info;
     fs::path m_raw;
     fs::path m_sidecar;
-    fs::path m_rawTemp;
-    fs::path m_sidecarTemp;
-    Fd m_fd;
+    std::unique_ptr<pipeline::AtomicFile> m_rawFile;
+    std::unique_ptr<pipeline::AtomicFile> m_sidecarFile;
     std::mutex m_mutex; ///< guards m_written, m_writtenCount, m_committed, m_info.valueRange
     std::vector<std::uint8_t> m_written;
     std::int64_t m_writtenCount = 0;
@@ -402,36 +309,18 @@ RawVolumeWriter::RawVolumeWriter(const std::string& path, const VolumeInfo& info
         m_raw = path;
         m_sidecar = path + ".json";
     }
-    checkWritableFolder(m_raw);
-    m_rawTemp = temporaryPath(m_raw);
-    m_sidecarTemp = temporaryPath(m_sidecar);
+    pipeline::checkOutputs({}, {m_raw.string(), m_sidecar.string()});
     m_info.chunk.reset();
     m_info.filters.clear();
 
-    m_fd = Fd(::open(m_rawTemp.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0666));
-    if (m_fd.get() < 0) {
-        throw InputError(m_rawTemp.string() + ": cannot create (" + errnoText() + ")");
-    }
+    m_rawFile = std::make_unique<pipeline::AtomicFile>(m_raw);
+    m_sidecarFile = std::make_unique<pipeline::AtomicFile>(m_sidecar);
     const std::int64_t bytes = m_info.voxelCount() * static_cast<std::int64_t>(dtypeSize(m_info.dtype));
     // Size the file up front so slabs may arrive in any order (unwritten parts read as 0).
-    if (::ftruncate(m_fd.get(), static_cast<off_t>(bytes)) != 0) {
-        const std::string why = errnoText();
-        m_fd.closeNothrow();
-        std::error_code ec;
-        fs::remove(m_rawTemp, ec);
-        throw Error(m_rawTemp.string() + ": cannot size to " + std::to_string(bytes) + " bytes: " + why);
+    if (::ftruncate(m_rawFile->fd(), static_cast<off_t>(bytes)) != 0) {
+        throw Error(m_raw.string() + ": cannot write: cannot size to " + std::to_string(bytes) + " bytes: " + errnoText());
     }
     m_written.assign(static_cast<std::size_t>(m_info.dims[2]), 0);
-}
-
-RawVolumeWriter::~RawVolumeWriter()
-{
-    m_fd.closeNothrow();
-    if (!m_committed) {
-        std::error_code ec; // best effort: nothing else to do about a failure here
-        fs::remove(m_rawTemp, ec);
-        fs::remove(m_sidecarTemp, ec);
-    }
 }
 
 void RawVolumeWriter::writeSlab(std::int64_t z0, std::int64_t nz, std::span<const float> values)
@@ -445,8 +334,9 @@ void RawVolumeWriter::writeSlab(std::int64_t z0, std::int64_t nz, std::span<cons
     }
     const std::size_t esize = dtypeSize(m_info.dtype);
     const std::int64_t offset = z0 * d[1] * d[0] * static_cast<std::int64_t>(esize);
+    const std::string what = m_raw.string() + ": cannot write";
     if (m_info.dtype == DType::F32) {
-        pwriteAll(m_fd.get(), values.data(), values.size_bytes(), offset, m_rawTemp.string());
+        pwriteAll(m_rawFile->fd(), values.data(), values.size_bytes(), offset, what);
     } else {
         // Convert in blocks so a large slab does not double its memory.
         constexpr std::size_t kBlock = 1u << 20;
@@ -455,8 +345,7 @@ void RawVolumeWriter::writeSlab(std::int64_t z0, std::int64_t nz, std::span<cons
             const std::size_t n = std::min(kBlock, values.size() - i);
             buffer.resize(n * esize);
             convertFromFloat(m_info.dtype, values.subspan(i, n), buffer);
-            pwriteAll(m_fd.get(), buffer.data(), buffer.size(), offset + static_cast<std::int64_t>(i * esize),
-                      m_rawTemp.string());
+            pwriteAll(m_rawFile->fd(), buffer.data(), buffer.size(), offset + static_cast<std::int64_t>(i * esize), what);
         }
     }
     std::lock_guard lock(m_mutex);
@@ -484,18 +373,6 @@ void RawVolumeWriter::commit()
         throw Error(m_raw.string() + ": commit after writing " + std::to_string(m_writtenCount) + " of " +
                     std::to_string(m_info.dims[2]) + " z-slices");
     }
-    // Data durable and in place first; the sidecar last, so a sidecar never describes a
-    // missing or partial raw file.
-    if (::fsync(m_fd.get()) != 0) {
-        throw Error(m_rawTemp.string() + ": fsync failed: " + errnoText());
-    }
-    m_fd.close(m_rawTemp.string());
-    std::error_code ec;
-    fs::rename(m_rawTemp, m_raw, ec);
-    if (ec) {
-        throw Error(m_raw.string() + ": cannot move " + m_rawTemp.string() + " into place: " + ec.message());
-    }
-
     nlohmann::ordered_json j;
     j["format"] = "voxstream-raw";
     j["version"] = kSidecarVersion;
@@ -508,24 +385,18 @@ void RawVolumeWriter::commit()
     if (m_info.valueRange) {
         j["value_range"] = {m_info.valueRange->first, m_info.valueRange->second};
     }
-    {
-        std::ofstream out(m_sidecarTemp, std::ios::binary | std::ios::trunc);
-        // One key per line, arrays inline: easy to read and to diff.
-        out << "{\n";
-        std::size_t n = 0;
-        for (const auto& [key, value] : j.items()) {
-            out << "  " << nlohmann::json(key).dump() << ": " << value.dump() << (++n < j.size() ? ",\n" : "\n");
-        }
-        out << "}\n";
-        out.flush();
-        if (!out) {
-            throw Error(m_sidecarTemp.string() + ": write failed");
-        }
+    // One key per line, arrays inline: easy to read and to diff.
+    std::string text = "{\n";
+    std::size_t n = 0;
+    for (const auto& [key, value] : j.items()) {
+        text += "  " + nlohmann::json(key).dump() + ": " + value.dump() + (++n < j.size() ? ",\n" : "\n");
     }
-    fs::rename(m_sidecarTemp, m_sidecar, ec);
-    if (ec) {
-        throw Error(m_sidecar.string() + ": cannot move " + m_sidecarTemp.string() + " into place: " + ec.message());
-    }
+    text += "}\n";
+    m_sidecarFile->write(text);
+    // Data durable and in place first; the sidecar last, so a sidecar never describes a
+    // missing or partial raw file.
+    m_rawFile->commit();
+    m_sidecarFile->commit();
     m_committed = true;
 }
 

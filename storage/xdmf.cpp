@@ -1,12 +1,7 @@
 // The brick store's XDMF 3 sidecar (xdmf.hpp).
 #include "storage/xdmf.hpp"
 
-#include <fcntl.h>
-#include <unistd.h>
-
-#include <cerrno>
 #include <charconv>
-#include <cstring>
 
 #include "pipeline/error.hpp"
 
@@ -111,38 +106,6 @@ std::string brickStoreXdmf(std::string_view h5FileName, std::string_view attribu
     x += "  </Domain>\n";
     x += "</Xdmf>\n";
     return x;
-}
-
-void writeTextFile(const std::filesystem::path& path, std::string_view text)
-{
-    const auto fail = [&](const char* what) { throw Error(path.string() + ": " + what + ": " + std::strerror(errno)); };
-    const int fd = ::open(path.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0666);
-    if (fd < 0) {
-        fail("cannot create");
-    }
-    std::size_t off = 0;
-    while (off < text.size()) {
-        const ssize_t n = ::write(fd, text.data() + off, text.size() - off);
-        if (n < 0 && errno == EINTR) {
-            continue;
-        }
-        if (n <= 0) {
-            const int saved = errno;
-            ::close(fd);
-            errno = saved;
-            fail("cannot write");
-        }
-        off += static_cast<std::size_t>(n);
-    }
-    if (::fsync(fd) != 0 && errno != EINVAL && errno != EROFS) {
-        const int saved = errno;
-        ::close(fd);
-        errno = saved;
-        fail("cannot flush");
-    }
-    if (::close(fd) != 0) {
-        fail("cannot close");
-    }
 }
 
 } // namespace vx::storage

@@ -3,7 +3,6 @@
 ///        VisIt open every level of the same data. Host compilers only.
 #pragma once
 
-#include <filesystem>
 #include <span>
 #include <string>
 #include <string_view>
@@ -17,12 +16,9 @@ namespace vx::storage {
 /// 3DCoRectMesh of Dimensions "nz ny nx", Geometry ORIGIN_DXDYDZ (origin and spacing in z y x
 /// order), and one scalar node Attribute named `attribute` read from HDF5
 /// "<h5FileName>:/levels/K". h5FileName is taken relative to the .xdmf file (pass the bare
-/// file name so the pair can move together). Thread-safe, no I/O.
+/// file name so the pair can move together). Thread-safe, no I/O: the writer writes it as a
+/// pipeline::AtomicFile beside the store.
 std::string brickStoreXdmf(std::string_view h5FileName, std::string_view attribute, DType dtype,
                            std::span<const LevelGeometry> levels);
-
-/// Writes text to exactly `path` (callers write a temporary and rename it) and flushes it to
-/// the disk. @throw vx::Error naming the path and the reason (disk full included).
-void writeTextFile(const std::filesystem::path& path, std::string_view text);
 
 } // namespace vx::storage

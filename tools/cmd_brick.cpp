@@ -34,6 +34,7 @@ struct BrickArgs {
     std::string memory = "1G";
     bool progress = false;
     bool verbose = false;
+    bool allowExternalFiles = false;
 };
 
 int parseLevels(const std::string& text)
@@ -76,6 +77,7 @@ int runBrick(const BrickArgs& a)
     options.progress = a.progress || ProgressBar::stderrIsTerminal();
 
     OpenOptions open;
+    open.allowExternalFiles = a.allowExternalFiles;
     if (!a.dims.empty()) {
         open.dims = parseIndex3(a.dims, "--dims");
     }
@@ -90,13 +92,7 @@ int runBrick(const BrickArgs& a)
     // The input's chunk cache is part of the budget (writeBrickStore counts it).
     source->setCacheCapacity(static_cast<std::size_t>(brickInputCacheBytes(source->info(), options)));
 
-    BrickStoreReport report;
-    try {
-        report = writeBrickStore(*source, a.output, options);
-    } catch (const BrickStoreInterrupted& e) {
-        std::cerr << "voxstream brick: " << e.what() << "; nothing written to " << a.output << "\n";
-        return 128 + e.signal();
-    }
+    const BrickStoreReport report = writeBrickStore(*source, a.output, options);
 
     if (a.verbose) {
         const VolumeInfo& info = source->info();
@@ -133,6 +129,8 @@ Runner addBrick(CLI::App& app)
     cmd->add_option("--memory", a->memory, "working memory to stay within (e.g. 512M, 4G)")->capture_default_str();
     cmd->add_flag("--progress", a->progress, "progress bar on stderr even when it is not a terminal");
     cmd->add_flag("-v,--verbose", a->verbose, "print what was written, the compression ratio and input MB/s");
+    cmd->add_flag("--allow-external-files", a->allowExternalFiles,
+                  "read files the input refers to (a sidecar's file, an NRRD data file, HDF5 external storage) outside its folder");
     return [a] { return runBrick(*a); };
 }
 

@@ -9,6 +9,7 @@
 
 #include <nlohmann/json.hpp>
 
+#include "pipeline/atomic_file.hpp"
 #include "pipeline/error.hpp"
 #include "stages/image_io.hpp"
 #include "stages/reference.hpp"
@@ -41,6 +42,7 @@ std::string fmt(double v, const char* f = "%.6g")
 int runCompare(const CompareOptions& o)
 {
     if (!(o.diffMax >= 0) || !std::isfinite(o.diffMax)) throw InputError("--diff-max must be a non-negative number");
+    pipeline::checkOutputs({{o.a, ""}, {o.b, ""}}, {o.diff});
     const stages::ImageRGBA a = readImage(o.a);
     const stages::ImageRGBA b = readImage(o.b);
     if (a.width != b.width || a.height != b.height)

@@ -35,6 +35,7 @@ struct InfoOptions {
     std::string dtype;
     bool json = false;
     bool scan = false;
+    bool allowExternalFiles = false;
     int threads = 0;
     int block = 64;
 };
@@ -142,6 +143,7 @@ Scan scanVolume(const VolumeSource& source, int threads, int block)
 int runInfo(const InfoOptions& o)
 {
     OpenOptions options;
+    options.allowExternalFiles = o.allowExternalFiles;
     if (!o.dims.empty()) {
         options.dims = parseIndex3(o.dims, "--dims");
     }
@@ -247,6 +249,8 @@ Runner addInfo(CLI::App& app)
     sub->add_option("--dims", o->dims, "raw file without sidecar: size X,Y,Z");
     sub->add_option("--dtype", o->dtype, "raw file without sidecar: u8, i8, u16, i16, u32, i32, f32 or f64");
     sub->add_flag("--json", o->json, "print one JSON object instead of aligned lines");
+    sub->add_flag("--allow-external-files", o->allowExternalFiles,
+                  "read files the input refers to (a sidecar's file, an NRRD data file, HDF5 external storage) outside its folder");
     sub->add_flag("--scan", o->scan, "read every voxel (in --block boxes, in parallel): exact range, read speed, chunk check");
     sub->add_option("--threads", o->threads, "--scan: threads (default: all cores)");
     sub->add_option("--block", o->block, "--scan: box edge in voxels")->capture_default_str();

@@ -43,6 +43,7 @@ struct MakeOptions {
     std::uint64_t seed = 1;
     bool verbose = false;
     bool store = false;
+    bool overwrite = false;
     int chunk = 64;
     int zstd = 3;
     std::string memory = "1G";
@@ -122,7 +123,8 @@ int runMake(const MakeOptions& o)
     info.spacing = parseVec3(o.spacing, "--spacing", true);
     info.origin = parseVec3(o.origin, "--origin", false);
     info.name = o.output;
-    std::unique_ptr<VolumeWriter> writer = createVolume(o.output, info);
+    std::unique_ptr<VolumeWriter> writer =
+        createVolume(o.output, info, o.overwrite ? ExistingFile::Replace : ExistingFile::Refuse);
 
     // Synthetic values lie in [0, 1]; integers get the type's full range.
     const float scale = static_cast<float>(dtypeMax(dtype));
@@ -166,6 +168,8 @@ Runner addMake(CLI::App& app)
     sub->add_option("--spacing", o->spacing, "voxel spacing X,Y,Z")->capture_default_str();
     sub->add_option("--origin", o->origin, "world position of voxel (0,0,0) as X,Y,Z")->capture_default_str();
     sub->add_flag("-v,--verbose", o->verbose, "print what was written and how long it took");
+    sub->add_flag("--overwrite", o->overwrite,
+                  "file.h5:/name: replace the whole existing file, whatever else it holds (without it, a file holding other objects is refused)");
     sub->add_flag("--store", o->store, "write a brick store (OUT is STORE.h5), computing voxels as they are written");
     sub->add_option("--chunk", o->chunk, "--store: chunk edge")->capture_default_str();
     sub->add_option("--zstd", o->zstd, "--store: zstd level")->capture_default_str();

@@ -9,22 +9,22 @@
 #include <algorithm>
 #include <cstdio>
 #include <cstring>
-#include <filesystem>
-#include <fstream>
-#include <iomanip>
 #include <map>
 #include <memory>
+#include <optional>
 #include <set>
 #include <string>
 #include <vector>
 
 #include <nlohmann/json.hpp>
 
+#include "pipeline/atomic_file.hpp"
 #include "pipeline/error.hpp"
 #include "pipeline/launch.hpp"
 #include "pipeline/trace.hpp"
 #include "pipeline/transport.hpp"
 #include "stages/render.hpp"
+#include "storage/posix_file.hpp"
 #include "tools/cli.hpp"
 #include "tools/cli_util.hpp"
 #include "tools/render_args.hpp"
@@ -32,7 +32,6 @@
 namespace vx::cli {
 namespace {
 
-namespace fs = std::filesystem;
 namespace trace = pipeline::trace;
 
 constexpr const char* kFrameStage = "frame"; ///< profile's own span: one per frame, on the calling thread
@@ -225,21 +224,18 @@ int runProfile(const ProfileArgs& p)
     const RenderArgs& a = *p.render;
     pipeline::Transport& transport = pipeline::processTransport();
     const int rank = transport.rank();
-    PreparedRender prepared = prepareRender(a, rank, "profile");
+    PreparedRender prepared = prepareRender(a, rank, "profile"); // checks a.outputs against the inputs
     const stages::RenderOptions& o = prepared.options;
-    for (const std::string* out : {&p.tracePath, &p.jsonPath}) {
-        if (out->empty()) continue;
-        const fs::path path(*out);
-        const fs::path dir = path.has_parent_path() ? path.parent_path() : fs::path(".");
-        std::error_code ec;
-        if (!fs::is_directory(dir, ec)) throw InputError(*out + ": folder " + dir.string() + " does not exist");
-    }
     nlohmann::json baseline;
     if (!p.baseline.empty()) {
-        std::ifstream f(p.baseline);
-        if (!f) throw InputError("--baseline " + p.baseline + ": cannot read");
+        std::string text;
         try {
-            baseline = nlohmann::json::parse(f);
+            text = storage::posix::readSmallFile(p.baseline, 16u << 20, "larger than 16 MiB, not a profile --json");
+        } catch (const InputError& e) {
+            throw InputError(std::string("--baseline ") + e.what());
+        }
+        try {
+            baseline = nlohmann::json::parse(text);
         } catch (const std::exception& e) {
             throw InputError("--baseline " + p.baseline + ": not JSON (" + e.what() + ")");
         }
@@ -288,7 +284,12 @@ int runProfile(const ProfileArgs& p)
     const std::vector<trace::Span> all = gatherSpans(transport, spans);
     if (rank != 0) return 0;
 
-    if (!p.tracePath.empty()) trace::writeChromeTrace(p.tracePath, all, 0, kFrameStage);
+    // Written as temporaries now, moved into place together at the end.
+    std::optional<pipeline::AtomicFile> traceFile, jsonFile;
+    if (!p.tracePath.empty()) {
+        traceFile.emplace(p.tracePath);
+        trace::writeChromeTrace(*traceFile, all, 0, kFrameStage);
+    }
 
     // ---- figures (rank 0; totals over ranks where RenderStats sums them) ----
     std::vector<double> frameMs;
@@ -438,13 +439,10 @@ int runProfile(const ProfileArgs& p)
         if (!p.tracePath.empty()) std::printf("trace: %s (%zu spans; open in ui.perfetto.dev or chrome://tracing)\n", p.tracePath.c_str(), all.size());
     }
     if (!p.jsonPath.empty()) {
-        const std::string tmp = p.jsonPath + ".tmp";
-        std::ofstream f(tmp);
-        f << std::setw(2) << out << "\n";
-        f.close();
-        if (!f) throw Error(p.jsonPath + ": cannot write");
-        fs::rename(tmp, p.jsonPath);
+        jsonFile.emplace(p.jsonPath);
+        jsonFile->write(out.dump(2) + "\n");
     }
+    pipeline::commitAll({traceFile ? &*traceFile : nullptr, jsonFile ? &*jsonFile : nullptr});
     return 0;
 }
 
@@ -463,7 +461,11 @@ Runner addProfile(CLI::App& app)
     cmd->add_option("--baseline", args->baseline, "a 1-rank profile --json: report parallel efficiency T1 / (N x TN)");
     cmd->add_flag("--overhead", args->overhead, "also render max(N, 4) frames with and without tracing, interleaved, and report the ratio");
     cmd->add_flag("-q,--quiet", args->quiet, "print nothing (use with --json)");
-    return [args] { return runProfile(*args); };
+    return [args] {
+        args->render->outputs = {args->tracePath, args->jsonPath};
+        args->render->otherInputs = {args->baseline};
+        return runProfile(*args);
+    };
 }
 
 } // namespace vx::cli

@@ -1,9 +1,5 @@
 // voxstream render INPUT -o IMAGE [options]
 #include <cstdio>
-#include <filesystem>
-#include <fstream>
-#include <iomanip>
-#include <iostream>
 #include <algorithm>
 #include <vector>
 #include <memory>
@@ -12,6 +8,7 @@
 #include <nlohmann/json.hpp>
 #include <tbb/global_control.h>
 
+#include "pipeline/atomic_file.hpp"
 #include "pipeline/error.hpp"
 #include "pipeline/launch.hpp"
 #include "pipeline/transport.hpp"
@@ -30,8 +27,6 @@
 
 namespace vx::cli {
 namespace {
-
-namespace fs = std::filesystem;
 
 double median(std::vector<double> v)
 {
@@ -142,34 +137,13 @@ void printSummary(const RenderArgs& a, const stages::RenderStats& s)
                      st.totalMs, st.meanMs, st.p95Ms);
 }
 
-/// Fails before any work if the output cannot be written: wrong extension, missing folder,
-/// or the input itself.
-void checkOutput(const std::string& output, const std::string& input)
-{
-    stages::imageFormatFor(output);
-    const fs::path out(output);
-    const fs::path dir = out.has_parent_path() ? out.parent_path() : fs::path(".");
-    std::error_code ec;
-    if (!fs::is_directory(dir, ec)) throw InputError(output + ": folder " + dir.string() + " does not exist");
-    const std::string inputFile = input.substr(0, input.find(":/"));
-    if (fs::exists(out, ec) && fs::equivalent(out, fs::path(inputFile), ec))
-        throw InputError(output + ": refusing to overwrite the input");
-}
-
 int runRender(const RenderArgs& a)
 {
     // MPI when started by a launcher (every rank renders its share), else the local queue.
     // Made first, so that errors below are reported once, by rank 0 (tools/voxstream.cpp).
     pipeline::Transport& transport = pipeline::processTransport();
-    checkOutput(a.output, a.input);
-    PreparedRender prepared = prepareRender(a, transport.rank(), "render");
-    {
-        // A sidecar or a detached NRRD header names other files: the output may be one of them.
-        std::error_code ec;
-        for (const std::string& f : prepared.volume->info().files)
-            if (fs::exists(a.output, ec) && fs::equivalent(fs::path(a.output), fs::path(f), ec))
-                throw InputError(a.output + ": refusing to overwrite " + f + ", which the input " + a.input + " reads");
-    }
+    stages::imageFormatFor(a.output);
+    PreparedRender prepared = prepareRender(a, transport.rank(), "render"); // checks a.outputs against the inputs
     prepared.options.progress = a.progress || storage::ProgressBar::stderrIsTerminal();
     const stages::RenderOptions& o = prepared.options;
     const bool resident = prepared.resident;
@@ -188,15 +162,15 @@ int runRender(const RenderArgs& a)
         if (result.stats.nonFiniteVoxels > 0)
             std::fprintf(stderr, "voxstream render: note: %lld NaN/Inf voxels in the bricks read, rendered transparent\n",
                          (long long)result.stats.nonFiniteVoxels);
-        stages::writeImage(a.output, result.image, {float(bg[0]), float(bg[1]), float(bg[2])});
+        // Both outputs written, then both moved into place: neither appears if either fails.
+        pipeline::AtomicFile image(a.output);
+        stages::writeImage(image, result.image, {float(bg[0]), float(bg[1]), float(bg[2])});
+        std::optional<pipeline::AtomicFile> stats;
         if (!a.statsPath.empty()) {
-            const std::string tmp = a.statsPath + ".tmp";
-            std::ofstream f(tmp);
-            f << std::setw(2) << statsJson(a, result.stats, frameMs, resident) << "\n";
-            f.close();
-            if (!f) throw Error(a.statsPath + ": cannot write");
-            fs::rename(tmp, a.statsPath);
+            stats.emplace(a.statsPath);
+            stats->write(statsJson(a, result.stats, frameMs, resident).dump(2) + "\n");
         }
+        pipeline::commitAll({&image, stats ? &*stats : nullptr});
         if (a.verbose) {
             printSummary(a, result.stats);
             if (a.frames > 1) std::fprintf(stderr, "frames: %d, median %.2f ms\n", a.frames, median(frameMs));
@@ -219,7 +193,10 @@ Runner addRender(CLI::App& app)
     cmd->add_flag("-v,--verbose", args->verbose, "print a per-stage summary on stderr");
     cmd->add_flag("--progress", args->progress, "progress bar for frames of over 256 MiB of voxels even when stderr is not a terminal");
     cmd->add_flag("--reference", args->reference, "ground truth: double precision, one brick, step / 8, exact TF, no early termination, LOD or skipping");
-    return [args] { return runRender(*args); };
+    return [args] {
+        args->outputs = {args->output, args->statsPath};
+        return runRender(*args);
+    };
 }
 
 } // namespace vx::cli

@@ -5,11 +5,13 @@
 #include <charconv>
 #include <cstdio>
 
+#include "pipeline/atomic_file.hpp"
 #include "pipeline/error.hpp"
 #include "stages/max_error.hpp"
 #include "stages/transfer_function.hpp"
 #include "storage/brick_store.hpp"
 #include "storage/dtype.hpp"
+#include "storage/volume_spec.hpp"
 #include "tools/cli_util.hpp"
 
 namespace vx::cli {
@@ -88,6 +90,9 @@ void addRenderOptions(CLI::App* cmd, const std::shared_ptr<RenderArgs>& args)
         ->capture_default_str();
     cmd->add_option("--device", args->device, "CUDA device index (default: the local rank index modulo the devices)");
     cmd->add_flag("--no-empty-skip", args->noEmptySkip, "cast every brick and sample, even where the TF is transparent or behind terminated rays (same image, slower)");
+    cmd->add_flag("--allow-external-files", args->allowExternalFiles,
+                  "read files the input refers to (a sidecar's file, an NRRD data file, HDF5 external storage) outside its folder");
+    cmd->add_option("--h5-chunk-reads", args->chunkReads, "mapped, pread or locked (benchmarks)")->group(""); // hidden
 }
 
 PreparedRender prepareRender(const RenderArgs& a, int rank, const char* command)
@@ -99,6 +104,10 @@ PreparedRender prepareRender(const RenderArgs& a, int rank, const char* command)
     storage::OpenOptions open;
     if (!a.dims.empty()) open.dims = storage::parseIndex3(a.dims, "--dims");
     if (!a.dtype.empty()) open.dtype = storage::parseDType(a.dtype);
+    open.allowExternalFiles = a.allowExternalFiles;
+    if (a.chunkReads == "pread") open.chunkReads = storage::ChunkReads::Pread;
+    else if (a.chunkReads == "locked") open.chunkReads = storage::ChunkReads::Locked;
+    else if (a.chunkReads != "mapped") throw InputError("--h5-chunk-reads must be mapped, pread or locked");
 
     stages::RenderOptions& o = p.options;
     if (a.mode == "dvr") o.mode = stages::RenderMode::Dvr;
@@ -155,13 +164,17 @@ PreparedRender prepareRender(const RenderArgs& a, int rank, const char* command)
     const std::uint64_t memory = parseBytes(a.memory, "--memory");
     // A brick store is named by its file alone (or file:/levels/K, an ordinary dataset).
     if (a.input.find(":/") == std::string::npos && storage::isBrickStore(a.input)) {
-        p.store = storage::openStore(a.input);
+        p.store = storage::openStore(a.input, {{}, {}, open.allowExternalFiles, open.chunkReads});
         p.volume = std::move(p.store->levels[0]);
         if (!a.brickGiven) o.brickSize = p.store->chunk; // bricks = chunks: statistics apply
         o.store = p.store.get();
     } else {
         p.volume = storage::openVolume(a.input, open);
     }
+    std::vector<pipeline::ReadFile> reads{{storage::splitVolumeSpec(a.input).file, ""}, {a.tf, ""}};
+    for (const std::string& f : p.volume->info().files) reads.push_back({f, a.input});
+    for (const std::string& f : a.otherInputs) reads.push_back({f, ""});
+    pipeline::checkOutputs(reads, a.outputs); // before any work (--max-error below renders)
     if (rank == 0 && p.volume->info().readPath.find("slower") != std::string::npos)
         std::fprintf(stderr, "voxstream %s: note: %s: read through %s\n", command, a.input.c_str(), p.volume->info().readPath.c_str());
     o.lod = -1;

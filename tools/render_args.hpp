@@ -7,6 +7,7 @@
 #include <cstdint>
 #include <memory>
 #include <string>
+#include <vector>
 
 #include <CLI/CLI.hpp>
 #include <tbb/global_control.h>
@@ -52,6 +53,12 @@ struct RenderArgs {
     int device = -1;
     // ranks (MPI)
     std::string partition = "round-robin", assign = "kd", batch = "1M";
+    // files
+    bool allowExternalFiles = false;   ///< --allow-external-files (storage::OpenOptions)
+    std::string chunkReads = "mapped"; ///< --h5-chunk-reads, hidden: how benchmarks compare read paths
+    /// What the command writes, and reads besides the volume and --tf (set by the command):
+    /// prepareRender checks them with pipeline::checkOutputs as soon as the volume is open.
+    std::vector<std::string> outputs, otherInputs;
 };
 
 /// Registers INPUT and the scene/camera/pipeline options on `cmd` (not -o, --stats,
@@ -69,8 +76,8 @@ struct PreparedRender {
     bool resident = false; ///< the volume is held in memory as assembled bricks
 };
 
-/// Validates the arguments (vx::InputError names the option), opens the volume and sizes
-/// its caches from --memory. `command` prefixes the notes printed on rank 0.
+/// Validates the arguments (vx::InputError names the option), opens the volume, checks the
+/// command's outputs against every file it reads, and sizes its caches from --memory. `command` prefixes the notes printed on rank 0.
 /// @throw vx::InputError for bad values or input; vx::Error for other failures.
 PreparedRender prepareRender(const RenderArgs& a, int rank, const char* command);
 

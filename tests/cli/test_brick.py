@@ -1,7 +1,8 @@
 #!/usr/bin/python3
 """`voxstream brick` end to end: the store read back independently (raw chunks through h5py,
 python zstandard, numpy unshuffle), its pyramid, statistics and XDMF sidecar, and the runs that
-must leave nothing behind (SIGINT, SIGTERM, a file-size limit, bad options), plus peak memory.
+must leave nothing behind (SIGINT, SIGTERM, SIGHUP, SIGQUIT, a file-size limit, bad options),
+plus peak memory.
 
 usage: test_brick.py VOXSTREAM_BINARY SCRATCH_DIR
 """
@@ -254,13 +255,17 @@ class Failures(unittest.TestCase):
         self.assertIn("input", self.expect_input_error(src, target=self.small, existing=["small.h5"]))
         self.assertEqual(os.stat(self.small).st_mtime_ns, before.st_mtime_ns)
 
-    def test_sigint_and_sigterm_leave_nothing(self):
-        for sig, code in ((signal.SIGINT, 130), (signal.SIGTERM, 143)):
+    def test_stop_signals_leave_nothing(self):
+        # The temporaries' handlers remove them, then the signal ends the process as it would
+        # have (a shell sees 128 + the signal); SIGHUP and SIGQUIT too (a closed terminal, ^\).
+        def no_core():
+            resource.setrlimit(resource.RLIMIT_CORE, (0, 0))
+        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP, signal.SIGQUIT):
             with self.subTest(sig=sig):
                 target = path("interrupted.h5")
                 # zstd 19 on 216 MiB takes tens of seconds: the signal lands mid-way.
                 p = subprocess.Popen([vxtest.BIN, "brick", self.big, "-o", target, "--zstd", "19", "--memory", "32M"],
-                                     stderr=subprocess.PIPE, text=True)
+                                     stderr=subprocess.PIPE, text=True, preexec_fn=no_core)
                 deadline = time.time() + 20
                 while not any(f.startswith(".interrupted.h5.tmp-") for f in os.listdir(vxtest.SCRATCH)):
                     self.assertLess(time.time(), deadline, "no temporary appeared")
@@ -269,7 +274,7 @@ class Failures(unittest.TestCase):
                 time.sleep(0.3)
                 p.send_signal(sig)
                 _, err = p.communicate(timeout=30)
-                self.assertEqual(p.returncode, code, err)
+                self.assertEqual(p.returncode, -sig, err)
                 self.assertIn("interrupted", err)
                 self.assertEqual(len(err.strip().splitlines()), 1, err)
                 self.assertEqual(leftovers(target), [])
@@ -335,7 +340,7 @@ class Failures(unittest.TestCase):
                 temporaries = [n for n in names if n.startswith(".killed.h5.tmp-")]
                 self.assertLessEqual(len(temporaries), 1, names)
                 if temporaries:
-                    self.assertEqual(temporaries, [f".killed.h5.tmp-{p.pid}"])
+                    self.assertTrue(temporaries[0].startswith(f".killed.h5.tmp-{p.pid}-"), temporaries)
         # The next run recognizes the dead runs' temporaries (their pids are gone) and removes them.
         run("brick", f"{self.small}:/v", "-o", target)
         self.assertEqual(leftovers(target), ["killed.h5", "killed.xdmf"])

@@ -232,8 +232,8 @@ TEST_CASE("readNpyImage checks the NPY header")
         {"rgb.npy", npyFile(1, "{'descr': '<f4', 'fortran_order': False, 'shape': (2, 1, 3), }", floatBytes(6)),
          "shape (2, 1, 3)"},
         {"short.npy", npyFile(1, good, floatBytes(7)), "data bytes"},
-        {"magic.npy", std::string("PK\x03\x04 not numpy at all"), "bad magic"},
-        {"garbage_header.npy", npyFile(1, "{'descr': '<f4', 'fortran_order': maybe}", ""), "fortran_order"},
+        {"magic.npy", std::string("PK\x03\x04 not numpy at all"), "not a NumPy .npy file"},
+        {"garbage_header.npy", npyFile(1, "{'descr': '<f4', 'fortran_order': maybe}", ""), "malformed .npy header"},
     };
     for (const Case& c : cases) {
         CAPTURE(c.file);

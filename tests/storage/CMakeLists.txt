@@ -1,4 +1,4 @@
-vx_add_doctest(test_storage SOURCES test_chunk_cache.cpp test_volume_io.cpp test_synthetic.cpp test_codec.cpp test_nrrd_npy.cpp test_brick_writer.cpp test_chunk_index.cpp LIBS vx_storage hdf5::hdf5 zstd::libzstd_shared ZLIB::ZLIB LABELS storage)
+vx_add_doctest(test_storage SOURCES test_chunk_cache.cpp test_volume_io.cpp test_synthetic.cpp test_codec.cpp test_nrrd_npy.cpp test_brick_writer.cpp test_chunk_index.cpp test_posix_file.cpp LIBS vx_storage hdf5::hdf5 zstd::libzstd_shared ZLIB::ZLIB LABELS storage)
 
 # The zstd plugin as h5py and h5dump load it; the test also checks that reads fail without it.
 add_test(NAME h5zstd_plugin

@@ -608,7 +608,7 @@ TEST_CASE("Bad options and targets throw InputError and leave no file")
     CHECK(folderEntries(dir) == std::vector<std::string>{"alias.h5", "in.h5"});
 }
 
-TEST_CASE("A failing input or a signal mid-way removes the temporary and leaves the target alone")
+TEST_CASE("A failing input mid-way removes the temporaries and leaves the target alone")
 {
     //! Crash safety: the store appears only when complete; an earlier store stays untouched.
     const fs::path dir = scratch("interrupt");
@@ -624,27 +624,12 @@ TEST_CASE("A failing input or a signal mid-way removes the temporary and leaves 
     {
         std::ofstream(store) << "earlier";
     }
-    // SIGINT at its default (a test runner may start us with it ignored, which the writer
-    // would respect); the writer's handler only sets a flag.
-    struct sigaction dfl {};
-    struct sigaction before {};
-    struct sigaction after {};
-    dfl.sa_handler = SIG_DFL;
-    sigemptyset(&dfl.sa_mask);
-    sigaction(SIGINT, &dfl, &before);
-    volume.onRead(30, [] { ::raise(SIGINT); });
-    try {
-        writeBrickStore(volume, store.string(), o);
-        FAIL("expected BrickStoreInterrupted");
-    } catch (const BrickStoreInterrupted& e) {
-        CHECK(e.signal() == SIGINT);
-    }
+    volume.onRead(30, [] { throw vx::Error("disk read failed"); });
+    CHECK_THROWS_AS(writeBrickStore(volume, store.string(), o), vx::Error);
     CHECK(folderEntries(dir) == std::vector<std::string>{"s.h5"});
     CHECK(fileText(store) == "earlier");
-
-    // The handler is removed afterwards.
-    sigaction(SIGINT, &before, &after);
-    CHECK((after.sa_handler == SIG_DFL));
+    // Signals: tests/pipeline/test_atomic_file.cpp (the temporaries' handlers) and
+    // tests/cli/test_brick.py (SIGINT, SIGTERM, SIGHUP and SIGQUIT through the binary).
 }
 
 TEST_CASE("A temporary left by a killed run is removed by the next run, a live one is kept")
@@ -774,9 +759,9 @@ TEST_CASE("A store whose statistics are narrower than its data is refused where 
     }
     for (const bool locked : {false, true}) {
         CAPTURE(locked);
-        if (locked) ::setenv("VOXSTREAM_H5_LOCKED_CHUNK_READS", "1", 1);
-        const auto opened = openStore(store.string());
-        ::unsetenv("VOXSTREAM_H5_LOCKED_CHUNK_READS");
+        OpenOptions options;
+        options.chunkReads = locked ? ChunkReads::Locked : ChunkReads::Mapped;
+        const auto opened = openStore(store.string(), options);
         const VolumeSource& level0 = *opened->levels[0];
         std::vector<float> first(std::size_t(16 * 20 * 20));
         level0.read({0, 0, 0}, {16, 20, 20}, first); // chunks x = 0 only: their statistics hold

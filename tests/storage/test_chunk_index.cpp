@@ -31,9 +31,6 @@ fs::path scratch(const std::string& name)
     return vx::test::scratchDir(fs::path("chunk_index_scratch") / name);
 }
 
-constexpr const char* kLockedEnv = "VOXSTREAM_H5_LOCKED_CHUNK_READS";
-constexpr const char* kMappedEnv = "VOXSTREAM_H5_MAPPED_CHUNKS";
-
 /// How one test dataset is laid out and which part of it is written.
 struct Spec {
     std::string name;
@@ -194,17 +191,15 @@ void checkTableAgainstHdf5(const fs::path& path, const std::string& dataset, con
 }
 
 /// The whole volume as read by voxstream, with or without its own chunk index.
-/// How the chunks of a dataset voxstream indexes itself are read: from the mapped file (the
-/// default), with pread (VOXSTREAM_H5_MAPPED_CHUNKS=0), or through HDF5 under its lock.
-enum class Reads { Mapped, Pread, Locked };
+/// How the chunks of a dataset voxstream indexes itself are read (OpenOptions::chunkReads):
+/// from the mapped file (the default), with pread, or through HDF5 under its lock.
+using Reads = ChunkReads;
 
 std::vector<float> readAll(const std::string& spec, Reads reads, std::string* readPath = nullptr)
 {
-    if (reads == Reads::Locked) ::setenv(kLockedEnv, "1", 1);
-    if (reads == Reads::Pread) ::setenv(kMappedEnv, "0", 1);
-    const auto v = openVolume(spec);
-    ::unsetenv(kLockedEnv);
-    ::unsetenv(kMappedEnv);
+    OpenOptions options;
+    options.chunkReads = reads;
+    const auto v = openVolume(spec, options);
     if (readPath) *readPath = v->info().readPath;
     const Index3 d = v->info().dims;
     std::vector<float> out(std::size_t(d[0] * d[1] * d[2]));
@@ -386,7 +381,6 @@ TEST_CASE("A prefetched box is decoded ahead: its read then decodes nothing and 
     const Spec in{"v", {80, 90, 100}, {16, 16, 16}, true, false};
     writeFile(dir / "in.h5", {in});
     const std::string spec = (dir / "in.h5").string() + ":/v";
-    ::unsetenv(kLockedEnv);
     const auto v = openVolume(spec);
     REQUIRE(v->info().readPath == kMapped);
     REQUIRE(v->cacheCapacity() > 0);

@@ -587,8 +587,8 @@ TEST_CASE("Unusable write targets throw an InputError that names them")
     VolumeInfo info;
     info.dims = {2, 2, 2};
     const std::string missing = (dir / "no" / "such").string();
-    checkInputError([&] { createVolume(missing + "/v.raw", info); }, {missing, "no such folder"});
-    checkInputError([&] { createVolume(missing + "/v.h5:/v", info); }, {missing, "no such folder"});
+    checkInputError([&] { createVolume(missing + "/v.raw", info); }, {missing, "does not exist"});
+    checkInputError([&] { createVolume(missing + "/v.h5:/v", info); }, {missing, "does not exist"});
     checkInputError([&] { createVolume((dir / "v.h5").string(), info); }, {"v.h5", ":/"});
 
     VolumeInfo flat = info;
