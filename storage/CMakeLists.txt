@@ -3,6 +3,8 @@ add_library(vx_storage STATIC
   hdf5_util.cpp
   chunk_index.cpp
   volume_hdf5.cpp
+  hdf5_chunk_reads.cpp
+  hdf5_writer.cpp
   volume_raw.cpp
   volume_open.cpp
   volume_nrrd.cpp

@@ -158,6 +158,10 @@ bool looksLikeHdf5(const std::string& path) noexcept
 
 fs::path referencedFile(const fs::path& input, const fs::path& named, bool allowExternal)
 {
+    if (named.native().find('\0') != std::string::npos) {
+        // (the system would open the name up to the NUL: another file than the one checked)
+        throw InputError(input.string() + ": refers to a file whose name holds a NUL byte");
+    }
     const fs::path folder = input.has_parent_path() ? input.parent_path() : fs::path(".");
     const fs::path file = named.is_absolute() ? named : folder / named;
     if (allowExternal) {

@@ -4,7 +4,7 @@
 #    label fuzz), so the regressions stay fixed with any compiler, sanitized under asan.
 #  - VOXSTREAM_FUZZ=ON (the fuzz preset, clang): fuzz_<target> is the libFuzzer binary,
 #    with ASan and UBSan; tools/fuzz runs each for a bounded time.
-set(VX_FUZZ_TARGETS transfer_function nrrd_header raw_sidecar store_metadata chunk_decode cli_args)
+set(VX_FUZZ_TARGETS transfer_function nrrd_header raw_sidecar npy_header store_metadata chunk_decode cli_args)
 # Targets that split their input with libFuzzer's FuzzedDataProvider.h (a header of clang's,
 # Debian package libclang-rt-14-dev), which g++ builds find here.
 set(_vx_fdp_targets store_metadata chunk_decode cli_args)

@@ -1,6 +1,7 @@
 // Fuzz target: NRRD headers (storage::detail::parseNrrdHeader) and, for attached headers
 // that parse, the whole file through openVolume and a read of every voxel (up to 64 Ki) or of
-// its corners: raw and gzip payloads, byte and line skips, truncation.
+// its corners: raw and gzip payloads, byte and line skips, truncation. A detached header's data
+// file is either inside the header's folder or refused (storage::detail::referencedFile).
 #include <unistd.h>
 
 #include <algorithm>
@@ -54,6 +55,14 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
         for (std::int64_t s : *h.sizes) VX_FUZZ_EXPECT(s >= 1 && s <= vx::storage::kMaxVolumeAxis);
         VX_FUZZ_EXPECT(h.dataFile || (h.headerEnd >= 0 && h.headerEnd <= static_cast<std::int64_t>(size)));
         attached = !h.dataFile;
+        if (h.dataName) {
+            const fs::path dataPath = vx::storage::detail::referencedFile(scratchFile(), *h.dataName, false);
+            std::error_code ec;
+            const fs::path folder = fs::weakly_canonical(scratchFile().parent_path(), ec);
+            const fs::path where = fs::weakly_canonical(dataPath, ec);
+            VX_FUZZ_EXPECT(!ec);
+            VX_FUZZ_EXPECT(std::mismatch(folder.begin(), folder.end(), where.begin(), where.end()).first == folder.end());
+        }
     });
     if (!attached) {
         return 0; // detached: the data file is named by the input; do not open arbitrary files

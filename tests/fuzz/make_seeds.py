@@ -87,6 +87,8 @@ def nrrd_header():
           ("NRRD0004\ntype: unsigned short\ndimension: 3\nsizes: 2 2 1\nendian: little\nencoding: gz\n"
            "byte skip: 3\n\n").encode() + gzip.compress(b"abc" + struct.pack("<4H", 1, 2, 3, 4)))
     write("nrrd_header", "detached.nhdr", head + "data file: vol.raw\n")
+    write("nrrd_header", "detached_outside.nhdr", head + "data file: ../../../../etc/passwd\n")
+    write("nrrd_header", "detached_absolute.nhdr", head + "data file: /etc/passwd\n")
     write("nrrd_header", "f32.nrrd", ("NRRD0004\ntype: float\ndimension: 3\nsizes: 2 2 2\nendian: little\n"
                                       "encoding: raw\n\n").encode() + f32)
 
@@ -97,6 +99,24 @@ def raw_sidecar():
     write("raw_sidecar", "full.json", json.dumps(base, indent=1))
     write("raw_sidecar", "minimal.json", json.dumps({"format": "voxstream-raw", "version": 1, "file": "/abs/v.raw"}))
     write("raw_sidecar", "null_range.json", json.dumps(dict(base, value_range=None, dtype="float32")))
+    write("raw_sidecar", "outside.json", json.dumps(dict(base, file="../../../../etc/passwd")))
+    write("raw_sidecar", "subfolder.json", json.dumps(dict(base, file="data/../vol.raw")))
+
+
+def npy_header():
+    def npy(shape, descr, payload, major=1, fortran=False):
+        d = repr({"descr": descr, "fortran_order": fortran, "shape": tuple(shape)}).encode()
+        pre = 10 if major == 1 else 12
+        d += b" " * ((64 - (pre + len(d) + 1) % 64) % 64) + b"\n"
+        length = struct.pack("<H", len(d)) if major == 1 else struct.pack("<I", len(d))
+        return b"\x93NUMPY" + bytes([major, 0]) + length + d + payload
+    write("npy_header", "u8.npy", npy((2, 3, 4), "|u1", bytes(range(24))))
+    write("npy_header", "f4_v2.npy", npy((2, 2, 2), "<f4", struct.pack("<8f", *range(8)), major=2))
+    write("npy_header", "u2_big.npy", npy((1, 2, 3), ">u2", struct.pack(">6H", *range(6)), major=3))
+    write("npy_header", "f8_short.npy", npy((2, 2, 2), "<f8", struct.pack("<7d", *range(7))))
+    write("npy_header", "image.npy", npy((3, 5, 4), "<f4", bytes(240)))
+    write("npy_header", "flat.npy", npy((7,), "<i4", bytes(28)))
+    write("npy_header", "fortran.npy", npy((2, 2, 2), "|u1", bytes(8), fortran=True))
 
 
 def store_metadata():
@@ -161,12 +181,13 @@ def cli_args():
 
 
 def main():
-    for t in ("transfer_function", "nrrd_header", "raw_sidecar", "store_metadata", "chunk_decode", "cli_args"):
+    for t in ("transfer_function", "nrrd_header", "raw_sidecar", "npy_header", "store_metadata", "chunk_decode", "cli_args"):
         shutil.rmtree(os.path.join(CORPUS, t), ignore_errors=True)
         os.makedirs(os.path.join(CORPUS, t))
     transfer_function()
     nrrd_header()
     raw_sidecar()
+    npy_header()
     store_metadata()
     chunk_decode()
     cli_args()

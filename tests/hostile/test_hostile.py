@@ -15,6 +15,7 @@ The summary counts the inputs and runs (README "Reliability").
 import json
 import os
 import shutil
+import signal
 import struct
 import subprocess
 import sys
@@ -424,6 +425,73 @@ def build_corpus():
     npy("npy header nested 10000 deep", b"\x93NUMPY\x01\x00" + struct.pack("<H", 20000) + b"(" * 20000)
     npy("npy header length past the file", b"\x93NUMPY\x01\x00\xff\xff{'descr'")
 
+    # -- files an input refers to: outside its folder (unless --allow-external-files), FIFOs --
+    outside = scratch("outside.raw")  # beside the case folders, not in them
+    shutil.copyfile(GOOD_RAW, outside)
+    passwd_size = os.path.getsize("/etc/passwd")
+    up = "../" * 24 + "etc/passwd"  # /etc/passwd from any folder: ".." stops at the root
+
+    def allowed(label, spec):  # the same input with --allow-external-files: accepted by each command
+        for command in ("info", "render", "brick"):
+            case(f"{label}, --allow-external-files", spec, [], ok=(command,), args=["--allow-external-files"],
+                 commands=(command,))
+
+    raw_case("sidecar file outside its folder", with_(file="../outside.raw"), names=["../outside.raw", "outside its folder"])
+    allowed("sidecar file outside its folder", CASES[-1].spec)
+    raw_case("sidecar file ../../(...)/etc/passwd", with_(file=up, dims=[1, 1, passwd_size]), names=[up, "outside its folder"])
+    allowed("sidecar file ../../(...)/etc/passwd", CASES[-1].spec)
+    raw_case("sidecar file /etc/passwd", with_(file="/etc/passwd", dims=[1, 1, passwd_size]),
+             names=["/etc/passwd", "outside its folder"])
+    allowed("sidecar file /etc/passwd", CASES[-1].spec)
+
+    def to_outside(r):
+        os.remove(r)
+        os.symlink(outside, r)
+    raw_case("sidecar file a symlink to a file outside its folder", sidecar, raw=to_outside,
+             names=["good.raw", "outside its folder"])
+
+    def to_fifo(r):
+        os.remove(r)
+        os.mkfifo(r)
+    raw_case("sidecar file is a FIFO", sidecar, raw=to_fifo, names=["good.raw", "FIFO"])
+    passwd_head = head.replace("40 30 20", f"1 1 {passwd_size}")
+    nrrd("detached NRRD data file ../../(...)/etc/passwd", passwd_head + f"data file: {up}\n",
+         names=[up, "outside its folder"], ext=".nhdr")
+    allowed("detached NRRD data file ../../(...)/etc/passwd", CASES[-1].spec)
+    nrrd("detached NRRD data file /etc/passwd", passwd_head + "data file: /etc/passwd\n",
+         names=["/etc/passwd", "outside its folder"], ext=".nhdr")
+    os.mkfifo(scratch("nrrd_data.fifo"))
+    nrrd("detached NRRD data file is a FIFO", head + "data file: nrrd_data.fifo\n", names=["nrrd_data.fifo", "FIFO"],
+         ext=".nhdr")
+    p = scratch("fifo.h5")
+    os.mkfifo(p)
+    case("HDF5 file that is a FIFO", f"{p}:/v", [p, "FIFO"])
+    ext_dir = scratch("external")
+    os.makedirs(ext_dir)
+    shutil.copyfile(GOOD_RAW, os.path.join(ext_dir, "data.bin"))
+    os.mkfifo(os.path.join(ext_dir, "data.fifo"))
+
+    def external(name, target, shape=(20, 30, 40)):
+        q = os.path.join(ext_dir, name)
+        with h5py.File(q, "w") as f:
+            f.create_dataset("v", shape=shape, dtype="u1", external=[(target, 0, int(np.prod(shape)))])
+        return f"{q}:/v"
+    spec = external("inside.h5", "data.bin")
+    case("HDF5 external storage beside the file", spec, [], ok=("info", "render", "brick"))
+    spec = external("outside.h5", "../outside.raw")
+    case("HDF5 external storage outside the file's folder", spec, [spec.split(":")[0], "../outside.raw", "outside its folder"])
+    allowed("HDF5 external storage outside the file's folder", spec)
+    spec = external("passwd.h5", "/etc/passwd", (1, 1, passwd_size))
+    case("HDF5 external storage /etc/passwd", spec, [spec.split(":")[0], "/etc/passwd", "outside its folder"])
+    spec = external("fifo.h5", "data.fifo")
+    case("HDF5 external storage that is a FIFO", spec, [spec.split(":")[0], "data.fifo", "FIFO"])
+    p = os.path.join(ext_dir, "virtual.h5")
+    layout = h5py.VirtualLayout(shape=(20, 30, 40), dtype="f4")
+    layout[...] = h5py.VirtualSource(GOOD_H5, "v", shape=(20, 30, 40))
+    with h5py.File(p, "w") as f:
+        f.create_virtual_dataset("v", layout)
+    case("HDF5 virtual dataset (reads another file)", f"{p}:/v", [p, "virtual dataset"])
+
     # -- transfer functions (render --tf FILE) --
     def tf(label, text, names=()):
         p = scratch(f"tf{len(CASES)}.json")
@@ -615,6 +683,220 @@ def output_safety():
     return results
 
 
+def one_line_error(p, names=(), codes=(2,)):
+    """Problems with a run that had to fail: exit status, one stderr line, the names in it."""
+    problems = []
+    lines = p.stderr.strip().splitlines()
+    if p.returncode not in codes:
+        problems.append(f"exit status {p.returncode}, expected {' or '.join(map(str, codes))}")
+    if len(lines) != 1:
+        problems.append(f"{len(lines)} lines on stderr, expected 1")
+    for n in names:
+        if lines and n not in lines[0]:
+            problems.append(f"error does not name {n!r}")
+    if problems:
+        problems.append(f"stderr: {p.stderr.strip()[:600]!r}")
+    return problems
+
+
+def temporaries(folder):
+    return [f for f in os.listdir(folder) if ".tmp" in f]
+
+
+def mount_tmpfs(folder, options):
+    """A small file system of our own (root only); False where this machine does not allow it."""
+    os.makedirs(folder, exist_ok=True)
+    if os.geteuid() != 0 or not shutil.which("mount"):
+        return False
+    return subprocess.run(["mount", "-t", "tmpfs", "-o", options, "tmpfs", folder], capture_output=True).returncode == 0
+
+
+def unmount(folder):
+    subprocess.run(["umount", folder], capture_output=True)
+
+
+def file_handling():
+    """Outputs against inputs, folders that cannot take them, full disks, stale temporaries and
+    inputs that shrink while read: checks that return (description, problems), or a note when
+    this machine cannot run one (None as problems)."""
+    results = []
+    vol = scratch("fh_vol.h5")
+    make_ok("make", "sphere", "-o", f"{vol}:/v", "--dims", "24,20,16")
+    tf = scratch("fh_tf.json")
+    with open(tf, "w") as f:
+        f.write('{"RGBPoints": [0, 0, 0, 0, 1, 1, 1, 1]}')
+    small = ["--width", 16, "--height", 16]
+
+    def refused(label, args, names, keep):
+        before = {k: digest(k) for k in keep}
+        p = vox(*args)
+        problems = one_line_error(p, names)
+        problems += [f"{k} changed" for k in keep if not os.path.exists(k) or digest(k) != before[k]]
+        results.append((label, problems))
+
+    out = lambda name: os.path.join(OUT, name)
+    # -- every output against every input (and the other outputs), before any work --
+    refused("render --stats INPUT", ["render", f"{vol}:/v", "-o", out("i.png"), "--stats", vol, *small], [vol, "overwrite"], [vol])
+    refused("render --stats TF-PRESET", ["render", f"{vol}:/v", "-o", out("i.png"), "--tf", tf, "--stats", tf, *small],
+            [tf, "overwrite"], [vol, tf])
+    refused("render -o X.png --stats X.png", ["render", f"{vol}:/v", "-o", out("x.png"), "--stats", out("x.png"), *small],
+            [out("x.png")], [vol])
+    refused("profile --json INPUT", ["profile", f"{vol}:/v", "--frames", 1, "--json", vol, *small], [vol, "overwrite"], [vol])
+    refused("profile --trace INPUT", ["profile", f"{vol}:/v", "--frames", 1, "--trace", vol, *small], [vol, "overwrite"], [vol])
+    refused("profile --trace T --json T", ["profile", f"{vol}:/v", "--frames", 1, "--trace", out("t.json"), "--json",
+                                            out("t.json"), *small], [out("t.json")], [vol])
+    base = scratch("fh_base.json")
+    with open(base, "w") as f:
+        f.write('{"median_frame_ms": 1}')
+    refused("profile --json BASELINE", ["profile", f"{vol}:/v", "--frames", 1, "--baseline", base, "--json", base, *small],
+            [base, "overwrite"], [base])
+    img = scratch("fh_a.npy")
+    np.save(img, np.zeros((4, 4, 4), np.float32))
+    refused("compare --diff INPUT", ["compare", img, img, "--diff", img], [img, "overwrite"], [img])
+    # brick: the files an input refers to, and the XDMF written beside the store
+    d = scratch("fh_brick")
+    os.makedirs(d)
+    raw = os.path.join(d, "s.xdmf")  # raw data that happens to sit where the store's sidecar goes
+    shutil.copyfile(GOOD_RAW, raw)
+    side = json.load(open(GOOD_RAW + ".json"))
+    side["file"] = "s.xdmf"
+    js = os.path.join(d, "raw.json")
+    with open(js, "w") as f:
+        json.dump(side, f)
+    refused("brick -o S.h5 where S.xdmf is the input's raw file", ["brick", js, "-o", os.path.join(d, "s.h5")],
+            [raw, "overwrite", js], [raw, js])
+    data = os.path.join(d, "data.h5")  # a detached NRRD's data file, named like a store
+    shutil.copyfile(GOOD_RAW, data)
+    nhdr = os.path.join(d, "n.nhdr")
+    with open(nhdr, "w") as f:
+        f.write("NRRD0004\ntype: uchar\ndimension: 3\nsizes: 40 30 20\nencoding: raw\ndata file: data.h5\n")
+    refused("brick -o DATA where DATA is a detached NRRD's data file", ["brick", nhdr, "-o", data], [data, "overwrite"], [data, nhdr])
+    # make into an HDF5 file that holds other datasets: refused; --overwrite replaces the file
+    held = scratch("fh_held.h5")
+    shutil.copyfile(GOOD_H5, held)
+    refused("make -o EXISTING.h5:/new", ["make", "box", "-o", f"{held}:/new", "--dims", "4,4,4"], [held, "other objects", "--overwrite"],
+            [held])
+    p = vox("make", "box", "-o", f"{held}:/new", "--dims", "4,4,4", "--overwrite")
+    problems = [] if p.returncode == 0 else [f"exit {p.returncode}: {p.stderr.strip()!r}"]
+    with h5py.File(held, "r") as f:
+        if sorted(f.keys()) != ["new"]:
+            problems.append(f"the file holds {sorted(f.keys())}, expected only /new")
+    results.append(("make -o EXISTING.h5:/new --overwrite replaces the whole file", problems))
+    results.append(("no temporaries left by the refused runs", [f"left {temporaries(x)}" for x in (OUT, SCRATCH, d)
+                                                                if temporaries(x)]))
+    for f in os.listdir(OUT):
+        os.remove(os.path.join(OUT, f))
+
+    # -- a stale temporary of a dead run beside the target: removed by the next run --
+    child = subprocess.Popen(["true"])
+    child.wait()
+    stale = out(f".i.png.tmp-{child.pid}-0")
+    with open(stale, "w") as f:
+        f.write("partial")
+    p = vox("render", f"{vol}:/v", "-o", out("i.png"), *small)
+    results.append(("a dead run's .i.png.tmp-PID-0 is removed by the next render",
+                    ([f"exit {p.returncode}"] if p.returncode else []) + (["still there"] if os.path.exists(stale) else [])))
+    for f in os.listdir(OUT):
+        os.remove(os.path.join(OUT, f))
+
+    # -- an output folder that cannot be written: refused before any output is written --
+    ro = scratch("fh_readonly")
+    read_only = mount_tmpfs(ro, "size=1M,ro")  # root writes into any folder its permissions deny
+    if not read_only and os.geteuid() != 0:
+        os.chmod(ro, 0o555)
+        read_only = True
+    if read_only:
+        try:
+            p = vox("render", f"{vol}:/v", "-o", out("i.png"), "--stats", os.path.join(ro, "s.json"), *small)
+            problems = one_line_error(p, [ro, "not writable"])
+            if os.listdir(OUT):
+                problems.append(f"wrote {os.listdir(OUT)} though --stats could not be written")
+            results.append(("render --stats into a read-only folder writes nothing", problems))
+        finally:
+            unmount(ro)
+            os.chmod(ro, 0o755)
+            for f in os.listdir(OUT):
+                os.remove(os.path.join(OUT, f))
+    else:
+        results.append(("render --stats into a read-only folder: skipped, no read-only folder here (root without mount)", None))
+
+    # -- a full disk: exit 1, one line, and neither outputs nor temporaries --
+    full = scratch("fh_full")
+    if mount_tmpfs(full, "size=2M"):
+        try:
+            p = vox("make", "sphere", "-o", f"{full}/big.h5:/v", "--dims", "100,100,100")
+            results.append(("make of 4 MB into 2 MB", one_line_error(p, [f"{full}/big.h5", "No space left"], (1,)) +
+                            [f"left {os.listdir(full)}" for _ in [0] if os.listdir(full)]))
+            with open(os.path.join(full, "filler"), "wb") as f:  # the rest of the disk
+                try:
+                    f.write(b"\0" * (2 << 20))
+                except OSError:
+                    pass
+            for label, args, target in (
+                    ("render --stats onto a full disk", ["render", f"{vol}:/v", "-o", out("i.png"), "--stats",
+                                                         f"{full}/s.json", *small], f"{full}/s.json"),
+                    ("profile --json onto a full disk", ["profile", f"{vol}:/v", "--frames", 1, "--json", f"{full}/p.json",
+                                                         "--trace", out("t.json"), *small], f"{full}/p.json"),
+                    ("brick onto a full disk", ["brick", f"{vol}:/v", "-o", f"{full}/b.h5"], f"{full}/b.h5"),
+                    ("make onto a full disk", ["make", "box", "-o", f"{full}/m.raw", "--dims", "64,64,64"], f"{full}/m.raw")):
+                p = vox(*args)
+                problems = one_line_error(p, [target], (1,))
+                left = [f for f in os.listdir(full) if f != "filler"] + os.listdir(OUT)
+                if left:
+                    problems.append(f"left {left} (all outputs or none)")
+                results.append((label, problems))
+                for f in os.listdir(OUT):
+                    os.remove(os.path.join(OUT, f))
+        finally:
+            unmount(full)
+    else:
+        results.append(("full disk: skipped, cannot mount a small tmpfs here (needs root)", None))
+
+    # -- an input that shrinks while it is read: one line, no signal --
+    npy_big = scratch("fh_big.npy")
+    np.save(npy_big, np.random.default_rng(5).random((128, 128, 160), np.float32))
+    target = out("shrunk.h5")
+    proc = subprocess.Popen([BIN, "brick", npy_big, "-o", target, "--zstd", "19", "--memory", "32M", "--chunk", "32"],
+                            stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 60
+    while proc.poll() is None and not temporaries(OUT) and time.time() < deadline:
+        time.sleep(0.01)
+    time.sleep(0.2)
+    os.truncate(npy_big, 4096)
+    _, err = proc.communicate(timeout=RUN_TIMEOUT)
+    results.append(("brick of a .npy truncated while it is read",
+                    one_line_error(subprocess.CompletedProcess([], proc.returncode, "", err), [npy_big], (1, 2)) +
+                    [f"left {os.listdir(OUT)}" for _ in [0] if os.listdir(OUT)]))
+    for f in os.listdir(OUT):
+        os.remove(os.path.join(OUT, f))
+    store_big = scratch("fh_store.h5")
+    make_ok("make", "shells", "-o", store_big, "--store", "--dims", "192,192,192", "--chunk", "32")
+    proc = subprocess.Popen([BIN, "render", store_big, "-o", out("shrunk.png"), "--width", "256", "--height", "256", *READ_ALL],
+                            stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 60
+    mapped = False
+    while proc.poll() is None and time.time() < deadline and not mapped:  # stopped once the store is mapped
+        try:
+            mapped = os.path.realpath(store_big) in open(f"/proc/{proc.pid}/maps").read()
+        except OSError:
+            break
+        time.sleep(0.001)
+    if mapped:
+        os.kill(proc.pid, signal.SIGSTOP)
+        os.truncate(store_big, os.path.getsize(store_big) // 3)
+        os.kill(proc.pid, signal.SIGCONT)
+    _, err = proc.communicate(timeout=RUN_TIMEOUT)
+    if not mapped:
+        results.append(("render of a store truncated while mapped: skipped, the render ended before it was mapped", None))
+    else:
+        results.append(("render of a store truncated while it is read",
+                        one_line_error(subprocess.CompletedProcess([], proc.returncode, "", err), [store_big], (1, 2)) +
+                        [f"left {os.listdir(OUT)}" for _ in [0] if os.listdir(OUT)]))
+    for f in os.listdir(OUT):
+        os.remove(os.path.join(OUT, f))
+    return results
+
+
 def main():
     global BIN, SCRATCH, OUT
     BIN, SCRATCH = sys.argv[1], sys.argv[2]
@@ -643,7 +925,10 @@ def main():
                 print(f"       {pr}", flush=True)
             if problems:
                 failures.append((c.name, command, problems))
-    for name, problems in output_safety():
+    for name, problems in output_safety() + file_handling():
+        if problems is None:
+            print(f"note   {name}", flush=True)
+            continue
         runs += 1
         rejected += 1
         print(f"{'ok  ' if not problems else 'FAIL'} output {name}", flush=True)
