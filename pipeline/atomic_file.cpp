@@ -298,13 +298,6 @@ void AtomicFile::commit()
     }
 }
 
-void writeFileAtomically(const fs::path& target, std::string_view text)
-{
-    AtomicFile file(target);
-    file.write(text);
-    file.commit();
-}
-
 void commitAll(const std::vector<AtomicFile*>& files)
 {
     for (AtomicFile* f : files)

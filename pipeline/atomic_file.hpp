@@ -62,9 +62,6 @@ private:
     bool m_committed = false;
 };
 
-/// AtomicFile(target), write(text), commit().
-void writeFileAtomically(const std::filesystem::path& target, std::string_view text);
-
 /// Commits each file in turn: outputs written side by side appear together, after the work
 /// that made all of them succeeded (a failure before this call leaves none of them).
 void commitAll(const std::vector<AtomicFile*>& files);

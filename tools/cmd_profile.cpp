@@ -403,6 +403,12 @@ int runProfile(const ProfileArgs& p)
     }
     if (!overhead.is_null()) out["tracing_overhead"] = overhead;
 
+    if (!p.jsonPath.empty()) {
+        jsonFile.emplace(p.jsonPath);
+        jsonFile->write(out.dump(2) + "\n");
+    }
+    pipeline::commitAll({traceFile ? &*traceFile : nullptr, jsonFile ? &*jsonFile : nullptr});
+
     // ---- the table ----
     if (!p.quiet) {
         std::printf("%s: %d frames, %dx%d %s, brick %d, %d rank%s, orbit %g deg/frame\n", a.input.c_str(), a.frames, a.width,
@@ -438,11 +444,7 @@ int runProfile(const ProfileArgs& p)
                         overhead["median_ms_off"].get<double>(), overhead["frames"].get<int>());
         if (!p.tracePath.empty()) std::printf("trace: %s (%zu spans; open in ui.perfetto.dev or chrome://tracing)\n", p.tracePath.c_str(), all.size());
     }
-    if (!p.jsonPath.empty()) {
-        jsonFile.emplace(p.jsonPath);
-        jsonFile->write(out.dump(2) + "\n");
-    }
-    pipeline::commitAll({traceFile ? &*traceFile : nullptr, jsonFile ? &*jsonFile : nullptr});
+
     return 0;
 }
 

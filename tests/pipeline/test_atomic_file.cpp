@@ -106,7 +106,11 @@ TEST_CASE("Temporaries of dead runs beside the target are removed, those of live
                                            ".img.png.tmp-" + std::to_string(dead) + "-x"};
     for (const auto& n : stale) std::ofstream(dir / n) << "partial";
     for (const auto& n : kept) std::ofstream(dir / n) << "partial";
-    vx::pipeline::writeFileAtomically(dir / "img.png", "png");
+    {
+        AtomicFile f(dir / "img.png");
+        f.write("png");
+        f.commit();
+    }
     std::vector<std::string> want = kept;
     want.push_back("img.png");
     std::sort(want.begin(), want.end());
