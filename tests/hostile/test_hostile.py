@@ -750,6 +750,10 @@ def file_handling():
         f.write('{"median_frame_ms": 1}')
     refused("profile --json BASELINE", ["profile", f"{vol}:/v", "--frames", 1, "--baseline", base, "--json", base, *small],
             [base, "overwrite"], [base])
+    fifo = scratch("fh_base.fifo")
+    os.mkfifo(fifo)
+    refused("profile --baseline FIFO (refused, not waited on)", ["profile", f"{vol}:/v", "--frames", 1, "--baseline", fifo, *small],
+            [fifo, "FIFO"], [vol])
     img = scratch("fh_a.npy")
     np.save(img, np.zeros((4, 4, 4), np.float32))
     refused("compare --diff INPUT", ["compare", img, img, "--diff", img], [img, "overwrite"], [img])
