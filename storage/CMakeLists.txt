@@ -3,9 +3,14 @@ add_library(vx_storage STATIC
   hdf5_util.cpp
   chunk_index.cpp
   volume_hdf5.cpp
+  hdf5_chunk_reads.cpp
+  hdf5_writer.cpp
   volume_raw.cpp
   volume_open.cpp
   volume_nrrd.cpp
+  nrrd_header.cpp
+  npy.cpp
+  posix_file.cpp
   volume_npy.cpp
   value_range.cpp
   synthetic.cpp
@@ -13,6 +18,7 @@ add_library(vx_storage STATIC
   codec.cpp
   chunk_memory.cpp
   brick_writer.cpp
+  brick_pyramid.cpp
   xdmf.cpp
   progress.cpp
 )
