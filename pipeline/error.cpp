@@ -7,4 +7,17 @@ void checkFailed(const char* expr, const char* file, int line)
     throw Error(std::string("internal check failed: ") + expr + " at " + file + ":" + std::to_string(line));
 }
 
+std::string printableText(std::string_view text)
+{
+    // Found by tests/fuzz cli_args: option values were quoted raw, newlines and all.
+    constexpr std::size_t kShown = 60;
+    std::string out(text.substr(0, kShown));
+    for (char& c : out) {
+        if (static_cast<unsigned char>(c) < 0x20 || c == 0x7f) {
+            c = '?';
+        }
+    }
+    return text.size() > kShown ? out + "..." : out;
+}
+
 } // namespace vx

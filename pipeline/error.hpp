@@ -8,6 +8,7 @@
 
 #include <stdexcept>
 #include <string>
+#include <string_view>
 
 namespace vx {
 
@@ -23,6 +24,10 @@ public:
 };
 
 [[noreturn]] void checkFailed(const char* expr, const char* file, int line);
+
+/// Text from a file or the command line as quoted in a one-line message: control bytes as
+/// '?', at most 60 characters ("..." marks the cut).
+std::string printableText(std::string_view text);
 
 } // namespace vx
 

@@ -42,16 +42,19 @@ bool builtWithMpi() noexcept
 #endif
 }
 
-Transport& processTransport()
+Transport& processTransport(const TransportOptions& options)
 {
     if (g_transport) return *g_transport;
     g_launch = detectLauncher();
 #if defined(VX_HAVE_MPI)
     if (g_launch.launched) {
-        g_transport = std::make_unique<MpiTransport>();
+        MpiTransport::Options mpi;
+        mpi.peerTimeoutS = options.peerTimeoutS;
+        g_transport = std::make_unique<MpiTransport>(mpi);
         return *g_transport;
     }
 #endif
+    (void)options;
     g_transport = std::make_unique<LocalTransport>();
     return *g_transport;
 }

@@ -24,10 +24,19 @@ struct LaunchInfo {
 LaunchInfo detectLauncher();
 bool builtWithMpi() noexcept;
 
-/// The process's transport, made on first call: MpiTransport when built with MPI and
-/// launched (this initializes MPI), LocalTransport otherwise. Not thread-safe on first call;
+/// What the process transport is made with; only the MPI transport has settings.
+struct TransportOptions {
+    /// MPI watchdog (MpiTransport::Options::peerTimeoutS): seconds an exchange waits for a
+    /// silent peer before it fails; 0: off.
+    double peerTimeoutS = 0;
+};
+
+/// The process's transport, made on first call with `options`: MpiTransport when built with
+/// MPI and launched (this initializes MPI), LocalTransport otherwise. Later calls return the
+/// same transport, so the first call must be the one that knows the options (the command's
+/// runner; main only when the command line failed to parse). Not thread-safe on first call;
 /// call it from main's thread. @throw vx::Error if MPI fails to initialize.
-Transport& processTransport();
+Transport& processTransport(const TransportOptions& options = {});
 /// The transport if processTransport() made one, else nullptr (never initializes MPI).
 Transport* processTransportIfMade() noexcept;
 /// One line for `voxstream version` and the stats: "local (no launcher)", "mpi (rank 0 of 4,

@@ -49,15 +49,6 @@ constexpr int kEpochs = 16000; // tags 0..32000 stay below the smallest MPI_TAG_
 int dataTag(std::uint32_t epoch) { return int(2 * (epoch % kEpochs)); }
 int eosTag(std::uint32_t epoch) { return int(2 * (epoch % kEpochs) + 1); }
 
-double envTimeout()
-{
-    const char* s = std::getenv("VOXSTREAM_MPI_TIMEOUT");
-    if (!s || !*s) return 0;
-    char* end = nullptr;
-    const double v = std::strtod(s, &end);
-    return (end && *end == 0 && v >= 0) ? v : 0;
-}
-
 int checkedCount(std::size_t n, const char* what)
 {
     if (n > std::size_t(INT_MAX)) throw Error(std::string("mpi transport: ") + what + " over 2 GiB from one rank");
@@ -99,7 +90,7 @@ struct MpiTransport::Wire {
 
 MpiTransport::MpiTransport(const Options& options) : m_options(options), m_wire(std::make_unique<Wire>())
 {
-    if (m_options.peerTimeoutS < 0) m_options.peerTimeoutS = envTimeout();
+    VX_CHECK(m_options.peerTimeoutS >= 0); // (a NaN would never fire: the CLI bounds it)
     if (m_options.maxInFlightPerDest == 0) m_options.maxInFlightPerDest = 1;
     m_thread = std::thread([this] { threadMain(); });
     std::unique_lock lock(m_mutex);

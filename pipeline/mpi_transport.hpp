@@ -36,8 +36,8 @@
 /// (including an exception from the receiver) is rethrown by the next send()/endExchange()
 /// or collective on the caller's thread. Faults that end the job (abort) are the driver's.
 /// Watchdog: while waiting for peers' EOS, if no message arrives and no send completes for
-/// peerTimeoutS (env VOXSTREAM_MPI_TIMEOUT, seconds; default 0 = off, because Open MPI's
-/// mpirun already ends the job when a rank dies), endExchange() throws naming the silent ranks.
+/// Options::peerTimeoutS (the CLI's --mpi-timeout; default 0 = off, because Open MPI's mpirun
+/// already ends the job when a rank dies), endExchange() throws naming the silent ranks.
 #pragma once
 
 #include <atomic>
@@ -82,7 +82,7 @@ class MpiTransport final : public Transport {
 public:
     struct Options {
         std::size_t maxInFlightPerDest = 8; ///< batches queued or on the wire per destination
-        double peerTimeoutS = -1;           ///< < 0: from VOXSTREAM_MPI_TIMEOUT (unset: 0 = off)
+        double peerTimeoutS = 0;            ///< watchdog (see above); 0: off
     };
 
     /// Starts the MPI thread, which initializes MPI (MPI_THREAD_FUNNELED).

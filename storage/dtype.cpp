@@ -2,11 +2,9 @@
 
 #include <algorithm>
 #include <bit>
-#include <charconv>
 #include <cmath>
 #include <cstring>
 #include <limits>
-#include <vector>
 
 #include "pipeline/error.hpp"
 
@@ -215,104 +213,6 @@ std::int64_t checkedVoxelCount(const Index3& dims, DType t, std::string_view wha
 std::string dimsText(const Index3& dims)
 {
     return std::to_string(dims[0]) + "x" + std::to_string(dims[1]) + "x" + std::to_string(dims[2]);
-}
-
-std::string printableText(std::string_view text)
-{
-    // Found by tests/fuzz cli_args: option values were quoted raw, newlines and all.
-    constexpr std::size_t kShown = 60;
-    std::string out(text.substr(0, kShown));
-    for (char& c : out) {
-        if (static_cast<unsigned char>(c) < 0x20 || c == 0x7f) {
-            c = '?';
-        }
-    }
-    return text.size() > kShown ? out + "..." : out;
-}
-
-namespace {
-
-/// Splits "a,b,c" (or "axbxc" when allowX) into exactly three fields; empty result if not three.
-std::vector<std::string_view> splitThree(std::string_view text, bool allowX)
-{
-    std::vector<std::string_view> parts;
-    std::size_t start = 0;
-    for (std::size_t i = 0; i <= text.size(); ++i) {
-        if (i == text.size() || text[i] == ',' || (allowX && (text[i] == 'x' || text[i] == 'X'))) {
-            parts.push_back(text.substr(start, i - start));
-            start = i + 1;
-        }
-    }
-    for (std::string_view& p : parts) {
-        while (!p.empty() && p.front() == ' ') {
-            p.remove_prefix(1);
-        }
-        while (!p.empty() && p.back() == ' ') {
-            p.remove_suffix(1);
-        }
-    }
-    return parts;
-}
-
-} // namespace
-
-Index3 parseIndex3(std::string_view text, std::string_view what)
-{
-    const auto fail = [&](const std::string& why) -> InputError {
-        return InputError(std::string(what) + ": '" + printableText(text) + "': " + why);
-    };
-    const std::vector<std::string_view> parts = splitThree(text, true);
-    if (parts.size() != 3) {
-        throw fail("need three integers X,Y,Z");
-    }
-    constexpr std::int64_t kMaxAxis = kMaxVolumeAxis;
-    Index3 out{};
-    for (int a = 0; a < 3; ++a) {
-        const std::string_view p = parts[static_cast<std::size_t>(a)];
-        std::int64_t v = 0;
-        const auto [end, ec] = std::from_chars(p.data(), p.data() + p.size(), v);
-        if (p.empty() || ec != std::errc() || end != p.data() + p.size()) {
-            throw fail("'" + printableText(p) + "' is not an integer");
-        }
-        if (v < 1) {
-            throw fail("each size must be >= 1");
-        }
-        if (v > kMaxAxis) {
-            throw fail("each size must be <= 2^31");
-        }
-        out[static_cast<std::size_t>(a)] = v;
-    }
-    return out;
-}
-
-Vec3d parseVec3(std::string_view text, std::string_view what, bool positive)
-{
-    const auto fail = [&](const std::string& why) -> InputError {
-        return InputError(std::string(what) + ": '" + printableText(text) + "': " + why);
-    };
-    const std::vector<std::string_view> parts = splitThree(text, false);
-    if (parts.size() != 3) {
-        throw fail("need three numbers X,Y,Z");
-    }
-    Vec3d out{};
-    for (int a = 0; a < 3; ++a) {
-        const std::string_view p = parts[static_cast<std::size_t>(a)];
-        double v = 0;
-        const auto [end, ec] = std::from_chars(p.data(), p.data() + p.size(), v);
-        if (p.empty() || ec != std::errc() || end != p.data() + p.size() || !std::isfinite(v)) {
-            throw fail("'" + printableText(p) + "' is not a finite number");
-        }
-        if (positive && !(v > 0)) {
-            throw fail("each value must be > 0");
-        }
-        // As checkGeometry bounds a file's spacing and origin: world lengths and their squares
-        // must stay finite (a 1e300 spacing would make the camera's distance infinite).
-        if (std::abs(v) > 1e100 || (positive && v < 1e-100)) {
-            throw fail(positive ? "each value must lie in [1e-100, 1e100]" : "each value must lie in [-1e100, 1e100]");
-        }
-        out[static_cast<std::size_t>(a)] = v;
-    }
-    return out;
 }
 
 } // namespace vx::storage

@@ -1,6 +1,6 @@
 /// @file storage/dtype.hpp
-/// @brief Voxel value conversion between stored dtypes and float32, checked size arithmetic,
-///        and the "X,Y,Z" text the CLI takes. Host compilers only.
+/// @brief Voxel value conversion between stored dtypes and float32 and checked size
+///        arithmetic. Host compilers only.
 #pragma once
 
 #include <cstddef>
@@ -42,18 +42,5 @@ std::int64_t checkedVoxelCount(const Index3& dims, DType t, std::string_view wha
 
 /// "100x37x25".
 std::string dimsText(const Index3& dims);
-
-/// Text from a file or the command line as quoted in a one-line message: control bytes as
-/// '?', at most 60 characters ("..." marks the cut).
-std::string printableText(std::string_view text);
-
-/// Parses "X,Y,Z" (also "XxYxZ") into three integers >= 1 and <= 2^31.
-/// @throw vx::InputError naming what (e.g. "--dims") and the text.
-Index3 parseIndex3(std::string_view text, std::string_view what);
-
-/// Parses "X,Y,Z" into three finite doubles of magnitude <= 1e100; positive requires each in
-/// [1e-100, 1e100] (the limits checkGeometry holds files to).
-/// @throw vx::InputError naming what and the text.
-Vec3d parseVec3(std::string_view text, std::string_view what, bool positive);
 
 } // namespace vx::storage

@@ -93,7 +93,7 @@ std::filesystem::path temporaryPath(const std::filesystem::path& target);
 /// Validates a writer's VolumeInfo (dims, spacing, origin, value range).
 /// @throw vx::InputError naming what.
 void checkWriterInfo(const VolumeInfo& info, const std::string& what);
-/// Geometry limits checkGeometry applies (and the CLI's --spacing/--origin, storage::parseVec3).
+/// Geometry limits checkGeometry applies (the CLI holds --spacing and --origin to them too).
 inline constexpr double kMinSpacing = 1e-100;
 inline constexpr double kMaxCoordinate = 1e100;
 /// Validates spacing (finite, in [kMinSpacing, kMaxCoordinate]), origin (finite, |o| <=

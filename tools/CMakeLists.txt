@@ -1,3 +1,9 @@
+# Option values as text (tools/cli_values.hpp), a library of its own so that the unit tests
+# and the cli_args fuzz target take the parsers the binary takes.
+add_library(vx_cli_values STATIC cli_values.cpp)
+target_include_directories(vx_cli_values PUBLIC ${PROJECT_SOURCE_DIR})
+target_link_libraries(vx_cli_values PUBLIC vx_storage vx_pipeline CLI11::CLI11 PRIVATE vx_warnings vx_flags)
+
 add_executable(voxstream
   voxstream.cpp
   cmd_make.cpp
@@ -8,7 +14,7 @@ add_executable(voxstream
   cmd_compare.cpp
   render_args.cpp
 )
-target_link_libraries(voxstream PRIVATE vx_stages vx_storage vx_pipeline CLI11::CLI11
+target_link_libraries(voxstream PRIVATE vx_cli_values vx_stages vx_storage vx_pipeline CLI11::CLI11
   nlohmann_json::nlohmann_json vx_warnings vx_flags)
 target_compile_definitions(voxstream PRIVATE VOXSTREAM_VERSION="${PROJECT_VERSION}")
 

@@ -5,6 +5,7 @@
 #include <iomanip>
 #include <iostream>
 #include <memory>
+#include <optional>
 #include <sstream>
 #include <string>
 
@@ -14,7 +15,7 @@
 #include "storage/progress.hpp"
 #include "storage/volume.hpp"
 #include "tools/cli.hpp"
-#include "tools/cli_util.hpp"
+#include "tools/cli_values.hpp"
 
 namespace vx::cli {
 
@@ -25,37 +26,16 @@ using namespace vx::storage;
 struct BrickArgs {
     std::string input;
     std::string output;
-    std::string dims;
-    std::string dtype;
+    std::optional<Index3> dims;
+    std::optional<DType> dtype;
     int chunk = 64;
-    std::string levels = "auto";
+    int levels = -1; ///< -1: auto
     int zstd = 3;
     bool shuffle = false;
-    std::string memory = "1G";
+    std::uint64_t memoryBytes = std::uint64_t(1) << 30;
     bool progress = false;
     bool verbose = false;
 };
-
-int parseLevels(const std::string& text)
-{
-    if (text == "auto") {
-        return -1;
-    }
-    std::size_t used = 0;
-    int n = 0;
-    try {
-        n = std::stoi(text, &used);
-    } catch (const std::exception&) {
-        used = 0;
-    }
-    if (used != text.size() || text.empty()) {
-        throw InputError("--levels: '" + text + "' is neither a number nor auto");
-    }
-    if (n < 1) {
-        throw InputError("--levels " + text + " must be >= 1 (or auto)");
-    }
-    return n;
-}
 
 std::string megabytes(double bytes)
 {
@@ -69,23 +49,15 @@ int runBrick(const BrickArgs& a)
 {
     BrickStoreOptions options;
     options.chunk = a.chunk;
-    options.levels = parseLevels(a.levels);
+    options.levels = a.levels;
     options.zstdLevel = a.zstd;
     options.shuffle = a.shuffle;
-    options.memoryBytes = parseBytes(a.memory, "--memory");
+    options.memoryBytes = a.memoryBytes;
     options.progress = a.progress || ProgressBar::stderrIsTerminal();
 
     OpenOptions open;
-    if (!a.dims.empty()) {
-        open.dims = parseIndex3(a.dims, "--dims");
-    }
-    if (!a.dtype.empty()) {
-        try {
-            open.dtype = parseDType(a.dtype);
-        } catch (const InputError& e) {
-            throw InputError(std::string("--dtype: ") + e.what());
-        }
-    }
+    open.dims = a.dims;
+    open.dtype = a.dtype;
     std::unique_ptr<VolumeSource> source = openVolume(a.input, open);
     // The input's chunk cache is part of the budget (writeBrickStore counts it).
     source->setCacheCapacity(static_cast<std::size_t>(brickInputCacheBytes(source->info(), options)));
@@ -123,14 +95,18 @@ Runner addBrick(CLI::App& app)
     cmd->add_option("input", a->input, "file.h5:/dataset, a raw file (with its .json sidecar or --dims/--dtype), ...")
         ->required();
     cmd->add_option("-o,--output", a->output, "the store to write: STORE.h5 (and STORE.xdmf beside it)")->required();
-    cmd->add_option("--dims", a->dims, "raw input without sidecar: X,Y,Z voxels");
-    cmd->add_option("--dtype", a->dtype, "raw input without sidecar: u8, i8, u16, i16, u32, i32, f32 or f64");
+    addParsed(cmd, "--dims", a->dims, parseIndex3, "raw input without sidecar: X,Y,Z voxels")->type_name("X,Y,Z");
+    addChoice(cmd, "--dtype", a->dtype, dtypeNames(), "raw input without sidecar: the voxel type", canonicalDType);
     cmd->add_option("--chunk", a->chunk, "chunk edge in voxels, even, 8..1024")->capture_default_str();
-    cmd->add_option("--levels", a->levels, "levels in all (1 = full resolution only), or auto: down to one chunk")
-        ->capture_default_str();
+    addParsed(cmd, "--levels", a->levels, [](std::string_view t) { return parseAutoOrInt(t, 1, 64); },
+              "levels in all, 1..64 (1 = full resolution only), or auto: down to one chunk")
+        ->type_name("auto|N")
+        ->default_str("auto");
     cmd->add_option("--zstd", a->zstd, "zstd level, 1..22")->capture_default_str();
     cmd->add_flag("--shuffle", a->shuffle, "byte-shuffle before zstd (often smaller for u16/f32)");
-    cmd->add_option("--memory", a->memory, "working memory to stay within (e.g. 512M, 4G)")->capture_default_str();
+    addParsed(cmd, "--memory", a->memoryBytes, parseBytes, "working memory to stay within (e.g. 512M, 4G)")
+        ->type_name("SIZE")
+        ->default_str("1G");
     cmd->add_flag("--progress", a->progress, "progress bar on stderr even when it is not a terminal");
     cmd->add_flag("-v,--verbose", a->verbose, "print what was written, the compression ratio and input MB/s");
     return [a] { return runBrick(*a); };

@@ -4,6 +4,7 @@
 #include <cstdint>
 #include <iostream>
 #include <memory>
+#include <optional>
 #include <string>
 #include <utility>
 #include <vector>
@@ -22,6 +23,7 @@
 #include "storage/volume.hpp"
 #include "storage/volume_spec.hpp"
 #include "tools/cli.hpp"
+#include "tools/cli_values.hpp"
 
 namespace vx::cli {
 
@@ -31,8 +33,8 @@ using namespace vx::storage;
 
 struct InfoOptions {
     std::string input;
-    std::string dims;
-    std::string dtype;
+    std::optional<Index3> dims;
+    std::optional<DType> dtype;
     bool json = false;
     bool scan = false;
     int threads = 0;
@@ -90,8 +92,6 @@ struct Scan {
 /// chunk decodes, gives the exact finite range and the read path's speed.
 Scan scanVolume(const VolumeSource& source, int threads, int block)
 {
-    if (block < 1 || block > 1024) throw InputError("--block must be in [1, 1024]");
-    if (threads < 0) throw InputError("--threads must be >= 0");
     const VolumeInfo& info = source.info();
     std::unique_ptr<tbb::global_control> limit;
     if (threads > 0) limit = std::make_unique<tbb::global_control>(tbb::global_control::max_allowed_parallelism, std::size_t(threads));
@@ -142,16 +142,8 @@ Scan scanVolume(const VolumeSource& source, int threads, int block)
 int runInfo(const InfoOptions& o)
 {
     OpenOptions options;
-    if (!o.dims.empty()) {
-        options.dims = parseIndex3(o.dims, "--dims");
-    }
-    if (!o.dtype.empty()) {
-        try {
-            options.dtype = parseDType(o.dtype);
-        } catch (const InputError& e) {
-            throw InputError(std::string("--dtype: ") + e.what());
-        }
-    }
+    options.dims = o.dims;
+    options.dtype = o.dtype;
     const std::unique_ptr<VolumeSource> source = openVolume(o.input, options);
     const VolumeInfo& info = source->info();
 
@@ -244,12 +236,12 @@ Runner addInfo(CLI::App& app)
     auto o = std::make_shared<InfoOptions>();
     CLI::App* sub = subcommandOf(app, "info", "Describe a volume: shape, type, geometry, layout, value range");
     sub->add_option("input", o->input, "file.h5:/dataset, a raw file, or its .json sidecar")->required();
-    sub->add_option("--dims", o->dims, "raw file without sidecar: size X,Y,Z");
-    sub->add_option("--dtype", o->dtype, "raw file without sidecar: u8, i8, u16, i16, u32, i32, f32 or f64");
+    addParsed(sub, "--dims", o->dims, parseIndex3, "raw file without sidecar: size X,Y,Z")->type_name("X,Y,Z");
+    addChoice(sub, "--dtype", o->dtype, dtypeNames(), "raw file without sidecar: the voxel type", canonicalDType);
     sub->add_flag("--json", o->json, "print one JSON object instead of aligned lines");
     sub->add_flag("--scan", o->scan, "read every voxel (in --block boxes, in parallel): exact range, read speed, chunk check");
-    sub->add_option("--threads", o->threads, "--scan: threads (default: all cores)");
-    sub->add_option("--block", o->block, "--scan: box edge in voxels")->capture_default_str();
+    sub->add_option("--threads", o->threads, "--scan: threads (default 0: all cores)")->check(CLI::Range(0, 4096));
+    sub->add_option("--block", o->block, "--scan: box edge in voxels")->check(CLI::Range(1, 1024))->capture_default_str();
     return [o] { return runInfo(*o); };
 }
 

@@ -18,8 +18,9 @@
 #include "storage/synthetic.hpp"
 #include "storage/volume.hpp"
 #include "storage/brick_store.hpp"
+#include "storage/volume_detail.hpp"
 #include "tools/cli.hpp"
-#include "tools/cli_util.hpp"
+#include "tools/cli_values.hpp"
 
 namespace vx::cli {
 
@@ -36,16 +37,16 @@ constexpr std::int64_t kMaxSliceVoxels = std::int64_t(1) << 28;
 struct MakeOptions {
     std::string kind;
     std::string output;
-    std::string dims;
-    std::string dtype = "f32";
-    std::string spacing = "1,1,1";
-    std::string origin = "0,0,0";
+    Index3 dims{0, 0, 0};
+    DType dtype = DType::F32;
+    Vec3d spacing{1, 1, 1};
+    Vec3d origin{0, 0, 0};
     std::uint64_t seed = 1;
     bool verbose = false;
     bool store = false;
     int chunk = 64;
     int zstd = 3;
-    std::string memory = "1G";
+    std::uint64_t memoryBytes = std::uint64_t(1) << 30;
 };
 
 /// main() may hand us the root app (we add "make") or the "make" subcommand itself.
@@ -82,28 +83,19 @@ int runMake(const MakeOptions& o)
 {
     const auto start = std::chrono::steady_clock::now();
     const SyntheticKind kind = parseSyntheticKind(o.kind);
-    const Index3 dims = parseIndex3(o.dims, "--dims");
-    DType dtype{};
-    try {
-        dtype = parseDType(o.dtype);
-    } catch (const InputError& e) {
-        throw InputError(std::string("--dtype: ") + e.what());
-    }
-    if (dtype != DType::U8 && dtype != DType::U16 && dtype != DType::F32) {
-        throw InputError("--dtype: make writes u8, u16 or f32, not " + o.dtype);
-    }
+    const Index3 dims = o.dims;
+    const DType dtype = o.dtype;
     checkedVoxelCount(dims, dtype, o.output);
     if (o.store) {
         // Straight into a brick store: voxels are computed as the writer asks for them,
         // so no intermediate file and no memory that grows with dims.
         if (o.output.find(":/") != std::string::npos)
             throw InputError(o.output + ": --store writes a whole file (STORE.h5), not a dataset");
-        const auto source = syntheticVolume(kind, dims, o.seed, dtype, parseVec3(o.spacing, "--spacing", true),
-                                            parseVec3(o.origin, "--origin", false));
+        const auto source = syntheticVolume(kind, dims, o.seed, dtype, o.spacing, o.origin);
         BrickStoreOptions options;
         options.chunk = o.chunk;
         options.zstdLevel = o.zstd;
-        options.memoryBytes = cli::parseBytes(o.memory, "--memory");
+        options.memoryBytes = o.memoryBytes;
         options.progress = isatty(STDERR_FILENO) != 0;
         const BrickStoreReport report = writeBrickStore(*source, o.output, options);
         if (o.verbose)
@@ -119,8 +111,8 @@ int runMake(const MakeOptions& o)
     VolumeInfo info;
     info.dims = dims;
     info.dtype = dtype;
-    info.spacing = parseVec3(o.spacing, "--spacing", true);
-    info.origin = parseVec3(o.origin, "--origin", false);
+    info.spacing = o.spacing;
+    info.origin = o.origin;
     info.name = o.output;
     std::unique_ptr<VolumeWriter> writer = createVolume(o.output, info);
 
@@ -160,16 +152,27 @@ Runner addMake(CLI::App& app)
     CLI::App* sub = subcommandOf(app, "make", "Write a synthetic volume (HDF5 or raw + JSON sidecar)");
     sub->add_option("kind", o->kind, "marschner-lobb, sphere, box, shells, supernova or plume")->required();
     sub->add_option("-o,--output", o->output, "file.h5:/dataset, or a raw file (sidecar <file>.json)")->required();
-    sub->add_option("--dims", o->dims, "volume size X,Y,Z in voxels")->required();
-    sub->add_option("--dtype", o->dtype, "u8, u16 or f32 (integers use their full range)")->capture_default_str();
+    using detail::kMaxCoordinate;
+    using detail::kMinSpacing;
+    addParsed(sub, "--dims", o->dims, parseIndex3, "volume size X,Y,Z in voxels")->type_name("X,Y,Z")->required();
+    addChoice(sub, "--dtype", o->dtype, Names<DType>{{"u8", DType::U8}, {"u16", DType::U16}, {"f32", DType::F32}},
+              "voxel type (integers use their full range)", canonicalDType);
     sub->add_option("--seed", o->seed, "noise seed (supernova, plume)")->capture_default_str();
-    sub->add_option("--spacing", o->spacing, "voxel spacing X,Y,Z")->capture_default_str();
-    sub->add_option("--origin", o->origin, "world position of voxel (0,0,0) as X,Y,Z")->capture_default_str();
+    addParsed(sub, "--spacing", o->spacing, [](std::string_view t) { return parseVec3(t, kMinSpacing, kMaxCoordinate); },
+              "voxel spacing X,Y,Z")
+        ->type_name("X,Y,Z")
+        ->default_str("1,1,1");
+    addParsed(sub, "--origin", o->origin, [](std::string_view t) { return parseVec3(t, -kMaxCoordinate, kMaxCoordinate); },
+              "world position of voxel (0,0,0) as X,Y,Z")
+        ->type_name("X,Y,Z")
+        ->default_str("0,0,0");
     sub->add_flag("-v,--verbose", o->verbose, "print what was written and how long it took");
     sub->add_flag("--store", o->store, "write a brick store (OUT is STORE.h5), computing voxels as they are written");
     sub->add_option("--chunk", o->chunk, "--store: chunk edge")->capture_default_str();
     sub->add_option("--zstd", o->zstd, "--store: zstd level")->capture_default_str();
-    sub->add_option("--memory", o->memory, "--store: working memory to stay within")->capture_default_str();
+    addParsed(sub, "--memory", o->memoryBytes, parseBytes, "--store: working memory to stay within")
+        ->type_name("SIZE")
+        ->default_str("1G");
     return [o] { return runMake(*o); };
 }
 

@@ -12,6 +12,7 @@
 #include <filesystem>
 #include <fstream>
 #include <iomanip>
+#include <iostream>
 #include <map>
 #include <memory>
 #include <set>
@@ -26,7 +27,6 @@
 #include "pipeline/transport.hpp"
 #include "stages/render.hpp"
 #include "tools/cli.hpp"
-#include "tools/cli_util.hpp"
 #include "tools/render_args.hpp"
 
 namespace vx::cli {
@@ -223,12 +223,13 @@ nlohmann::json measureOverhead(const storage::VolumeSource& volume, stages::Rend
 int runProfile(const ProfileArgs& p)
 {
     const RenderArgs& a = *p.render;
-    pipeline::Transport& transport = pipeline::processTransport();
+    pipeline::Transport& transport = pipeline::processTransport(transportOptions(a));
     const int rank = transport.rank();
     PreparedRender prepared = prepareRender(a, rank, "profile");
     const stages::RenderOptions& o = prepared.options;
+    const bool jsonToStdout = p.jsonPath == "-";
     for (const std::string* out : {&p.tracePath, &p.jsonPath}) {
-        if (out->empty()) continue;
+        if (out->empty() || (out == &p.jsonPath && jsonToStdout)) continue;
         const fs::path path(*out);
         const fs::path dir = path.has_parent_path() ? path.parent_path() : fs::path(".");
         std::error_code ec;
@@ -403,7 +404,7 @@ int runProfile(const ProfileArgs& p)
     if (!overhead.is_null()) out["tracing_overhead"] = overhead;
 
     // ---- the table ----
-    if (!p.quiet) {
+    if (!p.quiet && !jsonToStdout) {
         std::printf("%s: %d frames, %dx%d %s, brick %d, %d rank%s, orbit %g deg/frame\n", a.input.c_str(), a.frames, a.width,
                     a.height, a.mode.c_str(), frames.empty() ? o.brickSize : frames.front().stats.brickSize, ranks, ranks == 1 ? "" : "s", p.orbit);
         std::printf("%-10s %8s %10s %9s %9s %9s %10s\n", "stage", "count", "total ms", "mean ms", "p50 ms", "p95 ms", "MB/s");
@@ -437,7 +438,9 @@ int runProfile(const ProfileArgs& p)
                         overhead["median_ms_off"].get<double>(), overhead["frames"].get<int>());
         if (!p.tracePath.empty()) std::printf("trace: %s (%zu spans; open in ui.perfetto.dev or chrome://tracing)\n", p.tracePath.c_str(), all.size());
     }
-    if (!p.jsonPath.empty()) {
+    if (jsonToStdout) {
+        std::cout << std::setw(2) << out << "\n" << std::flush;
+    } else if (!p.jsonPath.empty()) {
         const std::string tmp = p.jsonPath + ".tmp";
         std::ofstream f(tmp);
         f << std::setw(2) << out << "\n";
@@ -456,10 +459,13 @@ Runner addProfile(CLI::App& app)
     args->render->frames = 10;
     CLI::App* cmd = app.add_subcommand("profile", "Render frames and report where the time goes (per-stage table, Chrome trace)");
     addRenderOptions(cmd, args->render);
-    cmd->add_option("--frames", args->render->frames, "frames to render through one renderer")->capture_default_str();
+    cmd->add_option("--frames", args->render->frames, "frames to render through one renderer")
+        ->check(CLI::Range(1, 100000))
+        ->capture_default_str();
     cmd->add_option("--orbit", args->orbit, "degrees the azimuth advances per frame")->capture_default_str();
     cmd->add_option("--trace", args->tracePath, "write every span as Chrome trace JSON (Perfetto, chrome://tracing)");
-    cmd->add_option("--json", args->jsonPath, "write the table and figures as JSON");
+    cmd->add_option("--json", args->jsonPath, "write the table and figures as JSON to FILE (-: to stdout, instead of the table)")
+        ->type_name("FILE");
     cmd->add_option("--baseline", args->baseline, "a 1-rank profile --json: report parallel efficiency T1 / (N x TN)");
     cmd->add_flag("--overhead", args->overhead, "also render max(N, 4) frames with and without tracing, interleaved, and report the ratio");
     cmd->add_flag("-q,--quiet", args->quiet, "print nothing (use with --json)");

@@ -25,7 +25,6 @@
 #include "storage/store_reader.hpp"
 #include "storage/volume.hpp"
 #include "tools/cli.hpp"
-#include "tools/cli_util.hpp"
 #include "tools/render_args.hpp"
 
 namespace vx::cli {
@@ -109,9 +108,9 @@ nlohmann::json statsJson(const RenderArgs& a, const stages::RenderStats& s, cons
             {"resident", resident},
             {"stages", stagesJson},
             {"transport", pipeline::describeTransport(&pipeline::processTransport())},
-            {"partition", a.partition},
-            {"assign", a.assign},
-            {"batch_bytes", parseBytes(a.batch, "--batch")},
+            {"partition", nameOf(partitionNames(), a.partition)},
+            {"assign", nameOf(assignNames(), a.assign)},
+            {"batch_bytes", a.batchBytes},
             {"ranks", ranksJson(s)}};
 }
 
@@ -160,7 +159,7 @@ int runRender(const RenderArgs& a)
 {
     // MPI when started by a launcher (every rank renders its share), else the local queue.
     // Made first, so that errors below are reported once, by rank 0 (tools/voxstream.cpp).
-    pipeline::Transport& transport = pipeline::processTransport();
+    pipeline::Transport& transport = pipeline::processTransport(transportOptions(a));
     checkOutput(a.output, a.input);
     PreparedRender prepared = prepareRender(a, transport.rank(), "render");
     {
@@ -189,7 +188,9 @@ int runRender(const RenderArgs& a)
             std::fprintf(stderr, "voxstream render: note: %lld NaN/Inf voxels in the bricks read, rendered transparent\n",
                          (long long)result.stats.nonFiniteVoxels);
         stages::writeImage(a.output, result.image, {float(bg[0]), float(bg[1]), float(bg[2])});
-        if (!a.statsPath.empty()) {
+        if (a.statsPath == "-") {
+            std::cout << std::setw(2) << statsJson(a, result.stats, frameMs, resident) << "\n" << std::flush;
+        } else if (!a.statsPath.empty()) {
             const std::string tmp = a.statsPath + ".tmp";
             std::ofstream f(tmp);
             f << std::setw(2) << statsJson(a, result.stats, frameMs, resident) << "\n";
@@ -214,8 +215,10 @@ Runner addRender(CLI::App& app)
     cmd->add_option("-o,--output", args->output, "image to write: .png (8-bit over --background) or .npy (float32 HxWx4, premultiplied)")
         ->required();
     addRenderOptions(cmd, args);
-    cmd->add_option("--stats", args->statsPath, "write render statistics as JSON");
-    cmd->add_option("--frames", args->frames, "render the frame N times (timing; the last image is written)")->capture_default_str();
+    cmd->add_option("--stats", args->statsPath, "write render statistics as JSON to FILE (-: to stdout)")->type_name("FILE");
+    cmd->add_option("--frames", args->frames, "render the frame N times (timing; the last image is written)")
+        ->check(CLI::Range(1, 100000))
+        ->capture_default_str();
     cmd->add_flag("-v,--verbose", args->verbose, "print a per-stage summary on stderr");
     cmd->add_flag("--progress", args->progress, "progress bar for frames of over 256 MiB of voxels even when stderr is not a terminal");
     cmd->add_flag("--reference", args->reference, "ground truth: double precision, one brick, step / 8, exact TF, no early termination, LOD or skipping");

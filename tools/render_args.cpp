@@ -2,7 +2,6 @@
 #include "tools/render_args.hpp"
 
 #include <algorithm>
-#include <charconv>
 #include <cstdio>
 
 #include "pipeline/error.hpp"
@@ -10,7 +9,7 @@
 #include "stages/transfer_function.hpp"
 #include "storage/brick_store.hpp"
 #include "storage/dtype.hpp"
-#include "tools/cli_util.hpp"
+#include "storage/volume_detail.hpp"
 
 namespace vx::cli {
 namespace {
@@ -32,14 +31,42 @@ std::uint64_t chunkReuseBytes(const storage::VolumeInfo& info)
 
 } // namespace
 
+const Names<pipeline::KeyPartition::Kind>& partitionNames()
+{
+    static const Names<pipeline::KeyPartition::Kind> names{{"round-robin", pipeline::KeyPartition::Kind::RoundRobin},
+                                                           {"tiles", pipeline::KeyPartition::Kind::Tiles}};
+    return names;
+}
+
+const Names<stages::RenderOptions::BrickAssign>& assignNames()
+{
+    using A = stages::RenderOptions::BrickAssign;
+    static const Names<A> names{{"kd", A::Kd}, {"round-robin", A::RoundRobin}};
+    return names;
+}
+
+pipeline::TransportOptions transportOptions(const RenderArgs& a)
+{
+    pipeline::TransportOptions t;
+    t.peerTimeoutS = a.mpiTimeoutS;
+    return t;
+}
+
 void addRenderOptions(CLI::App* cmd, const std::shared_ptr<RenderArgs>& args)
 {
+    using storage::detail::kMaxCoordinate;
+    using storage::detail::kMinSpacing;
+    using O = stages::RenderOptions;
     cmd->add_option("input", args->input, "file.h5:/dataset, a raw file (with its .json sidecar or --dims/--dtype), or a sidecar .json")
         ->required();
-    cmd->add_option("--dims", args->dims, "raw input: X,Y,Z voxels");
-    cmd->add_option("--dtype", args->dtype, "raw input: u8, i8, u16, i16, u32, i32, f32, f64");
-    cmd->add_option("--spacing", args->spacing, "X,Y,Z voxel spacing (overrides the file's)");
-    cmd->add_option("--origin", args->origin, "X,Y,Z world position of voxel (0,0,0) (overrides the file's)");
+    addParsed(cmd, "--dims", args->dims, parseIndex3, "raw input: X,Y,Z voxels")->type_name("X,Y,Z");
+    addChoice(cmd, "--dtype", args->dtype, dtypeNames(), "raw input: the voxel type", canonicalDType);
+    addParsed(cmd, "--spacing", args->spacing, [](std::string_view t) { return parseVec3(t, kMinSpacing, kMaxCoordinate); },
+              "X,Y,Z voxel spacing (overrides the file's)")
+        ->type_name("X,Y,Z");
+    addParsed(cmd, "--origin", args->origin, [](std::string_view t) { return parseVec3(t, -kMaxCoordinate, kMaxCoordinate); },
+              "X,Y,Z world position of voxel (0,0,0) (overrides the file's)")
+        ->type_name("X,Y,Z");
     cmd->add_option("--width", args->width, "image width in pixels")->capture_default_str();
     cmd->add_option("--height", args->height, "image height in pixels")->capture_default_str();
     cmd->add_option("--azimuth", args->azimuth, "degrees about the view-up, as ParaView's camera")->capture_default_str();
@@ -49,44 +76,64 @@ void addRenderOptions(CLI::App* cmd, const std::shared_ptr<RenderArgs>& args)
         ->capture_default_str();
     cmd->add_flag("--ortho", args->ortho, "parallel projection (parallel scale = bounding-sphere radius)");
     cmd->add_option("--tf", args->tf, "transfer function: grayscale, viridis, cool-warm, ... or a ParaView preset .json")->capture_default_str();
-    cmd->add_option("--tf-range", args->tfRange, "LO,HI data values the transfer function spans (default: the data's range)");
+    addParsed(cmd, "--tf-range", args->tfRange, parseRange, "LO,HI data values the transfer function spans (default: the data's range)")
+        ->type_name("LO,HI");
     cmd->add_option("--opacity-unit", args->opacityUnit, "distance over which the TF opacity applies (default: smallest spacing)");
     cmd->add_option("--step", args->step, "sample step in units of the smallest spacing")->capture_default_str();
     cmd->add_option("--mode", args->mode, "dvr (emission-absorption) or mip (maximum intensity)")->capture_default_str();
     cmd->add_option("--ert", args->ert, "early ray termination opacity; 1 disables it")->capture_default_str();
-    cmd->add_option("--ert-scope", args->ertScope,
-                    "fragment: each brick's fragment terminates on its own opacity (the image is the same for any schedule); "
-                    "ray (CPU DVR): also counting the bricks in front already cast, fewer samples, the image varies within 1 - ert")
-        ->capture_default_str();
+    addChoice(cmd, "--ert-scope", args->ertPerRay, Names<bool>{{"fragment", false}, {"ray", true}},
+              "fragment: each brick's fragment terminates on its own opacity (the image is the same for any schedule); "
+              "ray (CPU DVR): also counting the bricks in front already cast, fewer samples, the image varies within 1 - ert");
     cmd->add_option_function<int>(
            "--brick", [args](int v) { args->brick = v, args->brickGiven = true; },
            "voxels per brick edge (default: 64 on the CPU, 128 on CUDA; for a brick store its chunk, on CUDA the chunk's multiple nearest 128)");
-    cmd->add_option("--lod", args->lod, "level of detail of a brick store: auto (per brick) or a level number (0 = full)")
-        ->capture_default_str();
+    addParsed(cmd, "--lod", args->lod, [](std::string_view t) { return parseAutoOrInt(t, 0, 64); },
+              "level of detail of a brick store: auto (per brick) or a level number, 0..64 (0 = full)")
+        ->type_name("auto|LEVEL")
+        ->default_str("auto");
     cmd->add_option("--lod-pixels", args->lodPixels, "auto LOD: the coarsest level whose voxels cover at most this many pixels")
         ->capture_default_str();
-    cmd->add_option("--background", args->background, "R,G,B in [0,1] under the PNG")->capture_default_str();
-    cmd->add_option("--threads", args->threads, "worker threads (default: all cores)");
-    cmd->add_option("--slots", args->slots, "bricks in flight (default: 2 per thread + 2; with --backend cuda 2 per stream + 2)");
-    cmd->add_option("--memory", args->memory, "memory budget; the volume is held in memory when it fits half of it")->capture_default_str();
-    cmd->add_option("--partition", args->partition, "pixels among ranks: round-robin (pixel % ranks) or tiles (64^2 tiles dealt round-robin)")
+    addParsed(cmd, "--background", args->background, [](std::string_view t) { return parseVec3(t, 0, 1); },
+              "R,G,B in [0,1] under the PNG")
+        ->type_name("R,G,B")
+        ->default_str("0,0,0");
+    // Past the cores TBB adds no workers to the frame's arena, and a huge limit makes it size
+    // its thread tables for that many (2^31 was killed for memory).
+    cmd->add_option("--threads", args->threads, "worker threads (default 0: all cores; more than the cores add none)")->check(CLI::Range(0, 4096));
+    // Each slot holds a brick and its fragments, and on CUDA a batch with its own pinned staging
+    // (about 32 MiB), allocated up front: the default is a few per thread or stream.
+    cmd->add_option("--slots", args->slots, "bricks in flight (default: 2 per thread + 2; with --backend cuda 2 per stream + 2)")
+        ->check(CLI::Range(1, 1024));
+    addParsed(cmd, "--memory", args->memoryBytes, parseBytes, "memory budget (bytes, K/M/G/T); the volume is held in memory when it fits half of it")
+        ->type_name("SIZE")
+        ->default_str("1G");
+    addChoice(cmd, "--partition", args->partition, partitionNames(),
+              "pixels among ranks: round-robin (pixel % ranks) or tiles (64^2 tiles dealt round-robin)");
+    addChoice(cmd, "--assign", args->assign, assignNames(), "bricks among ranks: kd (k-d split of the brick grid) or round-robin");
+    addParsed(cmd, "--batch", args->batchBytes, parseBytes, "fragment batch size sent to another rank (bytes, K/M/G)")
+        ->type_name("SIZE")
+        ->default_str("1M");
+    cmd->add_option("--mpi-timeout", args->mpiTimeoutS,
+                    "MPI: seconds a rank waits for a silent peer before the job ends (0: no watchdog; mpirun ends a job whose "
+                    "rank died)")
+        ->check(CLI::Range(0, 86400))
         ->capture_default_str();
-    cmd->add_option("--assign", args->assign, "bricks among ranks: kd (k-d split of the brick grid) or round-robin")
-        ->capture_default_str();
-    cmd->add_option("--batch", args->batch, "fragment batch size sent to another rank (bytes, K/M/G)")->capture_default_str();
     cmd->add_flag("--jitter", args->jitter, "offset each pixel's sample grid by a hash of the pixel (banding at coarse steps becomes noise)");
     cmd->add_flag("--preintegrate", args->preintegrate,
                   "DVR: pre-integrated transfer function (keeps narrow opacity spikes at coarse steps)");
     cmd->add_option("--max-error", args->maxError,
                     "choose the cheapest --step and --lod whose p99 error vs the reference stays under E (1 = full scale; 0.0039 = 1/255)");
-    cmd->add_option("--backend", args->backend, "where bricks are cast: auto (CUDA when a GPU is visible), cpu or cuda")
-        ->capture_default_str();
+    addChoice(cmd, "--backend", args->backend, Names<O::Backend>{{"auto", O::Backend::Auto}, {"cpu", O::Backend::Cpu}, {"cuda", O::Backend::Cuda}},
+              "where bricks are cast: auto (CUDA when a GPU is visible), cpu or cuda");
     cmd->add_option("--streams", args->streams, "CUDA streams that brick batches rotate over")->capture_default_str();
-    cmd->add_option("--gpu-memory", args->gpuMemory, "device memory the CUDA backend may use (bytes, K/M/G; 0: 80% of free)")
-        ->capture_default_str();
-    cmd->add_option("--reduce-on", args->reduceOn, "CUDA: composite fragments on the gpu or the cpu (auto: gpu with one rank)")
-        ->capture_default_str();
-    cmd->add_option("--device", args->device, "CUDA device index (default: the local rank index modulo the devices)");
+    addParsed(cmd, "--gpu-memory", args->gpuMemoryBytes, parseBytes, "device memory the CUDA backend may use (bytes, K/M/G; 0: 80% of free)")
+        ->type_name("SIZE")
+        ->default_str("0");
+    addChoice(cmd, "--reduce-on", args->reduceOn, Names<O::ReduceOn>{{"auto", O::ReduceOn::Auto}, {"cpu", O::ReduceOn::Cpu}, {"gpu", O::ReduceOn::Gpu}},
+              "CUDA: composite fragments on the gpu or the cpu (auto: gpu with one rank)");
+    cmd->add_option("--device", args->device, "CUDA device index (default: the local rank index modulo the devices)")
+        ->check(CLI::Range(0, 1023));
     cmd->add_flag("--no-empty-skip", args->noEmptySkip, "cast every brick and sample, even where the TF is transparent or behind terminated rays (same image, slower)");
 }
 
@@ -97,8 +144,8 @@ PreparedRender prepareRender(const RenderArgs& a, int rank, const char* command)
         p.threads = std::make_unique<tbb::global_control>(tbb::global_control::max_allowed_parallelism, std::size_t(a.threads));
 
     storage::OpenOptions open;
-    if (!a.dims.empty()) open.dims = storage::parseIndex3(a.dims, "--dims");
-    if (!a.dtype.empty()) open.dtype = storage::parseDType(a.dtype);
+    open.dims = a.dims;
+    open.dtype = a.dtype;
 
     stages::RenderOptions& o = p.options;
     if (a.mode == "dvr") o.mode = stages::RenderMode::Dvr;
@@ -112,15 +159,11 @@ PreparedRender prepareRender(const RenderArgs& a, int rank, const char* command)
     o.camera.dolly = a.dolly;
     o.camera.parallel = a.ortho;
     o.transferFunction = stages::loadTransferFunction(a.tf);
-    if (!a.tfRange.empty()) {
-        const auto r = parseDoubles<2>(a.tfRange, "--tf-range");
-        o.tfRange = std::make_pair(r[0], r[1]);
-    }
+    o.tfRange = a.tfRange;
     if (a.opacityUnit != 0) o.opacityUnit = a.opacityUnit;
     o.step = a.step;
     o.ert = a.ert;
-    if (a.ertScope == "ray") o.ertPerRay = true;
-    else if (a.ertScope != "fragment") throw InputError("--ert-scope must be fragment or ray, got '" + a.ertScope + "'");
+    o.ertPerRay = a.ertPerRay;
     o.brickSize = a.brick;
     o.brickAuto = !a.brickGiven;
     o.slots = a.slots;
@@ -128,31 +171,19 @@ PreparedRender prepareRender(const RenderArgs& a, int rank, const char* command)
     o.reference = a.reference;
     o.jitter = a.jitter;
     o.preintegrate = a.preintegrate;
-    if (!a.spacing.empty()) o.spacing = storage::parseVec3(a.spacing, "--spacing", true);
-    if (!a.origin.empty()) o.origin = storage::parseVec3(a.origin, "--origin", false);
-    p.background = storage::parseVec3(a.background, "--background", false);
-    if (a.partition == "round-robin") o.partition = pipeline::KeyPartition::Kind::RoundRobin;
-    else if (a.partition == "tiles") o.partition = pipeline::KeyPartition::Kind::Tiles;
-    else throw InputError("--partition must be round-robin or tiles, got '" + a.partition + "'");
-    if (a.assign == "kd") o.assign = stages::RenderOptions::BrickAssign::Kd;
-    else if (a.assign == "round-robin") o.assign = stages::RenderOptions::BrickAssign::RoundRobin;
-    else throw InputError("--assign must be kd or round-robin, got '" + a.assign + "'");
-    o.batchBytes = std::size_t(parseBytes(a.batch, "--batch"));
-    if (a.backend == "auto") o.backend = stages::RenderOptions::Backend::Auto;
-    else if (a.backend == "cpu") o.backend = stages::RenderOptions::Backend::Cpu;
-    else if (a.backend == "cuda") o.backend = stages::RenderOptions::Backend::Cuda;
-    else throw InputError("--backend must be auto, cpu or cuda, got '" + a.backend + "'");
-    if (a.reduceOn == "auto") o.reduceOn = stages::RenderOptions::ReduceOn::Auto;
-    else if (a.reduceOn == "cpu") o.reduceOn = stages::RenderOptions::ReduceOn::Cpu;
-    else if (a.reduceOn == "gpu") o.reduceOn = stages::RenderOptions::ReduceOn::Gpu;
-    else throw InputError("--reduce-on must be auto, cpu or gpu, got '" + a.reduceOn + "'");
+    o.spacing = a.spacing;
+    o.origin = a.origin;
+    p.background = a.background;
+    o.partition = a.partition;
+    o.assign = a.assign;
+    o.batchBytes = std::size_t(a.batchBytes);
+    o.backend = a.backend;
+    o.reduceOn = a.reduceOn;
     o.streams = a.streams;
-    o.gpuMemoryBytes = std::size_t(parseBytes(a.gpuMemory, "--gpu-memory"));
-    if (a.device < -1) throw InputError("--device must be a device index");
+    o.gpuMemoryBytes = std::size_t(a.gpuMemoryBytes);
     o.gpuDevice = a.device;
 
-    if (a.frames < 1 || a.frames > 100000) throw InputError("--frames must be in [1, 100000]");
-    const std::uint64_t memory = parseBytes(a.memory, "--memory");
+    const std::uint64_t memory = a.memoryBytes;
     // A brick store is named by its file alone (or file:/levels/K, an ordinary dataset).
     if (a.input.find(":/") == std::string::npos && storage::isBrickStore(a.input)) {
         p.store = storage::openStore(a.input);
@@ -164,14 +195,7 @@ PreparedRender prepareRender(const RenderArgs& a, int rank, const char* command)
     }
     if (rank == 0 && p.volume->info().readPath.find("slower") != std::string::npos)
         std::fprintf(stderr, "voxstream %s: note: %s: read through %s\n", command, a.input.c_str(), p.volume->info().readPath.c_str());
-    o.lod = -1;
-    if (a.lod != "auto") { // an integer, parsed as one: a double cast to int is undefined past INT_MAX
-        int level = -1;
-        const auto [end, err] = std::from_chars(a.lod.data(), a.lod.data() + a.lod.size(), level);
-        if (err != std::errc() || end != a.lod.data() + a.lod.size() || level < 0 || level > 64)
-            throw InputError("--lod must be auto or a level number, got '" + a.lod + "'");
-        o.lod = level;
-    }
+    o.lod = a.lod;
     o.lodPixels = a.lodPixels;
     // Hold the volume in memory (as assembled bricks) when it fits half the budget: later
     // frames then read no file.

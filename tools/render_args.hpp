@@ -6,34 +6,42 @@
 #include <array>
 #include <cstdint>
 #include <memory>
+#include <optional>
 #include <string>
+#include <utility>
 
 #include <CLI/CLI.hpp>
 #include <tbb/global_control.h>
 
+#include "pipeline/launch.hpp"
 #include "stages/render.hpp"
 #include "storage/store_reader.hpp"
 #include "storage/volume.hpp"
+#include "tools/cli_values.hpp"
 
 namespace vx::cli {
 
-/// What the command line says about the scene, camera and pipeline (not about outputs).
+/// What the command line says about the scene, camera and pipeline (not about outputs), as
+/// typed values: addRenderOptions parses the text (tools/cli_values.hpp).
 struct RenderArgs {
     std::string input, output;
-    std::string dims, dtype, spacing, origin;
+    std::optional<storage::Index3> dims;
+    std::optional<storage::DType> dtype;
+    std::optional<storage::Vec3d> spacing, origin;
     int width = 512, height = 512;
     double azimuth = 0, elevation = 0, zoom = 1, dolly = 1;
     bool ortho = false;
-    std::string tf = "cool-warm", tfRange;
+    std::string tf = "cool-warm";
+    std::optional<std::pair<double, double>> tfRange;
     double opacityUnit = 0;
     double step = 0.5;
     std::string mode = "dvr";
     double ert = 0.998;
-    std::string ertScope = "fragment";
+    bool ertPerRay = false; ///< --ert-scope ray
     int brick = 64;
-    std::string background = "0,0,0";
-    int threads = 0;
-    std::size_t slots = 0;
+    storage::Vec3d background{0, 0, 0};
+    int threads = 0; ///< 0: all cores
+    std::size_t slots = 0; ///< 0: the renderer's default
     std::string statsPath;
     bool verbose = false;
     bool progress = false; ///< render: --progress (a bar even when stderr is not a terminal)
@@ -43,16 +51,28 @@ struct RenderArgs {
     bool jitter = false, preintegrate = false;
     double maxError = 0; ///< --max-error E (0: off): step and LOD calibrated against the reference (stages/max_error.hpp)
     bool brickGiven = false;
-    std::string lod = "auto";
+    int lod = -1; ///< -1: auto
     double lodPixels = 1;
-    std::string memory = "1G";
+    std::uint64_t memoryBytes = std::uint64_t(1) << 30;
     // backend (CUDA)
-    std::string backend = "auto", reduceOn = "auto", gpuMemory = "0";
+    stages::RenderOptions::Backend backend = stages::RenderOptions::Backend::Auto;
+    stages::RenderOptions::ReduceOn reduceOn = stages::RenderOptions::ReduceOn::Auto;
+    std::uint64_t gpuMemoryBytes = 0;
     int streams = 4;
     int device = -1;
     // ranks (MPI)
-    std::string partition = "round-robin", assign = "kd", batch = "1M";
+    pipeline::KeyPartition::Kind partition = pipeline::KeyPartition::Kind::RoundRobin;
+    stages::RenderOptions::BrickAssign assign = stages::RenderOptions::BrickAssign::Kd;
+    std::uint64_t batchBytes = std::uint64_t(1) << 20;
+    int mpiTimeoutS = 0; ///< --mpi-timeout (pipeline::TransportOptions::peerTimeoutS); 0: off
 };
+
+/// The names --partition and --assign take (the stats JSON says them back).
+const Names<pipeline::KeyPartition::Kind>& partitionNames();
+const Names<stages::RenderOptions::BrickAssign>& assignNames();
+
+/// The transport options the command line asks for (pipeline::processTransport).
+pipeline::TransportOptions transportOptions(const RenderArgs& a);
 
 /// Registers INPUT and the scene/camera/pipeline options on `cmd` (not -o, --stats,
 /// --frames or -v, whose meaning differs between subcommands).

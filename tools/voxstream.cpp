@@ -24,6 +24,48 @@ std::string oneLine(std::string s)
     return s;
 }
 
+/// The one place a failed command is reported (STYLE habit 10): one line on stderr and the exit
+/// status (2: bad input, 1: other failure). With many ranks the line carries the rank and the
+/// job ends together: bad input, which every rank meets alike, is said once by rank 0; any
+/// other failure by the rank that met it, which then aborts the job.
+int report(const std::string& command, const std::string& message, bool input)
+{
+    const int code = input ? 2 : 1;
+    const std::string who = command.empty() ? std::string("voxstream") : "voxstream " + command;
+    vx::pipeline::Transport* t = vx::pipeline::processTransportIfMade();
+    if (!t || t->size() == 1) {
+        std::cerr << who << (input ? ": error: " : ": failed: ") << oneLine(message) << "\n";
+        return code;
+    }
+    const int rank = t->rank();
+    const auto line = [&] {
+        std::fprintf(stderr, "%s: error (rank %d): %s\n", who.c_str(), rank, oneLine(message).c_str());
+        std::fflush(stderr);
+    };
+    if (input) {
+        if (rank == 0) line();
+        if (vx::pipeline::agreeToExit(*t, 5.0)) return code;
+        if (rank != 0) line(); // only some ranks failed: rank 0 may not have spoken
+    } else {
+        line();
+    }
+    vx::pipeline::abortJob(*t, code); // MPI_Abort: every rank ends within seconds
+    return code;
+}
+
+/// What a command line that CLI11 refused says: CLI11's message, but for a missing or unknown
+/// subcommand, where CLI11 says "A subcommand is required" for both.
+std::string parseErrorMessage(CLI::App& app, const std::string& command, const CLI::ParseError& e, int argc, char** argv)
+{
+    if (!command.empty()) return std::string(e.what()) + " (see voxstream " + command + " --help)";
+    if (argc > 1 && argv[1][0] != '-') return "unknown subcommand '" + vx::printableText(argv[1]) + "' (see --help)";
+    if (argc > 1) return std::string(e.what()) + " (see --help)";
+    std::string names;
+    for (const CLI::App* sub : app.get_subcommands([](const CLI::App*) { return true; }))
+        names += (names.empty() ? "" : ", ") + sub->get_name();
+    return "a subcommand is required: " + names + " (see --help)";
+}
+
 int versionCommand()
 {
     std::cout << "voxstream " << VOXSTREAM_VERSION << "\n";
@@ -54,7 +96,8 @@ int main(int argc, char** argv)
     mallopt(M_MMAP_THRESHOLD, 32 << 20);
     mallopt(M_TRIM_THRESHOLD, 128 << 20);
 
-    CLI::App app{"voxstream: an out-of-core volume renderer (ray casting bricks through a streaming MapReduce)"};
+    // Named here: CLI11 would take argv[0], and usage lines would print the binary's path.
+    CLI::App app{"voxstream: an out-of-core volume renderer (ray casting bricks through a streaming MapReduce)", "voxstream"};
     app.require_subcommand(1);
     app.set_version_flag("--version", std::string("voxstream ") + VOXSTREAM_VERSION);
     std::map<std::string, vx::cli::Runner> runners;
@@ -67,45 +110,33 @@ int main(int argc, char** argv)
     app.add_subcommand("version", "Print the build configuration and the CUDA devices this process sees");
     runners["version"] = versionCommand;
 
-    try {
-        app.parse(argc, argv);
-    } catch (const CLI::ParseError& e) {
-        if (e.get_exit_code() == 0) return app.exit(e); // --help, --version
-        std::cerr << "voxstream: error: " << oneLine(e.what()) << " (see --help)\n";
-        return 2;
-    }
     // MPI_Finalize (collective) when main returns; the many-rank error path aborts instead.
     struct TransportRelease {
         ~TransportRelease() { vx::pipeline::releaseProcessTransport(); }
     } release;
+    try {
+        app.parse(argc, argv);
+    } catch (const CLI::ParseError& e) {
+        if (e.get_exit_code() == 0) return app.exit(e); // --help, --version
+        std::string command;
+        for (const CLI::App* sub : app.get_subcommands()) command = sub->get_name();
+        // Every rank of a launched job parsed the same words and fails alike; one that simply
+        // exited could have mpirun end the others before rank 0 said why. So they agree first.
+        if (vx::pipeline::detectLauncher().launched) {
+            try {
+                vx::pipeline::processTransport();
+            } catch (const std::exception&) {
+                // MPI did not start: each rank reports for itself
+            }
+        }
+        return report(command, parseErrorMessage(app, command, e, argc, argv), true);
+    }
     for (auto& [name, run] : runners) {
         if (!app.got_subcommand(name)) continue;
         try {
             return run();
         } catch (const std::exception& e) {
-            const bool input = dynamic_cast<const vx::InputError*>(&e) != nullptr;
-            const int code = input ? 2 : 1;
-            vx::pipeline::Transport* t = vx::pipeline::processTransportIfMade();
-            if (!t || t->size() == 1) {
-                std::cerr << "voxstream " << name << (input ? ": error: " : ": failed: ") << oneLine(e.what()) << "\n";
-                return code;
-            }
-            // Many ranks (STYLE habit 10): this one place logs with the rank and ends the job.
-            const int rank = t->rank();
-            const auto report = [&] {
-                std::fprintf(stderr, "voxstream %s: error (rank %d): %s\n", name.c_str(), rank, oneLine(e.what()).c_str());
-                std::fflush(stderr);
-            };
-            if (input) {
-                // Bad input fails alike on every rank: rank 0 reports it and all exit together.
-                if (rank == 0) report();
-                if (vx::pipeline::agreeToExit(*t, 5.0)) return code;
-                if (rank != 0) report(); // only some ranks failed: rank 0 may not have spoken
-            } else {
-                report();
-            }
-            vx::pipeline::abortJob(*t, code); // MPI_Abort: every rank ends within seconds
-            return code;
+            return report(name, e.what(), dynamic_cast<const vx::InputError*>(&e) != nullptr);
         }
     }
     return 2;

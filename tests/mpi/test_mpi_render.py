@@ -137,10 +137,10 @@ class MpiRender(unittest.TestCase):
         self.assertFalse(os.path.exists(out))
 
     def test_the_watchdog_ends_a_job_with_a_silent_rank(self):
-        """A rank that hangs (alive, sends nothing): VOXSTREAM_MPI_TIMEOUT makes the others abort."""
+        """A rank that hangs (alive, sends nothing): --mpi-timeout makes the others abort."""
         out = path("hang.npy")
-        p = run_mpi(3, "render", self.vol, "-o", out, *VIEW, check=False, timeout=60,
-                    VOXSTREAM_TEST_HANG_RANK=2, VOXSTREAM_MPI_TIMEOUT=3)
+        p = run_mpi(3, "render", self.vol, "-o", out, *VIEW, "--mpi-timeout", "3", check=False, timeout=60,
+                    VOXSTREAM_TEST_HANG_RANK=2)
         self.assertNotEqual(p.returncode, 0)
         self.assertLess(p.seconds, 20)
         self.assertIn("no progress for 3 s waiting for the end of stream of rank(s) 2", p.stderr)

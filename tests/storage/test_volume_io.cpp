@@ -600,22 +600,15 @@ TEST_CASE("Unusable write targets throw an InputError that names them")
     CHECK(fs::is_empty(dir));
 }
 
-TEST_CASE("Dtype names, dims and vectors parse as the CLI spells them")
+TEST_CASE("Dtype names parse as sidecars and the CLI spell them; dims counts are checked")
 {
-    //! parseDType takes our names and numpy's; parseIndex3/parseVec3 reject wrong counts.
+    //! parseDType takes our names and numpy's; checkedVoxelCount rejects volumes past 2^42
+    //! voxels. (The CLI's "X,Y,Z" text: tests/tools/test_cli_values.cpp.)
     CHECK(parseDType("u16") == DType::U16);
     CHECK(parseDType("float32") == DType::F32);
     CHECK_THROWS_AS(parseDType("f16"), vx::InputError);
     for (DType t : {DType::U8, DType::I8, DType::U16, DType::I16, DType::U32, DType::I32, DType::F32, DType::F64}) {
         CHECK(parseDType(dtypeName(t)) == t);
     }
-    CHECK(parseIndex3("100,37,25", "--dims") == Index3{100, 37, 25});
-    CHECK(parseIndex3("64x64x256", "--dims") == Index3{64, 64, 256});
-    checkInputError([] { parseIndex3("64,64", "--dims"); }, {"--dims", "64,64"});
-    checkInputError([] { parseIndex3("64,0,64", "--dims"); }, {"--dims"});
-    checkInputError([] { parseIndex3("64,64,4294967296", "--dims"); }, {"--dims", "2^31"});
-    CHECK(parseVec3("0.5,1,2e1", "--spacing", true) == Vec3d{0.5, 1, 20});
-    checkInputError([] { parseVec3("1,-1,1", "--spacing", true); }, {"--spacing"});
-    checkInputError([] { parseVec3("1,1", "--origin", false); }, {"--origin"});
     checkInputError([] { checkedVoxelCount({1 << 30, 1 << 30, 1 << 30}, DType::F32, "big"); }, {"big", "too large"});
 }
