@@ -144,7 +144,7 @@ TEST_CASE("accuracy: default settings stay within 1/255 (p99) and 4/255 (max) of
     }
 }
 
-TEST_CASE("compareImages: metrics of a known difference; shapes must match")
+TEST_CASE("compareImages: metrics of a known difference, and shapes must match")
 {
     stages::ImageRGBA a(4, 5), b(4, 5);
     CHECK(std::isinf(stages::compareImages(a, b).psnr));

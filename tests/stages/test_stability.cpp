@@ -128,7 +128,7 @@ double maxAlpha(const stages::ImageRGBA& img)
 
 } // namespace
 
-TEST_CASE("coarse steps miss a narrow opacity spike; --preintegrate keeps the error bounded")
+TEST_CASE("coarse steps miss a narrow opacity spike, --preintegrate keeps the error bounded")
 {
     //! A linear ramp along the view axis through a transfer function whose opacity is a spike
     //! 0.02 wide (1.3 voxels of the ramp): at step 4 the midpoint samples straddle it.

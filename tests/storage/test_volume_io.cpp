@@ -600,7 +600,7 @@ TEST_CASE("Unusable write targets throw an InputError that names them")
     CHECK(fs::is_empty(dir));
 }
 
-TEST_CASE("Dtype names parse as sidecars and the CLI spell them; dims counts are checked")
+TEST_CASE("Dtype names parse as sidecars and the CLI spell them, and voxel counts are checked")
 {
     //! parseDType takes our names and numpy's; checkedVoxelCount rejects volumes past 2^42
     //! voxels. (The CLI's "X,Y,Z" text: tests/tools/test_cli_values.cpp.)
