@@ -129,20 +129,96 @@ class Render(unittest.TestCase):
         self.assertIn("map", p.stderr)
         self.assertIn("reduce", p.stderr)
 
-    def test_mip_and_tf_presets(self):
+    def test_transfer_functions_color_what_they_say(self):
+        # Through a constant volume every sample has the same value v, so a DVR pixel is the
+        # TF's color at v times its alpha (premultiplied), and alpha is the homogeneous medium's
+        # 1 - (1 - a(v))^(L / unit); MIP shows the TF's color of the ray's largest value.
+        n, v = 16, 0.65
+        const = path("const.raw")
+        np.full((n, n, n), v, np.float32).tofile(const)
+        block = path("block.raw")
+        vol = np.full((n, n, n), 0.25, np.float32)
+        vol[4:12, 6:10, 6:10] = 0.8  # (z, y, x): on the central ray, off the ray through x = y = 2
+        vol.tofile(block)
+        size = 33  # odd: the center pixel's ray runs down the volume's center line
+        # --ortho: the parallel scale is the bounding sphere's radius, over half the height.
+        pixel = 2 * (0.5 * np.sqrt(3 * (n - 1) ** 2)) / size
+        corner = (int(size / 2 + (7.5 - 2) / pixel), int(size / 2 - (7.5 - 2) / pixel))  # (row, col) at x = y = 2
+
+        def center(src, *args):
+            out = path("tf.npy")
+            run("render", src, "--dims", f"{n},{n},{n}", "--dtype", "f32", "-o", out, "--width", size, "--height", size,
+                "--ortho", *args)
+            return np.load(out)
+
+        def unpremultiplied(px):
+            self.assertGreater(px[3], 0.5)
+            return px[:3] / px[3]
+
+        # A preset file: blue at 0 to red at 1 in RGB, opacity 0 to 0.2.
         preset = path("preset.json")
         with open(preset, "w") as f:
             json.dump([{"Name": "t", "ColorSpace": "RGB", "RGBPoints": [0, 0, 0, 1, 1, 1, 0, 0],
-                        "Points": [0, 0, 0.5, 0, 1, 1, 0.5, 0]}], f)
-        for args in (["--mode", "mip"], ["--tf", preset], ["--tf", "viridis", "--tf-range", "0.2,0.8"]):
-            out = path("m.npy")
-            run("render", f"{self.h5}:/density", "-o", out, "--width", 32, "--height", 32, *args)
-            self.assertGreater(np.load(out)[..., 3].max(), 0)
+                        "Points": [0, 0, 0.5, 0, 1, 0.2, 0.5, 0]}], f)
+        px = center(const, "--tf", preset, "--tf-range", "0,1")[size // 2, size // 2]
+        np.testing.assert_allclose(unpremultiplied(px), [v, 0, 1 - v], atol=4e-3)
+        self.assertAlmostEqual(px[3], 1 - (1 - 0.2 * v) ** (n - 1), delta=2e-3)
+
+        # A built-in over --tf-range: v sits at 3/4 of [0.2, 0.8] (matplotlib's viridis samples,
+        # which the built-in interpolates in RGB).
+        from matplotlib import colormaps
+        samples = np.array(colormaps["viridis"].colors)
+        at = 0.75 * 255
+        want = samples[int(at)] + (at - int(at)) * (samples[int(at) + 1] - samples[int(at)])
+        img = center(const, "--tf", "viridis", "--tf-range", "0.2,0.8")
+        np.testing.assert_allclose(unpremultiplied(img[size // 2, size // 2]), want, atol=4e-3)
+
+        # MIP, gray over [0, 1]: the value itself, opaque.
+        img = center(block, "--mode", "mip", "--tf", "grayscale", "--tf-range", "0,1")
+        np.testing.assert_allclose(img[size // 2, size // 2], [0.8, 0.8, 0.8, 1], atol=4e-3)
+        np.testing.assert_allclose(img[corner], [0.25, 0.25, 0.25, 1], atol=4e-3)
 
     def test_help_for_every_subcommand(self):
-        for sub in ("make", "render", "info"):
+        # Every subcommand `voxstream --help` lists (the names under "Subcommands:").
+        top = run("--help").stdout
+        self.assertIn("Usage: voxstream [OPTIONS] SUBCOMMAND", top)
+        listed = top[top.index("Subcommands:"):].splitlines()[1:]
+        names = [line.split()[0] for line in listed if line.startswith("  ") and line.strip()]
+        self.assertLessEqual({"make", "info", "render", "brick", "profile", "compare", "version"}, set(names))
+        for sub in names:
             p = run(sub, "--help")
-            self.assertIn("Usage", p.stdout)
+            self.assertEqual(p.returncode, 0)
+            self.assertIn(f"Usage: voxstream {sub} ", p.stdout)  # the name, not the binary's path
+            self.assertIn("-h,--help", p.stdout)
+            self.assertEqual(p.stderr, "")
+
+    def test_unknown_subcommands_and_bad_option_values_are_one_line_errors(self):
+        p = run("bogus", check=False)
+        self.assertEqual((p.returncode, p.stderr), (2, "voxstream: error: unknown subcommand 'bogus' (see --help)\n"))
+        p = run(check=False)
+        self.assertEqual(p.returncode, 2)
+        self.assertIn("a subcommand is required: make, info, render", p.stderr)
+        for args, says in ((["--threads", "2147483647"], "--threads: Value 2147483647 not in range 0 to 4096"),
+                           (["--slots", "100000000"], "--slots: Value 100000000 not in range 1 to 1024"),
+                           (["--slots", "-1"], "--slots: Value -1 not in range 1 to 1024"),
+                           (["--slots", "4294967295"], "--slots: Value 4294967295 not in range 1 to 1024"),
+                           (["--partition", "spiral"], "--partition: spiral not in {round-robin,tiles}"),
+                           (["--mpi-timeout", "-1"], "--mpi-timeout: Value -1 not in range 0 to 86400"),
+                           (["--background", "2,0,0"], "--background: '2,0,0': each value must lie in [0, 1]")):
+            p = run("render", "in.h5:/v", "-o", path("never.png"), *args, check=False)
+            self.assertEqual(p.returncode, 2, args)
+            self.assertEqual(p.stderr, f"voxstream render: error: {says} (see voxstream render --help)\n")
+            self.assertFalse(os.path.exists(path("never.png")))
+
+    def test_stats_and_profile_json_to_stdout(self):
+        # "-" is stdout, not a file named "-".
+        p = run("render", f"{self.h5}:/density", "-o", path("o.png"), "--width", 16, "--height", 16, "--stats", "-",
+                cwd=vxtest.SCRATCH)
+        self.assertEqual(json.loads(p.stdout)["width"], 16)
+        p = run("profile", f"{self.h5}:/density", "--frames", 2, "--width", 16, "--height", 16, "--json", "-",
+                cwd=vxtest.SCRATCH)
+        self.assertEqual(json.loads(p.stdout)["frames"], 2)
+        self.assertFalse(os.path.exists(path("-")))
 
 
 class BadInput(unittest.TestCase):
@@ -221,11 +297,14 @@ class BadInput(unittest.TestCase):
         self.expect_error(f"{self.h5}:/vol", "--ert-scope", "ray", "--max-error", "0.01", mention="--max-error")
         self.expect_error(f"{self.h5}:/vol", "--ert-scope", "ray", "--backend", "cuda", mention="--backend cuda")
 
-    def test_auto_backend_renders_on_a_machine_without_a_gpu(self):
+    def test_auto_backend_is_cuda_exactly_where_a_gpu_is_visible(self):
+        # --backend auto (the default): CUDA when this build has it and sees a device, else CPU.
+        version = run("version").stdout
+        gpu = "cuda backend: built" in version and "cuda device 0:" in version
         p = run("render", f"{self.h5}:/vol", "-o", path("auto.npy"), "--stats", path("auto.json"))
         with open(path("auto.json")) as f:
             stats = json.load(f)
-        self.assertIn(stats["backend"], ("cpu", "cuda"))
+        self.assertEqual(stats["backend"], "cuda" if gpu else "cpu", version)
 
     def test_progress_bar_on_long_renders(self):
         # Over 256 MiB of float voxels: --progress draws the bar (a terminal gets it unasked).

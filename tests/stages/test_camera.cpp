@@ -70,15 +70,34 @@ TEST_CASE("projecting a point on a pixel's ray lands on that pixel's center")
 
 TEST_CASE("zoom narrows the view")
 {
-    //! --zoom 2 halves the view angle (perspective) or the parallel scale.
-    stages::CameraOptions o;
-    const stages::Camera c1(kCube, o);
-    o.zoom = 2;
-    const stages::Camera c2(kCube, o);
-    double x1, y1, x2, y2;
-    c1.project({10, 20, 15}, x1, y1);
-    c2.project({10, 20, 15}, x2, y2);
-    CHECK(std::abs(x2 - 256) > std::abs(x1 - 256) * 1.9);
+    //! --zoom 2 halves the view angle (perspective) or the parallel scale (--ortho): every
+    //! point's offset from the image center, in x and in y, grows by tan(15 deg) / tan(7.5 deg)
+    //! or by exactly 2.
+    for (bool parallel : {false, true}) {
+        CAPTURE(parallel);
+        stages::CameraOptions o;
+        o.width = 512;
+        o.height = 384;
+        o.azimuth = 20;
+        o.elevation = 10;
+        o.parallel = parallel;
+        const stages::Camera c1(kCube, o);
+        o.zoom = 2;
+        const stages::Camera c2(kCube, o);
+        const double grows = parallel ? 2.0 : std::tan(15.0 * M_PI / 180.0) / std::tan(7.5 * M_PI / 180.0);
+        for (const hd::Vec3d p : {hd::Vec3d{10, 20, 15}, hd::Vec3d{0, 0, 30}, hd::Vec3d{10, 0, 0}, hd::Vec3d{1, 18, 26}}) {
+            CAPTURE(p.x);
+            CAPTURE(p.y);
+            CAPTURE(p.z);
+            double x1, y1, x2, y2;
+            REQUIRE(c1.project(p, x1, y1));
+            REQUIRE(c2.project(p, x2, y2));
+            REQUIRE(std::abs(x1 - 256) > 5); // off the center lines, where a factor shows
+            REQUIRE(std::abs(y1 - 192) > 5);
+            CHECK(x2 - 256 == doctest::Approx((x1 - 256) * grows));
+            CHECK(y2 - 192 == doctest::Approx((y1 - 192) * grows));
+        }
+    }
 }
 
 TEST_CASE("a row's ray set-up gives the scalar RayGen::ray + setupRay bits")

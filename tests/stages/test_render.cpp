@@ -5,7 +5,11 @@
 #include <atomic>
 #include <array>
 #include <cmath>
+#include <utility>
 #include <vector>
+
+#include <tbb/global_control.h>
+#include <tbb/info.h>
 
 #include "memory_volume.hpp"
 #include "render_helpers.hpp"
@@ -133,15 +137,39 @@ TEST_CASE("bad render options are rejected with a one-line input error")
 
 TEST_CASE("early termination does not make the image depend on timing")
 {
-    //! Fragments behind a terminated one are dropped by the reducer, cast or not: repeated frames are identical.
-    const auto volume = test::MemoryVolume::synthetic(storage::SyntheticKind::MarschnerLobb, {65, 65, 65});
+    //! Fragments behind a terminated one are dropped by the reducer, cast or not. How many get
+    //! cast depends on the schedule: one thread casts bricks strictly front to back, so bricks
+    //! behind terminated rays are skipped; with more threads and slots a brick behind is cast
+    //! while the one in front is still open. Every run gives the serial image bit for bit.
+    // A column of single bricks seen down its axis, each brick's footprint the whole image:
+    // bricks in flight together lie behind one another. Whether a run casts behind a
+    // terminated ray is up to the machine's timing, so each schedule runs 32 times.
+    const auto volume = test::MemoryVolume::synthetic(storage::SyntheticKind::MarschnerLobb, {9, 9, 129});
     stages::RenderOptions o;
     o.camera.width = o.camera.height = 80;
-    o.camera.azimuth = 10;
+    o.camera.parallel = true;
+    o.camera.zoom = 12;
     o.brickSize = 8;
-    o.slots = 16;
-    const auto first = renderWith(volume, o);
-    for (int i = 0; i < 3; ++i) CHECK(maxAbsDiff(renderWith(volume, o), first) == 0.0);
+    o.transferFunction = constantTf(0.9, 0.6, 0.3, 0.8); // a ray terminates in the first brick
+    pipeline::LocalTransport t;
+    const auto render = [&](int threads, std::size_t slots) {
+        CAPTURE(threads);
+        CAPTURE(slots);
+        tbb::global_control limit(tbb::global_control::max_allowed_parallelism, std::size_t(threads));
+        o.slots = slots;
+        return stages::render(volume, o, t);
+    };
+    const auto serial = render(1, 1);
+    // Termination must have happened for the schedule to matter: most samples were not taken.
+    o.ert = 1;
+    const std::int64_t all = render(1, 1).stats.samples;
+    o.ert = 0.998;
+    REQUIRE(serial.stats.samples * 4 < all);
+    const int cores = std::max(2, tbb::info::default_concurrency());
+    for (int round = 0; round < 32; ++round)
+        for (const auto& [threads, slots] : {std::pair{1, std::size_t(64)}, std::pair{cores, std::size_t(2)},
+                                             std::pair{cores, std::size_t(16)}, std::pair{cores, std::size_t(256)}})
+            CHECK(maxAbsDiff(render(threads, slots).image, serial.image) == 0.0);
 }
 
 TEST_CASE("empty-space skipping changes no pixel")
