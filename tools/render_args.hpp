@@ -89,8 +89,9 @@ struct PreparedRender {
     bool resident = false; ///< the volume is held in memory as assembled bricks
 };
 
-/// Validates the arguments (vx::InputError names the option), opens the volume and sizes
-/// its caches from --memory. `command` prefixes the notes printed on rank 0.
+/// Checks what parsing could not (--mode, options that exclude each other; vx::InputError
+/// names the option), opens the volume and sizes its caches from --memory. `command` prefixes
+/// the notes printed on rank 0.
 /// @throw vx::InputError for bad values or input; vx::Error for other failures.
 PreparedRender prepareRender(const RenderArgs& a, int rank, const char* command);
 

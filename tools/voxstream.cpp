@@ -91,8 +91,8 @@ int main(int argc, char** argv)
     // every brick assembled. glibc's defaults hand such blocks back to the kernel and fault
     // them in again page by page next time, which costs as much as decoding (page faults are
     // slow in VMs): keep them in the heap. Peak use is still what --memory bounds; only reuse
-    // changes (bricking a 512^3 f32 input went from 185 to 258 MB/s). Process-wide, so set
-    // here, never in the library. mallopt returns 0 when it refuses: the defaults then stay.
+    // changes. Process-wide, so set here, never in the library. mallopt returns 0 when it
+    // refuses: the defaults then stay.
     mallopt(M_MMAP_THRESHOLD, 32 << 20);
     mallopt(M_TRIM_THRESHOLD, 128 << 20);
 
