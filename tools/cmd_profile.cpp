@@ -9,6 +9,7 @@
 #include <algorithm>
 #include <cstdio>
 #include <cstring>
+#include <iostream>
 #include <map>
 #include <memory>
 #include <optional>
@@ -26,7 +27,6 @@
 #include "stages/render.hpp"
 #include "storage/posix_file.hpp"
 #include "tools/cli.hpp"
-#include "tools/cli_util.hpp"
 #include "tools/render_args.hpp"
 
 namespace vx::cli {
@@ -206,10 +206,11 @@ nlohmann::json measureOverhead(const storage::VolumeSource& volume, stages::Rend
 int runProfile(const ProfileArgs& p)
 {
     const RenderArgs& a = *p.render;
-    pipeline::Transport& transport = pipeline::processTransport();
+    pipeline::Transport& transport = pipeline::processTransport(transportOptions(a));
     const int rank = transport.rank();
     PreparedRender prepared = prepareRender(a, rank, "profile"); // checks a.outputs against the inputs
     const stages::RenderOptions& o = prepared.options;
+    const bool jsonToStdout = p.jsonPath == "-";
     nlohmann::json baseline;
     if (!p.baseline.empty()) {
         std::string text;
@@ -379,14 +380,14 @@ int runProfile(const ProfileArgs& p)
     }
     if (!overhead.is_null()) out["tracing_overhead"] = overhead;
 
-    if (!p.jsonPath.empty()) {
+    if (!p.jsonPath.empty() && !jsonToStdout) {
         jsonFile.emplace(p.jsonPath);
         jsonFile->write(out.dump(2) + "\n");
     }
     pipeline::commitAll({traceFile ? &*traceFile : nullptr, jsonFile ? &*jsonFile : nullptr});
 
     // ---- the table ----
-    if (!p.quiet) {
+    if (!p.quiet && !jsonToStdout) {
         std::printf("%s: %d frames, %dx%d %s, brick %d, %d rank%s, orbit %g deg/frame\n", a.input.c_str(), a.frames, a.width,
                     a.height, a.mode.c_str(), frames.empty() ? o.brickSize : frames.front().stats.brickSize, ranks, ranks == 1 ? "" : "s", p.orbit);
         std::printf("%-10s %8s %10s %9s %9s %9s %10s\n", "stage", "count", "total ms", "mean ms", "p50 ms", "p95 ms", "MB/s");
@@ -421,7 +422,7 @@ int runProfile(const ProfileArgs& p)
                         overhead["median_ms_off"].get<double>(), overhead["frames"].get<int>());
         if (!p.tracePath.empty()) std::printf("trace: %s (%zu spans; open in ui.perfetto.dev or chrome://tracing)\n", p.tracePath.c_str(), all.size());
     }
-
+    if (jsonToStdout) std::cout << out.dump(2) << "\n" << std::flush;
     return 0;
 }
 
@@ -433,15 +434,19 @@ Runner addProfile(CLI::App& app)
     args->render->frames = 10;
     CLI::App* cmd = app.add_subcommand("profile", "Render frames and report where the time goes (per-stage table, Chrome trace)");
     addRenderOptions(cmd, args->render);
-    cmd->add_option("--frames", args->render->frames, "frames to render through one renderer")->capture_default_str();
+    cmd->add_option("--frames", args->render->frames, "frames to render through one renderer")
+        ->check(CLI::Range(1, 100000))
+        ->capture_default_str();
     cmd->add_option("--orbit", args->orbit, "degrees the azimuth advances per frame")->capture_default_str();
     cmd->add_option("--trace", args->tracePath, "write every span as Chrome trace JSON (Perfetto, chrome://tracing)");
-    cmd->add_option("--json", args->jsonPath, "write the table and figures as JSON");
+    cmd->add_option("--json", args->jsonPath, "write the table and figures as JSON to FILE (-: to stdout, instead of the table)")
+        ->type_name("FILE");
     cmd->add_option("--baseline", args->baseline, "a 1-rank profile --json: report parallel efficiency T1 / (N x TN)");
     cmd->add_flag("--overhead", args->overhead, "also render max(N, 4) frames with and without tracing, interleaved, and report the ratio");
     cmd->add_flag("-q,--quiet", args->quiet, "print nothing (use with --json)");
     return [args] {
-        args->render->outputs = {args->tracePath, args->jsonPath};
+        args->render->outputs = {args->tracePath};
+        if (args->jsonPath != "-") args->render->outputs.push_back(args->jsonPath); // (-: stdout)
         args->render->otherInputs = {args->baseline};
         return runProfile(*args);
     };

@@ -1,5 +1,6 @@
 // voxstream render INPUT -o IMAGE [options]
 #include <cstdio>
+#include <iostream>
 #include <algorithm>
 #include <vector>
 #include <memory>
@@ -22,7 +23,6 @@
 #include "storage/store_reader.hpp"
 #include "storage/volume.hpp"
 #include "tools/cli.hpp"
-#include "tools/cli_util.hpp"
 #include "tools/render_args.hpp"
 
 namespace vx::cli {
@@ -51,9 +51,9 @@ nlohmann::json statsJson(const RenderArgs& a, const stages::RenderStats& s, cons
     j["median_frame_ms"] = median(frameMs);
     j["resident"] = resident;
     j["transport"] = pipeline::describeTransport(&pipeline::processTransport());
-    j["partition"] = a.partition;
-    j["assign"] = a.assign;
-    j["batch_bytes"] = parseBytes(a.batch, "--batch");
+    j["partition"] = nameOf(partitionNames(), a.partition);
+    j["assign"] = nameOf(assignNames(), a.assign);
+    j["batch_bytes"] = a.batchBytes;
     return j;
 }
 
@@ -67,7 +67,7 @@ int runRender(const RenderArgs& a)
 {
     // MPI when started by a launcher (every rank renders its share), else the local queue.
     // Made first, so that errors below are reported once, by rank 0 (tools/voxstream.cpp).
-    pipeline::Transport& transport = pipeline::processTransport();
+    pipeline::Transport& transport = pipeline::processTransport(transportOptions(a));
     stages::imageFormatFor(a.output);
     PreparedRender prepared = prepareRender(a, transport.rank(), "render"); // checks a.outputs against the inputs
     prepared.options.progress = a.progress || storage::ProgressBar::stderrIsTerminal();
@@ -92,7 +92,9 @@ int runRender(const RenderArgs& a)
         pipeline::AtomicFile image(a.output);
         stages::writeImage(image, result.image, {float(bg[0]), float(bg[1]), float(bg[2])});
         std::optional<pipeline::AtomicFile> stats;
-        if (!a.statsPath.empty()) {
+        if (a.statsPath == "-") {
+            std::cout << statsJson(a, result.stats, frameMs, resident).dump(2) << "\n" << std::flush;
+        } else if (!a.statsPath.empty()) {
             stats.emplace(a.statsPath);
             stats->write(statsJson(a, result.stats, frameMs, resident).dump(2) + "\n");
         }
@@ -114,13 +116,16 @@ Runner addRender(CLI::App& app)
     cmd->add_option("-o,--output", args->output, "image to write: .png (8-bit over --background) or .npy (float32 HxWx4, premultiplied)")
         ->required();
     addRenderOptions(cmd, args);
-    cmd->add_option("--stats", args->statsPath, "write render statistics as JSON");
-    cmd->add_option("--frames", args->frames, "render the frame N times (timing; the last image is written)")->capture_default_str();
+    cmd->add_option("--stats", args->statsPath, "write render statistics as JSON to FILE (-: to stdout)")->type_name("FILE");
+    cmd->add_option("--frames", args->frames, "render the frame N times (timing; the last image is written)")
+        ->check(CLI::Range(1, 100000))
+        ->capture_default_str();
     cmd->add_flag("-v,--verbose", args->verbose, "print a per-stage summary on stderr");
     cmd->add_flag("--progress", args->progress, "progress bar for frames of over 256 MiB of voxels even when stderr is not a terminal");
     cmd->add_flag("--reference", args->reference, "ground truth: double precision, one brick, step / 8, exact TF, no early termination, LOD or skipping");
     return [args] {
-        args->outputs = {args->output, args->statsPath};
+        args->outputs = {args->output};
+        if (args->statsPath != "-") args->outputs.push_back(args->statsPath); // (-: stdout)
         return runRender(*args);
     };
 }

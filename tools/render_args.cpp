@@ -14,8 +14,8 @@
 #include "stages/transfer_function.hpp"
 #include "storage/brick_store.hpp"
 #include "storage/dtype.hpp"
+#include "storage/volume_detail.hpp"
 #include "storage/volume_spec.hpp"
-#include "tools/cli_util.hpp"
 
 namespace vx::cli {
 namespace {
@@ -35,16 +35,105 @@ std::uint64_t chunkReuseBytes(const storage::VolumeInfo& info)
     return chunkBytes * (2 * face + 256);
 }
 
+const Names<storage::ChunkReads>& chunkReadNames()
+{
+    using C = storage::ChunkReads;
+    static const Names<C> names{{"mapped", C::Mapped}, {"pread", C::Pread}, {"locked", C::Locked}};
+    return names;
+}
+
+/// --mode, with --iso values and --shade and the lighting coefficients.
+stages::Technique techniqueFrom(const RenderArgs& a)
+{
+    stages::Technique technique = stages::techniqueNamed(a.mode);
+    if (!a.iso.empty()) {
+        auto* iso = std::get_if<hd::Iso>(&technique);
+        if (!iso) throw InputError("--iso applies to --mode iso");
+        std::size_t at = 0;
+        while (at <= a.iso.size()) {
+            const std::size_t comma = std::min(a.iso.find(',', at), a.iso.size());
+            if (iso->count == hd::kMaxIsoValues) throw InputError("--iso takes at most 8 values");
+            double v = 0;
+            const char* first = a.iso.data() + at;
+            const char* last = a.iso.data() + comma;
+            const auto [end, err] = std::from_chars(first, last, v);
+            if (first == last || err != std::errc() || end != last || !std::isfinite(v) || std::abs(v) > 3.4e38)
+                throw InputError("--iso: '" + printableText(a.iso) + "': values must be finite numbers, comma separated");
+            iso->values[iso->count++] = float(v);
+            at = comma + 1;
+        }
+    }
+    const bool lightingGiven = a.ambient || a.diffuse || a.specular || a.specularPower;
+    if (a.shade || lightingGiven) {
+        hd::Lighting lighting;
+        const auto coefficient = [](const std::optional<double>& v, const char* name, float fallback) {
+            if (!v) return fallback;
+            if (!(*v >= 0) || !std::isfinite(*v) || *v > 1e6) throw InputError(std::string(name) + " must be a number in [0, 1e6]");
+            return float(*v);
+        };
+        lighting.ambient = coefficient(a.ambient, "--ambient", lighting.ambient);
+        lighting.diffuse = coefficient(a.diffuse, "--diffuse", lighting.diffuse);
+        lighting.specular = coefficient(a.specular, "--specular", lighting.specular);
+        lighting.power = coefficient(a.specularPower, "--specular-power", lighting.power);
+        if (!a.shade && !std::holds_alternative<hd::Iso>(technique))
+            throw InputError("--ambient, --diffuse, --specular and --specular-power need --shade (or --mode iso)");
+        technique = stages::litTechnique(technique, lighting);
+    }
+    stages::validateTechnique(technique);
+    return technique;
+}
+
+/// --test-fault RANK:throw|kill|hang.
+stages::RenderOptions::TestFault testFaultFrom(const std::string& text)
+{
+    using K = stages::RenderOptions::TestFault::Kind;
+    const std::size_t colon = text.find(':');
+    const std::string kind = colon == std::string::npos ? "" : text.substr(colon + 1);
+    int rank = -1;
+    const auto [end, err] = std::from_chars(text.data(), text.data() + std::min(colon, text.size()), rank);
+    if (err != std::errc() || end != text.data() + colon || rank < 0 || (kind != "throw" && kind != "kill" && kind != "hang"))
+        throw InputError("--test-fault must be RANK:throw, RANK:kill or RANK:hang");
+    return {kind == "throw" ? K::Throw : kind == "kill" ? K::Kill : K::Hang, rank};
+}
+
 } // namespace
+
+const Names<pipeline::KeyPartition::Kind>& partitionNames()
+{
+    static const Names<pipeline::KeyPartition::Kind> names{{"round-robin", pipeline::KeyPartition::Kind::RoundRobin},
+                                                           {"tiles", pipeline::KeyPartition::Kind::Tiles}};
+    return names;
+}
+
+const Names<stages::RenderOptions::BrickAssign>& assignNames()
+{
+    using A = stages::RenderOptions::BrickAssign;
+    static const Names<A> names{{"kd", A::Kd}, {"round-robin", A::RoundRobin}};
+    return names;
+}
+
+pipeline::TransportOptions transportOptions(const RenderArgs& a)
+{
+    pipeline::TransportOptions t;
+    t.peerTimeoutS = a.mpiTimeoutS;
+    return t;
+}
 
 void addRenderOptions(CLI::App* cmd, const std::shared_ptr<RenderArgs>& args)
 {
+    using storage::detail::kMaxCoordinate;
+    using storage::detail::kMinSpacing;
+    using O = stages::RenderOptions;
     cmd->add_option("input", args->input, "file.h5:/dataset, a raw file (with its .json sidecar or --dims/--dtype), or a sidecar .json")
         ->required();
-    cmd->add_option("--dims", args->dims, "raw input: X,Y,Z voxels");
-    cmd->add_option("--dtype", args->dtype, "raw input: u8, i8, u16, i16, u32, i32, f32, f64");
-    cmd->add_option("--spacing", args->spacing, "X,Y,Z voxel spacing (overrides the file's)");
-    cmd->add_option("--origin", args->origin, "X,Y,Z world position of voxel (0,0,0) (overrides the file's)");
+    addParsed(cmd, "--dims", args->dims, parseIndex3, "raw input: X,Y,Z voxels")->type_name("X,Y,Z");
+    addChoice(cmd, "--dtype", args->dtype, dtypeNames(), "raw input: the voxel type", canonicalDType);
+    addParsed(cmd, "--spacing", args->spacing, [](std::string_view t) { return parseVec3(t, kMinSpacing, kMaxCoordinate); },
+              "X,Y,Z voxel spacing (overrides the file's)")
+        ->type_name("X,Y,Z");
+    addParsed(cmd, "--origin", args->origin, [](std::string_view t) { return parseVec3(t, -kMaxCoordinate, kMaxCoordinate); },
+              "X,Y,Z world position of voxel (0,0,0) (overrides the file's)")
+        ->type_name("X,Y,Z");
     cmd->add_option("--width", args->width, "image width in pixels")->capture_default_str();
     cmd->add_option("--height", args->height, "image height in pixels")->capture_default_str();
     cmd->add_option("--azimuth", args->azimuth, "degrees about the view-up, as ParaView's camera")->capture_default_str();
@@ -54,7 +143,8 @@ void addRenderOptions(CLI::App* cmd, const std::shared_ptr<RenderArgs>& args)
         ->capture_default_str();
     cmd->add_flag("--ortho", args->ortho, "parallel projection (parallel scale = bounding-sphere radius)");
     cmd->add_option("--tf", args->tf, "transfer function: grayscale, viridis, cool-warm, ... or a ParaView preset .json")->capture_default_str();
-    cmd->add_option("--tf-range", args->tfRange, "LO,HI data values the transfer function spans (default: the data's range)");
+    addParsed(cmd, "--tf-range", args->tfRange, parseRange, "LO,HI data values the transfer function spans (default: the data's range)")
+        ->type_name("LO,HI");
     cmd->add_option("--opacity-unit", args->opacityUnit, "distance over which the TF opacity applies (default: smallest spacing)");
     cmd->add_option("--step", args->step, "sample step in units of the smallest spacing")->capture_default_str();
     std::string modes;
@@ -67,55 +157,76 @@ void addRenderOptions(CLI::App* cmd, const std::shared_ptr<RenderArgs>& args)
     cmd->add_option("--diffuse", args->diffuse, "shading: diffuse coefficient (default 0.7)");
     cmd->add_option("--specular", args->specular, "shading: specular coefficient (default 0.2)");
     cmd->add_option("--specular-power", args->specularPower, "shading: specular power (default 10)");
-    cmd->add_option("--iso", args->iso, "--mode iso: V[,V2,...] the isosurface values (up to 8), in data units");
+    cmd->add_option("--iso", args->iso, "--mode iso: V[,V2,...] the isosurface values (up to 8), in data units")->type_name("V[,V2...]");
     cmd->add_option("--ert", args->ert, "early ray termination opacity; 1 disables it")->capture_default_str();
-    cmd->add_option("--ert-scope", args->ertScope,
-                    "fragment: each brick's fragment terminates on its own opacity (the image is the same for any schedule); "
-                    "ray (CPU DVR): also counting the bricks in front already cast, fewer samples, the image varies within 1 - ert")
-        ->capture_default_str();
+    addChoice(cmd, "--ert-scope", args->ertPerRay, Names<bool>{{"fragment", false}, {"ray", true}},
+              "fragment: each brick's fragment terminates on its own opacity (the image is the same for any schedule); "
+              "ray (CPU DVR): also counting the bricks in front already cast, fewer samples, the image varies within 1 - ert");
     cmd->add_option_function<int>(
            "--brick", [args](int v) { args->brick = v, args->brickGiven = true; },
            "voxels per brick edge (default: 64 on the CPU, 128 on CUDA; for a brick store its chunk, on CUDA the chunk's multiple nearest 128)");
-    cmd->add_option("--lod", args->lod, "level of detail of a brick store: auto (per brick) or a level number (0 = full)")
-        ->capture_default_str();
+    addParsed(cmd, "--lod", args->lod, [](std::string_view t) { return parseAutoOrInt(t, 0, 64); },
+              "level of detail of a brick store: auto (per brick) or a level number, 0..64 (0 = full)")
+        ->type_name("auto|LEVEL")
+        ->default_str("auto");
     cmd->add_option("--lod-pixels", args->lodPixels, "auto LOD: the coarsest level whose voxels cover at most this many pixels")
         ->capture_default_str();
-    cmd->add_option("--background", args->background, "R,G,B in [0,1] under the PNG")->capture_default_str();
-    cmd->add_option("--threads", args->threads, "worker threads (default: all cores)");
-    cmd->add_option("--slots", args->slots, "bricks in flight (default: 2 per thread + 2; with --backend cuda 2 per stream + 2)");
-    cmd->add_option("--memory", args->memory, "memory budget; the volume is held in memory when it fits half of it")->capture_default_str();
-    cmd->add_option("--partition", args->partition, "pixels among ranks: round-robin (pixel % ranks) or tiles (64^2 tiles dealt round-robin)")
+    addParsed(cmd, "--background", args->background, [](std::string_view t) { return parseVec3(t, 0, 1); },
+              "R,G,B in [0,1] under the PNG")
+        ->type_name("R,G,B")
+        ->default_str("0,0,0");
+    // Past the cores TBB adds no workers to the frame's arena, and a huge limit makes it size
+    // its thread tables for that many (2^31 was killed for memory).
+    cmd->add_option("--threads", args->threads, "worker threads (default 0: all cores; more than the cores add none)")->check(CLI::Range(0, 4096));
+    // Each slot holds a brick and its fragments, and on CUDA a batch with its own pinned staging
+    // (about 32 MiB), allocated up front: the default is a few per thread or stream.
+    cmd->add_option("--slots", args->slots, "bricks in flight (default: 2 per thread + 2; with --backend cuda 2 per stream + 2)")
+        ->check(CLI::Range(1, 1024));
+    addParsed(cmd, "--memory", args->memoryBytes, parseBytes, "memory budget (bytes, K/M/G/T); the volume is held in memory when it fits half of it")
+        ->type_name("SIZE")
+        ->default_str("1G");
+    addChoice(cmd, "--partition", args->partition, partitionNames(),
+              "pixels among ranks: round-robin (pixel % ranks) or tiles (64^2 tiles dealt round-robin)");
+    addChoice(cmd, "--assign", args->assign, assignNames(), "bricks among ranks: kd (k-d split of the brick grid) or round-robin");
+    addParsed(cmd, "--batch", args->batchBytes, parseBytes, "fragment batch size sent to another rank (bytes, K/M/G)")
+        ->type_name("SIZE")
+        ->default_str("1M");
+    cmd->add_option("--mpi-timeout", args->mpiTimeoutS,
+                    "MPI: seconds a rank waits for a silent peer before the job ends (0: no watchdog; mpirun ends a job whose "
+                    "rank died)")
+        ->check(CLI::Range(0, 86400))
         ->capture_default_str();
-    cmd->add_option("--assign", args->assign, "bricks among ranks: kd (k-d split of the brick grid) or round-robin")
-        ->capture_default_str();
-    cmd->add_option("--batch", args->batch, "fragment batch size sent to another rank (bytes, K/M/G)")->capture_default_str();
     cmd->add_flag("--jitter", args->jitter, "offset each pixel's sample grid by a hash of the pixel (banding at coarse steps becomes noise)");
     cmd->add_flag("--preintegrate", args->preintegrate,
                   "DVR: pre-integrated transfer function (keeps narrow opacity spikes at coarse steps)");
     cmd->add_option("--max-error", args->maxError,
                     "choose the cheapest --step and --lod whose p99 error vs the reference stays under E (1 = full scale; 0.0039 = 1/255)");
-    cmd->add_option("--backend", args->backend, "where bricks are cast: auto (CUDA when a GPU is visible), cpu or cuda")
-        ->capture_default_str();
+    addChoice(cmd, "--backend", args->backend, Names<O::Backend>{{"auto", O::Backend::Auto}, {"cpu", O::Backend::Cpu}, {"cuda", O::Backend::Cuda}},
+              "where bricks are cast: auto (CUDA when a GPU is visible), cpu or cuda");
     cmd->add_option("--streams", args->streams, "CUDA streams that brick batches rotate over")->capture_default_str();
-    cmd->add_option("--gpu-memory", args->gpuMemory, "device memory the CUDA backend may use (bytes, K/M/G; 0: 80% of free)")
-        ->capture_default_str();
-    cmd->add_option("--reduce-on", args->reduceOn, "CUDA: composite fragments on the gpu or the cpu (auto: gpu with one rank)")
-        ->capture_default_str();
-    cmd->add_option("--device", args->device, "CUDA device index (default: the local rank index modulo the devices)");
+    addParsed(cmd, "--gpu-memory", args->gpuMemoryBytes, parseBytes, "device memory the CUDA backend may use (bytes, K/M/G; 0: 80% of free)")
+        ->type_name("SIZE")
+        ->default_str("0");
+    addChoice(cmd, "--reduce-on", args->reduceOn, Names<O::ReduceOn>{{"auto", O::ReduceOn::Auto}, {"cpu", O::ReduceOn::Cpu}, {"gpu", O::ReduceOn::Gpu}},
+              "CUDA: composite fragments on the gpu or the cpu (auto: gpu with one rank)");
+    cmd->add_option("--device", args->device, "CUDA device index (default: the local rank index modulo the devices)")
+        ->check(CLI::Range(0, 1023));
     cmd->add_flag("--no-empty-skip", args->noEmptySkip, "cast every brick and sample, even where the TF is transparent or behind terminated rays (same image, slower)");
+    cmd->add_flag("--allow-external-files", args->allowExternalFiles,
+                  "read files the input refers to (a sidecar's file, an NRRD data file, HDF5 external storage) outside its folder");
+    addChoice(cmd, "--h5-chunk-reads", args->chunkReads, chunkReadNames(),
+              "benchmarks: how HDF5 chunks are read, mapped (default), pread, or locked (H5Dread_chunk under the HDF5 mutex)")
+        ->group("Benchmark options");
     cmd->add_option("--packet-lanes", args->packetLanes,
                     "benchmarks: CPU DVR packet width, 8 (AVX2) or 16 (AVX-512 where the CPU has it); default the widest (same image)")
+        ->check(CLI::IsMember({0, 8, 16}))
         ->group("Benchmark options");
     cmd->add_option("--read-ahead", args->readAhead,
-                    "benchmarks: CUDA, bricks whose chunks are decoded ahead of the batch being cast (0: none; default about one per thread)")
+                    "benchmarks: CUDA, bricks whose chunks are decoded ahead of the batch being cast (default about one per thread)")
+        ->check(CLI::Range(0, 4096))
         ->group("Benchmark options");
     // Failure handling under test (tests/mpi): not for users, so not listed.
     cmd->add_option("--test-fault", args->testFault, "RANK:throw|kill|hang")->group("");
-    cmd->add_flag("--allow-external-files", args->allowExternalFiles,
-                  "read files the input refers to (a sidecar's file, an NRRD data file, HDF5 external storage) outside its folder");
-    cmd->add_option("--h5-chunk-reads", args->chunkReads,
-                    "benchmarks: how HDF5 chunks are read, mapped (default), pread or locked (H5Dread_chunk under the HDF5 mutex)")
-        ->group("Benchmark options");
 }
 
 PreparedRender prepareRender(const RenderArgs& a, int rank, const char* command)
@@ -125,55 +236,16 @@ PreparedRender prepareRender(const RenderArgs& a, int rank, const char* command)
         p.threads = std::make_unique<tbb::global_control>(tbb::global_control::max_allowed_parallelism, std::size_t(a.threads));
 
     storage::OpenOptions open;
-    if (!a.dims.empty()) open.dims = storage::parseIndex3(a.dims, "--dims");
-    if (!a.dtype.empty()) open.dtype = storage::parseDType(a.dtype);
+    open.dims = a.dims;
+    open.dtype = a.dtype;
     open.allowExternalFiles = a.allowExternalFiles;
-    if (a.chunkReads == "pread") open.chunkReads = storage::ChunkReads::Pread;
-    else if (a.chunkReads == "locked") open.chunkReads = storage::ChunkReads::Locked;
-    else if (a.chunkReads != "mapped") throw InputError("--h5-chunk-reads must be mapped, pread or locked");
+    open.chunkReads = a.chunkReads;
 
     stages::RenderOptions& o = p.options;
-    o.technique = stages::techniqueNamed(a.mode);
-    if (!a.iso.empty()) {
-        auto* iso = std::get_if<hd::Iso>(&o.technique);
-        if (!iso) throw InputError("--iso applies to --mode iso");
-        std::size_t at = 0;
-        while (at <= a.iso.size()) {
-            const std::size_t comma = std::min(a.iso.find(',', at), a.iso.size());
-            if (iso->count == hd::kMaxIsoValues) throw InputError("--iso takes at most 8 values");
-            iso->values[iso->count++] = float(parseDoubles<1>(a.iso.substr(at, comma - at), "--iso")[0]);
-            at = comma + 1;
-        }
-    }
-    const bool lightingGiven = a.ambient || a.diffuse || a.specular || a.specularPower;
-    if (a.shade || lightingGiven) {
-        hd::Lighting lighting;
-        const auto coefficient = [](const std::optional<double>& v, const char* name, float fallback) {
-            if (!v) return fallback;
-            if (!(*v >= 0) || !std::isfinite(*v)) throw InputError(std::string(name) + " must be a number >= 0");
-            return float(*v);
-        };
-        lighting.ambient = coefficient(a.ambient, "--ambient", lighting.ambient);
-        lighting.diffuse = coefficient(a.diffuse, "--diffuse", lighting.diffuse);
-        lighting.specular = coefficient(a.specular, "--specular", lighting.specular);
-        lighting.power = coefficient(a.specularPower, "--specular-power", lighting.power);
-        if (!a.shade && !std::holds_alternative<hd::Iso>(o.technique))
-            throw InputError("--ambient, --diffuse, --specular and --specular-power need --shade (or --mode iso)");
-        o.technique = stages::litTechnique(o.technique, lighting);
-    }
-    stages::validateTechnique(o.technique);
+    o.technique = techniqueFrom(a);
     o.packetLanes = a.packetLanes;
-    if (a.readAhead >= 0) o.readAheadBricks = std::size_t(a.readAhead);
-    if (!a.testFault.empty()) {
-        using K = stages::RenderOptions::TestFault::Kind;
-        const std::size_t colon = a.testFault.find(':');
-        const std::string kind = colon == std::string::npos ? "" : a.testFault.substr(colon + 1);
-        int faultRank = -1;
-        const auto [end, err] = std::from_chars(a.testFault.data(), a.testFault.data() + std::min(colon, a.testFault.size()), faultRank);
-        if (err != std::errc() || end != a.testFault.data() + colon || faultRank < 0 || (kind != "throw" && kind != "kill" && kind != "hang"))
-            throw InputError("--test-fault must be RANK:throw, RANK:kill or RANK:hang");
-        o.testFault = {kind == "throw" ? K::Throw : kind == "kill" ? K::Kill : K::Hang, faultRank};
-    }
+    if (a.readAhead) o.readAheadBricks = std::size_t(*a.readAhead);
+    if (!a.testFault.empty()) o.testFault = testFaultFrom(a.testFault);
     o.camera.width = a.width;
     o.camera.height = a.height;
     o.camera.azimuth = a.azimuth;
@@ -182,15 +254,11 @@ PreparedRender prepareRender(const RenderArgs& a, int rank, const char* command)
     o.camera.dolly = a.dolly;
     o.camera.parallel = a.ortho;
     o.transferFunction = stages::loadTransferFunction(a.tf);
-    if (!a.tfRange.empty()) {
-        const auto r = parseDoubles<2>(a.tfRange, "--tf-range");
-        o.tfRange = std::make_pair(r[0], r[1]);
-    }
+    o.tfRange = a.tfRange;
     if (a.opacityUnit != 0) o.opacityUnit = a.opacityUnit;
     o.step = a.step;
     o.ert = a.ert;
-    if (a.ertScope == "ray") o.ertPerRay = true;
-    else if (a.ertScope != "fragment") throw InputError("--ert-scope must be fragment or ray, got '" + a.ertScope + "'");
+    o.ertPerRay = a.ertPerRay;
     o.brickSize = a.brick;
     o.brickAuto = !a.brickGiven;
     o.slots = a.slots;
@@ -198,31 +266,19 @@ PreparedRender prepareRender(const RenderArgs& a, int rank, const char* command)
     o.reference = a.reference;
     o.jitter = a.jitter;
     o.preintegrate = a.preintegrate;
-    if (!a.spacing.empty()) o.spacing = storage::parseVec3(a.spacing, "--spacing", true);
-    if (!a.origin.empty()) o.origin = storage::parseVec3(a.origin, "--origin", false);
-    p.background = storage::parseVec3(a.background, "--background", false);
-    if (a.partition == "round-robin") o.partition = pipeline::KeyPartition::Kind::RoundRobin;
-    else if (a.partition == "tiles") o.partition = pipeline::KeyPartition::Kind::Tiles;
-    else throw InputError("--partition must be round-robin or tiles, got '" + a.partition + "'");
-    if (a.assign == "kd") o.assign = stages::RenderOptions::BrickAssign::Kd;
-    else if (a.assign == "round-robin") o.assign = stages::RenderOptions::BrickAssign::RoundRobin;
-    else throw InputError("--assign must be kd or round-robin, got '" + a.assign + "'");
-    o.batchBytes = std::size_t(parseBytes(a.batch, "--batch"));
-    if (a.backend == "auto") o.backend = stages::RenderOptions::Backend::Auto;
-    else if (a.backend == "cpu") o.backend = stages::RenderOptions::Backend::Cpu;
-    else if (a.backend == "cuda") o.backend = stages::RenderOptions::Backend::Cuda;
-    else throw InputError("--backend must be auto, cpu or cuda, got '" + a.backend + "'");
-    if (a.reduceOn == "auto") o.reduceOn = stages::RenderOptions::ReduceOn::Auto;
-    else if (a.reduceOn == "cpu") o.reduceOn = stages::RenderOptions::ReduceOn::Cpu;
-    else if (a.reduceOn == "gpu") o.reduceOn = stages::RenderOptions::ReduceOn::Gpu;
-    else throw InputError("--reduce-on must be auto, cpu or gpu, got '" + a.reduceOn + "'");
+    o.spacing = a.spacing;
+    o.origin = a.origin;
+    p.background = a.background;
+    o.partition = a.partition;
+    o.assign = a.assign;
+    o.batchBytes = std::size_t(a.batchBytes);
+    o.backend = a.backend;
+    o.reduceOn = a.reduceOn;
     o.streams = a.streams;
-    o.gpuMemoryBytes = std::size_t(parseBytes(a.gpuMemory, "--gpu-memory"));
-    if (a.device < -1) throw InputError("--device must be a device index");
+    o.gpuMemoryBytes = std::size_t(a.gpuMemoryBytes);
     o.gpuDevice = a.device;
 
-    if (a.frames < 1 || a.frames > 100000) throw InputError("--frames must be in [1, 100000]");
-    const std::uint64_t memory = parseBytes(a.memory, "--memory");
+    const std::uint64_t memory = a.memoryBytes;
     // A brick store is named by its file alone (or file:/levels/K, an ordinary dataset).
     if (a.input.find(":/") == std::string::npos && storage::isBrickStore(a.input)) {
         p.store = storage::openStore(a.input, {{}, {}, open.allowExternalFiles, open.chunkReads});
@@ -238,14 +294,7 @@ PreparedRender prepareRender(const RenderArgs& a, int rank, const char* command)
     pipeline::checkOutputs(reads, a.outputs); // before any work (--max-error below renders)
     if (rank == 0 && p.volume->info().readPath.find("slower") != std::string::npos)
         std::fprintf(stderr, "voxstream %s: note: %s: read through %s\n", command, a.input.c_str(), p.volume->info().readPath.c_str());
-    o.lod = -1;
-    if (a.lod != "auto") { // an integer, parsed as one: a double cast to int is undefined past INT_MAX
-        int level = -1;
-        const auto [end, err] = std::from_chars(a.lod.data(), a.lod.data() + a.lod.size(), level);
-        if (err != std::errc() || end != a.lod.data() + a.lod.size() || level < 0 || level > 64)
-            throw InputError("--lod must be auto or a level number, got '" + a.lod + "'");
-        o.lod = level;
-    }
+    o.lod = a.lod;
     o.lodPixels = a.lodPixels;
     // Hold the volume in memory (as assembled bricks) when it fits half the budget: later
     // frames then read no file.

@@ -116,7 +116,7 @@ TEST_CASE("A file an input refers to must lie in the input's folder unless exter
     }
 }
 
-TEST_CASE("NPY headers written by headerBytes parse back; the parser names what is wrong")
+TEST_CASE("NPY headers written by headerBytes parse back, and the parser names what is wrong")
 {
     //! One parser and one writer for volumes and images.
     const std::int64_t shape[3] = {3, 5, 4};
