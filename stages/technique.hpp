@@ -114,6 +114,18 @@ inline void scaleTechniqueValues(Technique& technique, float scale)
         technique);
 }
 
+/// The sample step (units of the smallest spacing) the technique is rendered at unless told
+/// otherwise: its kDefaultStep, else 0.5.
+inline double defaultStep(const Technique& technique)
+{
+    return std::visit(
+        [](const auto& tech) {
+            if constexpr (requires { std::decay_t<decltype(tech)>::kDefaultStep; }) return double(std::decay_t<decltype(tech)>::kDefaultStep);
+            else return 0.5;
+        },
+        technique);
+}
+
 /// Whether the technique is a --mode of its own (ShadedDvr is reached through --shade).
 template <class Tech>
 constexpr bool isMode()

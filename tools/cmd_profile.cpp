@@ -316,7 +316,7 @@ int runProfile(const ProfileArgs& p)
         {"width", a.width},
         {"height", a.height},
         {"mode", a.mode},
-        {"step", a.step},
+        {"step", o.step},
         {"brick", frames.empty() ? o.brickSize : frames.front().stats.brickSize},
         {"threads", a.threads},
         {"ranks", ranks},

@@ -37,7 +37,8 @@ double median(std::vector<double> v)
 }
 
 /// The frame's figures (stages::statsJson) and what this command rendered.
-nlohmann::json statsJson(const RenderArgs& a, const stages::RenderStats& s, const std::vector<double>& frameMs, bool resident)
+nlohmann::json statsJson(const RenderArgs& a, const stages::RenderOptions& o, const stages::RenderStats& s, const std::vector<double>& frameMs,
+                         bool resident)
 {
     nlohmann::json j = stages::statsJson(s);
     j["input"] = a.input;
@@ -45,7 +46,7 @@ nlohmann::json statsJson(const RenderArgs& a, const stages::RenderStats& s, cons
     j["width"] = a.width;
     j["height"] = a.height;
     j["mode"] = a.mode;
-    j["step"] = a.step;
+    j["step"] = o.step;
     j["frames"] = frameMs.size();
     j["frame_ms"] = frameMs;
     j["median_frame_ms"] = median(frameMs);
@@ -93,10 +94,10 @@ int runRender(const RenderArgs& a)
         stages::writeImage(image, result.image, {float(bg[0]), float(bg[1]), float(bg[2])});
         std::optional<pipeline::AtomicFile> stats;
         if (a.statsPath == "-") {
-            std::cout << statsJson(a, result.stats, frameMs, resident).dump(2) << "\n" << std::flush;
+            std::cout << statsJson(a, o, result.stats, frameMs, resident).dump(2) << "\n" << std::flush;
         } else if (!a.statsPath.empty()) {
             stats.emplace(a.statsPath);
-            stats->write(statsJson(a, result.stats, frameMs, resident).dump(2) + "\n");
+            stats->write(statsJson(a, o, result.stats, frameMs, resident).dump(2) + "\n");
         }
         pipeline::commitAll({&image, stats ? &*stats : nullptr});
         if (a.verbose) {

@@ -146,7 +146,7 @@ void addRenderOptions(CLI::App* cmd, const std::shared_ptr<RenderArgs>& args)
     addParsed(cmd, "--tf-range", args->tfRange, parseRange, "LO,HI data values the transfer function spans (default: the data's range)")
         ->type_name("LO,HI");
     cmd->add_option("--opacity-unit", args->opacityUnit, "distance over which the TF opacity applies (default: smallest spacing)");
-    cmd->add_option("--step", args->step, "sample step in units of the smallest spacing")->capture_default_str();
+    cmd->add_option("--step", args->step, "sample step in units of the smallest spacing (default 0.5; 0.25 with --shade)");
     std::string modes;
     for (const stages::Technique& t : stages::allTechniques())
         modes += (modes.empty() ? "" : ", ") + std::string(stages::techniqueName(t)) + " (" +
@@ -256,7 +256,7 @@ PreparedRender prepareRender(const RenderArgs& a, int rank, const char* command)
     o.transferFunction = stages::loadTransferFunction(a.tf);
     o.tfRange = a.tfRange;
     if (a.opacityUnit != 0) o.opacityUnit = a.opacityUnit;
-    o.step = a.step;
+    o.step = a.step.value_or(stages::defaultStep(o.technique));
     o.ert = a.ert;
     o.ertPerRay = a.ertPerRay;
     o.brickSize = a.brick;

@@ -35,7 +35,7 @@ struct RenderArgs {
     std::string tf = "cool-warm";
     std::optional<std::pair<double, double>> tfRange;
     double opacityUnit = 0;
-    double step = 0.5;
+    std::optional<double> step; ///< --step (default: the technique's, stages::defaultStep)
     std::string mode = "dvr";
     bool shade = false;                            ///< --shade
     std::optional<double> ambient, diffuse, specular, specularPower; ///< lighting (defaults: hd::Lighting's)

@@ -5,7 +5,7 @@
 /// A technique of its own rather than a flag of hd::Dvr, so that the unshaded kernels and CPU
 /// loops carry none of its code; its fragments, compositing and stitch are Dvr's. Gradients are
 /// taken only at samples the transfer function gives opacity, so transparent space costs what
-/// it costs unshaded. Bricks carry two voxels of apron, so that every gradient probe reads the
+/// it costs unshaded; its default step is half DVR's (kDefaultStep). Bricks carry two voxels of apron, so that every gradient probe reads the
 /// brick's own data and the image does not depend on how the volume is cut.
 #pragma once
 
@@ -20,6 +20,10 @@ struct ShadedDvr : Dvr {
     static constexpr const char* kSummary = "emission-absorption volume rendering, lit (--mode dvr --shade)";
     static constexpr bool kMode = false; ///< --mode dvr --shade
     static constexpr bool kPreintegrates = false;
+    /// Lit colors vary faster along a ray than unlit ones (the normal turns through features,
+    /// fastest where the gradient is small): half the unlit default step keeps the default
+    /// image within 1/255 (p99) of the reference (tests/stages/test_lighting.cpp).
+    static constexpr double kDefaultStep = 0.25;
 
     Lighting lighting;
 

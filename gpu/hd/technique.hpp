@@ -31,6 +31,7 @@
 ///   stitch(pixel, classifier, rgba)                   the pixel's premultiplied RGBA
 /// and, where the defaults do not fit (stages/technique.hpp):
 ///   kMode = false              reached through another mode's option (--shade), not a --mode itself
+///   kDefaultStep               the step it renders at unless told (default 0.5)
 ///   apronVoxels(step)          voxels every brick needs around its box (default 0): samples or
 ///                              gradient probes reaching outside it
 ///   shows(lo, hi, anyOpacity)  whether values in [lo, hi] can show (default: anyOpacity(lo, hi)
