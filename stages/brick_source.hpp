@@ -135,6 +135,11 @@ public:
         pipeline::trace::ScopedSpan span("prefetch", t.id);
         m_levels[std::size_t(t.level)]->prefetch(t.dataLo, t.dataCount);
     }
+    /// Whether the brick cache holds t (a load assembles nothing, so prefetching its chunks is waste).
+    bool cached(const BrickTask& t) const
+    {
+        return m_cache.find(t.level, t.id, std::size_t(t.dataCount[0] * t.dataCount[1] * t.dataCount[2])) != nullptr;
+    }
     /// Bytes prefetched chunks may take in level's cache without pushing out chunks still to be read.
     std::size_t prefetchRoom(int level) const noexcept { return m_levels[std::size_t(level)]->cacheCapacity() / 4; }
     std::size_t bytesRead() const noexcept { return m_bytesRead.load(); }

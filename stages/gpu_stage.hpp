@@ -125,7 +125,9 @@ private:
         float* stops = m_occlusion ? m_caster.stopDistances() : nullptr;
         for (std::size_t i = std::max(m_prefetched, m_next); i < end; ++i) {
             const BrickTask& t = m_bricks[i];
-            if (m_caster.holds(keyOf(t)) || (stops && occluded(t, stops))) continue;
+            // (nothing to decode for a brick on the GPU, held by the host's brick cache or
+            // behind stopped rays)
+            if (m_caster.holds(keyOf(t)) || m_host.cached(t) || (stops && occluded(t, stops))) continue;
             m_prefetch.run([this, i] { m_host.prefetch(m_bricks[i]); });
         }
         m_prefetched = std::max(m_prefetched, end);

@@ -432,6 +432,20 @@ struct Renderer::State {
         plan.bricks = std::move(kept);
     }
 
+    /// Leaves out of the plan the bricks an earlier frame read and found to show nothing: they
+    /// are neither cached nor uploaded, so each frame would read them again. Counted as empty.
+    void dropKnownEmpty(FramePlan& plan, RenderStats& stats) const
+    {
+        const std::size_t before = plan.bricks.size();
+        std::erase_if(plan.bricks, [&](const BrickTask& t) {
+            const BrickRange& r = brickRanges[std::size_t(t.level)][std::size_t(t.id)];
+            return r.known && (!r.anyFinite || (options.skipEmpty && !shows(r.lo, r.hi)));
+        });
+        const auto dropped = std::int64_t(before - plan.bricks.size());
+        stats.bricksRead -= dropped;
+        stats.bricksKnownEmpty = dropped;
+    }
+
     /// Whether values in [lo, hi] (scaled) can show under the technique and transfer function.
     bool shows(float lo, float hi) const
     {
@@ -692,9 +706,10 @@ RenderResult Renderer::render(const CameraOptions& cameraOptions)
     stats.valueRange = m->range;
 
     const Camera camera(m->geometry.bounds(), cameraOptions);
-    const FramePlan plan = m->planBricks(camera, stats);
+    FramePlan plan = m->planBricks(camera, stats);
     if (m->brickRanges.size() != m->levels.size() || m->brickRanges[0].size() != std::size_t(plan.bricksTotal))
         m->brickRanges.assign(m->levels.size(), std::vector<BrickRange>(std::size_t(plan.bricksTotal)));
+    m->dropKnownEmpty(plan, stats);
     std::vector<storage::VolumeSource::IoCounters> ioBefore;
     for (const auto* level : m->levels) ioBefore.push_back(level->ioCounters());
     const int W = cameraOptions.width, H = cameraOptions.height;
@@ -725,7 +740,7 @@ RenderResult Renderer::render(const CameraOptions& cameraOptions)
     stats.bricksFromCache = source.cachedBricks();
     stats.brickCacheBytes = m->brickCache.bytes();
     stats.bricksRead -= source.occludedBricks();
-    stats.bricksEmpty = counters.bricksEmpty.load();
+    stats.bricksEmpty = counters.bricksEmpty.load() + stats.bricksKnownEmpty;
     for (std::size_t k = 0; k < m->levels.size(); ++k) {
         const auto now = m->levels[k]->ioCounters();
         stats.io.bytesRead += now.bytesRead - ioBefore[k].bytesRead;

@@ -22,7 +22,8 @@ namespace vx::stages {
 struct RankCounters {
     std::int64_t bricksRead = 0;        ///< loaded from the source (or viewed in place)
     std::int64_t bricksCast = 0;
-    std::int64_t bricksEmpty = 0;       ///< read, then found to show nothing under the TF
+    std::int64_t bricksEmpty = 0;       ///< found to show nothing under the TF when read, this frame or an earlier one
+    std::int64_t bricksKnownEmpty = 0;  ///< of those, known from an earlier frame: not read again
     std::int64_t bricksOccluded = 0;    ///< behind rays that already terminated: never read
     std::int64_t bricksFromCache = 0;   ///< taken from the brick cache (not assembled this frame)
     std::vector<std::int64_t> bricksPerLevel; ///< bricks loaded at each level of detail
@@ -85,6 +86,7 @@ void forEachCounter(F&& f, Counters&... c)
     f(StatInfo{"bricks", "read", "read"}, c.bricksRead...);
     f(StatInfo{"bricks", "cast", "cast"}, c.bricksCast...);
     f(StatInfo{"bricks", "empty", "empty"}, c.bricksEmpty...);
+    f(StatInfo{"bricks", "known_empty", "of them known empty (unread)"}, c.bricksKnownEmpty...);
     f(StatInfo{"bricks", "occluded", "occluded (unread)"}, c.bricksOccluded...);
     f(StatInfo{"bricks", "from_cache", "from the brick cache"}, c.bricksFromCache...);
     f(StatInfo{"bricks", "per_level", "per level of detail"}, c.bricksPerLevel...);

@@ -77,7 +77,7 @@ struct Output {
     void* fragments;
     unsigned long long* count; ///< [0] appended (may pass capacity: overflow), [1] samples
     unsigned long long capacity;
-    unsigned* pixelCounts; ///< reduce on GPU: fragments per pixel
+    unsigned* pixelCounts; ///< reduce on GPU: fragments per pixel, or (folding techniques) the pixel's folded word
 };
 
 /// Trilinear sample through the texture unit. Its interpolation weights have 8 fractional
@@ -197,7 +197,13 @@ __global__ void __launch_bounds__(kTileThreads) castBricks(FrameConst f, Tech te
     // (every thread of the block appends kMaxFragments times: compactAppend is a block-wide scan)
     for (int k = 0; k < Tech::kMaxFragments; ++k) {
         const bool valid = k < made;
-        compactAppend(valid, frag[k], k == 0 ? taken : 0, out, kReduceOnGpu && valid ? out.pixelCounts + frag[k].key : nullptr);
+        if constexpr (kReduceOnGpu && hd::FoldsOnDevice<Tech>::value) {
+            // (capacity 0: counted, not stored)
+            if (valid) atomicMax(out.pixelCounts + frag[k].key, Tech::foldKey(frag[k]));
+            compactAppend(valid, frag[k], k == 0 ? taken : 0, out, nullptr);
+        } else {
+            compactAppend(valid, frag[k], k == 0 ? taken : 0, out, kReduceOnGpu && valid ? out.pixelCounts + frag[k].key : nullptr);
+        }
     }
 }
 
@@ -229,6 +235,17 @@ __global__ void reducePixels(Tech tech, hd::TfTable tf, typename Tech::Fragment*
     rgba[k] = make_float4(c[0], c[1], c[2], c[3]);
 }
 
+/// One pixel of a folding technique: its folded word unfolded and stitched.
+template <class Tech>
+__global__ void unfoldPixels(Tech tech, hd::TfTable tf, const unsigned* folded, unsigned pixels, float4* rgba)
+{
+    const unsigned k = blockIdx.x * blockDim.x + threadIdx.x;
+    if (k >= pixels) return;
+    float c[4];
+    tech.stitch(tech.unfold(folded[k]), tf, c);
+    rgba[k] = make_float4(c[0], c[1], c[2], c[3]);
+}
+
 /// Calls f(technique) with the technique at `index` of hd::Techniques, its value copied from state.
 template <class F, class... T>
 void dispatch(hd::TechniqueList<T...>, int index, const void* state, F&& f)
@@ -255,6 +272,7 @@ void loadKernels(hd::TechniqueList<T...>)
         VX_CUDA_CHECK(cudaFuncGetAttributes(&attributes, castBricks<Tech, false>));
         VX_CUDA_CHECK(cudaFuncGetAttributes(&attributes, scatterFragments<typename Tech::Fragment>));
         VX_CUDA_CHECK(cudaFuncGetAttributes(&attributes, reducePixels<Tech>));
+        if constexpr (hd::FoldsOnDevice<Tech>::value) VX_CUDA_CHECK(cudaFuncGetAttributes(&attributes, unfoldPixels<Tech>));
     };
     (one(T{}), ...);
 }
@@ -599,6 +617,7 @@ public:
         m_frame.techniqueState = nullptr; // (the caller's; copied below)
         dispatch(hd::Techniques{}, frame.technique, frame.techniqueState, [&](const auto& tech) {
             m_fragmentBytes = sizeof(typename std::decay_t<decltype(tech)>::Fragment);
+            m_folds = hd::FoldsOnDevice<std::decay_t<decltype(tech)>>::value;
             m_techniqueState.resize(sizeof tech);
             std::memcpy(m_techniqueState.data(), static_cast<const void*>(&tech), sizeof tech);
         });
@@ -629,9 +648,11 @@ public:
             std::size_t want = std::min<std::size_t>(frame.fragmentBound, std::max<std::size_t>(room, 1 << 20));
             want = std::max<std::size_t>({want, m_fragmentsNeeded, 1024});
             want = std::min<std::size_t>(want, 0xF0000000u); // offsets are 32-bit
-            m_frameFragments.reserve(want * m_fragmentBytes);
-            m_sortedFragments.reserve(want * m_fragmentBytes);
-            m_fragmentCapacity = m_frameFragments.bytes() / m_fragmentBytes;
+            if (!m_folds) { // (folding techniques store no fragment)
+                m_frameFragments.reserve(want * m_fragmentBytes);
+                m_sortedFragments.reserve(want * m_fragmentBytes);
+                m_fragmentCapacity = m_frameFragments.bytes() / m_fragmentBytes;
+            }
             m_pixelCounts.reserve(pixels);
             m_pixelOffsets.reserve(pixels);
             m_cursor.reserve(pixels);
@@ -742,7 +763,7 @@ public:
             Output out{};
             if (m_config.reduceOnGpu) {
                 out.fragments = m_frameFragments.data();
-                out.capacity = m_fragmentCapacity;
+                out.capacity = m_folds ? 0 : m_fragmentCapacity;
                 out.count = m_frameCounters.data();
                 out.pixelCounts = m_pixelCounts.data();
             } else {
@@ -820,6 +841,21 @@ public:
         m_fragments = std::int64_t(count);
         trace::ScopedSpan span("reduce", -1, count * m_fragmentBytes);
         Reduced out;
+        if (m_folds) {
+            m_image.reserve(pixels);
+            const hd::TfTable tf = frameConst().tf;
+            dispatch(hd::Techniques{}, m_frame.technique, m_techniqueState.data(), [&](const auto& tech) {
+                if constexpr (hd::FoldsOnDevice<std::decay_t<decltype(tech)>>::value) {
+                    unfoldPixels<<<unsigned(ceilDiv(int(pixels), 256)), 256, 0, s>>>(tech, tf, m_pixelCounts.data(), pixels, m_image.data());
+                    VX_CUDA_CHECK_LAUNCH("unfoldPixels");
+                }
+            });
+            m_imageHost.reserve(pixels);
+            VX_CUDA_CHECK(cudaMemcpyAsync(m_imageHost.data(), m_image.data(), pixels * sizeof(float4), cudaMemcpyDeviceToHost, s));
+            VX_CUDA_CHECK(cudaStreamSynchronize(s));
+            out.rgba = reinterpret_cast<const float*>(m_imageHost.data());
+            return out;
+        }
         if (count > m_fragmentCapacity) {
             m_fragmentsNeeded = std::size_t(double(count) * 1.2);
             out.complete = false;
@@ -990,6 +1026,7 @@ private:
     PinnedBuffer<unsigned long long> m_frameCountersHost;
     std::vector<unsigned char> m_techniqueState; ///< the frame technique's value (FrameSetup::techniqueState)
     std::size_t m_fragmentBytes = 0;             ///< sizeof its Fragment
+    bool m_folds = false;                        ///< its fragments fold by atomicMax (hd::FoldsOnDevice)
     DeviceBuffer<unsigned char> m_frameFragments, m_sortedFragments; ///< reduce on GPU: the frame's fragments
     std::size_t m_fragmentCapacity = 0;          ///< fragments m_frameFragments holds
     DeviceBuffer<unsigned> m_pixelCounts, m_pixelOffsets, m_cursor;

@@ -11,6 +11,7 @@
 #pragma once
 
 #include <cstdint>
+#include <cstring>
 #include <type_traits>
 
 #include "gpu/hd/config.hpp"
@@ -76,6 +77,24 @@ struct Mip {
         if (!p.any) return 0;
         *out = {key, p.best};
         return 1;
+    }
+    /// On the device (--reduce-on gpu) a pixel's fragments fold into one word by atomicMax of
+    /// foldKey, an order-preserving map of the value that no finite value sends to 0 (0: no
+    /// fragment), so none is stored or sorted; unfold gives the pixel back.
+    static constexpr bool kFolds = true;
+    VX_HD_INLINE static std::uint32_t foldKey(const Fragment& f)
+    {
+        std::uint32_t u;
+        std::memcpy(&u, &f.value, sizeof u);
+        return (u & 0x80000000u) ? ~u : (u | 0x80000000u);
+    }
+    VX_HD_INLINE Pixel<float> unfold(std::uint32_t key) const
+    {
+        if (key == 0) return {0, 0};
+        const std::uint32_t u = (key & 0x80000000u) ? (key & 0x7FFFFFFFu) : ~key;
+        float v;
+        std::memcpy(&v, &u, sizeof v);
+        return {v, 1};
     }
     VX_HD_INLINE Pixel<float> reduce(const Fragment* fs, unsigned n) const
     {

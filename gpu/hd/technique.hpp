@@ -32,6 +32,7 @@
 /// and, where the defaults do not fit (stages/technique.hpp):
 ///   kMode = false              reached through another mode's option (--shade), not a --mode itself
 ///   kDefaultStep               the step it renders at unless told (default 0.5)
+///   kFolds, foldKey, unfold    on the device its fragments fold by atomicMax into one word a pixel
 ///   apronVoxels(step)          voxels every brick needs around its box (default 0): samples or
 ///                              gradient probes reaching outside it
 ///   shows(lo, hi, anyOpacity)  whether values in [lo, hi] can show (default: anyOpacity(lo, hi)
@@ -46,6 +47,17 @@
 #include "gpu/hd/raycast.hpp"
 
 namespace vx::hd {
+
+/// Whether a technique's fragments fold on the device into one word per pixel (its kFolds,
+/// foldKey and unfold: an order-independent reduce by atomicMax), else they are sorted there.
+template <class Tech, class = void>
+struct FoldsOnDevice {
+    static constexpr bool value = false;
+};
+template <class Tech>
+struct FoldsOnDevice<Tech, decltype(void(Tech::kFolds))> {
+    static constexpr bool value = Tech::kFolds;
+};
 
 /// The closed set of techniques (gpu/hd/techniques.hpp names it once).
 template <class... T>

@@ -70,10 +70,11 @@ class Profile(unittest.TestCase):
             maps = sum(1 for e in self.spans_of_frame(f) if e["name"] == "map")
             bricks = frame["stats"]["bricks"]
             # The mapper sees every brick of the plan: cast, empty once read, or occluded (not
-            # read: the mapper only skips it); bricks empty by the store's statistics never get there.
-            self.assertEqual(maps, bricks["cast"] + bricks["empty"] + bricks["occluded"], bricks)
+            # read: the mapper only skips it); bricks empty by the store's statistics or found
+            # empty in an earlier frame never get there.
+            self.assertEqual(maps, bricks["cast"] + bricks["empty"] - bricks["known_empty"] + bricks["occluded"], bricks)
             self.assertEqual(maps, bricks["read"] + bricks["occluded"], bricks)
-            self.assertEqual(maps, bricks["total"] - bricks["outside_view"] - bricks["skipped_by_stats"], bricks)
+            self.assertEqual(maps, bricks["total"] - bricks["outside_view"] - bricks["skipped_by_stats"] - bricks["known_empty"], bricks)
             self.assertEqual(maps, frame["span_counts"]["map"])
             self.assertGreater(bricks["cast"], 0)
         table = {s["stage"]: s for s in self.prof["stages"]}

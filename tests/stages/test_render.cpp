@@ -452,6 +452,31 @@ TEST_CASE("setupRow16 takes the rays and segment ranges of the scalar set-up")
 }
 #endif
 
+TEST_CASE("bricks found empty in one frame are not read again in the next, and the image stays the same")
+{
+    //! Empty bricks are neither cached nor uploaded: the renderer remembers their ranges and
+    //! leaves them out of later plans (counted as known empty).
+    const auto volume = test::MemoryVolume::synthetic(storage::SyntheticKind::Supernova, {65, 65, 65});
+    for (const stages::Technique& mode : test::everyTechnique()) {
+        if (std::holds_alternative<hd::Mip>(mode) || std::holds_alternative<hd::Average>(mode)) continue; // (every value counts there)
+        CAPTURE(std::string(stages::techniqueName(mode)));
+        stages::RenderOptions o;
+        o.technique = mode;
+        o.camera.width = o.camera.height = 48;
+        o.brickSize = 8;
+        pipeline::LocalTransport t;
+        stages::Renderer renderer(volume, o, t);
+        const stages::RenderResult first = renderer.render(o.camera);
+        const stages::RenderResult second = renderer.render(o.camera);
+        REQUIRE(first.stats.bricksEmpty > 0);
+        CHECK(first.stats.bricksKnownEmpty == 0);
+        CHECK(second.stats.bricksKnownEmpty == first.stats.bricksEmpty);
+        CHECK(second.stats.bricksEmpty == first.stats.bricksEmpty);
+        CHECK(second.stats.bricksRead == first.stats.bricksRead - first.stats.bricksEmpty);
+        CHECK(maxAbsDiff(first.image, second.image) == 0.0);
+    }
+}
+
 TEST_CASE("a recycled frame image gives the same next frame as a fresh one")
 {
     //! Renderer::recycle hands the last image back to be filled again: nothing of the old frame
