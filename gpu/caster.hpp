@@ -124,12 +124,16 @@ public:
     virtual void submit(BatchResources& batch, const std::vector<BrickDesc>& bricks, const std::vector<unsigned char>& cellFlags,
                         BatchCallbacks callbacks) = 0;
     /// --reduce-on gpu, after every batch of the frame completed: the technique's reduce and
-    /// stitch of every pixel, premultiplied RGBA, width * height * 4 floats, in pinned memory
+    /// stitch of every pixel, premultiplied RGBA, width * height * 4 floats (or the folded
+    /// words, one per pixel), in pinned memory
     /// valid until the next frame (the caller copies in parallel). complete is false when the
     /// fragment buffer overflowed: the frame must be rendered again (the buffer has grown to fit).
     struct Reduced {
         bool complete = true;
         const float* rgba = nullptr;
+        /// Folding techniques (hd::FoldsOnDevice) instead: each pixel's folded word, for the
+        /// host to unfold and stitch (a quarter of the image's bytes to bring back).
+        const std::uint32_t* folded = nullptr;
     };
     virtual Reduced finishFrame() = 0;
     /// With FrameSetup::occlusionSnapshots: per pixel (y * width + x), the ray distance at

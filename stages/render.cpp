@@ -588,10 +588,17 @@ struct Renderer::State {
                 complete = reduced.complete;
                 if (complete && f.pixels) {
                     trace::ScopedSpan span("stitch");
-                    const std::size_t n = std::size_t(W) * std::size_t(H) * 4;
-                    tbb::parallel_for(tbb::blocked_range<std::size_t>(0, n, 1 << 16), [&](const tbb::blocked_range<std::size_t>& r) {
-                        std::memcpy(f.pixels + r.begin(), reduced.rgba + r.begin(), (r.end() - r.begin()) * sizeof(float));
-                    });
+                    if constexpr (hd::FoldsOnDevice<Tech>::value) {
+                        const Tech& tech = tj.tech;
+                        tbb::parallel_for(std::size_t(0), std::size_t(W) * std::size_t(H), [&](std::size_t k) {
+                            tech.stitch(tech.unfold(reduced.folded[k]), f.ctx.tf, f.pixels + 4 * k);
+                        });
+                    } else {
+                        const std::size_t n = std::size_t(W) * std::size_t(H) * 4;
+                        tbb::parallel_for(tbb::blocked_range<std::size_t>(0, n, 1 << 16), [&](const tbb::blocked_range<std::size_t>& r) {
+                            std::memcpy(f.pixels + r.begin(), reduced.rgba + r.begin(), (r.end() - r.begin()) * sizeof(float));
+                        });
+                    }
                 }
             } else {
                 stats.mapReduce = runFrame(tj.gpu, gpuSource, mapper, reducer, TechniqueStitch<Tech>{tj.tech, f.ctx.tf, f.pixels});

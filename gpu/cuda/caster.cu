@@ -235,17 +235,6 @@ __global__ void reducePixels(Tech tech, hd::TfTable tf, typename Tech::Fragment*
     rgba[k] = make_float4(c[0], c[1], c[2], c[3]);
 }
 
-/// One pixel of a folding technique: its folded word unfolded and stitched.
-template <class Tech>
-__global__ void unfoldPixels(Tech tech, hd::TfTable tf, const unsigned* folded, unsigned pixels, float4* rgba)
-{
-    const unsigned k = blockIdx.x * blockDim.x + threadIdx.x;
-    if (k >= pixels) return;
-    float c[4];
-    tech.stitch(tech.unfold(folded[k]), tf, c);
-    rgba[k] = make_float4(c[0], c[1], c[2], c[3]);
-}
-
 /// Calls f(technique) with the technique at `index` of hd::Techniques, its value copied from state.
 template <class F, class... T>
 void dispatch(hd::TechniqueList<T...>, int index, const void* state, F&& f)
@@ -272,7 +261,6 @@ void loadKernels(hd::TechniqueList<T...>)
         VX_CUDA_CHECK(cudaFuncGetAttributes(&attributes, castBricks<Tech, false>));
         VX_CUDA_CHECK(cudaFuncGetAttributes(&attributes, scatterFragments<typename Tech::Fragment>));
         VX_CUDA_CHECK(cudaFuncGetAttributes(&attributes, reducePixels<Tech>));
-        if constexpr (hd::FoldsOnDevice<Tech>::value) VX_CUDA_CHECK(cudaFuncGetAttributes(&attributes, unfoldPixels<Tech>));
     };
     (one(T{}), ...);
 }
@@ -559,6 +547,7 @@ public:
             m_cursor.reserve(pixels);
             m_image.reserve(pixels);
             m_imageHost.reserve(pixels);
+            m_foldedHost.reserve(pixels);
             std::size_t tempBytes = 0;
             VX_CUDA_CHECK(cub::DeviceScan::ExclusiveSum(nullptr, tempBytes, m_pixelCounts.data(), m_pixelOffsets.data(), int(pixels), m_streams[0]));
             m_scanTemp.reserve(tempBytes);
@@ -842,18 +831,10 @@ public:
         trace::ScopedSpan span("reduce", -1, count * m_fragmentBytes);
         Reduced out;
         if (m_folds) {
-            m_image.reserve(pixels);
-            const hd::TfTable tf = frameConst().tf;
-            dispatch(hd::Techniques{}, m_frame.technique, m_techniqueState.data(), [&](const auto& tech) {
-                if constexpr (hd::FoldsOnDevice<std::decay_t<decltype(tech)>>::value) {
-                    unfoldPixels<<<unsigned(ceilDiv(int(pixels), 256)), 256, 0, s>>>(tech, tf, m_pixelCounts.data(), pixels, m_image.data());
-                    VX_CUDA_CHECK_LAUNCH("unfoldPixels");
-                }
-            });
-            m_imageHost.reserve(pixels);
-            VX_CUDA_CHECK(cudaMemcpyAsync(m_imageHost.data(), m_image.data(), pixels * sizeof(float4), cudaMemcpyDeviceToHost, s));
+            m_foldedHost.reserve(pixels);
+            VX_CUDA_CHECK(cudaMemcpyAsync(m_foldedHost.data(), m_pixelCounts.data(), pixels * sizeof(unsigned), cudaMemcpyDeviceToHost, s));
             VX_CUDA_CHECK(cudaStreamSynchronize(s));
-            out.rgba = reinterpret_cast<const float*>(m_imageHost.data());
+            out.folded = m_foldedHost.data();
             return out;
         }
         if (count > m_fragmentCapacity) {
@@ -1030,6 +1011,7 @@ private:
     DeviceBuffer<unsigned char> m_frameFragments, m_sortedFragments; ///< reduce on GPU: the frame's fragments
     std::size_t m_fragmentCapacity = 0;          ///< fragments m_frameFragments holds
     DeviceBuffer<unsigned> m_pixelCounts, m_pixelOffsets, m_cursor;
+    PinnedBuffer<std::uint32_t> m_foldedHost; ///< folding techniques: the pixels' words (Reduced::folded)
     DeviceBuffer<unsigned char> m_scanTemp;
     DeviceBuffer<float4> m_image;
     PinnedBuffer<float4> m_imageHost;
