@@ -71,6 +71,7 @@ struct BrickDesc {
     hd::Vec3f scale{1, 1, 1}, offset{0, 0, 0}, levelExtent{}; ///< level-0 index -> level (hd::ScaledView)
     int px0 = 0, py0 = 0, px1 = 0, py1 = 0; ///< footprint, half-open
     float nearT = 0;                 ///< no ray reaches the box before this world distance
+    float valueLo = 0, valueHi = 0;  ///< finite values of the data held (bound on the filtered samples' error)
     int cells[3] = {0, 0, 0};        ///< macrocells per axis (0: no empty-space skipping)
     std::int64_t stagingOffset = -1; ///< floats into the batch's staging; -1: resident, no upload
 };

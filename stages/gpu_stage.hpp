@@ -252,6 +252,7 @@ private:
         d.levelExtent = {float(t.levelDims[0] - 1), float(t.levelDims[1] - 1), float(t.levelDims[2] - 1)};
         d.px0 = t.px0, d.py0 = t.py0, d.px1 = t.px1, d.py1 = t.py1;
         d.nearT = float(t.nearT);
+        if (r.anyFinite) d.valueLo = r.lo, d.valueHi = r.hi;
         // (pre-integrated segments reach into neighbouring cells: no macrocell skipping, as on the CPU)
         if (m_traits.opacitySkips && m_ctx.skipEmpty && m_ctx.preint.rgba == nullptr) {
             knowCells(m_ctx, r, false); // (as the CPU mappers; no reach: the kernel looks cell by cell)

@@ -5,6 +5,7 @@
 // line), every launch is followed by VX_CUDA_CHECK_LAUNCH; destructors use VX_CUDA_WARN.
 #include <algorithm>
 #include <atomic>
+#include <cfloat>
 #include <cmath>
 #include <condition_variable>
 #include <cstring>
@@ -53,6 +54,8 @@ struct DevBrick {
     hd::Vec3f texOrigin; ///< atlas slot origin + 0.5 (texel centres)
     hd::Vec3f dataLo;
     hd::Vec3f scale, offset, levelExtent;
+    int nx, ny, nz;    ///< voxels held in the slot
+    float filterError; ///< TexSampler::error()
     int level, atlas;
     int px1, py1;
     float nearT;
@@ -85,15 +88,42 @@ struct Output {
 /// in the atlas: the brick-local position (exact: p minus an integer) is snapped to 1/256 of a
 /// voxel first, so the sum with the slot origin is exact and every brick, slot and frame gets
 /// the same weights, hence the same sample (brick invariance, skipping, eviction: bit for bit).
-/// The snap moves a sample by at most 1/512 voxel, the unit's own resolution.
+/// The snap moves a sample by at most 1/512 voxel, the unit's own resolution, so a filtered
+/// sample is the exact interpolant a 1/512 voxel away along each axis: within error() of it
+/// (three axes, each changing the interpolant by at most the brick's value range a voxel).
+/// exact() is hd::BrickView's arithmetic on the eight voxels, fetched at texel centres (where
+/// the weights are exactly 0 and 1): for techniques whose result turns on a comparison
+/// (isosurfaces) near where the filtered sample cannot decide it.
 struct TexSampler {
     cudaTextureObject_t tex;
     hd::Vec3f lo, origin;
+    int nx, ny, nz;
+    float err;
     __device__ __forceinline__ static float snap(float v) { return rintf(v * 256.0f) * (1.0f / 256.0f); }
     __device__ __forceinline__ float voxel() const { return 1.0f; }
+    __device__ __forceinline__ float error() const { return err; }
     __device__ __forceinline__ float operator()(const hd::Vec3<float>& p) const
     {
         return tex3D<float>(tex, snap(p.x - lo.x) + origin.x, snap(p.y - lo.y) + origin.y, snap(p.z - lo.z) + origin.z);
+    }
+    __device__ __forceinline__ float exact(const hd::Vec3<float>& p) const
+    {
+        const float x = p.x - lo.x, y = p.y - lo.y, z = p.z - lo.z;
+        const int mx = nx > 1 ? nx - 2 : 0, my = ny > 1 ? ny - 2 : 0, mz = nz > 1 ? nz - 2 : 0;
+        const int ix = min(max(int(floorf(x)), 0), mx), iy = min(max(int(floorf(y)), 0), my), iz = min(max(int(floorf(z)), 0), mz);
+        const float fx = x - float(ix), fy = y - float(iy), fz = z - float(iz);
+        const float x0 = origin.x + float(ix), y0 = origin.y + float(iy), z0 = origin.z + float(iz);
+        const float x1 = x0 + (nx > 1 ? 1.0f : 0.0f), y1 = y0 + (ny > 1 ? 1.0f : 0.0f), z1 = z0 + (nz > 1 ? 1.0f : 0.0f);
+        const auto at = [&](float tx, float ty, float tz) { return tex3D<float>(tex, tx, ty, tz); };
+        const float c000 = at(x0, y0, z0), c100 = at(x1, y0, z0), c010 = at(x0, y1, z0), c110 = at(x1, y1, z0);
+        const float c001 = at(x0, y0, z1), c101 = at(x1, y0, z1), c011 = at(x0, y1, z1), c111 = at(x1, y1, z1);
+        const float c00 = c000 + (c100 - c000) * fx;
+        const float c10 = c010 + (c110 - c010) * fx;
+        const float c01 = c001 + (c101 - c001) * fx;
+        const float c11 = c011 + (c111 - c011) * fx;
+        const float c0 = c00 + (c10 - c00) * fy;
+        const float c1 = c01 + (c11 - c01) * fy;
+        return c0 + (c1 - c0) * fz;
     }
 };
 
@@ -102,13 +132,14 @@ struct TexScaledSampler {
     TexSampler s;
     hd::Vec3f scale, offset, extent;
     __device__ __forceinline__ float voxel() const { return 1.0f / scale.x; }
-    __device__ __forceinline__ float operator()(const hd::Vec3<float>& p) const
+    __device__ __forceinline__ float error() const { return s.error(); }
+    __device__ __forceinline__ hd::Vec3<float> level(const hd::Vec3<float>& p) const
     {
-        const hd::Vec3<float> q{hd::clampv(p.x * scale.x + offset.x, 0.0f, extent.x),
-                                hd::clampv(p.y * scale.y + offset.y, 0.0f, extent.y),
-                                hd::clampv(p.z * scale.z + offset.z, 0.0f, extent.z)};
-        return s(q);
+        return {hd::clampv(p.x * scale.x + offset.x, 0.0f, extent.x), hd::clampv(p.y * scale.y + offset.y, 0.0f, extent.y),
+                hd::clampv(p.z * scale.z + offset.z, 0.0f, extent.z)};
     }
+    __device__ __forceinline__ float operator()(const hd::Vec3<float>& p) const { return s(level(p)); }
+    __device__ __forceinline__ float exact(const hd::Vec3<float>& p) const { return s.exact(level(p)); }
 };
 
 /// Appends the block's valid records at one atomically reserved offset (cub::BlockScan), and
@@ -184,7 +215,7 @@ __global__ void __launch_bounds__(kTileThreads) castBricks(FrameConst f, Tech te
         if (hd::brickSpan<Tech>(f, ray, x, y, b.box, nearT, opaque, span)) {
             const hd::MacroCells cells{b.cellsAt >= 0 ? cellFlags + b.cellsAt : nullptr, b.mx, b.my, b.mz, f.macroCell,
                                        b.dataLo, b.scale, b.offset};
-            const TexSampler tex{atlases.tex[b.atlas], b.dataLo, b.texOrigin};
+            const TexSampler tex{atlases.tex[b.atlas], b.dataLo, b.texOrigin, b.nx, b.ny, b.nz, b.filterError};
             float stopU;
             made = b.level == 0 ? hd::castSpan(tech, f, ray, span, key, tex, &cells, frag, stopU, taken)
                                 : hd::castSpan(tech, f, ray, span, key, TexScaledSampler{tex, b.scale, b.offset, b.levelExtent}, &cells,
@@ -731,6 +762,10 @@ public:
                 b.scale = d.scale;
                 b.offset = d.offset;
                 b.levelExtent = d.levelExtent;
+                b.nx = d.dims[0], b.ny = d.dims[1], b.nz = d.dims[2];
+                // (3 axes x 1/512 voxel x the range; the filter's own rounding: a few ulps of the largest value)
+                b.filterError = (d.valueHi - d.valueLo) * (3.0f / 512.0f) * 1.01f +
+                                8.0f * FLT_EPSILON * std::max(std::fabs(d.valueLo), std::fabs(d.valueHi));
                 b.level = d.level;
                 b.atlas = at.atlas;
                 b.px1 = d.px1;

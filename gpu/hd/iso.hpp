@@ -19,6 +19,9 @@
 /// crossing is seen (two crossings inside one interval cancel). Each brick keeps its first
 /// crossing of each value; the reduce keeps the ray's first of each (front faces only) and
 /// composites them by depth. A NaN or infinite sample at either end of an interval hides it.
+/// Where the sampler is approximate (the CUDA texture unit, within Sampler::error() of the
+/// interpolant), a sample that close to a value is taken again exactly, as are the bisection's
+/// and the normal's: the same crossings and surfaces as the CPU's but for float rounding.
 /// No early termination across bricks: which crossing is a value's first is only known at the
 /// reduce, so a brick cannot tell that it is hidden.
 #pragma once
@@ -85,11 +88,11 @@ struct Iso {
         const ShadeContext<T> light{lighting, m.light, viewDirection(ray.dir, m.invSpacing), m.invSpacing, ray.extent, T(sample.voxel())};
         const unsigned all = (1u << count) - 1u;
         T u0 = s.boundary(s.a);
-        T f0 = sample(ray.at(u0));
+        T f0 = decisive(sample, ray.at(u0));
         long evaluated = 1;
         for (int i = s.a; i <= s.b && i < s.n && p.found != all; ++i) {
             const T u1 = s.boundary(i + 1);
-            const T f1 = sample(ray.at(u1));
+            const T f1 = decisive(sample, ray.at(u1));
             ++evaluated;
             if (finiteValue(f0) && finiteValue(f1)) {
                 for (int k = 0; k < count; ++k) {
@@ -180,6 +183,18 @@ struct Iso {
     }
 
 private:
+    /// The sample at x, exact where an approximate one could fall on the wrong side of a value.
+    template <class T, class Sampler>
+    VX_HD_INLINE T decisive(const Sampler& sample, const Vec3<T>& x) const
+    {
+        const T f = sample(x);
+        if (sample.error() > 0.0f) {
+            const T e = T(sample.error());
+            for (int k = 0; k < count; ++k)
+                if (f - T(values[k]) <= e && T(values[k]) - f <= e) return sample.exact(x);
+        }
+        return f;
+    }
     /// The crossing of v in [u0, u1] (f0: the field at u0, on the other side of v than at u1).
     template <class T, class Sampler>
     VX_HD_INLINE static T refine(const RaySetup<T>& ray, const Sampler& sample, T v, T u0, T f0, T u1, long& evaluated)
@@ -188,7 +203,7 @@ private:
         const bool below = f0 < v;
         for (int it = 0; it < kBisections; ++it) {
             const T mid = T(0.5) * (lo + hi);
-            const T f = sample(ray.at(mid));
+            const T f = sample.exact(ray.at(mid));
             ++evaluated;
             if (!finiteValue(f)) break;
             if ((f < v) == below) lo = mid;
@@ -204,7 +219,7 @@ private:
     {
         T rgb[3], aStep, aUnit;
         m.tf.classify(v, rgb, aStep, aUnit);
-        if (shade) light(rgb, sample, ray.at(u));
+        if (shade) light(rgb, Exact<Sampler>{sample}, ray.at(u));
         const T a = clampv(aUnit, T(0), T(1));
         rgba[0] = rgb[0] * a, rgba[1] = rgb[1] * a, rgba[2] = rgb[2] * a, rgba[3] = a;
     }

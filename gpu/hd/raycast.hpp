@@ -252,6 +252,14 @@ struct BrickView {
 
     /// Voxel edge in level-0 index units (gradient probes: hd::ShadeContext::h).
     VX_HD_INLINE float voxel() const { return 1.0f; }
+    /// How far operator() may be from the exact interpolant (the CUDA texture sampler's is not
+    /// 0), and that interpolant: see hd::Exact.
+    static constexpr float error() { return 0.0f; }
+    template <class T>
+    VX_HD_INLINE T exact(const Vec3<T>& p) const
+    {
+        return (*this)(p);
+    }
 
     template <class T>
     VX_HD_INLINE T operator()(const Vec3<T>& p) const
@@ -285,6 +293,7 @@ struct ScaledView {
     Vec3f scale, offset, extent;
 
     VX_HD_INLINE float voxel() const { return 1.0f / scale.x; }
+    static constexpr float error() { return 0.0f; }
 
     template <class T>
     VX_HD_INLINE T operator()(const Vec3<T>& p) const
@@ -293,6 +302,23 @@ struct ScaledView {
                         clampv(p.y * T(scale.y) + T(offset.y), T(0), T(extent.y)),
                         clampv(p.z * T(scale.z) + T(offset.z), T(0), T(extent.z))};
         return view(q);
+    }
+    template <class T>
+    VX_HD_INLINE T exact(const Vec3<T>& p) const
+    {
+        return (*this)(p);
+    }
+};
+
+/// A sampler's exact interpolant as a sampler (the gradient of an isosurface's normal).
+template <class Sampler>
+struct Exact {
+    const Sampler& s;
+    VX_HD_INLINE float voxel() const { return s.voxel(); }
+    template <class T>
+    VX_HD_INLINE T operator()(const Vec3<T>& p) const
+    {
+        return s.exact(p);
     }
 };
 

@@ -64,9 +64,10 @@ TEST_CASE("CUDA images match the CPU backend on the brick-invariance scenes")
     //! positions snapped to 1/256 voxel) are the only difference: within 2e-3 in every
     //! pixel. Shading takes six more filtered samples a lit sample for its gradient, whose
     //! rounding the normal carries into the color: within 5e-3, 2e-3 at the 99th percentile.
-    //! Isosurfaces: a ray that only grazes a value (a silhouette) may see the crossing on one
-    //! backend and not the other, which moves a whole surface's color into or out of that
-    //! pixel: at most 1% of the covered pixels differ by more than 2e-3.
+    //! Isosurfaces decide crossings and place and light surfaces with the exact interpolant
+    //! wherever the filtered sample is too close to a value to tell (hd::Iso): only float
+    //! rounding can still flip a ray that grazes a value, so at most 0.1% of the covered
+    //! pixels differ by more than 2e-3 (such a flip moves a whole surface into or out of one).
     const auto volume = test::MemoryVolume::synthetic(storage::SyntheticKind::MarschnerLobb, {97, 97, 97});
     for (const stages::Technique& mode : test::everyTechnique())
         for (int brick : {16, 32, 64, 4096}) {
@@ -92,7 +93,8 @@ TEST_CASE("CUDA images match the CPU backend on the brick-invariance scenes")
                                 << ": max |cuda - cpu| = " << d << ", p99 " << e.p99 << ", " << far << " of " << covered
                                 << " covered pixels off by more than 2e-3");
                 if (std::holds_alternative<vx::hd::Iso>(mode)) {
-                    CHECK(far <= covered / 100);
+                    CHECK(far <= covered / 1000);
+                    CHECK(e.p99 <= 1e-5);
                 } else if (std::holds_alternative<vx::hd::ShadedDvr>(mode)) {
                     CHECK(d <= 5e-3);
                     CHECK(e.p99 <= 2e-3);
