@@ -238,8 +238,8 @@ struct Renderer::State {
         if (o.preintegrate) {
             if (!traits.preintegrates)
                 throw InputError(std::string("--preintegrate applies to --mode ") +
-                                 techniqueNamesWhere([](const TechniqueTraits& tt) { return tt.preintegrates; }) + ", not " +
-                                 techniqueName(o.technique));
+                                 techniqueNamesWhere([](const TechniqueTraits& tt) { return tt.preintegrates; }) + ", not with " +
+                                 techniqueOption(o.technique));
             preint = std::make_unique<PreintegratedTable>(*table, dt / unit);
             // A segment's ends lie up to dt / 2 from its owned midpoint: at most step / 2 voxels
             // on any axis (dt is a multiple of the smallest spacing); one more for trilinear.
@@ -255,7 +255,7 @@ struct Renderer::State {
             levelApron = 2;
         }
         if (o.ertPerRay && !castsWholeRays(o.technique))
-            throw InputError(std::string("--ert-scope ray is not available for --mode ") + techniqueName(o.technique));
+            throw InputError("--ert-scope ray is not available with " + techniqueOption(o.technique));
         if (o.packetLanes != 0 && o.packetLanes != 8 && o.packetLanes != 16) throw InputError("--packet-lanes must be 8 or 16");
         if (o.packetLanes > widestPacketLanes())
             throw InputError("--packet-lanes " + std::to_string(o.packetLanes) + ": this CPU runs at most " +

@@ -30,6 +30,17 @@ const char* techniqueName(const Technique& technique)
     return std::visit([](const auto& t) { return std::decay_t<decltype(t)>::kName; }, technique);
 }
 
+std::string techniqueOption(const Technique& technique)
+{
+    return std::visit(
+        [](const auto& tech) -> std::string {
+            using Tech = std::decay_t<decltype(tech)>;
+            if constexpr (isMode<Tech>()) return std::string("--mode ") + Tech::kName;
+            else return Tech::kOption;
+        },
+        technique);
+}
+
 std::string techniqueNames()
 {
     std::string out;

@@ -130,9 +130,11 @@ inline double defaultStep(const Technique& technique)
 template <class Tech>
 constexpr bool isMode()
 {
-    if constexpr (requires { Tech::kMode; }) return Tech::kMode;
-    else return true;
+    return !requires { Tech::kOption; };
 }
+
+/// How a user selects the technique: "--mode NAME", or its own option ("--shade").
+std::string techniqueOption(const Technique& technique);
 
 /// The technique's reduce as a pipeline::MapReduce Reducer.
 template <class Tech>

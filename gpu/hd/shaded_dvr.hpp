@@ -18,7 +18,7 @@ namespace vx::hd {
 struct ShadedDvr : Dvr {
     static constexpr const char* kName = "dvr-shaded";
     static constexpr const char* kSummary = "emission-absorption volume rendering, lit (--mode dvr --shade)";
-    static constexpr bool kMode = false; ///< --mode dvr --shade
+    static constexpr const char* kOption = "--shade"; ///< with --mode dvr
     static constexpr bool kPreintegrates = false;
     /// Lit colors vary faster along a ray than unlit ones (the normal turns through features,
     /// fastest where the gradient is small): half the unlit default step keeps the default

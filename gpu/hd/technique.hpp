@@ -30,7 +30,7 @@
 ///   resolve(partial) -> Pixel<T>                      the whole ray's partial as a pixel (the reference)
 ///   stitch(pixel, classifier, rgba)                   the pixel's premultiplied RGBA
 /// and, where the defaults do not fit (stages/technique.hpp):
-///   kMode = false              reached through another mode's option (--shade), not a --mode itself
+///   kOption                    the option that selects it when it is not a --mode of its own ("--shade")
 ///   kDefaultStep               the step it renders at unless told (default 0.5)
 ///   kFolds, foldKey, unfold    on the device its fragments fold by atomicMax into one word a pixel
 ///   apronVoxels(step)          voxels every brick needs around its box (default 0): samples or

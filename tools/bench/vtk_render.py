@@ -1,8 +1,9 @@
 #!/usr/bin/python3
 """VTK side of tools/bench/cpu-render: render a voxstream HDF5 volume with
 vtkFixedPointVolumeRayCastMapper using the same scene as `voxstream render`
-(ParaView camera reset, "Cool to Warm" + linear opacity ramp, no shading,
-opacity unit distance 1, black background), time renWin.Render() and save
+(ParaView camera reset, "Cool to Warm" + linear opacity ramp, no shading (or,
+with --shade, ShadeOn with vtkVolumeProperty's default coefficients, which voxstream's --shade
+also uses), opacity unit distance 1, black background), time renWin.Render() and save
 the 8-bit RGB image (row 0 = top).
 
 Needs an X display for the OpenGL window (run it under `xvfb-run -a`);
@@ -71,7 +72,7 @@ def expected_camera(dims_xyz, spacing, origin, azimuth, elevation, view_angle=30
 
 
 def render(spec, width=512, height=512, step=0.5, frames=5, threads=None, azimuth=0.0, elevation=0.0,
-           out_npy=None, log=sys.stderr):
+           out_npy=None, log=sys.stderr, shade=False):
     import vtk
     from vtk.util import numpy_support
 
@@ -100,7 +101,14 @@ def render(spec, width=512, height=512, step=0.5, frames=5, threads=None, azimut
     prop = vtk.vtkVolumeProperty()
     prop.SetColor(ctf)
     prop.SetScalarOpacity(otf)
-    prop.ShadeOff()
+    if shade:
+        prop.ShadeOn()
+        prop.SetAmbient(0.1)
+        prop.SetDiffuse(0.7)
+        prop.SetSpecular(0.2)
+        prop.SetSpecularPower(10.0)
+    else:
+        prop.ShadeOff()
     prop.SetInterpolationTypeToLinear()
     prop.SetScalarOpacityUnitDistance(1.0)
 
@@ -218,8 +226,9 @@ def main():
     ap.add_argument("--elevation", type=float, default=0.0)
     ap.add_argument("--out-npy", help="write the RGB uint8 image (H,W,3), row 0 = top")
     ap.add_argument("--out-json", help="write timings and settings as JSON")
+    ap.add_argument("--shade", action="store_true", help="ShadeOn (ambient 0.1, diffuse 0.7, specular 0.2, power 10)")
     a = ap.parse_args()
-    res = render(a.input, a.width, a.height, a.step, a.frames, a.threads or None, a.azimuth, a.elevation, a.out_npy)
+    res = render(a.input, a.width, a.height, a.step, a.frames, a.threads or None, a.azimuth, a.elevation, a.out_npy, shade=a.shade)
     text = json.dumps(res, indent=2)
     if a.out_json:
         tmp = a.out_json + ".tmp"
