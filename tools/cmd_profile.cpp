@@ -1,6 +1,6 @@
 // voxstream profile INPUT [render options] --frames N [--orbit DEG] [--trace T.json] [--json OUT.json]
 //
-// Renders N frames through one stages::Renderer (caches persist as in a session), keeps the
+// Renders N frames through one stages::Renderer (caches persist across frames, as in an interactive viewer), keeps the
 // spans of every frame (render() clears the trace when a frame starts, so they are collected
 // after each frame), and reports where the time went: a per-stage table, throughput, bytes
 // moved, overlap, per-rank lines under MPI, and optionally the cost of tracing itself.
