@@ -34,7 +34,7 @@ static_assert(std::is_trivially_copyable_v<AverageFragment> && sizeof(AverageFra
 
 struct Average {
     static constexpr const char* kName = "average";
-    static constexpr const char* kSummary = "average intensity projection (length-weighted mean along the ray)";
+    static constexpr const char* kSummary = "average intensity projection: the length-weighted mean along the ray";
     using Fragment = AverageFragment;
     static constexpr SampleAt kSamples = SampleAt::Midpoints;
     static constexpr bool kOrdered = true, kTerminates = false, kOpacitySkips = false, kPreintegrates = false;

@@ -69,6 +69,14 @@ CASES = {
     "ml_mip_np2": ("ml.raw", 2, ["--brick", "16", "--mode", "mip"]),
     "sn_dvr_np3": ("sn.h5:/v", 3, ["--brick", "16"]),
     "store_lod_auto_np2": ("sn_store.h5", 2, ["--zoom", "0.3"]),
+    "ml_dvr_shade_brick16": ("ml.raw", 1, ["--brick", "16", "--shade"]),
+    "ml_dvr_shade_reference": ("ml.raw", 1, ["--reference", "--shade", "--step", "0.5"]),
+    "sphere_u16_dvr_shade_coefficients": ("sphere_u16.h5:/v", 1, ["--brick", "8", "--shade", "--ambient", "0.3",
+                                                                  "--specular", "0.5", "--specular-power", "40"]),
+    "sn_dvr_shade_lod_np2": ("sn_store.h5", 2, ["--shade", "--zoom", "0.3"]),
+    "ml_iso_brick16": ("ml.raw", 1, ["--brick", "16", "--mode", "iso", "--iso", "0.3,0.6"]),
+    "ml_iso_reference": ("ml.raw", 1, ["--reference", "--mode", "iso", "--iso", "0.3,0.6"]),
+    "sn_iso_np2": ("sn.h5:/v", 2, ["--brick", "16", "--mode", "iso", "--iso", "0.5"]),
 }
 
 
