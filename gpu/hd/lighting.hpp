@@ -12,6 +12,8 @@
 #pragma once
 
 #include <cmath>
+#include <type_traits>
+#include <utility>
 
 #include "gpu/hd/config.hpp"
 #include "gpu/hd/raycast.hpp"
@@ -27,20 +29,43 @@ struct Lighting {
     float power = 10.0f; ///< specular power
 
     /// rgb (the transfer function's color) lit at a sample whose world gradient is g, for
-    /// light direction l and view direction v (unit, world).
+    /// light direction l and half vector half (halfVector(l, v); unit, world).
     template <class T>
-    VX_HD_INLINE void shade(T rgb[3], const Vec3<T>& g, const Vec3<T>& l, const Vec3<T>& v) const
+    VX_HD_INLINE void shade(T rgb[3], const Vec3<T>& g, const Vec3<T>& l, const Vec3<T>& half) const
     {
         const T len = length(g);
         T lit = T(ambient), spec = T(0);
         if (len > T(0) && finiteValue(len)) {
             const Vec3<T> n = g * (T(1) / len);
             lit += T(diffuse) * std::fabs(dot(n, l));
-            const Vec3<T> hv = l + v;
-            const T hl = length(hv);
-            if (hl > T(0)) spec = T(specular) * std::pow(std::fabs(dot(n, hv * (T(1) / hl))), T(power));
+            spec = T(specular) * raised(std::fabs(dot(n, half)));
         }
         for (int c = 0; c < 3; ++c) rgb[c] = rgb[c] * lit + spec;
+    }
+
+    /// x^power, x in [0, 1]. Whole powers up to 128 (VTK's default 10 among them) by repeated
+    /// squaring: pow is the most expensive step of a lit sample, and squaring is as accurate.
+    template <class T>
+    VX_HD_INLINE T raised(T x) const
+    {
+        const int k = int(power);
+        if (T(k) != T(power) || k < 0 || k > 128) return std::pow(x, T(power));
+        T r = T(1);
+        for (int e = k; e > 0; e >>= 1) {
+            if (e & 1) r *= x;
+            x *= x;
+        }
+        return r;
+    }
+
+    /// The Blinn-Phong half vector of light direction l and view direction v (unit), or zero
+    /// where they are opposite (no highlight can be seen).
+    template <class T>
+    VX_HD_INLINE static Vec3<T> halfVector(const Vec3<T>& l, const Vec3<T>& v)
+    {
+        const Vec3<T> hv = l + v;
+        const T hl = length(hv);
+        return hl > T(0) ? hv * (T(1) / hl) : Vec3<T>{T(0), T(0), T(0)};
     }
 };
 
@@ -61,24 +86,44 @@ VX_HD_INLINE Vec3<T> gradientAt(const Sampler& sample, const Vec3<T>& p, const V
     return g;
 }
 
-/// What shading needs besides a sample's position: the coefficients, the light and the view
-/// directions (world) and the index-to-world scale of gradients.
+/// Whether a Sampler takes gradients itself: bool gradient(const Vec3<T>& p, Vec3<T>& g).
+template <class Sampler, class T, class = void>
+struct TakesGradient : std::false_type {};
+template <class Sampler, class T>
+struct TakesGradient<Sampler, T, std::void_t<decltype(std::declval<const Sampler&>().gradient(std::declval<const Vec3<T>&>(), std::declval<Vec3<T>&>()))>>
+    : std::true_type {};
+
+/// What shading needs besides a sample's position: the coefficients, the light direction and
+/// this ray's half vector (world), and the index-to-world scale of gradients.
 template <class T>
 struct ShadeContext {
     static constexpr bool kOn = true;
     Lighting lighting;
     Vec3<T> light;      ///< toward the light, unit, world
-    Vec3<T> view;       ///< toward the eye along this ray, unit, world
+    Vec3<T> half;       ///< Lighting::halfVector of the light and this ray's view direction (the same all along it)
     Vec3<T> invSpacing; ///< world gradient = index gradient * invSpacing
     Vec3<T> extent;     ///< the volume in level-0 index space
     T h;                ///< probe distance: one voxel of the level sampled (level-0 index units)
 
-    /// rgb lit at p, sampled through `sample`.
+    /// view: toward the eye along the ray, unit, world.
+    VX_HD_INLINE ShadeContext(const Lighting& l, const Vec3<T>& lightDir, const Vec3<T>& view, const Vec3<T>& invSpacing_,
+                              const Vec3<T>& extent_, T h_)
+        : lighting(l), light(lightDir), half(Lighting::halfVector(lightDir, view)), invSpacing(invSpacing_), extent(extent_), h(h_)
+    {
+    }
+
+    /// rgb lit at p, sampled through `sample`. A sampler may take gradientAt's gradient itself
+    /// (hd::BrickView::gradient, from one cell's neighbourhood) where it can.
     template <class Sampler>
     VX_HD_INLINE void operator()(T rgb[3], const Sampler& sample, const Vec3<T>& p) const
     {
-        const Vec3<T> g = gradientAt(sample, p, extent, h);
-        lighting.shade(rgb, mul(g, invSpacing), light, view);
+        Vec3<T> g;
+        if constexpr (TakesGradient<Sampler, T>::value) {
+            if (!sample.gradient(p, g)) g = gradientAt(sample, p, extent, h);
+        } else {
+            g = gradientAt(sample, p, extent, h);
+        }
+        lighting.shade(rgb, mul(g, invSpacing), light, half);
     }
 };
 

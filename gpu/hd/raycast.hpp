@@ -282,6 +282,42 @@ struct BrickView {
         const T c1 = c01 + (c11 - c01) * fy;
         return c0 + (c1 - c0) * fz;
     }
+
+    /// hd::gradientAt's gradient with probes one voxel either way, from the 32 voxels around
+    /// p's cell: f(p + e) and f(p - e) interpolate, with p's own weights, the grid shifted by
+    /// one voxel, so their difference is the interpolation of the voxels' central differences
+    /// (one set of weights instead of six interpolations). false where the cell lacks a voxel
+    /// on either side inside the brick (then the caller takes gradientAt; where this holds no
+    /// probe of gradientAt's is clamped either).
+    template <class T>
+    VX_HD_INLINE bool gradient(const Vec3<T>& p, Vec3<T>& g) const
+    {
+        const T x = p.x - T(lo.x), y = p.y - T(lo.y), z = p.z - T(lo.z);
+        const int ix = int(std::floor(x)), iy = int(std::floor(y)), iz = int(std::floor(z));
+        if (ix < 1 || iy < 1 || iz < 1 || ix + 2 > nx - 1 || iy + 2 > ny - 1 || iz + 2 > nz - 1) return false;
+        const T fx = x - T(ix), fy = y - T(iy), fz = z - T(iz);
+        const long sy = strideY, sz = strideZ;
+        const float* c = data + long(iz) * sz + long(iy) * sy + ix;
+        // the voxels' central differences at the cell's corners, x fastest, then interpolated
+        const long corner[8] = {0, 1, sy, sy + 1, sz, sz + 1, sz + sy, sz + sy + 1};
+        T d[3][8];
+        for (int k = 0; k < 8; ++k) {
+            const float* v = c + corner[k];
+            d[0][k] = T(v[1]) - T(v[-1]);
+            d[1][k] = T(v[sy]) - T(v[-sy]);
+            d[2][k] = T(v[sz]) - T(v[-sz]);
+        }
+        T out[3];
+        for (int a = 0; a < 3; ++a) {
+            const T* e = d[a];
+            const T c00 = e[0] + (e[1] - e[0]) * fx, c10 = e[2] + (e[3] - e[2]) * fx;
+            const T c01 = e[4] + (e[5] - e[4]) * fx, c11 = e[6] + (e[7] - e[6]) * fx;
+            const T c0 = c00 + (c10 - c00) * fy, c1 = c01 + (c11 - c01) * fy;
+            out[a] = (c0 + (c1 - c0) * fz) * T(0.5);
+        }
+        g = Vec3<T>{out[0], out[1], out[2]};
+        return true;
+    }
 };
 
 /// A brick of a coarser level of detail sampled at level-0 index positions: level k of the
