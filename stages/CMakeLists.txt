@@ -3,6 +3,7 @@ add_library(vx_stages STATIC
   transfer_function_builtins.cpp
   image_io.cpp
   camera.cpp
+  camera_file.cpp
   frame_plan.cpp
   transfer_table.cpp
   render.cpp
@@ -16,7 +17,7 @@ add_library(vx_stages STATIC
 target_include_directories(vx_stages PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(vx_stages
   PUBLIC vx_pipeline vx_storage vx_gpu TBB::tbb nlohmann_json::nlohmann_json
-  PRIVATE PNG::PNG vx_warnings vx_flags)
+  PRIVATE PNG::PNG EXPAT::EXPAT vx_warnings vx_flags)
 
 # The AVX-512 packet loop (marchJobs16): its own translation unit with AVX-512 enabled,
 # chosen at run time (stages::packetLanes), so the binary still runs on AVX2-only CPUs.

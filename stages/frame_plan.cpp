@@ -30,6 +30,16 @@ hd::VolumeFrame<double> VolumeGeometry::frame() const
 
 double VolumeGeometry::minSpacing() const { return std::min({spacing[0], spacing[1], spacing[2]}); }
 
+double VolumeGeometry::defaultOpacityUnit() const
+{
+    const Bounds b = bounds();
+    const double diameter = hd::length(b.hi - b.lo);
+    double cells = 1;
+    for (std::size_t a = 0; a < 3; ++a) cells *= double(std::max<std::int64_t>(dims[a] - 1, 1));
+    const double unit = diameter / std::cbrt(cells);
+    return unit > 0 && std::isfinite(unit) ? unit : minSpacing();
+}
+
 storage::Index3 brickGrid(const VolumeGeometry& volume, int brickSize)
 {
     storage::Index3 grid{};

@@ -24,6 +24,11 @@ struct VolumeGeometry {
     Bounds bounds() const;
     hd::VolumeFrame<double> frame() const;
     double minSpacing() const;
+    /// ParaView's default ScalarOpacityUnitDistance for this grid: the bounds' diagonal over
+    /// the cube root of the number of cells (vtkSMBoundsDomain, "approximate_cell_length"),
+    /// cells counted as VTK counts them (an axis of one voxel adds no factor). A single voxel,
+    /// with no diagonal: the smallest spacing.
+    double defaultOpacityUnit() const;
 };
 
 struct BrickTask {

@@ -50,15 +50,27 @@ png_byte toByte(float v)
     return png_byte(std::lround(v * 255.0f));
 }
 
-void writePng(pipeline::AtomicFile& file, const ImageRGBA& image, std::array<float, 3> background)
+void writePng(pipeline::AtomicFile& file, const ImageRGBA& image, const Background& background)
 {
     const std::size_t pixels = std::size_t(image.width) * std::size_t(image.height);
-    std::vector<png_byte> rgb(pixels * 3);
+    const std::size_t channels = background ? 3 : 4;
+    std::vector<png_byte> bytes(pixels * channels);
     for (std::size_t i = 0; i < pixels; ++i) {
         const float* p = &image.rgba[4 * i];
-        const float transmit = 1.0f - p[3];
-        for (int c = 0; c < 3; ++c) {
-            rgb[3 * i + std::size_t(c)] = toByte(p[c] + transmit * background[std::size_t(c)]);
+        png_byte* out = &bytes[channels * i];
+        if (background) {
+            const float transmit = 1.0f - p[3];
+            for (std::size_t c = 0; c < 3; ++c) {
+                out[c] = toByte(p[c] + transmit * (*background)[c]);
+            }
+        } else {
+            // PNG's alpha is straight: un-premultiply (a color channel never exceeds alpha
+            // beyond rounding, and toByte clamps what it does).
+            const float a = p[3];
+            for (std::size_t c = 0; c < 3; ++c) {
+                out[c] = a > 0.0f ? toByte(p[c] / a) : png_byte(0);
+            }
+            out[3] = toByte(a);
         }
     }
 
@@ -67,10 +79,10 @@ void writePng(pipeline::AtomicFile& file, const ImageRGBA& image, std::array<flo
     png.version = PNG_IMAGE_VERSION;
     png.width = png_uint_32(image.width);
     png.height = png_uint_32(image.height);
-    png.format = PNG_FORMAT_RGB;
+    png.format = background ? PNG_FORMAT_RGB : PNG_FORMAT_RGBA;
     // The simplified API catches libpng's longjmp errors itself and reports them here, so no
-    // setjmp frame has to live among C++ objects.
-    if (png_image_write_to_stdio(&png, file.stream(), 0, rgb.data(), 0, nullptr) == 0) {
+    // setjmp frame has to live among C++ objects. (Its sRGB formats are not premultiplied.)
+    if (png_image_write_to_stdio(&png, file.stream(), 0, bytes.data(), 0, nullptr) == 0) {
         const std::string message = png.message;
         png_image_free(&png);
         failIo(file.target().string(), "cannot write: PNG: " + message);
@@ -110,7 +122,7 @@ ImageFormat imageFormatFor(const std::string& path)
                                 : "unsupported image extension \"" + ext + "\", need .png or .npy");
 }
 
-void writeImage(pipeline::AtomicFile& file, const ImageRGBA& image, std::array<float, 3> background)
+void writeImage(pipeline::AtomicFile& file, const ImageRGBA& image, Background background)
 {
     const ImageFormat format = imageFormatFor(file.target().string());
     checkImage(image);
@@ -121,7 +133,7 @@ void writeImage(pipeline::AtomicFile& file, const ImageRGBA& image, std::array<f
     }
 }
 
-void writeImage(const std::string& path, const ImageRGBA& image, std::array<float, 3> background)
+void writeImage(const std::string& path, const ImageRGBA& image, Background background)
 {
     imageFormatFor(path);
     pipeline::AtomicFile file(path);

@@ -4,6 +4,7 @@
 
 #include <array>
 #include <cstdint>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -30,14 +31,19 @@ enum class ImageFormat { PNG, NPY };
 /// @throw vx::InputError for any other extension, naming the path.
 ImageFormat imageFormatFor(const std::string& path);
 
+/// The background under a PNG; none: the PNG keeps the image's transparency (RGBA).
+using Background = std::optional<std::array<float, 3>>;
+
 /// Writes atomically (pipeline::AtomicFile): a failure or a signal leaves no file at path.
-/// PNG: 8-bit RGB, color = rgb + (1 - a) * background, rounded and clamped.
+/// PNG over a background: 8-bit RGB, color = rgb + (1 - a) * background, rounded and clamped.
+/// PNG without one: 8-bit RGBA with straight (not premultiplied) color, as PNG defines its
+/// alpha: color = rgb / a where a > 0 (0 where a = 0), each channel rounded and clamped.
 /// NPY: float32 array of shape (height, width, 4), premultiplied RGBA before the background.
 /// @throw vx::InputError if the folder is missing or unwritable, vx::Error on write failure.
-void writeImage(const std::string& path, const ImageRGBA& image, std::array<float, 3> background);
+void writeImage(const std::string& path, const ImageRGBA& image, Background background);
 /// As above, into file (its target's extension picks the format), which the caller commits
 /// with the other outputs of its command.
-void writeImage(pipeline::AtomicFile& file, const ImageRGBA& image, std::array<float, 3> background);
+void writeImage(pipeline::AtomicFile& file, const ImageRGBA& image, Background background);
 
 /// Reads a float32 (height, width, 4) .npy written by writeImage (or NumPy, C order,
 /// little-endian '<f4').

@@ -121,7 +121,7 @@ ImageRGBA64 renderReferenceDouble(const storage::VolumeSource& volume, const Ren
     const VolumeGeometry geometry = geometryOf(info, options);
     const double dt = options.step / kReferenceStepDivisor * geometry.minSpacing();
     validate(options, geometry, dt);
-    const double unit = options.opacityUnit.value_or(geometry.minSpacing());
+    const double unit = options.opacityUnit.value_or(geometry.defaultOpacityUnit());
 
     const std::uint64_t voxels = std::uint64_t(info.voxelCount());
     const std::uint64_t bytes = voxels * sizeof(float);
@@ -137,7 +137,7 @@ ImageRGBA64 renderReferenceDouble(const storage::VolumeSource& volume, const Ren
         if (!(range.second > range.first)) range = {range.first - 0.5, range.first + 0.5};
     }
     const TransferFunction tf =
-        options.transferFunction.colors.empty() ? loadTransferFunction("cool-warm") : options.transferFunction;
+        (options.transferFunction.colors.empty() ? loadTransferFunction("cool-warm") : options.transferFunction).overRange(range.first, range.second);
     const ExactClassifier classifier{&tf, range.first, 1.0 / (range.second - range.first), dt / unit};
 
     // The whole volume as one brick, read in z-slabs (x fastest, as BrickView expects).

@@ -32,7 +32,9 @@ namespace {
 
 namespace trace = pipeline::trace;
 
-VolumeGeometry geometryOf(const storage::VolumeInfo& info, const RenderOptions& o)
+} // namespace
+
+VolumeGeometry volumeGeometry(const storage::VolumeInfo& info, const RenderOptions& o)
 {
     VolumeGeometry g{info.dims, o.spacing.value_or(info.spacing), o.origin.value_or(info.origin)};
     for (int a = 0; a < 3; ++a) {
@@ -44,6 +46,8 @@ VolumeGeometry geometryOf(const storage::VolumeInfo& info, const RenderOptions& 
     return g;
 }
 
+namespace {
+
 void validateCamera(const CameraOptions& c)
 {
     if (c.width < 1 || c.height < 1) throw InputError("--width and --height must be at least 1");
@@ -53,6 +57,7 @@ void validateCamera(const CameraOptions& c)
 void validate(const RenderOptions& o, const VolumeGeometry& g, double dt)
 {
     validateCamera(o.camera);
+    Camera(g.bounds(), o.camera); // refuses contradictory cameras before any work
     if (!(o.step > 0) || !std::isfinite(o.step)) throw InputError("--step must be a positive number");
     if (!(o.ert > 0 && o.ert <= 1)) throw InputError("--ert must be in (0, 1]");
     if (o.opacityUnit && (!(*o.opacityUnit > 0) || !std::isfinite(*o.opacityUnit)))
@@ -209,12 +214,12 @@ struct Renderer::State {
     ImageRGBA spareImage; ///< Renderer::recycle
 
     State(const storage::VolumeSource& v, const RenderOptions& o, pipeline::Transport& t)
-        : volume(v), options(o), transport(t), geometry(geometryOf(v.info(), o)), traits(traitsOf(o.technique))
+        : volume(v), options(o), transport(t), geometry(volumeGeometry(v.info(), o)), traits(traitsOf(o.technique))
     {
         dt = o.step * geometry.minSpacing();
         validate(o, geometry, dt);
         validateTechnique(o.technique);
-        unit = o.opacityUnit.value_or(geometry.minSpacing());
+        unit = o.opacityUnit.value_or(geometry.defaultOpacityUnit());
         if (o.tfRange) {
             range = *o.tfRange;
         } else {
@@ -222,7 +227,8 @@ struct Renderer::State {
             // A constant volume has no span to map: center the value in a unit-wide range.
             if (!(range.second > range.first)) range = {range.first - 0.5, range.first + 0.5};
         }
-        const TransferFunction tf = o.transferFunction.colors.empty() ? loadTransferFunction("cool-warm") : o.transferFunction;
+        const TransferFunction tf =
+            (o.transferFunction.colors.empty() ? loadTransferFunction("cool-warm") : o.transferFunction).overRange(range.first, range.second);
         // Values whose span is far from 1 (f32 data near +-FLT_MAX, or spanning 1e-37) would
         // overflow float arithmetic: differences of neighbouring voxels, the table position
         // (v - lo) * scale. Bricks are then scaled by a power of two on load (exact), and the

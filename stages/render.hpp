@@ -15,6 +15,7 @@
 #include "pipeline/trace.hpp"
 #include "pipeline/transport.hpp"
 #include "stages/camera.hpp"
+#include "stages/frame_plan.hpp"
 #include "stages/image_io.hpp"
 #include "stages/render_stats.hpp"
 #include "stages/technique.hpp"
@@ -30,7 +31,7 @@ struct RenderOptions {
     TransferFunction transferFunction;                  ///< empty: the built-in "cool-warm"
     std::optional<std::pair<double, double>> tfRange;   ///< default: the data's value range
     double step = 0.5;                                  ///< in units of the smallest spacing
-    std::optional<double> opacityUnit;                  ///< world units; default smallest spacing
+    std::optional<double> opacityUnit;                  ///< world units; default VolumeGeometry::defaultOpacityUnit (ParaView's)
     double ert = 0.998;                                 ///< early-termination opacity; 1 disables
     /// CPU DVR (--ert-scope ray): a ray also counts the opacity of the fragments in front of a
     /// brick that this rank has finished (DvrMapper). Fewer samples, the same bound on what is
@@ -131,6 +132,10 @@ private:
     struct State;
     std::unique_ptr<State> m;
 };
+
+/// The grid the options render: the volume's, with options.spacing and origin in place of its own.
+/// @throw vx::InputError for a spacing that is not positive and finite, a non-finite origin, an empty volume.
+VolumeGeometry volumeGeometry(const storage::VolumeInfo& info, const RenderOptions& options);
 
 /// One frame with options.camera (a Renderer used once).
 RenderResult render(const storage::VolumeSource& volume, const RenderOptions& options,

@@ -7,12 +7,15 @@
 #include "stages/transfer_function_builtins.hpp"
 
 #include "pipeline/error.hpp"
+#include "storage/posix_file.hpp"
 
 #include <nlohmann/json.hpp>
 
 #include <algorithm>
 #include <cctype>
 #include <cerrno>
+#include <charconv>
+#include <limits>
 #include <cmath>
 #include <cstring>
 #include <filesystem>
@@ -291,6 +294,8 @@ Rgb interpolateColor(ColorSpace space, bool hsvWrap, double s, const Rgb& rgb1, 
     }
     case ColorSpace::Diverging:
         return interpolateDiverging(s, rgb1, rgb2);
+    case ColorSpace::Step: // no interpolation: the second node's color (VTK_CTF_STEP)
+        return rgb2;
     }
     return rgb1;
 }
@@ -437,19 +442,20 @@ void requireRange(const std::string& label, const char* key, const std::vector<Q
 /// Maps x onto [0, 1] by the tuples' own first and last x, as ParaView's vtkNormalize does when a
 /// preset is applied with rescaling (log10 first when the preset says UseLogScale and the range
 /// is positive). One point, or several at a single x, becomes a constant: the first point's
-/// values at 0 and at 1.
-void normalizeX(std::vector<Quad>& quads, bool logScale)
+/// values at 0 and at 1. Returns the span the positions had, in data units.
+TransferFunction::Span normalizeX(std::vector<Quad>& quads, bool logScale)
 {
     double lo = quads.front()[0];
     double hi = quads.back()[0];
+    const TransferFunction::Span span{lo, hi, logScale && lo > 0.0 && lo != hi};
     if (quads.size() == 1 || lo == hi) {
         const Quad first = quads.front();
         quads = {first, first};
         quads[0][0] = 0.0;
         quads[1][0] = 1.0;
-        return;
+        return span;
     }
-    if (logScale && lo > 0.0) {
+    if (span.log) {
         for (Quad& q : quads) {
             q[0] = std::log10(q[0]);
         }
@@ -457,12 +463,12 @@ void normalizeX(std::vector<Quad>& quads, bool logScale)
         hi = quads.back()[0];
     }
     if (lo == 0.0 && hi == 1.0) {
-        return;
+        return span;
     }
-    const double span = hi - lo;
     for (Quad& q : quads) {
-        q[0] = (q[0] - lo) / span;
+        q[0] = (q[0] - lo) / (hi - lo);
     }
+    return span;
 }
 
 ColorSpace parseColorSpace(const json& preset, const std::string& label)
@@ -489,22 +495,129 @@ ColorSpace parseColorSpace(const json& preset, const std::string& label)
     if (lower == "hsv") {
         return ColorSpace::HSV;
     }
-    fail(label, "ColorSpace \"" + oneLine(name) + "\" is not supported (supported: RGB, Lab, CIELAB, Diverging, HSV)");
+    if (lower == "step") {
+        return ColorSpace::Step;
+    }
+    fail(label, "ColorSpace \"" + oneLine(name) + "\" is not supported (supported: RGB, Lab, CIELAB, Diverging, HSV, Step)");
 }
 
-TransferFunction parsePreset(const json& document, const std::string& label, const std::filesystem::path& path)
+/// A preset's Name, or "" when it has none (or not as a string).
+std::string presetName(const json& preset)
 {
-    const json* preset = &document;
-    if (document.is_array()) {
-        if (document.empty()) {
-            fail(label, "the preset list is empty");
+    if (!preset.is_object()) {
+        return {};
+    }
+    const auto it = preset.find("Name");
+    return it != preset.end() && it->is_string() ? it->get<std::string>() : std::string();
+}
+
+/// The names of a preset list for a message: the first few quoted, then how many more.
+std::string listedNames(const json& list)
+{
+    constexpr std::size_t kShown = 6;
+    std::string out;
+    for (std::size_t i = 0; i < list.size() && i < kShown; ++i) {
+        out += (i ? ", \"" : "\"") + printableText(oneLine(presetName(list[i]))) + "\"";
+    }
+    if (list.size() > kShown) {
+        out += ", ... (" + std::to_string(list.size() - kShown) + " more)";
+    }
+    return out;
+}
+
+/// The preset `name` picks from a document: a single preset object, or a list of them
+/// (ParaView's collection format), where several need a name and the first of that Name wins
+/// (vtkSMTransferFunctionPresets::GetFirstPresetWithName).
+const json& selectPreset(const json& document, const std::string& label, std::string_view name)
+{
+    if (!document.is_array()) {
+        if (!document.is_object()) {
+            fail(label, "expected a preset object or a list of presets");
         }
-        preset = &document.front();
+        if (!name.empty() && presetName(document) != name) {
+            fail(label, "holds one preset, \"" + printableText(oneLine(presetName(document))) + "\", not \"" +
+                            printableText(name) + "\"");
+        }
+        return document;
     }
-    if (!preset->is_object()) {
-        fail(label, document.is_array() ? "the first preset is not a JSON object"
-                                        : "expected a preset object or a list of presets");
+    if (document.empty()) {
+        fail(label, "the preset list is empty");
     }
+    if (name.empty()) {
+        if (document.size() > 1) {
+            fail(label, "holds " + std::to_string(document.size()) + " presets, pick one with " + label + ":NAME: " +
+                            listedNames(document));
+        }
+        if (!document.front().is_object()) {
+            fail(label, "the first preset is not a JSON object");
+        }
+        return document.front();
+    }
+    for (const json& preset : document) {
+        if (preset.is_object() && presetName(preset) == name) {
+            return preset;
+        }
+    }
+    fail(label, "no preset named \"" + printableText(name) + "\" among its " + std::to_string(document.size()) +
+                    " presets: " + listedNames(document));
+}
+
+/// IndexedColors: RGB triples in [0, 1].
+std::vector<std::array<double, 3>> readPalette(const json& preset, const std::string& label)
+{
+    const json& value = preset.at("IndexedColors");
+    if (!value.is_array() || value.empty() || value.size() % 3 != 0) {
+        fail(label, "IndexedColors must be a non-empty array of R, G, B triples");
+    }
+    std::vector<std::array<double, 3>> palette(value.size() / 3);
+    for (std::size_t i = 0; i < value.size(); ++i) {
+        const double v = value[i].is_number() ? value[i].get<double>() : -1.0;
+        if (!(v >= 0.0 && v <= 1.0)) {
+            fail(label, "IndexedColors[" + std::to_string(i) + "] is not a number in [0, 1]");
+        }
+        palette[i / 3][i % 3] = v;
+    }
+    return palette;
+}
+
+/// Annotations: [value, text, value, text, ...]; the values (numbers, or text that is one),
+/// each kept where it first appears (a repeated value changes only its text in ParaView).
+std::vector<double> readAnnotations(const json& preset, const std::string& label)
+{
+    const auto it = preset.find("Annotations");
+    if (it == preset.end() || it->is_null()) {
+        return {};
+    }
+    if (!it->is_array() || it->size() % 2 != 0) {
+        fail(label, "Annotations must be an array of value, text pairs");
+    }
+    std::vector<double> values;
+    for (std::size_t i = 0; i < it->size(); i += 2) {
+        const json& entry = (*it)[i];
+        double v = std::numeric_limits<double>::quiet_NaN();
+        if (entry.is_number()) {
+            v = entry.get<double>();
+        } else if (entry.is_string()) {
+            const std::string& text = entry.get_ref<const std::string&>();
+            const auto [end, ec] = std::from_chars(text.data(), text.data() + text.size(), v);
+            if (text.empty() || ec != std::errc() || end != text.data() + text.size()) {
+                v = std::numeric_limits<double>::quiet_NaN();
+            }
+        }
+        if (!std::isfinite(v)) {
+            fail(label, "Annotations[" + std::to_string(i) + "] is not a finite number (the values of a label volume)");
+        }
+        if (std::find(values.begin(), values.end(), v) == values.end()) {
+            values.push_back(v);
+        }
+    }
+    return values;
+}
+
+TransferFunction parsePreset(const json& document, const std::string& label, const std::filesystem::path& path,
+                             std::string_view name)
+{
+    const json* preset = &selectPreset(document, label, name);
 
     TransferFunction tf;
     if (const auto it = preset->find("Name"); it != preset->end() && !it->is_null()) {
@@ -520,19 +633,36 @@ TransferFunction parsePreset(const json& document, const std::string& label, con
     tf.hsvWrap = readFlag(*preset, "HSVWrap", label);
     const bool logScale = readFlag(*preset, "UseLogScale", label);
 
-    if (!preset->contains("RGBPoints")) {
-        fail(label, preset->contains("IndexedColors")
-                        ? "indexed (categorical) presets are not supported, need RGBPoints"
-                        : "RGBPoints is missing");
-    }
-    std::vector<Quad> rgbPoints = readQuads(*preset, "RGBPoints", label);
-    requireRange(label, "RGBPoints", rgbPoints, 1, "red", 0.0, 1.0);
-    requireRange(label, "RGBPoints", rgbPoints, 2, "green", 0.0, 1.0);
-    requireRange(label, "RGBPoints", rgbPoints, 3, "blue", 0.0, 1.0);
-    normalizeX(rgbPoints, logScale);
-    tf.colors.reserve(rgbPoints.size());
-    for (const Quad& q : rgbPoints) {
-        tf.colors.push_back({q[0], q[1], q[2], q[3]});
+    // ParaView looks values up by category whenever a preset has IndexedColors
+    // (InterpretValuesAsCategories), whatever else it holds.
+    if (preset->contains("IndexedColors")) {
+        tf.palette = readPalette(*preset, label);
+        tf.annotations = readAnnotations(*preset, label);
+        tf.source = label;
+        const auto [lo, hi] = std::minmax_element(tf.annotations.begin(), tf.annotations.end());
+        if (tf.annotations.size() >= 2) {
+            tf.colorSpan = TransferFunction::Span{*lo, *hi, false};
+        }
+        // Resolved over the annotations' own span (overRange resolves it again for a render).
+        const TransferFunction resolved =
+            tf.annotations.size() >= 2 ? tf.overRange(*lo, *hi)
+            : tf.annotations.size() == 1 ? tf.overRange(tf.annotations[0] - 0.5, tf.annotations[0] + 0.5)
+                                         : tf.overRange(0.0, 1.0);
+        tf.colors = resolved.colors;
+        tf.colorSpace = ColorSpace::Step;
+    } else {
+        if (!preset->contains("RGBPoints")) {
+            fail(label, "RGBPoints (or IndexedColors) is missing");
+        }
+        std::vector<Quad> rgbPoints = readQuads(*preset, "RGBPoints", label);
+        requireRange(label, "RGBPoints", rgbPoints, 1, "red", 0.0, 1.0);
+        requireRange(label, "RGBPoints", rgbPoints, 2, "green", 0.0, 1.0);
+        requireRange(label, "RGBPoints", rgbPoints, 3, "blue", 0.0, 1.0);
+        tf.colorSpan = normalizeX(rgbPoints, logScale);
+        tf.colors.reserve(rgbPoints.size());
+        for (const Quad& q : rgbPoints) {
+            tf.colors.push_back({q[0], q[1], q[2], q[3]});
+        }
     }
 
     if (const auto it = preset->find("Points"); it != preset->end() && !it->is_null()) {
@@ -543,7 +673,7 @@ TransferFunction parsePreset(const json& document, const std::string& label, con
         // ParaView applies a preset's Points to the opacity function, which it normalizes by
         // the Points' own x range, separately from RGBPoints (vtkSMTransferFunctionProxy::
         // ApplyPreset): both then span the whole data range.
-        normalizeX(points, logScale);
+        tf.opacitySpan = normalizeX(points, logScale);
         tf.opacity.reserve(points.size());
         for (const Quad& q : points) {
             tf.opacity.push_back({q[0], q[1], std::clamp(q[2], 0.00001, 0.99999), q[3]});
@@ -552,6 +682,22 @@ TransferFunction parsePreset(const json& document, const std::string& label, con
         tf.opacity = linearRamp();
     }
     return tf;
+}
+
+/// Normalized position x of a span, in data units (through log10 where the span's positions are).
+double spanValue(const TransferFunction::Span& span, double x)
+{
+    if (span.log) {
+        return std::pow(10.0, std::log10(span.lo) + x * (std::log10(span.hi) - std::log10(span.lo)));
+    }
+    return span.lo + x * (span.hi - span.lo);
+}
+
+/// A data value's normalized position in [lo, hi] (log10 when `log`), clamped to [0, 1].
+double rangePosition(double v, double lo, double hi, bool log)
+{
+    const double x = log ? (std::log10(v) - std::log10(lo)) / (std::log10(hi) - std::log10(lo)) : (v - lo) / (hi - lo);
+    return std::clamp(x, 0.0, 1.0);
 }
 
 } // namespace
@@ -596,49 +742,139 @@ double TransferFunction::alpha(double x) const
     return interpolateOpacity(x, *std::prev(it), *it);
 }
 
+TransferFunction TransferFunction::overRange(double lo, double hi) const
+{
+    if (!indexed()) {
+        return *this;
+    }
+    VX_CHECK(hi > lo);
+    // Labels and their colors; without annotations, the integers of the range from its low end.
+    std::vector<std::pair<double, std::array<double, 3>>> labels;
+    if (annotations.empty()) {
+        constexpr double kMaxLabels = 2048; // at least two entries each in the renderer's 4096-entry table
+        const double first = std::floor(lo), last = std::ceil(hi);
+        if (last - first + 1 > kMaxLabels) {
+            throw InputError((source.empty() ? name : source) + ": preset \"" + name +
+                             "\" is indexed without Annotations, so its colors go to the integers of the value range, and " +
+                             formatNumber(lo) + " .. " + formatNumber(hi) + " holds " + formatNumber(last - first + 1) +
+                             " of them, more than 2048 (add Annotations to the preset, or narrow --tf-range)");
+        }
+        for (double v = first; v <= last; v += 1.0) {
+            labels.push_back({v, palette[std::size_t(v - first) % palette.size()]});
+        }
+    } else {
+        for (std::size_t k = 0; k < annotations.size(); ++k) {
+            labels.push_back({annotations[k], palette[k % palette.size()]});
+        }
+    }
+    std::sort(labels.begin(), labels.end(), [](const auto& a, const auto& b) { return a.first < b.first; });
+    // Nearest-value lookup as Step colors: label k's color reaches up to the midpoint between
+    // it and label k + 1 (a value exactly there takes the lower label); the last one holds on.
+    TransferFunction out = *this;
+    out.colorSpace = ColorSpace::Step;
+    out.colors.clear();
+    for (std::size_t k = 0; k < labels.size(); ++k) {
+        const double edge = k + 1 < labels.size() ? 0.5 * (labels[k].first + labels[k + 1].first) : hi;
+        const double x = (edge - lo) / (hi - lo);
+        const auto& c = labels[k].second;
+        if (x < 0.0 && k + 1 < labels.size()) {
+            continue; // below the range: no value in it reaches this label
+        }
+        out.colors.push_back({std::clamp(x, 0.0, 1.0), c[0], c[1], c[2]});
+        if (x >= 1.0) {
+            break; // this label holds to the top of the range
+        }
+    }
+    return out;
+}
+
+std::optional<std::pair<double, double>> TransferFunction::ownRange() const
+{
+    if (!colorSpan) {
+        return std::nullopt;
+    }
+    double lo = colorSpan->lo, hi = colorSpan->hi;
+    if (opacitySpan) {
+        lo = std::min(lo, opacitySpan->lo);
+        hi = std::max(hi, opacitySpan->hi);
+    }
+    if (!(hi > lo) || !std::isfinite(hi - lo)) {
+        return std::nullopt;
+    }
+    return std::pair{lo, hi};
+}
+
+TransferFunction TransferFunction::onOwnRange() const
+{
+    const std::optional<std::pair<double, double>> range = ownRange();
+    VX_CHECK(range.has_value());
+    const auto [lo, hi] = *range;
+    TransferFunction out = overRange(lo, hi);
+    // Positions stay in log10 where the preset's were and the whole range allows it.
+    const auto place = [&](double x, const Span& span) { return rangePosition(spanValue(span, x), lo, hi, span.log && lo > 0.0); };
+    if (!indexed()) {
+        for (ColorPoint& p : out.colors) {
+            p.x = place(p.x, *colorSpan);
+        }
+    }
+    // Without Points the ramp spans the colors' range.
+    const Span opacityFrom = opacitySpan.value_or(*colorSpan);
+    for (OpacityPoint& p : out.opacity) {
+        p.x = place(p.x, opacityFrom);
+    }
+    return out;
+}
+
 std::vector<std::string> builtinTransferFunctionNames()
 {
     return builtinNames();
 }
 
-TransferFunction loadTransferFunction(std::string_view nameOrPath)
+TransferFunctionSpec splitTransferFunctionSpec(std::string_view text)
 {
-    if (std::optional<TransferFunction> builtin = makeBuiltin(nameOrPath)) {
-        return std::move(*builtin);
+    TransferFunctionSpec spec;
+    if (std::find(builtinNames().begin(), builtinNames().end(), text) != builtinNames().end()) {
+        spec.builtin = std::string(text);
+        return spec;
     }
-    const std::string label(nameOrPath);
+    spec.file = std::string(text);
+    std::error_code ec;
+    if (text.empty() || std::filesystem::exists(std::filesystem::path(spec.file), ec)) {
+        return spec;
+    }
+    // FILE:NAME, at the first ':' whose prefix is a file (a Name may hold ':' itself).
+    for (std::size_t colon = text.find(':'); colon != std::string_view::npos; colon = text.find(':', colon + 1)) {
+        const std::string prefix(text.substr(0, colon));
+        if (!prefix.empty() && std::filesystem::is_regular_file(std::filesystem::path(prefix), ec)) {
+            spec.file = prefix;
+            spec.preset = std::string(text.substr(colon + 1));
+            return spec;
+        }
+    }
+    return spec;
+}
+
+TransferFunction loadTransferFunction(std::string_view text)
+{
+    const TransferFunctionSpec spec = splitTransferFunctionSpec(text);
+    if (!spec.builtin.empty()) {
+        return *makeBuiltin(spec.builtin);
+    }
+    const std::string& label = spec.file;
     if (label.empty()) {
         throw InputError("transfer function name is empty (built-ins: " + joinedBuiltinNames() + ")");
     }
-    const std::filesystem::path path(label);
     std::error_code ec;
-    const std::filesystem::file_status status = std::filesystem::status(path, ec);
-    if (!std::filesystem::exists(status)) {
+    if (!std::filesystem::exists(std::filesystem::path(label), ec)) {
         fail(label, "no such file or built-in transfer function (built-ins: " + joinedBuiltinNames() + ")");
-    }
-    if (!std::filesystem::is_regular_file(status)) {
-        fail(label, "not a regular file");
-    }
-    std::ifstream in(path, std::ios::binary);
-    if (!in) {
-        fail(label, std::string("cannot open: ") + std::strerror(errno));
     }
     // ParaView presets are a few KiB (its whole preset library is under 1 MiB); refuse to
     // read a large file whole because its name was given as a transfer function.
-    constexpr std::uintmax_t kMaxPresetBytes = 16u << 20;
-    const std::uintmax_t size = std::filesystem::file_size(path, ec);
-    if (ec || size > kMaxPresetBytes) {
-        fail(label, ec ? "cannot get its size: " + ec.message() : "larger than 16 MiB, not a transfer function preset");
-    }
-    std::string text(static_cast<std::size_t>(size), '\0');
-    in.read(text.data(), static_cast<std::streamsize>(size));
-    if (in.bad() || in.gcount() != static_cast<std::streamsize>(size)) {
-        fail(label, "read error");
-    }
-    return parseTransferFunction(text, label);
+    const std::string json = storage::posix::readSmallFile(label, 16u << 20, "larger than 16 MiB, not a transfer function preset");
+    return parseTransferFunction(json, label, spec.preset);
 }
 
-TransferFunction parseTransferFunction(std::string_view jsonText, std::string_view label)
+TransferFunction parseTransferFunction(std::string_view jsonText, std::string_view label, std::string_view presetName)
 {
     const std::string name(label);
     json document;
@@ -648,7 +884,9 @@ TransferFunction parseTransferFunction(std::string_view jsonText, std::string_vi
         fail(name, "malformed JSON: " + oneLine(e.what()));
     }
     try {
-        return parsePreset(document, name, std::filesystem::path(name));
+        TransferFunction tf = parsePreset(document, name, std::filesystem::path(name), presetName);
+        tf.source = name;
+        return tf;
     } catch (const json::exception& e) {
         fail(name, "bad preset: " + oneLine(e.what()));
     }

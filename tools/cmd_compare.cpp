@@ -51,7 +51,7 @@ int runCompare(const CompareOptions& o)
     if (!o.diff.empty() && stages::imageFormatFor(o.diff) != stages::ImageFormat::PNG)
         throw InputError("--diff " + o.diff + ": the heat map is a .png");
     const stages::ImageError e = stages::compareImages(a, b);
-    if (!o.diff.empty()) stages::writeImage(o.diff, stages::errorHeatMap(a, b, o.diffMax), {0, 0, 0});
+    if (!o.diff.empty()) stages::writeImage(o.diff, stages::errorHeatMap(a, b, o.diffMax), std::array<float, 3>{0, 0, 0});
 
     static const char* names[4] = {"r", "g", "b", "a"};
     if (o.json) {

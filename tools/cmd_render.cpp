@@ -38,9 +38,18 @@ double median(std::vector<double> v)
 
 /// The frame's figures (stages::statsJson) and what this command rendered.
 nlohmann::json statsJson(const RenderArgs& a, const stages::RenderOptions& o, const stages::RenderStats& s, const std::vector<double>& frameMs,
-                         bool resident)
+                         bool resident, const storage::VolumeInfo& info)
 {
     nlohmann::json j = stages::statsJson(s);
+    // The camera and opacity unit the frame used, as ParaView names them (so that a ParaView
+    // script can set up the same view).
+    const stages::VolumeGeometry geometry = stages::volumeGeometry(info, o);
+    const stages::Camera camera(geometry.bounds(), o.camera);
+    const auto xyz = [](const hd::Vec3d& v) { return nlohmann::json::array({v.x, v.y, v.z}); };
+    j["camera"] = {{"position", xyz(camera.position())},     {"focal_point", xyz(camera.focalPoint())},
+                   {"view_up", xyz(camera.viewUp())},        {"view_angle", camera.viewAngle()},
+                   {"parallel_scale", camera.parallelScale()}, {"parallel", camera.parallel()}};
+    j["opacity_unit"] = o.opacityUnit.value_or(geometry.defaultOpacityUnit());
     j["input"] = a.input;
     j["output"] = a.output;
     j["width"] = a.width;
@@ -91,13 +100,13 @@ int runRender(const RenderArgs& a)
                          (long long)result.stats.nonFiniteVoxels);
         // Both outputs written, then both moved into place: neither appears if either fails.
         pipeline::AtomicFile image(a.output);
-        stages::writeImage(image, result.image, {float(bg[0]), float(bg[1]), float(bg[2])});
+        stages::writeImage(image, result.image, bg);
         std::optional<pipeline::AtomicFile> stats;
         if (a.statsPath == "-") {
-            std::cout << statsJson(a, o, result.stats, frameMs, resident).dump(2) << "\n" << std::flush;
+            std::cout << statsJson(a, o, result.stats, frameMs, resident, prepared.volume->info()).dump(2) << "\n" << std::flush;
         } else if (!a.statsPath.empty()) {
             stats.emplace(a.statsPath);
-            stats->write(statsJson(a, o, result.stats, frameMs, resident).dump(2) + "\n");
+            stats->write(statsJson(a, o, result.stats, frameMs, resident, prepared.volume->info()).dump(2) + "\n");
         }
         pipeline::commitAll({&image, stats ? &*stats : nullptr});
         if (a.verbose) {
@@ -114,7 +123,7 @@ Runner addRender(CLI::App& app)
 {
     auto args = std::make_shared<RenderArgs>();
     CLI::App* cmd = app.add_subcommand("render", "Ray cast a volume into an image (.png or .npy)");
-    cmd->add_option("-o,--output", args->output, "image to write: .png (8-bit over --background) or .npy (float32 HxWx4, premultiplied)")
+    cmd->add_option("-o,--output", args->output, "image to write: .png (8-bit over --background, RGBA with --background none) or .npy (float32 HxWx4, premultiplied)")
         ->required();
     addRenderOptions(cmd, args);
     cmd->add_option("--stats", args->statsPath, "write render statistics as JSON to FILE (-: to stdout)")->type_name("FILE");

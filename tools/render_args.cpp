@@ -10,6 +10,7 @@
 
 #include "pipeline/atomic_file.hpp"
 #include "pipeline/error.hpp"
+#include "stages/camera_file.hpp"
 #include "stages/max_error.hpp"
 #include "stages/transfer_function.hpp"
 #include "storage/brick_store.hpp"
@@ -136,16 +137,59 @@ void addRenderOptions(CLI::App* cmd, const std::shared_ptr<RenderArgs>& args)
         ->type_name("X,Y,Z");
     cmd->add_option("--width", args->width, "image width in pixels")->capture_default_str();
     cmd->add_option("--height", args->height, "image height in pixels")->capture_default_str();
-    cmd->add_option("--azimuth", args->azimuth, "degrees about the view-up, as ParaView's camera")->capture_default_str();
-    cmd->add_option("--elevation", args->elevation, "degrees about the camera's right axis, as ParaView's camera")->capture_default_str();
-    cmd->add_option("--zoom", args->zoom, "zoom factor (> 1 magnifies)")->capture_default_str();
+    cmd->add_option("--azimuth", args->azimuth, "degrees about the view-up through the focal point, as ParaView's camera (turns the camera once it is set up)")
+        ->capture_default_str();
+    cmd->add_option("--elevation", args->elevation, "degrees about the camera's right axis, as ParaView's camera, after --azimuth")
+        ->capture_default_str();
+    cmd->add_option("--roll", args->roll, "degrees about the view direction, as ParaView's camera, after --elevation")->capture_default_str();
+    cmd->add_option("--zoom", args->zoom, "zoom factor (> 1 magnifies: divides the view angle, or the parallel scale with --ortho)")
+        ->capture_default_str();
     cmd->add_option("--dolly", args->dolly, "move the camera toward the focal point (distance / dolly; large values put it inside the volume)")
         ->capture_default_str();
-    cmd->add_flag("--ortho", args->ortho, "parallel projection (parallel scale = bounding-sphere radius)");
-    cmd->add_option("--tf", args->tf, "transfer function: grayscale, viridis, cool-warm, ... or a ParaView preset .json")->capture_default_str();
-    addParsed(cmd, "--tf-range", args->tfRange, parseRange, "LO,HI data values the transfer function spans (default: the data's range)")
-        ->type_name("LO,HI");
-    cmd->add_option("--opacity-unit", args->opacityUnit, "distance over which the TF opacity applies (default: smallest spacing)");
+    cmd->add_flag("--ortho", args->ortho, "parallel projection (parallel scale = bounding-sphere radius, or the --camera file's)");
+    using V = stages::ViewAxis;
+    addChoice(cmd, "--view", args->view,
+              Names<V>{{"+x", V::PlusX}, {"-x", V::MinusX}, {"+y", V::PlusY}, {"-y", V::MinusY}, {"+z", V::PlusZ}, {"-z", V::MinusZ}},
+              "start from ParaView's toolbar view: look along that axis (+x: looking down +x, from the -x side) with "
+              "view-up +z (x, y) or +y (z), fitted to the bounds; default -z with view-up +y");
+    const auto world = [](std::string_view t) { return parseVec3(t, -kMaxCoordinate, kMaxCoordinate); };
+    addParsed(cmd, "--position", args->position, world, "X,Y,Z camera position in world coordinates (ParaView's CameraPosition)")
+        ->type_name("X,Y,Z");
+    addParsed(cmd, "--focal-point", args->focalPoint, world, "X,Y,Z point looked at, world coordinates (ParaView's CameraFocalPoint)")
+        ->type_name("X,Y,Z");
+    addParsed(cmd, "--view-up", args->viewUp, world, "X,Y,Z up direction (ParaView's CameraViewUp; made orthogonal to the view direction)")
+        ->type_name("X,Y,Z");
+    cmd->add_option("--view-angle", args->viewAngle, "vertical view angle in degrees, in (0, 180) (default 30, ParaView's)");
+    cmd->add_option("--camera", args->cameraFile,
+                    "start from a ParaView camera file (.pvcc, as its Save Camera writes): position, focal point, view-up, view "
+                    "angle, parallel scale and projection")
+        ->type_name("FILE");
+    for (const char* name : {"--azimuth", "--elevation", "--roll", "--zoom", "--dolly", "--ortho", "--view", "--position", "--focal-point",
+                             "--view-up", "--view-angle", "--camera"})
+        cmd->get_option(name)->group("Camera options");
+    cmd->footer("Camera, as ParaView's: --camera FILE or --view AXIS sets the starting camera (default: looking down -z, view-up +y, "
+                "fitted to the bounds); --position, --focal-point and --view-up replace those parts of it (as setting ParaView's "
+                "CameraPosition, CameraFocalPoint, CameraViewUp; no refit); then --azimuth, --elevation and --roll turn it, in "
+                "that order, and --dolly and --zoom apply. A position at the focal point or a view-up along the view direction "
+                "is refused.\n");
+    cmd->add_option("--tf", args->tf,
+                    "transfer function: grayscale, viridis, cool-warm, ... or a ParaView preset .json (FILE:NAME picks a preset "
+                    "of a collection by its Name; Step and indexed presets included)")
+        ->capture_default_str();
+    cmd->add_option_function<std::string>(
+           "--tf-range",
+           [args](const std::string& t) {
+               args->tfRangePreset = t == "preset";
+               if (args->tfRangePreset) args->tfRange.reset();
+               else args->tfRange = parseRange(t).value.value();
+           },
+           "LO,HI data values the transfer function spans (default: the data's range); preset: the preset file's own range "
+           "(ParaView's use preset range, for presets in data units such as Hounsfield)")
+        ->check(CLI::Validator([](std::string& t) { return t == "preset" ? std::string() : parseRange(t).error; }, std::string()))
+        ->type_name("LO,HI|preset");
+    cmd->add_option("--opacity-unit", args->opacityUnit,
+                    "distance over which the TF opacity applies, world units (default ParaView's: the bounds' diagonal over the "
+                    "cube root of the number of cells)");
     cmd->add_option("--step", args->step, "sample step in units of the smallest spacing (default 0.5; 0.25 with --shade)");
     std::string modes;
     for (const stages::Technique& t : stages::allTechniques())
@@ -171,9 +215,16 @@ void addRenderOptions(CLI::App* cmd, const std::shared_ptr<RenderArgs>& args)
         ->default_str("auto");
     cmd->add_option("--lod-pixels", args->lodPixels, "auto LOD: the coarsest level whose voxels cover at most this many pixels")
         ->capture_default_str();
-    addParsed(cmd, "--background", args->background, [](std::string_view t) { return parseVec3(t, 0, 1); },
-              "R,G,B in [0,1] under the PNG")
-        ->type_name("R,G,B")
+    addParsed(cmd, "--background", args->background,
+              [](std::string_view t) -> Parsed<std::optional<storage::Vec3d>> {
+                  if (t == "none") return {std::optional<storage::Vec3d>(), {}};
+                  Parsed<storage::Vec3d> rgb = parseVec3(t, 0, 1);
+                  if (!rgb.value) return {std::nullopt, rgb.error + " (or none)"};
+                  return {std::optional<storage::Vec3d>(*rgb.value), {}};
+              },
+              "R,G,B in [0,1] under the PNG; none: an RGBA PNG with the image's transparency (straight alpha, not "
+              "premultiplied, as PNG defines it)")
+        ->type_name("R,G,B|none")
         ->default_str("0,0,0");
     // Past the cores TBB adds no workers to the frame's arena, and a huge limit makes it size
     // its thread tables for that many (2^31 was killed for memory).
@@ -250,11 +301,31 @@ PreparedRender prepareRender(const RenderArgs& a, int rank, const char* command)
     o.camera.height = a.height;
     o.camera.azimuth = a.azimuth;
     o.camera.elevation = a.elevation;
+    o.camera.roll = a.roll;
     o.camera.zoom = a.zoom;
     o.camera.dolly = a.dolly;
-    o.camera.parallel = a.ortho;
+    o.camera.view = a.view;
+    const auto vec = [](const std::optional<storage::Vec3d>& v) -> std::optional<hd::Vec3d> {
+        if (!v) return std::nullopt;
+        return hd::Vec3d{(*v)[0], (*v)[1], (*v)[2]};
+    };
+    o.camera.position = vec(a.position);
+    o.camera.focalPoint = vec(a.focalPoint);
+    o.camera.viewUp = vec(a.viewUp);
+    o.camera.viewAngle = a.viewAngle;
+    if (!a.cameraFile.empty()) o.camera.saved = stages::readCameraFile(a.cameraFile);
+    o.camera.parallel = a.ortho || (o.camera.saved && o.camera.saved->parallel);
     o.transferFunction = stages::loadTransferFunction(a.tf);
     o.tfRange = a.tfRange;
+    if (a.tfRangePreset) {
+        if (!o.transferFunction.ownRange())
+            throw InputError("--tf-range preset: " + a.tf +
+                             (o.transferFunction.source.empty() ? " is a built-in, which has no range of its own"
+                                                                : " has no range of its own (its points sit at one value, or it is "
+                                                                  "indexed without Annotations)"));
+        o.tfRange = o.transferFunction.ownRange();
+        o.transferFunction = o.transferFunction.onOwnRange();
+    }
     if (a.opacityUnit != 0) o.opacityUnit = a.opacityUnit;
     o.step = a.step.value_or(stages::defaultStep(o.technique));
     o.ert = a.ert;
@@ -268,7 +339,8 @@ PreparedRender prepareRender(const RenderArgs& a, int rank, const char* command)
     o.preintegrate = a.preintegrate;
     o.spacing = a.spacing;
     o.origin = a.origin;
-    p.background = a.background;
+    if (a.background) p.background = std::array<float, 3>{float((*a.background)[0]), float((*a.background)[1]), float((*a.background)[2])};
+    else p.background.reset();
     o.partition = a.partition;
     o.assign = a.assign;
     o.batchBytes = std::size_t(a.batchBytes);
@@ -288,7 +360,9 @@ PreparedRender prepareRender(const RenderArgs& a, int rank, const char* command)
     } else {
         p.volume = storage::openVolume(a.input, open);
     }
-    std::vector<pipeline::ReadFile> reads{{storage::splitVolumeSpec(a.input).file, ""}, {a.tf, ""}};
+    std::vector<pipeline::ReadFile> reads{{storage::splitVolumeSpec(a.input).file, ""}};
+    if (const stages::TransferFunctionSpec tf = stages::splitTransferFunctionSpec(a.tf); !tf.file.empty()) reads.push_back({tf.file, ""});
+    if (!a.cameraFile.empty()) reads.push_back({a.cameraFile, ""});
     for (const std::string& f : p.volume->info().files) reads.push_back({f, a.input});
     for (const std::string& f : a.otherInputs) reads.push_back({f, ""});
     pipeline::checkOutputs(reads, a.outputs); // before any work (--max-error below renders)

@@ -30,10 +30,15 @@ struct RenderArgs {
     std::optional<storage::DType> dtype;
     std::optional<storage::Vec3d> spacing, origin;
     int width = 512, height = 512;
-    double azimuth = 0, elevation = 0, zoom = 1, dolly = 1;
+    double azimuth = 0, elevation = 0, roll = 0, zoom = 1, dolly = 1;
     bool ortho = false;
+    std::optional<stages::ViewAxis> view;                   ///< --view +x|-x|...
+    std::optional<storage::Vec3d> position, focalPoint, viewUp; ///< world coordinates
+    std::optional<double> viewAngle;                        ///< --view-angle (degrees)
+    std::string cameraFile;                                 ///< --camera (a ParaView .pvcc)
     std::string tf = "cool-warm";
     std::optional<std::pair<double, double>> tfRange;
+    bool tfRangePreset = false; ///< --tf-range preset: the preset's own range
     double opacityUnit = 0;
     std::optional<double> step; ///< --step (default: the technique's, stages::defaultStep)
     std::string mode = "dvr";
@@ -43,7 +48,7 @@ struct RenderArgs {
     double ert = 0.998;
     bool ertPerRay = false; ///< --ert-scope ray
     int brick = 64;
-    storage::Vec3d background{0, 0, 0};
+    std::optional<storage::Vec3d> background = storage::Vec3d{0, 0, 0}; ///< nullopt: --background none
     int threads = 0; ///< 0: all cores
     std::size_t slots = 0; ///< 0: the renderer's default
     std::string statsPath;
@@ -99,7 +104,7 @@ struct PreparedRender {
     std::unique_ptr<storage::OpenedStore> store;
     std::unique_ptr<storage::VolumeSource> volume;
     stages::RenderOptions options;
-    std::array<double, 3> background{0, 0, 0};
+    stages::Background background = std::array<float, 3>{0, 0, 0};
     bool resident = false; ///< the volume is held in memory as assembled bricks
 };
 

@@ -1,7 +1,7 @@
 # Sourced by tools/demo and tools/test: installs what a fresh Debian 12 machine lacks and
 # configures + builds the release preset. Idempotent: a second run installs and rebuilds nothing.
 VX_PACKAGES=(cmake ninja-build g++ pkg-config libtbb-dev libhdf5-dev hdf5-tools libzstd-dev zlib1g-dev
-  doctest-dev libcli11-dev nlohmann-json3-dev libpng-dev libopenmpi-dev openmpi-bin
+  doctest-dev libcli11-dev nlohmann-json3-dev libpng-dev libexpat1-dev libopenmpi-dev openmpi-bin
   python3-numpy python3-h5py python3-zstandard python3-matplotlib
   clang-14 libclang-rt-14-dev) # clang: the libFuzzer targets (tools/fuzz, the fuzz preset)
 

@@ -162,7 +162,8 @@ class Render(unittest.TestCase):
                         "Points": [0, 0, 0.5, 0, 1, 0.2, 0.5, 0]}], f)
         px = center(const, "--tf", preset, "--tf-range", "0,1")[size // 2, size // 2]
         np.testing.assert_allclose(unpremultiplied(px), [v, 0, 1 - v], atol=4e-3)
-        self.assertAlmostEqual(px[3], 1 - (1 - 0.2 * v) ** (n - 1), delta=2e-3)
+        unit = np.sqrt(3 * (n - 1) ** 2) / (n - 1)  # ParaView's default: the diagonal over the cube root of the cells
+        self.assertAlmostEqual(px[3], 1 - (1 - 0.2 * v) ** ((n - 1) / unit), delta=2e-3)
 
         # A built-in over --tf-range: v sits at 3/4 of [0.2, 0.8] (matplotlib's viridis samples,
         # which the built-in interpolates in RGB).
@@ -204,7 +205,7 @@ class Render(unittest.TestCase):
                            (["--slots", "4294967295"], "--slots: Value 4294967295 not in range 1 to 1024"),
                            (["--partition", "spiral"], "--partition: spiral not in {round-robin,tiles}"),
                            (["--mpi-timeout", "-1"], "--mpi-timeout: Value -1 not in range 0 to 86400"),
-                           (["--background", "2,0,0"], "--background: '2,0,0': each value must lie in [0, 1]")):
+                           (["--background", "2,0,0"], "--background: '2,0,0': each value must lie in [0, 1] (or none)")):
             p = run("render", "in.h5:/v", "-o", path("never.png"), *args, check=False)
             self.assertEqual(p.returncode, 2, args)
             self.assertEqual(p.stderr, f"voxstream render: error: {says} (see voxstream render --help)\n")

@@ -102,3 +102,21 @@ TEST_CASE("rays per voxel column follow the image's pixels per voxel")
     CHECK(total[1] > 10 * total[0]);
     CHECK(total[1] < 16 * total[0]);
 }
+
+TEST_CASE("the default opacity unit is ParaView's: the diagonal over the cube root of the cells")
+{
+    //! Hand-computed for the CT head's grid, and the values pvpython 5.11 gave its volume
+    //! representation's ScalarOpacityUnitDistance on these grids (vtkSMBoundsDomain,
+    //! approximate_cell_length). A single voxel has no diagonal (ParaView: 0): the spacing.
+    const auto unit = [](storage::Index3 dims, storage::Vec3d spacing) {
+        return stages::VolumeGeometry{dims, spacing, {3, -2, 7}}.defaultOpacityUnit();
+    };
+    const double ct = std::sqrt(2 * std::pow(255 * 0.957, 2) + std::pow(107 * 1.5, 2)) / std::cbrt(255.0 * 255.0 * 107.0);
+    CHECK(unit({256, 256, 108}, {0.957, 0.957, 1.5}) == doctest::Approx(ct).epsilon(1e-14));
+    CHECK(unit({256, 256, 108}, {0.957, 0.957, 1.5}) == doctest::Approx(1.993712230440332).epsilon(1e-14));
+    CHECK(unit({40, 30, 20}, {0.957, 0.957, 1.5}) == doctest::Approx(1.9620353990727553).epsilon(1e-14));
+    CHECK(unit({10, 50, 3}, {2, 0.5, 1}) == doctest::Approx(3.1769444217482965).epsilon(1e-14));
+    CHECK(unit({20, 30, 1}, {1, 1, 1}) == doctest::Approx(4.2289741862892285).epsilon(1e-14));
+    CHECK(unit({20, 1, 1}, {1, 2, 3}) == doctest::Approx(7.1203673589019925).epsilon(1e-14));
+    CHECK(unit({1, 1, 1}, {0.5, 2, 3}) == 0.5);
+}

@@ -150,7 +150,7 @@ TEST_CASE("NPY images round-trip exactly")
     const fs::path dir = scratch("npy_round_trip");
     const ImageRGBA image = testImage(5, 3);
     const std::string path = (dir / "frame.npy").string();
-    writeImage(path, image, {1.0f, 1.0f, 1.0f});
+    writeImage(path, image, std::array<float, 3>{1.0f, 1.0f, 1.0f});
 
     const ImageRGBA back = readNpyImage(path);
     CHECK(back.width == 5);
@@ -182,7 +182,7 @@ TEST_CASE("NPY files interoperate with NumPy")
         ImageRGBA image(5, 3);
         image.rgba[4 * (1 * 5 + 2) + 3] = 0.375f; // pixel x = 2, y = 1, alpha
         const std::string path = (dir / "ours.npy").string();
-        writeImage(path, image, {0.0f, 0.0f, 0.0f});
+        writeImage(path, image, std::array<float, 3>{0.0f, 0.0f, 0.0f});
         const std::string command = "/usr/bin/python3 -c \"import numpy; a = numpy.load('" + path +
                                     "'); assert a.shape == (3, 5, 4), a.shape; assert a.dtype == numpy.float32; "
                                     "assert a[1, 2, 3] == 0.375; assert a.sum() == 0.375\"";
@@ -290,6 +290,36 @@ TEST_CASE("PNG images composite over the background")
     CHECK(pixel(1, 1) == std::array<int, 3>{255, 0, 255});   // 0.999 * 255 = 254.7 -> 255
 }
 
+//! Without a background (--background none) the PNG is 8-bit RGBA with straight alpha, as PNG
+//! defines it: color = premultiplied color / alpha, alpha as is, both rounded and clamped.
+TEST_CASE("PNG images without a background keep their transparency as straight RGBA")
+{
+    const fs::path dir = scratch("png_rgba");
+    ImageRGBA image(2, 2);
+    const float values[4][4] = {{0.0f, 0.0f, 0.0f, 0.0f},     // transparent
+                                {0.25f, 0.0f, 0.5f, 0.5f},    // half covered: straight (0.5, 0, 1)
+                                {0.1f, 0.05f, 0.0f, 0.2f},    // straight (0.5, 0.25, 0)
+                                {0.3f, 0.31f, -1.0f, 0.3f}};  // rounding past alpha: clamped
+    std::memcpy(image.rgba.data(), values, sizeof values);
+    const std::string path = (dir / "frame.png").string();
+    writeImage(path, image, std::nullopt);
+
+    png_image png;
+    std::memset(&png, 0, sizeof png);
+    png.version = PNG_IMAGE_VERSION;
+    REQUIRE(png_image_begin_read_from_file(&png, path.c_str()) != 0);
+    CHECK((png.format & PNG_FORMAT_FLAG_ALPHA) != 0);
+    CHECK((png.format & PNG_FORMAT_FLAG_COLOR) != 0);
+    png.format = PNG_FORMAT_RGBA;
+    std::vector<png_byte> pixels(PNG_IMAGE_SIZE(png));
+    REQUIRE(png_image_finish_read(&png, nullptr, pixels.data(), 0, nullptr) != 0);
+    const auto pixel = [&](int i) { return std::array<int, 4>{pixels[4 * i], pixels[4 * i + 1], pixels[4 * i + 2], pixels[4 * i + 3]}; };
+    CHECK(pixel(0) == std::array<int, 4>{0, 0, 0, 0});
+    CHECK(pixel(1) == std::array<int, 4>{128, 0, 255, 128});  // 127.5 rounds up
+    CHECK(pixel(2) == std::array<int, 4>{128, 64, 0, 51});    // 0.25 * 255 = 63.75, 0.2 * 255 = 51
+    CHECK(pixel(3) == std::array<int, 4>{255, 255, 0, 77});   // 1.033 clamps; 76.5 rounds up
+}
+
 //! A wrong output folder is the user's mistake, reported with the path, and creates nothing.
 TEST_CASE("Writing into a missing folder is an InputError and leaves no file")
 {
@@ -297,7 +327,7 @@ TEST_CASE("Writing into a missing folder is an InputError and leaves no file")
     const ImageRGBA image = testImage(2, 2);
     for (const char* name : {"frame.npy", "frame.png"}) {
         const fs::path path = dir / "not_there" / name;
-        CHECK_THROWS_WITH_AS(writeImage(path.string(), image, {0, 0, 0}), doctest::Contains(path.string().c_str()),
+        CHECK_THROWS_WITH_AS(writeImage(path.string(), image, std::array<float, 3>{0, 0, 0}), doctest::Contains(path.string().c_str()),
                              vx::InputError);
         CHECK(!fs::exists(path));
     }
@@ -305,7 +335,7 @@ TEST_CASE("Writing into a missing folder is an InputError and leaves no file")
 
     // A file where the folder should be.
     writeBytes(dir / "plain_file", "x");
-    CHECK_THROWS_AS(writeImage((dir / "plain_file" / "frame.npy").string(), image, {0, 0, 0}), vx::InputError);
+    CHECK_THROWS_AS(writeImage((dir / "plain_file" / "frame.npy").string(), image, std::array<float, 3>{0, 0, 0}), vx::InputError);
     CHECK(countEntries(dir) == 1);
 }
 
@@ -319,7 +349,7 @@ TEST_CASE("A failed write leaves no temporary file behind")
     SUBCASE("the target is a folder, so the final rename fails")
     {
         fs::create_directory(dir / "frame.npy");
-        CHECK_THROWS_AS(writeImage((dir / "frame.npy").string(), image, {0, 0, 0}), vx::InputError);
+        CHECK_THROWS_AS(writeImage((dir / "frame.npy").string(), image, std::array<float, 3>{0, 0, 0}), vx::InputError);
         CHECK(fs::is_directory(dir / "frame.npy"));
         CHECK(countEntries(dir) == 1);
     }
@@ -339,12 +369,12 @@ TEST_CASE("A failed write leaves no temporary file behind")
         bool npyThrew = false;
         bool pngThrew = false;
         try {
-            writeImage((dir / "frame.npy").string(), image, {0, 0, 0});
+            writeImage((dir / "frame.npy").string(), image, std::array<float, 3>{0, 0, 0});
         } catch (const vx::Error&) {
             npyThrew = true;
         }
         try {
-            writeImage((dir / "frame.png").string(), noiseImage(256, 256), {0, 0, 0});
+            writeImage((dir / "frame.png").string(), noiseImage(256, 256), std::array<float, 3>{0, 0, 0});
         } catch (const vx::Error&) {
             pngThrew = true;
         }

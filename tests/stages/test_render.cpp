@@ -203,6 +203,7 @@ TEST_CASE("early termination does not make the image depend on timing")
     o.camera.zoom = 12;
     o.brickSize = 8;
     o.transferFunction = constantTf(0.9, 0.6, 0.3, 0.8); // a ray terminates in the first brick
+    o.opacityUnit = 1.0; // (0.8 per voxel)
     pipeline::LocalTransport t;
     const auto render = [&](int threads, std::size_t slots) {
         CAPTURE(threads);

@@ -137,6 +137,7 @@ TEST_CASE("coarse steps miss a narrow opacity spike, --preintegrate keeps the er
     o.camera.width = o.camera.height = 32;
     o.transferFunction = spikeTf(0.8, 0.01);
     o.tfRange = std::make_pair(0.0, 1.0);
+    o.opacityUnit = 1.0; // the spike's opacity per voxel crossed
     o.ert = 1.0;
     stages::RenderOptions ro = o;
     ro.step = 0.125; // the reference at 1/64 voxel resolves the spike
@@ -377,13 +378,14 @@ TEST_CASE("NaN and +-Inf voxels are transparent and counted once")
 TEST_CASE("a constant volume composites to the homogeneous-medium value")
 {
     //! The value range of a constant volume is widened to value +- 0.5, so the TF is read at
-    //! its middle; along z every ray crosses the whole depth.
+    //! its middle; along z every ray crosses the whole depth, 16 voxels, in units of the
+    //! default opacity unit (ParaView's: the diagonal 16 sqrt(3) over the cube root of 16^3 cells).
     const auto volume = test::MemoryVolume::constant({17, 17, 17}, 3.25f);
     stages::RenderOptions o = voxelAlignedOrtho(17);
     o.ert = 1.0;
     o.transferFunction = test::grayRamp();
     const double a = 0.5; // the gray ramp's opacity at the middle
-    const double expected = 1.0 - std::pow(1.0 - a, 16.0);
+    const double expected = 1.0 - std::pow(1.0 - a, 16.0 / std::sqrt(3.0));
     for (int brick : {4, 64}) {
         for (bool pre : {false, true}) {
             CAPTURE(brick);
@@ -442,6 +444,7 @@ TEST_CASE("extreme aspect: 4096 x 4 x 4")
     for (double azimuth : {0.0, 90.0}) {
         CAPTURE(azimuth);
         stages::RenderOptions o;
+        o.opacityUnit = 1.0; // a voxel: opaque enough side-on to see the error
         o.ert = 1.0;
         o.camera.azimuth = azimuth;
         if (azimuth == 0) { // side-on, parallel, 4 voxels per pixel: one row of pixels on the bar's axis
@@ -625,6 +628,7 @@ TEST_CASE("--ert-scope ray: rays stop on the opacity of the bricks in front too"
     o.camera.width = o.camera.height = 40;
     o.camera.parallel = true;
     o.transferFunction = test::constantTf(1.0, 0.5, 0.25, 0.05); // 0.9 after about 45 voxels
+    o.opacityUnit = 1.0; // (per voxel)
     o.tfRange = std::make_pair(0.0, 2.0);
     o.brickSize = 8;
     // One thread: bricks in visibility order, each mostly finished before the next (the most carry).

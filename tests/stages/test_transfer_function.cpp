@@ -58,6 +58,17 @@ TransferFunction opacityOnly(std::vector<OpacityPoint> points)
     return tf;
 }
 
+/// The InputError message of parsing preset text (empty when it loads).
+std::string loadErrorOfText(const std::string& text)
+{
+    try {
+        vx::stages::parseTransferFunction(text, "text.json");
+    } catch (const vx::InputError& e) {
+        return e.what();
+    }
+    return {};
+}
+
 /// The InputError message of loading `file`; fails the test if nothing or another type is thrown.
 std::string loadError(const std::string& file)
 {
@@ -227,10 +238,11 @@ TEST_CASE("Color interpolation matches vtkColorTransferFunction in every color s
     }
 }
 
-//! A ParaView export (a list of presets) uses the first one and normalizes its x range to [0, 1].
-TEST_CASE("A list-form ParaView preset loads its first entry, normalized")
+//! A ParaView export (a list of presets) gives the preset FILE:NAME names, its x range
+//! normalized to [0, 1]; a list of several without a name is refused, listing the names.
+TEST_CASE("A preset of a list is picked by name, normalized")
 {
-    const TransferFunction tf = loadTransferFunction(preset("list.json"));
+    const TransferFunction tf = loadTransferFunction(preset("list.json") + ":Blue White Red");
     CHECK(tf.name == "Blue White Red");
     CHECK(tf.colorSpace == ColorSpace::Lab);
     REQUIRE(tf.colors.size() == 3);
@@ -294,13 +306,16 @@ TEST_CASE("Invalid presets are rejected with a one-line InputError naming the fi
         {"out_of_range.json", "green of point 1"},
         {"unsorted.json", "not sorted"},
         {"bad_midpoint.json", "midpoint of point 0"},
-        {"step_colorspace.json", "ColorSpace \"Step\" is not supported"},
-        {"indexed.json", "indexed"},
+        {"list.json", "holds 2 presets, pick one with " VX_TEST_SOURCE_DIR "/stages/presets/list.json:NAME: \"Blue White Red\", "
+                      "\"Second preset, not used\""},
+        {"list.json:Blue", "no preset named \"Blue\" among its 2 presets: \"Blue White Red\""},
+        {"constant.json:Other", "holds one preset, \"\", not \"Other\""},
     };
     for (const Case& c : cases) {
         CAPTURE(c.file);
         const std::string message = loadError(preset(c.file));
-        CHECK(message.find(preset(c.file) + ": ") == 0);
+        const std::string name(c.file);
+        CHECK(message.find(preset(name.substr(0, name.find(".json") + 5).c_str()) + ": ") == 0);
         CHECK(message.find(c.problem) != std::string::npos);
         CHECK(message.find('\n') == std::string::npos);
     }
@@ -317,4 +332,99 @@ TEST_CASE("An unknown name is an InputError listing the built-ins")
 
     const std::string folder = loadError(VX_TEST_SOURCE_DIR "/stages/presets");
     CHECK(folder.find("not a regular file") != std::string::npos);
+}
+
+//! Many presets without a name: the first six names and how many more, on one line.
+TEST_CASE("A long preset list without a name lists a few names and a count")
+{
+    std::string text = "[";
+    for (int i = 0; i < 10; ++i) text += std::string(i ? "," : "") + "{\"Name\": \"p" + std::to_string(i) + "\", \"RGBPoints\": [0, 0, 0, 0]}";
+    text += "]";
+    std::string message;
+    try {
+        vx::stages::parseTransferFunction(text, "many.json");
+    } catch (const vx::InputError& e) {
+        message = e.what();
+    }
+    CHECK(message == "many.json: holds 10 presets, pick one with many.json:NAME: \"p0\", \"p1\", \"p2\", \"p3\", \"p4\", \"p5\", ... (4 more)");
+    // The first preset of a repeated name wins, as ParaView's GetFirstPresetWithName.
+    const std::string twice = R"([{"Name": "a", "RGBPoints": [0, 1, 0, 0]}, {"Name": "a", "RGBPoints": [0, 0, 1, 0]}])";
+    checkColor(vx::stages::parseTransferFunction(twice, "twice.json", "a").color(0.5), {1, 0, 0}, 0);
+}
+
+//! ColorSpace Step: each point's color holds from just past the point before it up to and
+//! including the point (vtkColorTransferFunction's VTK_CTF_STEP), no interpolation.
+TEST_CASE("Step presets are piecewise constant as VTK_CTF_STEP")
+{
+    const TransferFunction tf = loadTransferFunction(preset("step_colorspace.json"));
+    CHECK(tf.colorSpace == ColorSpace::Step);
+    checkColor(tf.color(0.0), {0, 0, 0}, 0);
+    checkColor(tf.color(1e-9), {1, 1, 1}, 0);
+    checkColor(tf.color(0.5), {1, 1, 1}, 0);
+    const TransferFunction three = vx::stages::parseTransferFunction(
+        R"({"ColorSpace": "Step", "RGBPoints": [0, 1, 0, 0,  0.5, 0, 1, 0,  1, 0, 0, 1]})", "three.json");
+    checkColor(three.color(0.25), {0, 1, 0}, 0);
+    checkColor(three.color(0.5), {0, 1, 0}, 0);
+    checkColor(three.color(0.5000001), {0, 0, 1}, 0);
+    checkColor(three.color(2.0), {0, 0, 1}, 0);
+}
+
+//! Indexed presets color data values: each annotated value its palette color (k % palette
+//! size), a value between annotations the nearest one's (the midpoint goes to the lower);
+//! without annotations the integers of the range from its low end are the labels.
+TEST_CASE("Indexed presets look up the nearest annotated value")
+{
+    const TransferFunction kaams = loadTransferFunction(preset("indexed.json"));
+    CHECK(kaams.indexed());
+    REQUIRE(kaams.annotations == std::vector<double>{0, 1});
+    const TransferFunction tf = vx::stages::parseTransferFunction(
+        R"({"Name": "labels", "IndexedColors": [1, 0, 0,  0, 1, 0], "Annotations": [5, "c", 0, "a", "1", "b", 5, "again"]})", "labels.json");
+    REQUIRE(tf.annotations == std::vector<double>{5, 0, 1});
+    const TransferFunction over = tf.overRange(0.0, 10.0);
+    const auto at = [&](double v) { return over.color(v / 10.0); };
+    checkColor(at(5), {1, 0, 0}, 0);   // annotation 0: palette 0
+    checkColor(at(0), {0, 1, 0}, 0);   // annotation 1: palette 1
+    checkColor(at(0.5), {0, 1, 0}, 0); // the midpoint: the lower label
+    checkColor(at(0.51), {1, 0, 0}, 0); // annotation 2 wraps to palette 0
+    checkColor(at(2.9), {1, 0, 0}, 0);
+    checkColor(at(3.1), {1, 0, 0}, 0);
+    checkColor(at(10), {1, 0, 0}, 0);
+    CHECK(*tf.ownRange() == std::pair<double, double>{0, 5});
+
+    const TransferFunction bare = vx::stages::parseTransferFunction(
+        R"({"Name": "bare", "IndexedColors": [1, 0, 0,  0, 1, 0,  0, 0, 1]})", "bare.json");
+    CHECK(!bare.ownRange());
+    const TransferFunction ints = bare.overRange(-1.0, 3.0);
+    checkColor(ints.color(0.0), {1, 0, 0}, 0);            // -1: palette 0
+    checkColor(ints.color((1.4 + 1) / 4), {0, 0, 1}, 0);  // nearest 1: palette 2
+    checkColor(ints.color(1.0), {0, 1, 0}, 0);            // 3: palette (3 + 1) % 3
+    std::string message;
+    try {
+        bare.overRange(0.0, 5000.0);
+    } catch (const vx::InputError& e) {
+        message = e.what();
+    }
+    CHECK(message.find("bare.json: preset \"bare\" is indexed without Annotations") == 0);
+    CHECK(message.find("more than 2048") != std::string::npos);
+    const std::string badValue = loadErrorOfText(R"({"IndexedColors": [1, 0, 0], "Annotations": ["x", "y"]})");
+    CHECK(badValue.find("Annotations[0] is not a finite number") != std::string::npos);
+}
+
+//! --tf-range preset: the preset's own range in data units, RGBPoints and Points together,
+//! each at its own positions within it (ParaView applying a preset without rescaling).
+TEST_CASE("A preset's own range keeps its points where the file put them")
+{
+    const TransferFunction hu = vx::stages::parseTransferFunction(
+        R"({"Name": "ct", "RGBPoints": [-1000, 0, 0, 0,  3000, 1, 1, 1], "Points": [-500, 0, 0.5, 0,  1000, 1, 0.5, 0]})", "ct.json");
+    REQUIRE(hu.ownRange());
+    CHECK(*hu.ownRange() == std::pair<double, double>{-1000, 3000});
+    const TransferFunction own = hu.onOwnRange();
+    const auto x = [](double v) { return (v + 1000) / 4000; };
+    CHECK(own.alpha(x(-600)) == 0.0);
+    CHECK(own.alpha(x(250)) == doctest::Approx(0.5));
+    CHECK(own.alpha(x(2000)) == 1.0);
+    checkColor(own.color(x(1000)), {0.5, 0.5, 0.5}, 1e-12);
+    // Built-ins and single points have no range of their own.
+    CHECK(!loadTransferFunction("viridis").ownRange());
+    CHECK(!vx::stages::parseTransferFunction(R"({"RGBPoints": [5, 0.1, 0.2, 0.3]})", "one.json").ownRange());
 }
