@@ -77,7 +77,10 @@ Camera::Camera(const Bounds& b, const CameraOptions& o) : m_width(o.width), m_he
         Vec3d direction{0, 0, -1};
         axisView(o.view.value_or(ViewAxis::MinusZ), direction, up);
         focal = (b.lo + b.hi) * 0.5;
-        position = focal - direction * (radius / std::sin(radians(angle) * 0.5));
+        // ParaView's reset fits at its own 30 degrees whatever CameraViewAngle was (it restores
+        // the angle); a view angle given narrows or widens the fitted camera, as setting
+        // CameraViewAngle after the reset does.
+        position = focal - direction * (radius / std::sin(radians(30.0) * 0.5));
     }
     // 2. What the command line replaces.
     if (o.position) position = *o.position;
@@ -122,8 +125,9 @@ Camera::Camera(const Bounds& b, const CameraOptions& o) : m_width(o.width), m_he
     m_position = m_focal + offset * (1.0 / o.dolly);
     m_right = hd::normalize(hd::cross(m_forward, up));
     m_up = hd::cross(m_right, m_forward);
-    m_viewAngle = angle / o.zoom;
-    m_parallelScale = parallelScale / o.zoom;
+    // vtkCamera::Zoom divides the one that the projection uses.
+    m_viewAngle = m_parallel ? angle : angle / o.zoom;
+    m_parallelScale = m_parallel ? parallelScale / o.zoom : parallelScale;
     if (!(m_parallelScale > 0) || !std::isfinite(m_parallelScale) || !finite(m_position))
         throw InputError("the camera is out of range (bounds or distances past the double range)");
     m_pixel = m_parallel ? 2.0 * m_parallelScale / double(m_height) : 2.0 * std::tan(0.5 * radians(m_viewAngle)) / double(m_height);

@@ -5,8 +5,10 @@
 /// A camera is set up, then turned, in this order:
 ///  1. the starting camera: a saved camera (--camera), or a reset one: looking along a toolbar
 ///     direction (--view; default -z with view-up +y) at the center of the bounds, at the
-///     distance where the bounding sphere fits (radius / sin(view angle / 2)), with the parallel
-///     scale at the bounding-sphere radius, as vtkRenderer::ResetCamera;
+///     distance where the bounding sphere fits (radius / sin(15 degrees): ParaView resets at its
+///     30-degree view angle, whatever the view angle given), with the parallel scale at the
+///     bounding-sphere radius, as vtkRenderer::ResetCamera; a view angle given then replaces
+///     30 degrees without moving the camera (as setting ParaView's CameraViewAngle);
 ///  2. --position, --focal-point and --view-up replace that part of it, as setting ParaView's
 ///     CameraPosition, CameraFocalPoint and CameraViewUp does (no reset afterwards);
 ///  3. azimuth rotates the position about the view-up through the focal point (vtkCamera::Azimuth),
@@ -73,7 +75,8 @@ public:
     int width() const noexcept { return m_width; }
     int height() const noexcept { return m_height; }
     bool parallel() const noexcept { return m_parallel; }
-    /// The vertical view angle in degrees and the parallel scale, after zoom.
+    /// The vertical view angle in degrees and the parallel scale, after zoom (which divides the
+    /// one the projection uses, as vtkCamera::Zoom).
     double viewAngle() const noexcept { return m_viewAngle; }
     double parallelScale() const noexcept { return m_parallelScale; }
     /// Size of one pixel: at unit distance (perspective) or in world units (parallel).

@@ -159,7 +159,8 @@ void addRenderOptions(CLI::App* cmd, const std::shared_ptr<RenderArgs>& args)
         ->type_name("X,Y,Z");
     addParsed(cmd, "--view-up", args->viewUp, world, "X,Y,Z up direction (ParaView's CameraViewUp; made orthogonal to the view direction)")
         ->type_name("X,Y,Z");
-    cmd->add_option("--view-angle", args->viewAngle, "vertical view angle in degrees, in (0, 180) (default 30, ParaView's)");
+    cmd->add_option("--view-angle", args->viewAngle, "vertical view angle in degrees, in (0, 180) (default 30, ParaView's; the --camera file's with --camera); "
+                    "the camera is fitted to the bounds at 30 degrees, as ParaView's reset, and not moved for it");
     cmd->add_option("--camera", args->cameraFile,
                     "start from a ParaView camera file (.pvcc, as its Save Camera writes): position, focal point, view-up, view "
                     "angle, parallel scale and projection")

@@ -206,6 +206,21 @@ TEST_CASE("--view looks along an axis with ParaView's view-up, fitted to the bou
     checkVec(stages::Camera(kWavelet, o).position(), {-34.264282146824215, 5.0, 2.5}, 1e-14);
 }
 
+TEST_CASE("a view angle given narrows the fitted camera without moving it, as ParaView's reset")
+{
+    //! ParaView's ResetCamera fits at 30 degrees and restores that angle; CameraViewAngle set
+    //! afterwards changes the angle only: the distance stays radius / sin(15 deg).
+    const double d = 0.5 * std::sqrt(400.0 + 100.0 + 25.0) / std::sin(15.0 * M_PI / 180.0);
+    stages::CameraOptions o;
+    o.height = 64;
+    o.view = stages::ViewAxis::MinusY;
+    o.viewAngle = 20;
+    const stages::Camera c(kWavelet, o);
+    checkVec(c.position(), hd::Vec3d{10, 5, 2.5} + hd::Vec3d{0, d, 0});
+    CHECK(c.viewAngle() == 20);
+    CHECK(c.pixelSize() == doctest::Approx(2 * std::tan(10.0 * M_PI / 180.0) / 64));
+}
+
 TEST_CASE("position, focal point and view-up replace the reset camera's, and turns follow in order")
 {
     //! Hand-derived: from +x looking at the origin with view-up +z the right axis is +y;
@@ -260,7 +275,7 @@ TEST_CASE("a full camera sequence matches pvpython's vtkCamera")
     checkVec(c.focalPoint(), {10, 5, 2.5});
     checkVec(c.viewUp(), {-0.1571270469048178, 0.6805765725003138, 0.715630225811275}, 1e-12);
     CHECK(c.viewAngle() == doctest::Approx(15.0));
-    CHECK(c.parallelScale() == doctest::Approx(0.5 * 0.5 * std::sqrt(525.0))); // the reset radius, zoomed 2x
+    CHECK(c.parallelScale() == doctest::Approx(0.5 * std::sqrt(525.0))); // the reset radius: zoom divides the view angle
 }
 
 TEST_CASE("a saved camera starts the view; options replace its parts")
