@@ -14,3 +14,4 @@ vx_add_cli_test(cli_compare test_compare.py "cli" 120)
 vx_add_cli_test(cli_accuracy test_accuracy_cli.py "cli" 300)
 # ParaView 5.11 beside voxstream (pvpython): skipped, saying why, where it is not installed.
 vx_add_cli_test(cli_paraview test_paraview.py "cli;paraview" 900)
+vx_add_cli_test(cli_conventions test_conventions.py "cli" 300)
