@@ -49,8 +49,8 @@ Camera::Camera(const Bounds& b, const CameraOptions& o) : m_width(o.width), m_he
 {
     if (o.width < 1 || o.height < 1) throw InputError("image size must be at least 1x1");
     if (!(o.zoom > 0) || !std::isfinite(o.zoom)) throw InputError("--zoom must be a positive number");
-    if (!std::isfinite(o.azimuth) || !std::isfinite(o.elevation) || !std::isfinite(o.roll))
-        throw InputError("camera angles must be finite");
+    for (const auto& [degrees, name] : {std::pair{o.azimuth, "--azimuth"}, {o.elevation, "--elevation"}, {o.roll, "--roll"}})
+        if (!std::isfinite(degrees)) throw InputError(std::string(name) + " must be a finite number of degrees");
     if (!(o.dolly > 0) || !std::isfinite(o.dolly)) throw InputError("--dolly must be a positive number");
     if (o.saved && o.view) throw InputError("--camera and --view exclude each other (each sets the starting camera)");
     const double angle = o.viewAngle.value_or(o.saved ? o.saved->viewAngle : 30.0);

@@ -543,18 +543,22 @@ const json& selectPreset(const json& document, const std::string& label, std::st
     if (document.empty()) {
         fail(label, "the preset list is empty");
     }
+    // (A list with anything but presets in it is not a collection ParaView wrote: refused
+    // whole, so that names listed and names picked mean the same list.)
+    for (std::size_t i = 0; i < document.size(); ++i) {
+        if (!document[i].is_object()) {
+            fail(label, "item " + std::to_string(i) + " of the preset list is not a JSON object (a preset)");
+        }
+    }
     if (name.empty()) {
         if (document.size() > 1) {
             fail(label, "holds " + std::to_string(document.size()) + " presets, pick one with " + label + ":NAME: " +
                             listedNames(document));
         }
-        if (!document.front().is_object()) {
-            fail(label, "the first preset is not a JSON object");
-        }
         return document.front();
     }
     for (const json& preset : document) {
-        if (preset.is_object() && presetName(preset) == name) {
+        if (presetName(preset) == name) {
             return preset;
         }
     }

@@ -347,6 +347,14 @@ TEST_CASE("A long preset list without a name lists a few names and a count")
         message = e.what();
     }
     CHECK(message == "many.json: holds 10 presets, pick one with many.json:NAME: \"p0\", \"p1\", \"p2\", \"p3\", \"p4\", \"p5\", ... (4 more)");
+    // Anything but presets in the list: refused whole, named by its place.
+    message.clear();
+    try {
+        vx::stages::parseTransferFunction(R"([{"Name": "a", "RGBPoints": [0, 0, 0, 0]}, 3])", "mixed.json", "a");
+    } catch (const vx::InputError& e) {
+        message = e.what();
+    }
+    CHECK(message == "mixed.json: item 1 of the preset list is not a JSON object (a preset)");
     // The first preset of a repeated name wins, as ParaView's GetFirstPresetWithName.
     const std::string twice = R"([{"Name": "a", "RGBPoints": [0, 1, 0, 0]}, {"Name": "a", "RGBPoints": [0, 0, 1, 0]}])";
     checkColor(vx::stages::parseTransferFunction(twice, "twice.json", "a").color(0.5), {1, 0, 0}, 0);
