@@ -278,7 +278,7 @@ TEST_CASE("a full camera sequence matches pvpython's vtkCamera")
     CHECK(c.parallelScale() == doctest::Approx(0.5 * std::sqrt(525.0))); // the reset radius: zoom divides the view angle
 }
 
-TEST_CASE("a saved camera starts the view; options replace its parts")
+TEST_CASE("a saved camera starts the view and options replace its parts")
 {
     //! A .pvcc camera is taken as it is (no reset): its view angle and parallel scale apply,
     //! --view-angle overrides the file's, --ortho the projection, and --view contradicts it.
