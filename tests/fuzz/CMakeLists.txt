@@ -4,7 +4,7 @@
 #    label fuzz), so the regressions stay fixed with any compiler, sanitized under asan.
 #  - VOXSTREAM_FUZZ=ON (the fuzz preset, clang): fuzz_<target> is the libFuzzer binary,
 #    with ASan and UBSan; tools/fuzz runs each for a bounded time.
-set(VX_FUZZ_TARGETS transfer_function nrrd_header raw_sidecar npy_header store_metadata chunk_decode cli_args)
+set(VX_FUZZ_TARGETS transfer_function camera_file nrrd_header raw_sidecar npy_header store_metadata chunk_decode cli_args)
 # Targets that split their input with libFuzzer's FuzzedDataProvider.h (a header of clang's,
 # Debian package libclang-rt-14-dev), which g++ builds find here.
 set(_vx_fdp_targets store_metadata chunk_decode cli_args)
@@ -20,17 +20,18 @@ else()
   list(REMOVE_ITEM VX_FUZZ_TARGETS ${_vx_fdp_targets})
 endif()
 
-# The few stages sources the targets need (TF, transfer table, camera, frame plan), compiled
+# The few stages sources the targets need (TF, transfer table, camera and camera files, frame plan), compiled
 # here so that a fuzz build need not build the renderer or the GPU library.
 add_library(vx_fuzz_stages STATIC
   ${PROJECT_SOURCE_DIR}/stages/transfer_function.cpp
   ${PROJECT_SOURCE_DIR}/stages/transfer_function_builtins.cpp
   ${PROJECT_SOURCE_DIR}/stages/transfer_table.cpp
   ${PROJECT_SOURCE_DIR}/stages/camera.cpp
+  ${PROJECT_SOURCE_DIR}/stages/camera_file.cpp
   ${PROJECT_SOURCE_DIR}/stages/frame_plan.cpp)
 target_include_directories(vx_fuzz_stages PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(vx_fuzz_stages PUBLIC vx_storage vx_gpu_hd vx_pipeline TBB::tbb
-  PRIVATE nlohmann_json::nlohmann_json vx_warnings vx_flags)
+  PRIVATE nlohmann_json::nlohmann_json EXPAT::EXPAT vx_warnings vx_flags)
 
 foreach(t IN LISTS VX_FUZZ_TARGETS)
   set(corpus ${CMAKE_CURRENT_SOURCE_DIR}/corpus/${t})

@@ -70,6 +70,25 @@ def transfer_function():
         -5, 0.23, 0.299, 0.754, 5, 0.706, 0.016, 0.15], "Points": [-5, 0, 0.5, 0, 0, 1, 0.2, 1, 5, 0, 0.9, 0.5]}))
 
 
+def camera_file():
+    shutil.copyfile(os.path.join(ROOT, "tests/stages/cameras/paraview_5_11.pvcc"), os.path.join(CORPUS, "camera_file", "paraview_5_11.pvcc"))
+    head = '<?xml version="1.0"?>\n<PVCameraConfiguration description="ParaView camera configuration" version="1.0">\n' \
+           '<Proxy group="views" type="RenderView" id="1" servers="21">\n'
+
+    def prop(name, *values):
+        elements = "".join(f'<Element index="{i}" value="{v}"/>' for i, v in enumerate(values))
+        return f'<Property name="{name}" id="1.{name}" number_of_elements="{len(values)}">{elements}</Property>\n'
+
+    tail = "</Proxy>\n</PVCameraConfiguration>\n"
+    write("camera_file", "minimal.pvcc", head + prop("CameraPosition", 0, 0, 10) + prop("CameraFocalPoint", 0, 0, 0) +
+          prop("CameraViewUp", 0, 1, 0) + tail)
+    write("camera_file", "perspective.pvcc", head + prop("CameraPosition", 1e-3, -2e5, 7.25) + prop("CameraFocalPoint", 5, 5, 5) +
+          prop("CameraViewUp", 0, 0.1, 1) + prop("CameraViewAngle", 179.5) + prop("CameraParallelScale", 1e-300) +
+          prop("CameraParallelProjection", 0) + tail)
+    write("camera_file", "degenerate.pvcc", head + prop("CameraPosition", 1, 2, 3) + prop("CameraFocalPoint", 1, 2, 3) +
+          prop("CameraViewUp", 0, 0, 1) + tail)
+
+
 def nrrd_header():
     payload = bytes(range(8))
     head = "NRRD0004\ntype: uchar\ndimension: 3\nsizes: 2 2 2\nencoding: raw\n"
@@ -181,10 +200,11 @@ def cli_args():
 
 
 def main():
-    for t in ("transfer_function", "nrrd_header", "raw_sidecar", "npy_header", "store_metadata", "chunk_decode", "cli_args"):
+    for t in ("transfer_function", "camera_file", "nrrd_header", "raw_sidecar", "npy_header", "store_metadata", "chunk_decode", "cli_args"):
         shutil.rmtree(os.path.join(CORPUS, t), ignore_errors=True)
         os.makedirs(os.path.join(CORPUS, t))
     transfer_function()
+    camera_file()
     nrrd_header()
     raw_sidecar()
     npy_header()
