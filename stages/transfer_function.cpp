@@ -812,7 +812,7 @@ TransferFunction TransferFunction::onOwnRange() const
 {
     const std::optional<std::pair<double, double>> range = ownRange();
     VX_CHECK(range.has_value());
-    const auto [lo, hi] = *range;
+    const double lo = range->first, hi = range->second; // (named, not bound: clang 14 captures no bindings)
     TransferFunction out = overRange(lo, hi);
     // Positions stay in log10 where the preset's were and the whole range allows it.
     const auto place = [&](double x, const Span& span) { return rangePosition(spanValue(span, x), lo, hi, span.log && lo > 0.0); };
