@@ -202,7 +202,7 @@ TEST_CASE("occlusion culling on the GPU leaves bricks behind stopped rays unread
     //! The device's stop distances come back with each uploading batch; bricks behind them are never read.
     const auto volume = test::MemoryVolume::synthetic(storage::SyntheticKind::MarschnerLobb, {97, 97, 97});
     stages::RenderOptions o = oblique(stages::Technique(vx::hd::Dvr{}));
-    o.opacityUnit.reset(); // opaque: rays stop within the first bricks
+    o.opacityUnit = 1.0; // the voxel spacing: opaque, rays stop within the first bricks
     o.ert = 0.998;
     o.brickSize = 16;
     o.slots = 2; // batches wait for earlier ones, whose snapshots have then landed

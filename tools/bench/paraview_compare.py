@@ -13,7 +13,9 @@ side runs in tools/bench/paraview_peer.py. tests/cli/test_paraview.py runs the s
 on a small volume.
 """
 import argparse
+import datetime
 import json
+import platform
 import os
 import shutil
 import subprocess
@@ -174,10 +176,15 @@ def main():
     for r in rows:
         print(f"{r['view']:32} {r['mean']:8.3f} {r['p99']:8.3f} {r['max']:8.1f}")
     os.makedirs(os.path.dirname(a.json), exist_ok=True)
+    head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
     with open(a.json, "w") as f:
-        json.dump({"volume": {"dims": dims, "spacing": SPACING, "dtype": "i16"}, "size": a.size,
+        json.dump({"command": "tools/bench/paraview_compare.py " + " ".join(sys.argv[1:]),
+                   "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+                   "commit": head or "-", "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores",
+                   "volume": {"dims": dims, "spacing": SPACING, "dtype": "i16"}, "size": a.size,
                    "paraview": "5.11 (pvpython, Debian bookworm)", "rows": rows}, f, indent=1)
     print(f"wrote {a.json}")
+    subprocess.run([os.path.join(HERE, "report")])  # docs/BENCHMARKS.md shows the new figures
 
 
 if __name__ == "__main__":
