@@ -13,9 +13,9 @@
 //  - A brick (a box narrower than the volume) still inflates all of its z-layer's bytes, so
 //    reading a layer of N bricks inflates that layer N times; with more than kMaxGzipDecoders
 //    bricks per layer, or in random order, reads also restart from the start of the payload.
-//    Measured, 256^3 f32 in 64^3 bricks, 2 cores: raw 0.06 s, gzip 6 s (full scan: 0.5 s).
-//    For out-of-core rendering of a gzip NRRD, convert it once (an HDF5 or brick-store writer
-//    reads it in z order) or let the renderer hold it in memory.
+//    So bricked reads of a gzip NRRD cost about (bricks per layer) times a linear scan, and
+//    far more than the same reads of a raw one: for out-of-core rendering, convert it once
+//    (an HDF5 or brick-store writer reads it in z order) or let the renderer hold it in memory.
 #include <zlib.h>
 
 #include <algorithm>

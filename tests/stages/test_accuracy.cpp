@@ -124,8 +124,8 @@ TEST_CASE("accuracy: the error converges with the step (slope of log error vs lo
 TEST_CASE("accuracy: default settings stay within 1/255 (p99) and 4/255 (max) of the reference")
 {
     //! marschner-lobb, default TF (cool-warm), default step and ert, default camera: 96x96 on
-    //! 64^3, and 512x512 on 32^3 (the reference, exact TF at every sample of step / 8, takes
-    //! about 20 s on one core there; 64^3 would take 45 s).
+    //! 64^3, and 512x512 on 32^3 (the large frame on the small volume: the reference evaluates
+    //! the exact TF at every sample of step / 8, so its cost grows with pixels x volume size).
     const auto big = test::MemoryVolume::synthetic(storage::SyntheticKind::MarschnerLobb, {64, 64, 64});
     const auto small = test::MemoryVolume::synthetic(storage::SyntheticKind::MarschnerLobb, {32, 32, 32});
     for (int size : {96, 512}) {
