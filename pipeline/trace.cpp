@@ -197,6 +197,13 @@ private:
 
 } // namespace
 
+int stageColumnWidth(const std::vector<StageSummary>& stages)
+{
+    std::size_t w = 5; // "stage"
+    for (const StageSummary& st : stages) w = std::max(w, st.stage.size());
+    return int(std::min<std::size_t>(w, 64));
+}
+
 std::vector<StageSummary> summarize(const std::vector<Span>& spans)
 {
     StageTable table;

@@ -103,6 +103,8 @@ struct StageSummary {
 };
 /// Stages in order of first appearance.
 std::vector<StageSummary> summarize(const std::vector<Span>& spans);
+/// The width of a table's stage column: the longest stage name, at least "stage".
+int stageColumnWidth(const std::vector<StageSummary>& stages);
 /// How many spans every thread (and the named tracks) had recorded at one moment, so that a
 /// frame can summarize its own spans without clearing anyone else's.
 struct Mark {

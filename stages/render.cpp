@@ -12,6 +12,7 @@
 #include <type_traits>
 #include <variant>
 
+#include <tbb/global_control.h>
 #include <tbb/info.h>
 #include <tbb/parallel_for.h>
 
@@ -621,7 +622,7 @@ struct Renderer::State {
     pipeline::MapReduceConfig config() const
     {
         pipeline::MapReduceConfig cfg;
-        const std::size_t threads = std::size_t(std::max(1, tbb::info::default_concurrency()));
+        const std::size_t threads = std::size_t(workerThreads());
         // CUDA: two batches per stream, one being loaded and one on the device, plus two.
         cfg.slots = options.slots ? options.slots : (useCuda ? 2 * std::size_t(options.streams) + 2 : 2 * threads + 2);
         // Every slot may be loading at once: chunk reads are preads (HDF5 stores whose chunk
@@ -770,6 +771,12 @@ void Renderer::gatherRankStats(RenderStats& stats)
 {
     const auto parts = m->transport.gather(packRankStats(stats));
     if (m->transport.rank() == 0) mergeRankStats(stats, parts);
+}
+
+int workerThreads()
+{
+    const std::size_t limit = tbb::global_control::active_value(tbb::global_control::max_allowed_parallelism);
+    return std::max(1, std::min(tbb::info::default_concurrency(), int(std::min<std::size_t>(limit, 1 << 20))));
 }
 
 RenderResult render(const storage::VolumeSource& volume, const RenderOptions& options, pipeline::Transport& transport)

@@ -132,6 +132,10 @@ private:
     std::unique_ptr<State> m;
 };
 
+/// The threads a frame runs on: the cores this process may use, or fewer where a
+/// tbb::global_control limits them (the CLI's --threads).
+int workerThreads();
+
 /// One frame with options.camera (a Renderer used once).
 RenderResult render(const storage::VolumeSource& volume, const RenderOptions& options,
                     pipeline::Transport& transport);

@@ -196,11 +196,12 @@ std::string statsSummary(const RenderStats& s)
     std::string out = lines.text();
     if (s.backend == "cuda") out += "backend: " + s.device + "\n";
     char buf[160];
-    std::snprintf(buf, sizeof buf, "%-12s %8s %10s %10s %10s\n", "stage", "count", "total ms", "mean ms", "p95 ms");
+    const int w = pipeline::trace::stageColumnWidth(s.stages);
+    std::snprintf(buf, sizeof buf, "%-*s %8s %10s %10s %10s\n", w, "stage", "count", "total ms", "mean ms", "p95 ms");
     out += buf;
     for (const auto& st : s.stages) {
-        std::snprintf(buf, sizeof buf, "%-12s %8llu %10.2f %10.3f %10.3f\n", st.stage.c_str(), (unsigned long long)st.count, st.totalMs,
-                      st.meanMs, st.p95Ms);
+        std::snprintf(buf, sizeof buf, "%-*s %8llu %10.2f %10.3f %10.3f\n", w, st.stage.c_str(), (unsigned long long)st.count,
+                      st.totalMs, st.meanMs, st.p95Ms);
         out += buf;
     }
     return out;

@@ -19,6 +19,7 @@
 #include <cmath>
 #include <limits>
 #include "pipeline/error.hpp"
+#include "stages/render.hpp"
 #include "storage/dtype.hpp"
 #include "storage/volume.hpp"
 #include "storage/volume_spec.hpp"
@@ -136,7 +137,7 @@ Scan scanVolume(const VolumeSource& source, int threads, int block)
     s.hi = mm.lo <= mm.hi ? mm.hi : 0;
     s.storedBytes = std::uint64_t(info.voxelCount()) * dtypeSize(info.dtype);
     s.io = source.ioCounters();
-    s.threads = threads > 0 ? threads : tbb::info::default_concurrency();
+    s.threads = stages::workerThreads(); // (under the limit above: what --threads left of the cores)
     return s;
 }
 

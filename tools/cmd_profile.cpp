@@ -318,7 +318,7 @@ int runProfile(const ProfileArgs& p)
         {"mode", a.mode},
         {"step", o.step},
         {"brick", frames.empty() ? o.brickSize : frames.front().stats.brickSize},
-        {"threads", a.threads},
+        {"threads", stages::workerThreads()}, // (what --threads left of the cores)
         {"ranks", ranks},
         {"transport", pipeline::describeTransport(&transport)},
         {"backend", frames.empty() ? std::string("cpu") : frames.front().stats.backend},
@@ -390,9 +390,10 @@ int runProfile(const ProfileArgs& p)
     if (!p.quiet && !jsonToStdout) {
         std::printf("%s: %d frames, %dx%d %s, brick %d, %d rank%s, orbit %g deg/frame\n", a.input.c_str(), a.frames, a.width,
                     a.height, a.mode.c_str(), frames.empty() ? o.brickSize : frames.front().stats.brickSize, ranks, ranks == 1 ? "" : "s", p.orbit);
-        std::printf("%-10s %8s %10s %9s %9s %9s %10s\n", "stage", "count", "total ms", "mean ms", "p50 ms", "p95 ms", "MB/s");
+        const int w = trace::stageColumnWidth(summary);
+        std::printf("%-*s %8s %10s %9s %9s %9s %10s\n", w, "stage", "count", "total ms", "mean ms", "p50 ms", "p95 ms", "MB/s");
         for (const auto& st : stagesJson)
-            std::printf("%-10s %8llu %10.2f %9.3f %9.3f %9.3f %10.1f\n", st["stage"].get<std::string>().c_str(),
+            std::printf("%-*s %8llu %10.2f %9.3f %9.3f %9.3f %10.1f\n", w, st["stage"].get<std::string>().c_str(),
                         (unsigned long long)st["count"].get<std::uint64_t>(), st["total_ms"].get<double>(),
                         st["mean_ms"].get<double>(), st["p50_ms"].get<double>(), st["p95_ms"].get<double>(),
                         st["mb_per_s"].get<double>());

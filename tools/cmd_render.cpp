@@ -47,6 +47,7 @@ nlohmann::json statsJson(const RenderArgs& a, const stages::RenderOptions& o, co
     j["height"] = a.height;
     j["mode"] = a.mode;
     j["step"] = o.step;
+    j["threads"] = stages::workerThreads();
     j["frames"] = frameMs.size();
     j["frame_ms"] = frameMs;
     j["median_frame_ms"] = median(frameMs);

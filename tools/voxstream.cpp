@@ -54,16 +54,16 @@ int report(const std::string& command, const std::string& message, bool input)
 }
 
 /// What a command line that CLI11 refused says: CLI11's message, but for a missing or unknown
-/// subcommand, where CLI11 says "A subcommand is required" for both.
+/// command, where CLI11 says "A subcommand is required" for both; those list the commands.
 std::string parseErrorMessage(CLI::App& app, const std::string& command, const CLI::ParseError& e, int argc, char** argv)
 {
     if (!command.empty()) return std::string(e.what()) + " (see voxstream " + command + " --help)";
-    if (argc > 1 && argv[1][0] != '-') return "unknown subcommand '" + vx::printableText(argv[1]) + "' (see --help)";
-    if (argc > 1) return std::string(e.what()) + " (see --help)";
     std::string names;
     for (const CLI::App* sub : app.get_subcommands([](const CLI::App*) { return true; }))
         names += (names.empty() ? "" : ", ") + sub->get_name();
-    return "a subcommand is required: " + names + " (see --help)";
+    if (argc > 1 && argv[1][0] != '-') return "unknown command '" + vx::printableText(argv[1]) + "'; the commands: " + names;
+    if (argc > 1) return std::string(e.what()) + " (see --help)";
+    return "a command is required: " + names + " (see --help)";
 }
 
 int versionCommand()

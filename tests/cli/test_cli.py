@@ -194,10 +194,13 @@ class Render(unittest.TestCase):
 
     def test_unknown_subcommands_and_bad_option_values_are_one_line_errors(self):
         p = run("bogus", check=False)
-        self.assertEqual((p.returncode, p.stderr), (2, "voxstream: error: unknown subcommand 'bogus' (see --help)\n"))
+        self.assertEqual((p.returncode, p.stderr),
+                         (2, "voxstream: error: unknown command 'bogus'; the commands: make, info, render, brick, profile, "
+                             "compare, version\n"))
         p = run(check=False)
-        self.assertEqual(p.returncode, 2)
-        self.assertIn("a subcommand is required: make, info, render", p.stderr)
+        self.assertEqual((p.returncode, p.stderr),
+                         (2, "voxstream: error: a command is required: make, info, render, brick, profile, compare, version "
+                             "(see --help)\n"))
         for args, says in ((["--threads", "2147483647"], "--threads: Value 2147483647 not in range 0 to 4096"),
                            (["--slots", "100000000"], "--slots: Value 100000000 not in range 1 to 1024"),
                            (["--slots", "-1"], "--slots: Value -1 not in range 1 to 1024"),

@@ -1,0 +1,76 @@
+#!/usr/bin/python3
+"""Integration tests of bounded work and honest messages: what a frame may cost (samples,
+memory), what errors and notes say, the tables' layout, progress on a terminal.
+
+usage: test_limits.py VOXSTREAM_BINARY SCRATCH_DIR
+"""
+import json
+import os
+import re
+import unittest
+
+import vxtest
+from vxtest import path, run
+
+
+def one_error_line(test, p, *mentions, command="render"):
+    """p failed on input: exit 2 and one line on stderr naming what it should."""
+    test.assertEqual(p.returncode, 2, p.stderr)
+    lines = p.stderr.splitlines()
+    test.assertEqual(len(lines), 1, p.stderr)
+    test.assertTrue(lines[0].startswith(f"voxstream {command}: error: "), lines[0])
+    for m in mentions:
+        test.assertIn(m, lines[0])
+    test.assertNotIn("internal check failed", lines[0])
+    return lines[0]
+
+
+def stage_rows(text):
+    """The rows of a stage table: the header line ("stage  count ...") and the lines after it."""
+    lines = text.splitlines()
+    start = next(i for i, line in enumerate(lines) if line.startswith("stage "))
+    rows = [lines[start]]
+    for line in lines[start + 1:]:
+        if not re.match(r"^[a-z0-9-]+ +\d", line):
+            break
+        rows.append(line)
+    return rows
+
+
+class Tables(unittest.TestCase):
+    @classmethod
+    def setUpClass(cls):
+        cls.h5 = path("tables.h5")
+        run("make", "sphere", "-o", f"{cls.h5}:/v", "--dims", "40,30,20")
+
+    def assert_columns_line_up(self, rows):
+        # The stage column is left-aligned, the others right-aligned: every column after the
+        # first ends where the header's does, so every row is as long as the header.
+        self.assertGreater(len(rows), 3)
+        self.assertEqual({len(r) for r in rows}, {len(rows[0])}, "\n".join(rows))
+        count_end = rows[0].index("count") + len("count")
+        for r in rows[1:]:
+            self.assertNotEqual(r[count_end - 1], " ", "\n".join(rows))  # the count's last digit
+            self.assertEqual(r[count_end], " ", "\n".join(rows))
+
+    def test_render_verbose_table_lines_up_with_long_stage_names(self):
+        p = run("render", f"{self.h5}:/v", "-o", path("v.png"), "--width", 32, "--height", 32, "-v")
+        rows = stage_rows(p.stderr)
+        self.assertIn("h5-lock-wait", "\n".join(rows))  # the longest stage name, read through HDF5
+        self.assert_columns_line_up(rows)
+
+    def test_profile_table_lines_up_and_reports_the_threads_used(self):
+        p = run("profile", f"{self.h5}:/v", "--width", 32, "--height", 32, "--frames", 2, "--json", path("p.json"))
+        rows = stage_rows(p.stdout)
+        self.assertIn("h5-lock-wait", "\n".join(rows))
+        self.assert_columns_line_up(rows)
+        with open(path("p.json")) as f:
+            self.assertEqual(json.load(f)["threads"], len(os.sched_getaffinity(0)))
+        p = run("profile", f"{self.h5}:/v", "--width", 32, "--height", 32, "--frames", 1, "--threads", 1, "--json", "-")
+        self.assertEqual(json.loads(p.stdout)["threads"], 1)
+        p = run("render", f"{self.h5}:/v", "-o", path("t.png"), "--width", 16, "--height", 16, "--threads", 4096, "--stats", "-")
+        self.assertEqual(json.loads(p.stdout)["threads"], len(os.sched_getaffinity(0)))  # more than the cores add none
+
+
+if __name__ == "__main__":
+    vxtest.main()
