@@ -1,5 +1,7 @@
 #include "pipeline/error.hpp"
 
+#include <charconv>
+
 namespace vx {
 
 void checkFailed(const char* expr, const char* file, int line)
@@ -19,5 +21,20 @@ std::string printableText(std::string_view text)
     }
     return text.size() > kShown ? out + "..." : out;
 }
+
+namespace {
+
+template <class T>
+std::string shortestText(T v)
+{
+    char buf[64];
+    const auto [end, ec] = std::to_chars(buf, buf + sizeof buf, v);
+    return ec == std::errc() ? std::string(buf, end) : std::to_string(v); // (64 characters hold any float or double)
+}
+
+} // namespace
+
+std::string numberText(double v) { return shortestText(v); }
+std::string numberText(float v) { return shortestText(v); }
 
 } // namespace vx

@@ -29,6 +29,12 @@ public:
 /// '?', at most 60 characters ("..." marks the cut).
 std::string printableText(std::string_view text);
 
+/// A number as a one-line message quotes it: the shortest text that reads back as the same
+/// value, so two values that differ never print alike ("0.99999994", "1e-45"). A float
+/// prints as the float it is, not as the double it widens to.
+std::string numberText(double v);
+std::string numberText(float v);
+
 } // namespace vx
 
 /// Invariant check that stays on in release builds: these guard memory safety.

@@ -20,7 +20,6 @@
 #include <iterator>
 #include <numbers>
 #include <optional>
-#include <sstream>
 
 namespace vx::stages {
 namespace {
@@ -346,12 +345,6 @@ double clampUnit(double x)
 using Quad = std::array<double, 4>;
 using nlohmann::json;
 
-std::string formatNumber(double v)
-{
-    std::ostringstream os;
-    os << v;
-    return os.str();
-}
 
 /// Messages must stay on one line: the CLI prints them as such.
 std::string oneLine(std::string text)
@@ -409,13 +402,13 @@ std::vector<Quad> readQuads(const json& preset, const char* key, const std::stri
     // Positions are normalized by their span (normalizeX): it must be a finite number, or the
     // last point would land at inf / inf = NaN (tests/hostile: x from -1e308 to 1e308).
     if (!std::isfinite(quads.back()[0] - quads.front()[0])) {
-        fail(label, std::string(key) + " spans " + formatNumber(quads.front()[0]) + " .. " +
-                        formatNumber(quads.back()[0]) + ", too wide a range to normalize");
+        fail(label, std::string(key) + " spans " + numberText(quads.front()[0]) + " .. " +
+                        numberText(quads.back()[0]) + ", too wide a range to normalize");
     }
     for (std::size_t p = 1; p < quads.size(); ++p) {
         if (quads[p][0] < quads[p - 1][0]) {
             fail(label, std::string(key) + " is not sorted by x: point " + std::to_string(p) + " has x = " +
-                            formatNumber(quads[p][0]) + " after x = " + formatNumber(quads[p - 1][0]));
+                            numberText(quads[p][0]) + " after x = " + numberText(quads[p - 1][0]));
         }
     }
     return quads;
@@ -428,8 +421,8 @@ void requireRange(const std::string& label, const char* key, const std::vector<Q
         const double v = quads[p][std::size_t(component)];
         if (v < lo || v > hi) {
             fail(label, std::string(key) + "[" + std::to_string(4 * p + std::size_t(component)) + "] (" + what +
-                            " of point " + std::to_string(p) + ") is " + formatNumber(v) + ", need a value in [" +
-                            formatNumber(lo) + ", " + formatNumber(hi) + "]");
+                            " of point " + std::to_string(p) + ") is " + numberText(v) + ", need a value in [" +
+                            numberText(lo) + ", " + numberText(hi) + "]");
         }
     }
 }

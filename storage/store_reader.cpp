@@ -104,9 +104,8 @@ public:
         if (vlo > vhi || (vlo >= allowedLo && vhi <= allowedHi)) return;
         throw InputError(m_context + ": statistics disagree with the data: voxels (" + std::to_string(lo[0]) + ", " +
                          std::to_string(lo[1]) + ", " + std::to_string(lo[2]) + ") + " + dimsText(count) +
-                         " hold values in [" + std::to_string(vlo) + ", " + std::to_string(vhi) +
-                         "], the statistics of their chunks say [" + std::to_string(allowedLo) + ", " +
-                         std::to_string(allowedHi) + "]");
+                         " hold values in [" + numberText(vlo) + ", " + numberText(vhi) + "], the statistics of their chunks say [" +
+                         numberText(allowedLo) + ", " + numberText(allowedHi) + "]");
     }
 
 private:
@@ -158,8 +157,8 @@ private:
         if (vlo > vhi || (vlo >= allowedLo && vhi <= allowedHi)) return;
         throw InputError(m_context + ": statistics disagree with the data: the chunk at voxel (" + std::to_string(ci[0] * C[0]) +
                          ", " + std::to_string(ci[1] * C[1]) + ", " + std::to_string(ci[2] * C[2]) + ") holds values in [" +
-                         std::to_string(vlo) + ", " + std::to_string(vhi) + "], its statistics say [" + std::to_string(allowedLo) +
-                         ", " + std::to_string(allowedHi) + "]");
+                         numberText(vlo) + ", " + numberText(vhi) + "], its statistics say [" + numberText(allowedLo) + ", " +
+                         numberText(allowedHi) + "]");
     }
 
     std::unique_ptr<VolumeSource> m_level;
@@ -232,8 +231,7 @@ std::vector<float> statsToFloat(std::span<const double> values, const std::strin
         const bool none = lo == std::numeric_limits<double>::infinity() && hi == -std::numeric_limits<double>::infinity();
         // lo > hi would skip a chunk whatever its voxels: the statistics cannot be trusted.
         if (lo > hi && !none)
-            throw InputError(context + ": chunk " + std::to_string(i / 2) + " has min " + std::to_string(lo) +
-                             " > max " + std::to_string(hi));
+            throw InputError(context + ": chunk " + std::to_string(i / 2) + " has min " + numberText(lo) + " > max " + numberText(hi));
         // Round outward so the float range still brackets the data.
         stats[i] = floatBelow(lo);
         stats[i + 1] = floatAbove(hi);

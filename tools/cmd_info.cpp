@@ -1,6 +1,5 @@
 // `voxstream info INPUT`: what a volume is (shape, type, geometry, layout, value range).
 #include <array>
-#include <charconv>
 #include <cstdint>
 #include <iostream>
 #include <memory>
@@ -53,11 +52,8 @@ CLI::App* subcommandOf(CLI::App& app, const char* name, const char* description)
 /// from f32 volumes print as 0.99999994, not 0.9999999403953552).
 std::string number(double v)
 {
-    char buf[32];
     const auto f = static_cast<float>(v);
-    const auto [end, ec] =
-        static_cast<double>(f) == v ? std::to_chars(buf, buf + sizeof buf, f) : std::to_chars(buf, buf + sizeof buf, v);
-    return ec == std::errc() ? std::string(buf, end) : std::to_string(v);
+    return static_cast<double>(f) == v ? numberText(f) : numberText(v);
 }
 
 std::string triple(const std::array<double, 3>& v)

@@ -72,5 +72,34 @@ class Tables(unittest.TestCase):
         self.assertEqual(json.loads(p.stdout)["threads"], len(os.sched_getaffinity(0)))  # more than the cores add none
 
 
+class Messages(unittest.TestCase):
+    @classmethod
+    def setUpClass(cls):
+        cls.h5 = path("msg.h5")
+        run("make", "sphere", "-o", f"{cls.h5}:/v", "--dims", "40,30,20")
+
+    def test_statistics_that_differ_from_the_data_print_differently(self):
+        # A store whose statistics say the largest value is the float just below the real one:
+        # six decimals would print both as the same number.
+        import h5py
+        import numpy as np
+        store = path("stats_ulp.h5")
+        run("brick", f"{self.h5}:/v", "-o", store, "--chunk", 16)
+        with h5py.File(self.h5, "r") as f:
+            top = f["v"][...].max()
+        with h5py.File(store, "r+") as f:
+            d = f["stats/0"]
+            v = d[...]
+            below = np.nextafter(np.float32(top), np.float32(0))
+            v[..., 1] = np.minimum(v[..., 1], below)
+            d[...] = v
+        p = run("render", store, "-o", path("never.png"), "--lod", 0, "--no-empty-skip", "--ert", 1, check=False)
+        line = one_error_line(self, p, store, "statistics disagree")
+        said = [float(x) for pair in re.findall(r"\[([^,\]]+), ([^\]]+)\]", line) for x in pair]
+        self.assertEqual(np.float32(said[1]), np.float32(top), line)  # the data's largest value, exactly
+        self.assertEqual(np.float32(said[3]), below, line)             # what the statistics say, exactly
+        self.assertFalse(os.path.exists(path("never.png")))
+
+
 if __name__ == "__main__":
     vxtest.main()
