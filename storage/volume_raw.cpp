@@ -259,9 +259,14 @@ RawVolumeSource::RawVolumeSource(const std::string& spec, const OpenOptions& opt
     m_fd = std::move(raw.fd);
     const std::int64_t expected = count * static_cast<std::int64_t>(dtypeSize(m_info.dtype));
     if (raw.size != expected) {
-        throw InputError(m_rawName + ": size " + std::to_string(raw.size) + " bytes, expected " +
-                         std::to_string(expected) + " for " + dimsText(m_info.dims) + " " +
-                         std::string(dtypeName(m_info.dtype)) + namedBy);
+        // Name where the size came from, which is where the mistake may be: options or sidecar.
+        const std::string sidecarName = sidecar ? sidecar->path.string() : std::string();
+        const std::string dimsFrom = options.dims ? "--dims" : sidecarName, dtypeFrom = options.dtype ? "--dtype" : sidecarName;
+        const std::string from = options.dims && options.dtype ? "from --dims and --dtype"
+                                 : dimsFrom == dtypeFrom     ? "as " + sidecarName + " says"
+                                                             : "dims from " + dimsFrom + ", dtype from " + dtypeFrom;
+        throw InputError(m_rawName + ": size " + std::to_string(raw.size) + " bytes, expected " + std::to_string(expected) + " for " +
+                         dimsText(m_info.dims) + " " + std::string(dtypeName(m_info.dtype)) + " (" + from + ")");
     }
 }
 

@@ -100,6 +100,26 @@ class Messages(unittest.TestCase):
         self.assertEqual(np.float32(said[3]), below, line)             # what the statistics say, exactly
         self.assertFalse(os.path.exists(path("never.png")))
 
+    def test_a_raw_file_of_the_wrong_size_names_where_the_size_came_from(self):
+        raw = path("sized.raw")
+        run("make", "sphere", "-o", raw, "--dims", "8,8,8", "--dtype", "u8")
+        sidecar = raw + ".json"
+        for args, says in ((["--dims", "9,9,9"], f"9x9x9 u8 (dims from --dims, dtype from {sidecar})"),
+                           (["--dtype", "u16"], f"8x8x8 u16 (dims from {sidecar}, dtype from --dtype)"),
+                           (["--dims", "4,4,4", "--dtype", "u8"], "4x4x4 u8 (from --dims and --dtype)")):
+            p = run("render", raw, "-o", path("never.png"), *args, check=False)
+            one_error_line(self, p, f"{raw}: size 512 bytes, expected", says)
+        with open(sidecar) as f:
+            meta = json.load(f)
+        meta["dims"] = [8, 8, 9]
+        with open(sidecar, "w") as f:
+            json.dump(meta, f)
+        p = run("render", raw, "-o", path("never.png"), check=False)
+        one_error_line(self, p, f"{raw}: size 512 bytes, expected 576 for 8x8x9 u8 (as {sidecar} says)")
+        os.remove(sidecar)
+        p = run("render", raw, "-o", path("never.png"), "--dims", "9,9,9", "--dtype", "u8", check=False)
+        one_error_line(self, p, "expected 729 for 9x9x9 u8 (from --dims and --dtype)")
+
 
 if __name__ == "__main__":
     vxtest.main()
