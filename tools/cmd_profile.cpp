@@ -7,6 +7,7 @@
 #include <unistd.h>
 
 #include <algorithm>
+#include <cmath>
 #include <cstdio>
 #include <cstring>
 #include <iostream>
@@ -203,29 +204,53 @@ nlohmann::json measureOverhead(const storage::VolumeSource& volume, stages::Rend
             {"goal_pct", 2.0}};
 }
 
+/// What profile takes from a 1-rank profile --json (--baseline).
+struct Baseline {
+    double medianFrameMs = 0;
+    int ranks = 1;
+};
+
+/// @throw vx::InputError naming the file for anything but a profile --json's figures.
+Baseline readBaseline(const std::string& path)
+{
+    std::string text;
+    try {
+        text = storage::posix::readSmallFile(path, 16u << 20, "larger than 16 MiB, not a profile --json");
+    } catch (const InputError& e) {
+        throw InputError(std::string("--baseline ") + e.what());
+    }
+    nlohmann::json j;
+    try {
+        j = nlohmann::json::parse(text);
+    } catch (const std::exception& e) {
+        throw InputError("--baseline " + path + ": not JSON (" + e.what() + ")");
+    }
+    const auto bad = [&](const std::string& what) { return InputError("--baseline " + path + ": " + what + " (not a profile --json)"); };
+    if (!j.is_object()) throw bad("a JSON " + std::string(j.type_name()) + ", not an object");
+    const auto t = j.find("median_frame_ms");
+    if (t == j.end()) throw bad("no median_frame_ms");
+    if (!t->is_number() || !(t->get<double>() > 0) || !std::isfinite(t->get<double>()))
+        throw bad("median_frame_ms is " + printableText(t->dump()) + ", not a positive number of milliseconds");
+    Baseline b;
+    b.medianFrameMs = t->get<double>();
+    if (const auto r = j.find("ranks"); r != j.end()) {
+        if (!r->is_number_integer() || r->get<std::int64_t>() < 1 || r->get<std::int64_t>() > (1 << 24))
+            throw bad("ranks is " + printableText(r->dump()) + ", not a rank count");
+        b.ranks = int(r->get<std::int64_t>());
+    }
+    return b;
+}
+
 int runProfile(const ProfileArgs& p)
 {
     const RenderArgs& a = *p.render;
     pipeline::Transport& transport = pipeline::processTransport(transportOptions(a));
     const int rank = transport.rank();
+    // The baseline is read first: a bad one is known before --max-error calibrates.
+    const std::optional<Baseline> baseline = p.baseline.empty() ? std::nullopt : std::optional<Baseline>(readBaseline(p.baseline));
     PreparedRender prepared = prepareRender(a, rank, "profile"); // checks a.outputs against the inputs
     const stages::RenderOptions& o = prepared.options;
     const bool jsonToStdout = p.jsonPath == "-";
-    nlohmann::json baseline;
-    if (!p.baseline.empty()) {
-        std::string text;
-        try {
-            text = storage::posix::readSmallFile(p.baseline, 16u << 20, "larger than 16 MiB, not a profile --json");
-        } catch (const InputError& e) {
-            throw InputError(std::string("--baseline ") + e.what());
-        }
-        try {
-            baseline = nlohmann::json::parse(text);
-        } catch (const std::exception& e) {
-            throw InputError("--baseline " + p.baseline + ": not JSON (" + e.what() + ")");
-        }
-        if (!baseline.contains("median_frame_ms")) throw InputError("--baseline " + p.baseline + ": no median_frame_ms (not a profile --json)");
-    }
 
     // Profile keeps tracing on for the whole run, so render() neither turns it on nor off and
     // the frame spans below land in the same buffers.
@@ -372,9 +397,9 @@ int runProfile(const ProfileArgs& p)
         }
         out["per_rank"] = rj;
     }
-    if (!baseline.is_null()) {
-        const double t1 = baseline["median_frame_ms"].get<double>();
-        out["baseline"] = {{"path", p.baseline}, {"median_frame_ms", t1}, {"ranks", baseline.value("ranks", 1)}};
+    if (baseline) {
+        const double t1 = baseline->medianFrameMs;
+        out["baseline"] = {{"path", p.baseline}, {"median_frame_ms", t1}, {"ranks", baseline->ranks}};
         out["parallel_efficiency"] = medianMs > 0 ? t1 / (ranks * medianMs) : 0.0;
         out["speedup"] = medianMs > 0 ? t1 / medianMs : 0.0;
     }
