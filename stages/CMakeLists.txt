@@ -8,6 +8,7 @@ add_library(vx_stages STATIC
   render.cpp
   reference.cpp
   max_error.cpp
+  memory_budget.cpp
   technique.cpp
   render_stats.cpp
   cpu/dvr_packet.cpp

@@ -26,6 +26,7 @@
 #include "stages/frame_plan.hpp"
 #include "stages/gpu_stage.hpp"
 #include "stages/macrocells.hpp"
+#include "stages/memory_budget.hpp"
 #include "stages/transfer_table.hpp"
 
 namespace vx::stages {
@@ -215,6 +216,7 @@ struct Renderer::State {
         dt = o.step * geometry.minSpacing();
         validate(o, geometry, dt);
         validateTechnique(o.technique);
+        if (o.frameMemoryBytes) checkFrameMemory(o, o.camera.width, o.camera.height, o.frameMemoryBytes); // (before the value range reads the volume)
         unit = o.opacityUnit.value_or(geometry.minSpacing());
         if (o.tfRange) {
             range = *o.tfRange;
@@ -289,6 +291,7 @@ struct Renderer::State {
     /// per-pixel counts; jobs keep a reference to the partition) and the image.
     void prepareFrames(int W, int H)
     {
+        if (options.frameMemoryBytes) checkFrameMemory(options, W, H, options.frameMemoryBytes);
         partition = std::make_unique<pipeline::KeyPartition>(std::uint32_t(W), std::uint32_t(H), transport.size(), options.partition);
         spareImage = ImageRGBA(W, H);
         std::visit(
@@ -622,9 +625,7 @@ struct Renderer::State {
     pipeline::MapReduceConfig config() const
     {
         pipeline::MapReduceConfig cfg;
-        const std::size_t threads = std::size_t(workerThreads());
-        // CUDA: two batches per stream, one being loaded and one on the device, plus two.
-        cfg.slots = options.slots ? options.slots : (useCuda ? 2 * std::size_t(options.streams) + 2 : 2 * threads + 2);
+        cfg.slots = bricksInFlight(options, useCuda);
         // Every slot may be loading at once: chunk reads are preads (HDF5 stores whose chunk
         // index voxstream reads, raw, NumPy, NRRD), decoding runs on every core, and where
         // HDF5 itself reads the chunks its lock serializes them inside anyway; loads limited
@@ -771,6 +772,12 @@ void Renderer::gatherRankStats(RenderStats& stats)
 {
     const auto parts = m->transport.gather(packRankStats(stats));
     if (m->transport.rank() == 0) mergeRankStats(stats, parts);
+}
+
+std::size_t bricksInFlight(const RenderOptions& o, bool cuda)
+{
+    if (o.slots) return o.slots;
+    return cuda ? 2 * std::size_t(std::max(o.streams, 1)) + 2 : 2 * std::size_t(workerThreads()) + 2;
 }
 
 int workerThreads()

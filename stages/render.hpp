@@ -42,7 +42,7 @@ struct RenderOptions {
     /// (a brick store's chunk multiple nearest it), where per-brick host work and fragments
     /// per pixel cost more than the finer culling saves (tools/bench/gpu compares them).
     bool brickAuto = false;
-    std::size_t slots = 0;                              ///< bricks in flight; 0: 2 per thread + 2
+    std::size_t slots = 0;                              ///< bricks in flight; 0: bricksInFlight's default
     std::optional<storage::Vec3d> spacing, origin;      ///< override the file's
     pipeline::KeyPartition::Kind partition = pipeline::KeyPartition::Kind::RoundRobin;
     bool skipEmpty = true; ///< skip bricks and macrocells that map to zero opacity (changes no pixel)
@@ -55,6 +55,9 @@ struct RenderOptions {
     const storage::OpenedStore* store = nullptr;
     int lod = -1;          ///< level of detail: -1 auto (per brick), K >= 0 forces level K
     std::size_t brickCacheBytes = 0; ///< assembled bricks kept across frames (0: none)
+    /// Host memory a frame's image and per-pixel buffers may take (stages/memory_budget.hpp);
+    /// a frame that needs more is refused before any work. 0: no bound.
+    std::uint64_t frameMemoryBytes = 0;
     double lodPixels = 1;  ///< auto: the coarsest level whose voxels cover at most this many pixels
     bool reference = false; ///< CLI: render with stages::renderReference (stages/reference.hpp) instead
     /// Per-pixel offset of the sample grid (hd::jitteredGrid): wood-grain bands at coarse
@@ -135,6 +138,10 @@ private:
 /// The threads a frame runs on: the cores this process may use, or fewer where a
 /// tbb::global_control limits them (the CLI's --threads).
 int workerThreads();
+
+/// Bricks in flight (MapReduce slots): options.slots, else 2 per worker thread + 2 on the CPU,
+/// 2 per stream + 2 on CUDA (one batch being loaded and one on the device per stream).
+std::size_t bricksInFlight(const RenderOptions& options, bool cuda);
 
 /// One frame with options.camera (a Renderer used once).
 RenderResult render(const storage::VolumeSource& volume, const RenderOptions& options,

@@ -7,12 +7,20 @@
 #pragma once
 
 #include <functional>
+#include <string>
 
 #include <CLI/CLI.hpp>
 
 namespace vx::cli {
 
 using Runner = std::function<int()>;
+
+/// A note for the user (worth knowing, not an error): "voxstream COMMAND: note: TEXT".
+/// Notes are held until the command has succeeded (main prints them, printNotes), so that a
+/// run that fails says its one error line alone. The ranks of a job leave them to rank 0.
+void note(const std::string& command, const std::string& text);
+/// Prints the notes held, once; main calls it after a command succeeded.
+void printNotes();
 
 Runner addMake(CLI::App& app);
 Runner addInfo(CLI::App& app);

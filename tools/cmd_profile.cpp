@@ -247,7 +247,7 @@ int runProfile(const ProfileArgs& p)
     pipeline::Transport& transport = pipeline::processTransport(transportOptions(a));
     const int rank = transport.rank();
     // The baseline is read first: a bad one is known before --max-error calibrates.
-    const std::optional<Baseline> baseline = p.baseline.empty() ? std::nullopt : std::optional<Baseline>(readBaseline(p.baseline));
+    const Baseline baseline = p.baseline.empty() ? Baseline{} : readBaseline(p.baseline);
     PreparedRender prepared = prepareRender(a, rank, "profile"); // checks a.outputs against the inputs
     const stages::RenderOptions& o = prepared.options;
     const bool jsonToStdout = p.jsonPath == "-";
@@ -397,9 +397,9 @@ int runProfile(const ProfileArgs& p)
         }
         out["per_rank"] = rj;
     }
-    if (baseline) {
-        const double t1 = baseline->medianFrameMs;
-        out["baseline"] = {{"path", p.baseline}, {"median_frame_ms", t1}, {"ranks", baseline->ranks}};
+    if (!p.baseline.empty()) {
+        const double t1 = baseline.medianFrameMs;
+        out["baseline"] = {{"path", p.baseline}, {"median_frame_ms", t1}, {"ranks", baseline.ranks}};
         out["parallel_efficiency"] = medianMs > 0 ? t1 / (ranks * medianMs) : 0.0;
         out["speedup"] = medianMs > 0 ? t1 / medianMs : 0.0;
     }

@@ -11,29 +11,16 @@
 #include "pipeline/atomic_file.hpp"
 #include "pipeline/error.hpp"
 #include "stages/max_error.hpp"
+#include "stages/memory_budget.hpp"
 #include "stages/transfer_function.hpp"
 #include "storage/brick_store.hpp"
 #include "storage/dtype.hpp"
 #include "storage/volume_detail.hpp"
 #include "storage/volume_spec.hpp"
+#include "tools/cli.hpp"
 
 namespace vx::cli {
 namespace {
-
-/// Chunk bytes that must stay cached for every chunk to be decoded once per frame. Bricks go
-/// front to back, and a brick's high-side apron reaches into the next chunk along each axis;
-/// the brick that owns that chunk comes about one slab of bricks earlier or later. So: two
-/// slabs of chunks across the largest face of the chunk grid, plus the loads in flight.
-std::uint64_t chunkReuseBytes(const storage::VolumeInfo& info)
-{
-    if (!info.chunk) return 0;
-    const storage::Index3& c = *info.chunk;
-    std::uint64_t g[3];
-    for (std::size_t a = 0; a < 3; ++a) g[a] = std::uint64_t((info.dims[a] + c[a] - 1) / std::max<std::int64_t>(c[a], 1));
-    const std::uint64_t face = std::max({g[0] * g[1], g[1] * g[2], g[0] * g[2]});
-    const std::uint64_t chunkBytes = std::uint64_t(c[0] * c[1] * c[2]) * storage::dtypeSize(info.dtype);
-    return chunkBytes * (2 * face + 256);
-}
 
 const Names<storage::ChunkReads>& chunkReadNames()
 {
@@ -182,7 +169,11 @@ void addRenderOptions(CLI::App* cmd, const std::shared_ptr<RenderArgs>& args)
     // (about 32 MiB), allocated up front: the default is a few per thread or stream.
     cmd->add_option("--slots", args->slots, "bricks in flight (default: 2 per thread + 2; with --backend cuda 2 per stream + 2)")
         ->check(CLI::Range(1, 1024));
-    addParsed(cmd, "--memory", args->memoryBytes, parseBytes, "memory budget (bytes, K/M/G/T); the volume is held in memory when it fits half of it")
+    addParsed(cmd, "--memory", args->memoryBytes, parseBytes,
+              "memory budget (bytes, K/M/G/T), per rank: first the frame's image and per-pixel buffers (about 100 bytes a pixel; "
+              "a frame that needs more is refused, saying what fits), then the volume: held in memory when its float32 copy fits "
+              "half of what is left, else streamed through chunk caches of a quarter to three quarters of it. Not counted: the "
+              "fragments (about 72 bytes per pixel per brick its ray takes something from) and the --slots bricks in flight")
         ->type_name("SIZE")
         ->default_str("1G");
     addChoice(cmd, "--partition", args->partition, partitionNames(),
@@ -278,7 +269,6 @@ PreparedRender prepareRender(const RenderArgs& a, int rank, const char* command)
     o.gpuMemoryBytes = std::size_t(a.gpuMemoryBytes);
     o.gpuDevice = a.device;
 
-    const std::uint64_t memory = a.memoryBytes;
     // A brick store is named by its file alone (or file:/levels/K, an ordinary dataset).
     if (a.input.find(":/") == std::string::npos && storage::isBrickStore(a.input)) {
         p.store = storage::openStore(a.input, {{}, {}, open.allowExternalFiles, open.chunkReads});
@@ -293,31 +283,24 @@ PreparedRender prepareRender(const RenderArgs& a, int rank, const char* command)
     for (const std::string& f : a.otherInputs) reads.push_back({f, ""});
     pipeline::checkOutputs(reads, a.outputs); // before any work (--max-error below renders)
     if (rank == 0 && p.volume->info().readPath.find("slower") != std::string::npos)
-        std::fprintf(stderr, "voxstream %s: note: %s: read through %s\n", command, a.input.c_str(), p.volume->info().readPath.c_str());
+        note(command, a.input + ": read through " + p.volume->info().readPath);
     o.lod = a.lod;
     o.lodPixels = a.lodPixels;
-    // Hold the volume in memory (as assembled bricks) when it fits half the budget: later
-    // frames then read no file.
-    // Otherwise bricks stream through a chunk cache of a quarter of it.
-    p.resident = std::uint64_t(p.volume->info().voxelCount()) * sizeof(float) <= memory / 2;
-    // Chunk caches: room for the reuse window (chunkReuseBytes) where the budget allows, so
-    // that chunks decode once a frame (the first frame, for a resident volume); at least a
-    // quarter of the budget (a sixteenth per coarser level) when streaming.
-    const auto cacheFor = [&](const storage::VolumeInfo& info, std::uint64_t least, std::uint64_t most) {
-        return std::size_t(std::max<std::uint64_t>({least, std::min(chunkReuseBytes(info), most), 64ull << 20}));
-    };
-    const std::uint64_t room = p.resident ? memory / 2 : memory * 3 / 4; // (resident: half holds the bricks)
-    const std::size_t level0 = cacheFor(p.volume->info(), p.resident ? 0 : memory / 4, room);
-    p.volume->setCacheCapacity(level0);
-    if (p.resident) o.brickCacheBytes = std::size_t(memory / 2); // bricks assembled once, kept for every frame
+    // --memory: the frame's buffers first (a frame that cannot have them is refused here),
+    // then the volume held in memory or the chunk caches it streams through.
+    std::vector<const storage::VolumeInfo*> levels{&p.volume->info()};
     if (p.store)
-        for (std::size_t k = 1; k < p.store->levels.size(); ++k)
-            p.store->levels[k]->setCacheCapacity(cacheFor(p.store->levels[k]->info(), p.resident ? 0 : memory / 16, room / 4));
-    if (rank == 0 && chunkReuseBytes(p.volume->info()) > level0)
-        std::fprintf(stderr, "voxstream %s: note: %s: a %llu MiB chunk cache (from --memory) is under the %llu MiB that decodes "
-                     "each chunk once a frame; chunks at brick faces decode again (raise --memory)\n",
-                     command, a.input.c_str(), (unsigned long long)(level0 >> 20),
-                     (unsigned long long)(chunkReuseBytes(p.volume->info()) >> 20));
+        for (std::size_t k = 1; k < p.store->levels.size(); ++k) levels.push_back(&p.store->levels[k]->info());
+    const stages::MemoryPlan plan = stages::planMemory(levels, o, a.memoryBytes);
+    o.frameMemoryBytes = a.memoryBytes;
+    p.resident = plan.resident;
+    o.brickCacheBytes = std::size_t(plan.brickCacheBytes);
+    p.volume->setCacheCapacity(std::size_t(plan.chunkCache[0]));
+    for (std::size_t k = 1; k < levels.size(); ++k) p.store->levels[k]->setCacheCapacity(std::size_t(plan.chunkCache[k]));
+    if (rank == 0 && plan.reuseBytes > plan.chunkCache[0])
+        note(command, a.input + ": a " + stages::bytesText(plan.chunkCache[0]) + " chunk cache (from --memory) is under the " +
+                          stages::bytesText(plan.reuseBytes) +
+                          " that decodes each chunk once a frame; chunks at brick faces decode again (raise --memory)");
     if (a.maxError != 0) {
         if (a.reference) throw InputError("--max-error and --reference exclude each other");
         // (it calibrates on renders that must not vary with timing)
@@ -328,7 +311,7 @@ PreparedRender prepareRender(const RenderArgs& a, int rank, const char* command)
         o.step = choice.step;
         o.ert = choice.ert;
         if (o.store) o.lod = choice.lod;
-        if (rank == 0) std::fprintf(stderr, "voxstream %s: --max-error %g: %s\n", command, a.maxError, stages::describe(choice).c_str());
+        if (rank == 0) note(command, "--max-error " + numberText(a.maxError) + ": " + stages::describe(choice));
     }
     return p;
 }

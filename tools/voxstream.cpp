@@ -6,6 +6,7 @@
 #include <iostream>
 #include <map>
 #include <string>
+#include <vector>
 
 #include <CLI/CLI.hpp>
 
@@ -66,6 +67,12 @@ std::string parseErrorMessage(CLI::App& app, const std::string& command, const C
     return "a command is required: " + names + " (see --help)";
 }
 
+std::vector<std::string>& heldNotes()
+{
+    static std::vector<std::string> notes;
+    return notes;
+}
+
 int versionCommand()
 {
     std::cout << "voxstream " << VOXSTREAM_VERSION << "\n";
@@ -84,6 +91,21 @@ int versionCommand()
 }
 
 } // namespace
+
+namespace vx::cli {
+
+void note(const std::string& command, const std::string& text)
+{
+    heldNotes().push_back("voxstream " + command + ": note: " + oneLine(text));
+}
+
+void printNotes()
+{
+    for (const std::string& n : heldNotes()) std::fprintf(stderr, "%s\n", n.c_str());
+    heldNotes().clear();
+}
+
+} // namespace vx::cli
 
 int main(int argc, char** argv)
 {
@@ -134,7 +156,9 @@ int main(int argc, char** argv)
     for (auto& [name, run] : runners) {
         if (!app.got_subcommand(name)) continue;
         try {
-            return run();
+            const int status = run();
+            if (status == 0) vx::cli::printNotes();
+            return status;
         } catch (const std::exception& e) {
             return report(name, e.what(), dynamic_cast<const vx::InputError*>(&e) != nullptr);
         }

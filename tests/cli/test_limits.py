@@ -121,5 +121,55 @@ class Messages(unittest.TestCase):
         one_error_line(self, p, "expected 729 for 9x9x9 u8 (from --dims and --dtype)")
 
 
+class Memory(unittest.TestCase):
+    @classmethod
+    def setUpClass(cls):
+        import h5py
+        import numpy as np
+        cls.h5 = path("mem.h5")
+        run("make", "sphere", "-o", f"{cls.h5}:/v", "--dims", "40,30,20")
+        # 8 chunks of 1 MiB
+        cls.chunked = path("chunked.h5")
+        with h5py.File(cls.chunked, "w") as f:
+            f.create_dataset("v", data=np.random.default_rng(1).random((128, 128, 128), dtype=np.float32), chunks=(64, 64, 64))
+
+    def test_a_frame_over_the_memory_budget_is_refused_saying_what_fits(self):
+        out = path("big.png")
+        p = run("render", f"{self.h5}:/v", "-o", out, "--width", 4096, "--height", 2048, "--memory", "16M", check=False)
+        line = one_error_line(self, p, "--width 4096 --height 2048", "over --memory 16 MiB", "bytes a pixel")
+        self.assertFalse(os.path.exists(out))
+        w, h = map(int, re.search(r": (\d+)x(\d+) fits", line).groups())
+        self.assertEqual(round(w / h), 2)  # the same shape
+        need = re.search(r"give --memory (\d+[MG]) or more", line).group(1)
+        run("render", f"{self.h5}:/v", "-o", path("fits.png"), "--width", w, "--height", h, "--memory", "16M")
+        run("render", f"{self.h5}:/v", "-o", out, "--width", 4096, "--height", 2048, "--memory", need)
+        # The largest frame the options allow is refused at once, not started and killed.
+        p = run("render", f"{self.h5}:/v", "-o", out, "--width", 32768, "--height", 32768, "--memory", "64G", check=False, timeout=30)
+        one_error_line(self, p, "--width 32768 --height 32768", "GiB")
+
+    def test_help_says_what_the_memory_budget_covers(self):
+        text = " ".join(run("render", "--help").stdout.split())
+        self.assertIn("the frame's image and per-pixel buffers", text)
+        self.assertIn("Not counted", text)
+
+    def test_the_chunk_cache_note_asks_for_what_the_chunks_take_at_most(self):
+        # Decoding each of the 8 chunks once a frame needs them all cached, 8 MiB, however the
+        # bricks walk them (not a multiple of the chunk size by the bricks in flight).
+        h5 = self.chunked
+        p = run("render", f"{h5}:/v", "-o", path("chunked.png"), "--width", 16, "--height", 16, "--memory", "8M")
+        self.assertEqual(p.stderr.splitlines(), [f"voxstream render: note: {h5}:/v: a 6.0 MiB chunk cache (from --memory) is under "
+                                                 "the 8.0 MiB that decodes each chunk once a frame; chunks at brick faces decode "
+                                                 "again (raise --memory)"])
+        self.assertNotIn("note", run("render", f"{h5}:/v", "-o", path("chunked.png"), "--width", 16, "--height", 16,
+                                     "--memory", "32M").stderr)
+
+    def test_notes_are_not_printed_when_the_run_then_fails(self):
+        h5 = self.chunked
+        p = run("render", f"{h5}:/v", "-o", path("never.png"), "--width", 16, "--height", 16, "--memory", "8M", "--lod", 3,
+                check=False)
+        one_error_line(self, p, "--lod 3")
+        self.assertFalse(os.path.exists(path("never.png")))
+
+
 if __name__ == "__main__":
     vxtest.main()
