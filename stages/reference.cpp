@@ -68,12 +68,11 @@ void validate(const RenderOptions& o, const VolumeGeometry& g, double dt)
     if (!(o.step > 0) || !std::isfinite(o.step)) throw InputError("--step must be a positive number");
     if (o.opacityUnit && (!(*o.opacityUnit > 0) || !std::isfinite(*o.opacityUnit)))
         throw InputError("--opacity-unit must be a positive number");
-    if (o.tfRange && !(o.tfRange->first < o.tfRange->second && std::isfinite(o.tfRange->first) && std::isfinite(o.tfRange->second)))
-        throw InputError("--tf-range needs LO < HI, both finite");
+    // Every ray marches the whole volume's box: at most its diagonal.
     const Bounds b = g.bounds();
-    if (hd::length(b.hi - b.lo) / dt > 1e9)
-        throw InputError("--step is too small for the reference (step / " + std::to_string(int(kReferenceStepDivisor)) +
-                         ": over 1e9 samples per ray)");
+    const double diagonal = hd::length(b.hi - b.lo);
+    checkSamples(o, sampleWork(g, "the reference's step (--step " + numberText(o.step) + " / " + std::to_string(int(kReferenceStepDivisor)) + ")",
+                               dt, double(c.width) * double(c.height) * (diagonal / dt + 1), c.width, c.height));
 }
 
 /// Linear interpolation through a few colors: black, purple, red, yellow, white.
@@ -129,13 +128,7 @@ ImageRGBA64 renderReferenceDouble(const storage::VolumeSource& volume, const Ren
         throw InputError(info.name + ": --reference holds the whole volume as float in memory: " + std::to_string(bytes >> 20) +
                          " MiB exceeds the limit of " + std::to_string(maxBytes >> 20) + " MiB");
 
-    std::pair<double, double> range;
-    if (options.tfRange) {
-        range = *options.tfRange;
-    } else {
-        range = storage::valueRange(volume);
-        if (!(range.second > range.first)) range = {range.first - 0.5, range.first + 0.5};
-    }
+    const std::pair<double, double> range = transferRange(volume, options);
     const TransferFunction tf =
         options.transferFunction.colors.empty() ? loadTransferFunction("cool-warm") : options.transferFunction;
     const ExactClassifier classifier{&tf, range.first, 1.0 / (range.second - range.first), dt / unit};

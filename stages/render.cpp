@@ -66,14 +66,35 @@ void validate(const RenderOptions& o, const VolumeGeometry& g, double dt)
     if (bricks > double(1 << 22))
         throw InputError("--brick " + std::to_string(o.brickSize) + " cuts this volume into " + std::to_string(std::int64_t(bricks)) +
                          " bricks; at most 4194304 (use a larger --brick)");
-    if (o.tfRange && !(o.tfRange->first < o.tfRange->second && std::isfinite(o.tfRange->first) && std::isfinite(o.tfRange->second)))
-        throw InputError("--tf-range needs LO < HI, both finite");
-    // Segment indices are 32-bit and DvrFragment::seq keeps its top bit for a flag: bound the
-    // samples on the longest ray (the diagonal).
-    const Bounds b = g.bounds();
-    const double diagonal = hd::length(b.hi - b.lo);
-    if (diagonal / dt > 1e9)
-        throw InputError("--step is too small for this volume (over 1e9 samples per ray)");
+    if (!(o.maxSamples >= 0)) throw InputError("--max-samples must be a positive number");
+    // Every ray of the first frame may cross the whole volume: the frame's own plan bounds it
+    // more closely (frameSampleBound), this only the samples a ray may take.
+    checkSamples(o, sampleWork(g, "--step " + numberText(o.step), dt, 0, o.camera.width, o.camera.height));
+}
+
+/// Samples the plan's frame takes at most: every pixel of a brick's footprint samples the
+/// whole of the brick's diagonal (and one more sample where a ray enters it).
+double frameSampleBound(const FramePlan& plan, const VolumeGeometry& g, double dt)
+{
+    double samples = 0;
+    for (const BrickTask& t : plan.bricks) {
+        double d2 = 0;
+        for (std::size_t a = 0; a < 3; ++a) {
+            const double e = double(t.hi[a] - t.lo[a]) * g.spacing[a];
+            d2 += e * e;
+        }
+        samples += double(t.footprintPixels()) * (std::sqrt(d2) / dt + 1);
+    }
+    return samples;
+}
+
+/// A figure a message explains with: whole numbers up to a million as they are, others to
+/// three digits ("5.2e+07", "52.2").
+std::string figureText(double v)
+{
+    char buf[32];
+    std::snprintf(buf, sizeof buf, v < 1e6 && v == std::floor(v) ? "%.0f" : "%.3g", v);
+    return buf;
 }
 
 // ---- ranks (MPI): brick assignment, fault-test hook, per-rank stats ----
@@ -216,15 +237,10 @@ struct Renderer::State {
         dt = o.step * geometry.minSpacing();
         validate(o, geometry, dt);
         validateTechnique(o.technique);
+        checkFrameSamples(planFrame(geometry, o.brickSize, Camera(geometry.bounds(), o.camera)), o.camera.width, o.camera.height);
         if (o.frameMemoryBytes) checkFrameMemory(o, o.camera.width, o.camera.height, o.frameMemoryBytes); // (before the value range reads the volume)
         unit = o.opacityUnit.value_or(geometry.minSpacing());
-        if (o.tfRange) {
-            range = *o.tfRange;
-        } else {
-            range = storage::valueRange(v);
-            // A constant volume has no span to map: center the value in a unit-wide range.
-            if (!(range.second > range.first)) range = {range.first - 0.5, range.first + 0.5};
-        }
+        range = transferRange(v, o);
         const TransferFunction tf = o.transferFunction.colors.empty() ? loadTransferFunction("cool-warm") : o.transferFunction;
         // Values whose span is far from 1 (f32 data near +-FLT_MAX, or spanning 1e-37) would
         // overflow float arithmetic: differences of neighbouring voxels, the table position
@@ -370,6 +386,7 @@ struct Renderer::State {
             trace::ScopedSpan span("plan");
             plan = planFrame(geometry, options.brickSize, camera);
         }
+        checkFrameSamples(plan, camera.width(), camera.height()); // the whole frame's (every rank refuses alike)
         stats.brickSize = options.brickSize;
         stats.bricksTotal = plan.bricksTotal;
         stats.bricksOutsideView = plan.bricksOutsideView;
@@ -393,6 +410,11 @@ struct Renderer::State {
         for (const BrickTask& t : plan.bricks) ++stats.bricksPerLevel[std::size_t(t.level)];
         stats.bricksRead = std::int64_t(plan.bricks.size());
         return plan;
+    }
+
+    void checkFrameSamples(const FramePlan& plan, int width, int height) const
+    {
+        checkSamples(options, sampleWork(geometry, "--step " + numberText(options.step), dt, frameSampleBound(plan, geometry, dt), width, height));
     }
 
     /// Level of detail for each brick, its data box at that level, and skipping by the
@@ -772,6 +794,62 @@ void Renderer::gatherRankStats(RenderStats& stats)
 {
     const auto parts = m->transport.gather(packRankStats(stats));
     if (m->transport.rank() == 0) mergeRankStats(stats, parts);
+}
+
+void checkSamples(const RenderOptions& o, const SampleWork& w)
+{
+    // Segment indices are 32-bit and DvrFragment::seq keeps its top bit for a flag.
+    constexpr double kRaySamples = 1e9;
+    const double perRay = w.diagonal / w.dt;
+    const bool rayOver = !(perRay <= kRaySamples);
+    const bool frameOver = o.maxSamples > 0 && !(w.frameSamples <= o.maxSamples);
+    if (!rayOver && !frameOver) return;
+    // What sets the step, so that a spacing far from the others reads as the cause it is.
+    const std::string spacing = o.spacing ? " (from --spacing)" : " (the input's)";
+    const std::string why = "rays take up to " + figureText(perRay) + " samples: a " + figureText(w.diagonal) + " diagonal at " +
+                            w.stepText + " x the smallest spacing " + figureText(w.minSpacing) + spacing;
+    const double over = rayOver ? perRay / kRaySamples : w.frameSamples / o.maxSamples;
+    const double least = o.step * over; // the --step that fits
+    // A step over one skips voxels along the finest axis: then the spacing is the cause.
+    const std::string fits = "--step " + figureText(least * 1.01) + " or more fits" +
+                             (least > 1 ? " (a step coarser than the smallest spacing: that spacing" + spacing + " is what makes rays long)" : "");
+    if (rayOver) throw InputError(why + ", over the 1e9 a ray may take; " + fits);
+    throw InputError("--width " + std::to_string(w.width) + " --height " + std::to_string(w.height) + ": the frame takes up to " +
+                     figureText(w.frameSamples) + " samples, over --max-samples " + figureText(o.maxSamples) + " (" + why + "); " +
+                     fits + ", or raise --max-samples");
+}
+
+namespace {
+
+bool mappable(double lo, double hi)
+{
+    return float(lo) < float(hi) && double(float(hi)) - double(float(lo)) >= double(std::numeric_limits<float>::min());
+}
+
+} // namespace
+
+std::pair<double, double> transferRange(const storage::VolumeSource& v, const RenderOptions& o)
+{
+    if (o.tfRange) {
+        const auto [lo, hi] = *o.tfRange;
+        if (!(lo < hi && std::isfinite(lo) && std::isfinite(hi)))
+            throw InputError("--tf-range " + numberText(lo) + "," + numberText(hi) + ": needs LO < HI, both finite");
+        if (!mappable(lo, hi))
+            throw InputError("--tf-range " + numberText(lo) + "," + numberText(hi) + ": LO and HI must be distinct float32 values at least " +
+                             numberText(std::numeric_limits<float>::min()) + " apart (voxels are classified as float32)");
+        return *o.tfRange;
+    }
+    const std::pair<double, double> range = storage::valueRange(v);
+    // A constant volume, or one whose values differ by less than float32 maps, has no span to
+    // map: center its value in a unit-wide range.
+    if (!mappable(range.first, range.second)) return {range.first - 0.5, range.first + 0.5};
+    return range;
+}
+
+SampleWork sampleWork(const VolumeGeometry& g, const std::string& stepText, double dt, double frameSamples, int width, int height)
+{
+    const Bounds b = g.bounds();
+    return {stepText, g.minSpacing(), hd::length(b.hi - b.lo), dt, frameSamples, width, height};
 }
 
 std::size_t bricksInFlight(const RenderOptions& o, bool cuda)

@@ -30,6 +30,9 @@ struct RenderOptions {
     TransferFunction transferFunction;                  ///< empty: the built-in "cool-warm"
     std::optional<std::pair<double, double>> tfRange;   ///< default: the data's value range
     double step = 0.5;                                  ///< in units of the smallest spacing
+    /// Samples a frame may take at most, counted from its plan before any work (each brick's
+    /// footprint times the samples along its diagonal: an upper bound); 0: no bound.
+    double maxSamples = 1e11;
     std::optional<double> opacityUnit;                  ///< world units; default smallest spacing
     double ert = 0.998;                                 ///< early-termination opacity; 1 disables
     /// CPU DVR (--ert-scope ray): a ray also counts the opacity of the fragments in front of a
@@ -142,6 +145,34 @@ int workerThreads();
 /// Bricks in flight (MapReduce slots): options.slots, else 2 per worker thread + 2 on the CPU,
 /// 2 per stream + 2 on CUDA (one batch being loaded and one on the device per stream).
 std::size_t bricksInFlight(const RenderOptions& options, bool cuda);
+
+/// The work a frame's rays would take (checkSamples).
+struct SampleWork {
+    std::string stepText;        ///< the step as the user set it: "--step 0.5", or the reference's fraction of it
+    double minSpacing = 0;
+    double diagonal = 0;         ///< the volume's, in world units
+    double dt = 0;               ///< the step in world units
+    double frameSamples = 0;     ///< the frame's bound (0: only its rays are checked)
+    int width = 0, height = 0;
+};
+
+/// Refuses, before any work, a frame whose rays would take more than 1e9 samples each
+/// (segment indices are 32-bit) or more than options.maxSamples in all, saying what sets them
+/// (the step, the smallest spacing and where it came from, the diagonal) and the --step that
+/// would fit (naming the spacing as the cause where that step would skip voxels).
+void checkSamples(const RenderOptions& options, const SampleWork& work);
+
+/// The value range the transfer function spans: options.tfRange, else the volume's (read whole
+/// where no statistics hold it). Values are classified as float32, scaled by a power of two
+/// near 1 / (HI - LO): a range whose ends are the same float32, or that is narrower than
+/// float32's smallest normal number (its scale would be no float), maps nothing.
+/// @throw vx::InputError for such a --tf-range, or one not LO < HI, both finite; such a data
+///        range is widened to a unit range about its value, as a constant volume's is.
+std::pair<double, double> transferRange(const storage::VolumeSource& volume, const RenderOptions& options);
+
+struct VolumeGeometry;
+/// The SampleWork of a frame of volume's (diagonal and spacings from it).
+SampleWork sampleWork(const VolumeGeometry& volume, const std::string& stepText, double dt, double frameSamples, int width, int height);
 
 /// One frame with options.camera (a Renderer used once).
 RenderResult render(const storage::VolumeSource& volume, const RenderOptions& options,

@@ -134,6 +134,12 @@ void addRenderOptions(CLI::App* cmd, const std::shared_ptr<RenderArgs>& args)
         ->type_name("LO,HI");
     cmd->add_option("--opacity-unit", args->opacityUnit, "distance over which the TF opacity applies (default: smallest spacing)");
     cmd->add_option("--step", args->step, "sample step in units of the smallest spacing (default 0.5; 0.25 with --shade)");
+    cmd->add_option("--max-samples", args->maxSamples,
+                    "samples a frame may take, counted from its plan before any work (every pixel of a brick's footprint across the "
+                    "brick's diagonal: an upper bound); a frame over it is refused, saying the --step that fits")
+        ->check(CLI::PositiveNumber)
+        ->type_name("N")
+        ->default_str("1e11");
     std::string modes;
     for (const stages::Technique& t : stages::allTechniques())
         modes += (modes.empty() ? "" : ", ") + std::string(stages::techniqueName(t)) + " (" +
@@ -248,6 +254,7 @@ PreparedRender prepareRender(const RenderArgs& a, int rank, const char* command)
     o.tfRange = a.tfRange;
     if (a.opacityUnit != 0) o.opacityUnit = a.opacityUnit;
     o.step = a.step.value_or(stages::defaultStep(o.technique));
+    o.maxSamples = a.maxSamples;
     o.ert = a.ert;
     o.ertPerRay = a.ertPerRay;
     o.brickSize = a.brick;

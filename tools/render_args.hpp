@@ -53,6 +53,7 @@ struct RenderArgs {
     bool noEmptySkip = false;
     bool reference = false; ///< render --reference (stages/reference.hpp)
     bool jitter = false, preintegrate = false;
+    double maxSamples = stages::RenderOptions{}.maxSamples; ///< --max-samples
     double maxError = 0; ///< --max-error E (0: off): step and LOD calibrated against the reference (stages/max_error.hpp)
     bool brickGiven = false;
     int lod = -1; ///< -1: auto

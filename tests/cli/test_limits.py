@@ -121,6 +121,49 @@ class Messages(unittest.TestCase):
         one_error_line(self, p, "expected 729 for 9x9x9 u8 (from --dims and --dtype)")
 
 
+class Work(unittest.TestCase):
+    @classmethod
+    def setUpClass(cls):
+        cls.h5 = path("work.h5")
+        run("make", "sphere", "-o", f"{cls.h5}:/v", "--dims", "40,30,20")
+
+    def test_a_frame_over_its_sample_bound_is_refused_at_once_with_the_step_that_fits(self):
+        out = path("never.png")
+        p = run("render", f"{self.h5}:/v", "-o", out, "--width", 512, "--height", 512, "--step", "1e-6", check=False, timeout=30)
+        one_error_line(self, p, "--width 512 --height 512: the frame takes up to", "over --max-samples 1e+11",
+                       "at --step 1e-06 x the smallest spacing 1 (the input's)", "or raise --max-samples")
+        self.assertFalse(os.path.exists(out))
+        for extra in ([], ["--reference"]):
+            p = run("render", f"{self.h5}:/v", "-o", out, "--width", 64, "--height", 48, "--step", "0.001", "--max-samples", "1e6",
+                    *extra, check=False, timeout=30)
+            line = one_error_line(self, p, "over --max-samples 1e+06")
+            step = re.search(r"--step ([0-9.e+-]+) or more fits", line).group(1)
+            stats = path("work.json")
+            run("render", f"{self.h5}:/v", "-o", path("fits.png"), "--width", 64, "--height", 48, "--step", step,
+                "--max-samples", "1e6", "--stats", stats, *extra)
+            with open(stats) as f:
+                self.assertLessEqual(json.load(f)["samples"], 1e6)
+
+    def test_a_spacing_that_makes_rays_long_is_named_as_the_cause(self):
+        p = run("render", f"{self.h5}:/v", "-o", path("never.png"), "--spacing", "1e-100,1,1e100", check=False)
+        line = one_error_line(self, p, "the smallest spacing 1e-100 (from --spacing)", "over the 1e9 a ray may take")
+        self.assertIn("that spacing (from --spacing) is what makes rays long", line)
+        self.assertNotIn("too small", line)
+
+    def test_a_value_range_float32_cannot_map_is_refused(self):
+        for r in ("0,1e-45", "1,1.00000001", "1e-39,2e-39"):
+            p = run("render", f"{self.h5}:/v", "-o", path("never.png"), "--tf-range", r, check=False)
+            one_error_line(self, p, f"--tf-range {r}: LO and HI must be distinct float32 values")
+        run("render", f"{self.h5}:/v", "-o", path("tiny.png"), "--tf-range", "0,1e-30")
+        # A volume whose values differ by less than float32 maps renders as a constant one.
+        import h5py
+        import numpy as np
+        tiny = path("tiny.h5")
+        with h5py.File(tiny, "w") as f:
+            f["v"] = np.where(np.arange(4 * 4 * 4).reshape(4, 4, 4) % 2 == 0, 0, 1e-45).astype(np.float32)
+        run("render", f"{tiny}:/v", "-o", path("tiny.png"), "--width", 16, "--height", 16)
+
+
 class Memory(unittest.TestCase):
     @classmethod
     def setUpClass(cls):

@@ -24,6 +24,8 @@ import time
 import h5py
 import numpy as np
 
+import cases_cli_limits
+
 BIN = None
 SCRATCH = None
 OUT = None  # folder the runs write into; must stay empty
@@ -539,6 +541,7 @@ def build_corpus():
             ("--dims 2^40 for a raw file", ["--dims", f"{1 << 40},1,1", "--dtype", "u8"], ["--dims"])):
         case(f"brick {label}", GOOD_RAW if "--dims" in args else f"{GOOD_H5}:/v", names, args=args,
              commands=("brick",))
+    cases_cli_limits.add(case, GOOD_H5)
 
 
 # ---- running them ----------------------------------------------------------------------------
