@@ -208,7 +208,8 @@ void addRenderOptions(CLI::App* cmd, const std::shared_ptr<RenderArgs>& args)
               "CUDA: composite fragments on the gpu or the cpu (auto: gpu with one rank)");
     cmd->add_option("--device", args->device, "CUDA device index (default: the local rank index modulo the devices)")
         ->check(CLI::Range(0, 1023));
-    cmd->add_flag("--no-empty-skip", args->noEmptySkip, "cast every brick and sample, even where the TF is transparent or behind terminated rays (same image, slower)");
+    cmd->add_flag("--no-empty-skip", args->noEmptySkip, "read and cast every brick, even those the TF shows nothing of and those behind rays that already terminated, and "
+                  "sample where the TF is transparent (same image, slower); rays still stop where they terminate (--ert 1 lets them go on)");
     cmd->add_flag("--allow-external-files", args->allowExternalFiles,
                   "read files the input refers to (a sidecar's file, an NRRD data file, HDF5 external storage) outside its folder");
     addChoice(cmd, "--h5-chunk-reads", args->chunkReads, chunkReadNames(),

@@ -97,7 +97,7 @@ class Render(unittest.TestCase):
             with h5py.File(h5, "w", **kw) as f:
                 f.create_dataset("v", data=vol.astype(np.float32), chunks=(8, 8, 8), compression="gzip", shuffle=True)
             out = path(name + ".npy")
-            run("render", f"{h5}:/v", "-o", out, "--width", 32, "--height", 32, "--brick", 8, "--memory", 0)
+            run("render", f"{h5}:/v", "-o", out, "--width", 32, "--height", 32, "--brick", 8, "--memory", "512K")
             images.append(np.load(out))
         self.assertGreater(images[0][..., 3].max(), 0.1)
         np.testing.assert_array_equal(images[0], images[1])
@@ -105,7 +105,7 @@ class Render(unittest.TestCase):
     def test_stats_json(self):
         stats = path("stats.json")
         run("render", f"{self.h5}:/density", "-o", path("s.png"), "--width", 32, "--height", 32,
-            "--brick", 16, "--memory", 0, "--stats", stats)
+            "--brick", 16, "--memory", "512K", "--stats", stats)
         with open(stats) as f:
             s = json.load(f)
         self.assertEqual(s["bricks"]["total"], 27)
@@ -121,7 +121,7 @@ class Render(unittest.TestCase):
         run("render", f"{self.h5}:/density", "-o", a, "--width", 48, "--height", 40, "--brick", 8,
             "--azimuth", 33, "--frames", 2)
         run("render", f"{self.h5}:/density", "-o", b, "--width", 48, "--height", 40, "--brick", 8,
-            "--azimuth", 33, "--memory", 0)
+            "--azimuth", 33, "--memory", "512K")  # (streamed: the volume is over half of what the frame leaves)
         np.testing.assert_array_equal(np.load(a), np.load(b))
 
     def test_verbose_prints_stage_times(self):

@@ -41,7 +41,7 @@ class Store(unittest.TestCase):
 
     def render(self, src, out, *extra):
         run("render", src, "-o", path(out), "--width", 80, "--height", 72, "--azimuth", 30, "--elevation", 20,
-            "--tf", self.tf, "--tf-range", "0,1", "--memory", 0, "--ert", 1, *extra)
+            "--tf", self.tf, "--tf-range", "0,1", "--memory", "2M", "--ert", 1, *extra)
         return np.load(path(out))
 
     def test_level_zero_of_the_store_equals_the_source(self):
