@@ -36,20 +36,29 @@ MaxErrorChoice chooseForMaxError(const storage::VolumeSource& volume, const Rend
     o.ert = std::max(options.ert, 1.0 - 0.25 * maxError);
     c.ert = o.ert;
     const int W = options.camera.width, H = options.camera.height;
-    const double scale = std::min(1.0, double(std::max(8, calibrationPixels)) / double(std::max(W, H)));
-    o.camera.width = std::max(8, int(std::lround(W * scale)));
-    o.camera.height = std::max(8, int(std::lround(H * scale)));
-    c.width = o.camera.width;
-    c.height = o.camera.height;
-
+    const int levels = options.store ? int(options.store->levels.size()) : 1;
     // The reference at the finest candidate step (itself sampling at step / 8).
     RenderOptions ro = o;
     ro.step = maxErrorSteps().back();
+    // What the calibration costs a pixel, in the renderer's samples along a unit of ray: the
+    // reference's, each kReferenceSampleCost of them, and every candidate of every level
+    // (an upper bound: the search stops at a level's first step that meets the bound).
+    double perPixel = kReferenceSampleCost * kReferenceStepDivisor / ro.step;
+    for (double step : maxErrorSteps()) perPixel += levels / step;
+    const double pixels = kCalibrationRenders * double(W) * double(H) / options.step / perPixel; // within the budget
+    const double scale = std::min({1.0, double(std::max(kMinCalibrationPixels, calibrationPixels)) / double(std::max(W, H)),
+                                   std::sqrt(pixels / (double(W) * double(H)))});
+    o.camera.width = std::min(W, std::max(kMinCalibrationPixels, int(std::floor(W * scale))));
+    o.camera.height = std::min(H, std::max(kMinCalibrationPixels, int(std::floor(H * scale))));
+    c.width = o.camera.width;
+    c.height = o.camera.height;
+    ro.camera = o.camera;
     const auto tr = std::chrono::steady_clock::now();
-    const ImageRGBA ref = renderReference(volume, ro).image;
+    RenderResult reference = renderReference(volume, ro);
+    const ImageRGBA ref = std::move(reference.image);
+    c.referenceSamples = reference.stats.samples;
     c.referenceMs = msSince(tr);
 
-    const int levels = options.store ? int(options.store->levels.size()) : 1;
     const double bound = kCalibrationMargin * maxError;
     double bestCost = INFINITY;
     const MaxErrorTrial* best = nullptr;

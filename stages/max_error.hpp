@@ -10,6 +10,13 @@
 /// relative to the volume), so a frame of at most kCalibrationPixels on its long side predicts
 /// the full one; a margin (kCalibrationMargin) covers what it does not.
 ///
+/// Cost: the calibration frame is as large as kCalibrationRenders renders of the full frame at
+/// the options' step allow (counting a reference sample, with the exact transfer function in
+/// double, as kReferenceSampleCost of the renderer's, and every candidate), at most
+/// calibrationPixels on its long side and at least kMinCalibrationPixels on each (or the
+/// frame's own); so above a few thousand pixels calibrating costs a bounded multiple of one
+/// render, whatever the frame size.
+///
 /// Search: for each level of detail from the coarsest, steps from the largest down until one
 /// meets margin * E (error grows with the step); among the (level, step) pairs that meet it,
 /// the one whose calibration frame took the fewest samples (plus voxels assembled). Early
@@ -28,6 +35,12 @@
 namespace vx::stages {
 
 inline constexpr int kCalibrationPixels = 128;
+inline constexpr int kMinCalibrationPixels = 16;
+inline constexpr double kCalibrationRenders = 8;
+/// The exact transfer function, in double, per sample (with an interpolation in a perceptual
+/// color space for diverging maps) against the renderer's one table lookup: the reference's
+/// samples are worth tens of the renderer's.
+inline constexpr double kReferenceSampleCost = 32;
 inline constexpr double kCalibrationMargin = 0.75;
 
 /// One candidate measured on the calibration frame.
@@ -46,6 +59,7 @@ struct MaxErrorChoice {
     MaxErrorTrial measured;         ///< the chosen candidate's calibration figures
     int width = 0, height = 0;      ///< the calibration frame
     double referenceMs = 0, totalMs = 0;
+    std::int64_t referenceSamples = 0; ///< the reference's, on the calibration frame
     std::vector<MaxErrorTrial> trials; ///< every candidate measured, in order
 };
 

@@ -16,6 +16,7 @@
 #include "gpu/hd/techniques.hpp"
 #include "pipeline/error.hpp"
 #include "stages/frame_plan.hpp"
+#include "storage/progress.hpp"
 
 namespace vx::stages {
 namespace {
@@ -162,6 +163,13 @@ ImageRGBA64 renderReferenceDouble(const storage::VolumeSource& volume, const Ren
     validateTechnique(options.technique);
     const hd::MarchParams<double, ExactClassifier> march{classifier, hd::PreintTable{nullptr, 0, 0, 0}, invUnit, stopT,
                                                           camera.direction() * -1.0, vf.invSpacing};
+    // The exact transfer function costs far more a sample than the renderer's table: a
+    // reference of more than kProgressSamples (every ray across the whole volume) takes long
+    // enough to say how far it is.
+    constexpr double kProgressSamples = 1e7;
+    const Bounds box = geometry.bounds();
+    const bool worthShowing = double(W) * double(H) * hd::length(box.hi - box.lo) / dt > kProgressSamples;
+    storage::ProgressBar progress("reference", std::uint64_t(W) * std::uint64_t(H), options.progress && worthShowing, "rays");
     std::visit(
         [&](const auto& tech) {
             using Tech = std::decay_t<decltype(tech)>;
@@ -178,9 +186,11 @@ ImageRGBA64 renderReferenceDouble(const storage::VolumeSource& volume, const Ren
                         tech.march(ray, span, view, march, nullptr, partial, taken);
                         tech.stitch(tech.resolve(partial), classifier, pixels + (std::size_t(y) * std::size_t(W) + std::size_t(x)) * 4);
                     }
+                progress.add(std::uint64_t(rows.size()) * std::uint64_t(W));
             });
         },
         options.technique);
+    progress.finish();
     if (stats) {
         stats->valueRange = range;
         stats->samples = samples.combine([](long a, long b) { return a + b; });

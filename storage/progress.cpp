@@ -44,8 +44,8 @@ std::string clockText(double seconds)
 
 } // namespace
 
-ProgressBar::ProgressBar(std::string label, std::uint64_t totalBytes, bool enabled)
-    : m_label(std::move(label)), m_total(totalBytes), m_enabled(enabled), m_start(std::chrono::steady_clock::now())
+ProgressBar::ProgressBar(std::string label, std::uint64_t totalBytes, bool enabled, std::string unit)
+    : m_label(std::move(label)), m_unit(std::move(unit)), m_total(totalBytes), m_enabled(enabled), m_start(std::chrono::steady_clock::now())
 {
     if (m_enabled) {
         draw(false);
@@ -62,7 +62,7 @@ bool ProgressBar::stderrIsTerminal() noexcept
     return ::isatty(STDERR_FILENO) == 1;
 }
 
-std::string ProgressBar::frame(std::string_view label, std::uint64_t done, std::uint64_t total, double seconds)
+std::string ProgressBar::frame(std::string_view label, std::uint64_t done, std::uint64_t total, double seconds, std::string_view unit)
 {
     const double fraction = total > 0 ? std::min(1.0, static_cast<double>(done) / static_cast<double>(total)) : 1.0;
     const int filled = static_cast<int>(fraction * kBarWidth);
@@ -71,10 +71,15 @@ std::string ProgressBar::frame(std::string_view label, std::uint64_t done, std::
     const double mb = 1e6;
     const double rate = seconds > 0 ? static_cast<double>(done) / seconds : 0.0;
     const double eta = rate > 0 ? static_cast<double>(total - std::min(done, total)) / rate : -1.0;
-    char buf[160];
-    std::snprintf(buf, sizeof buf, " [%s] %3d%%  %.1f/%.1f MB  %.1f MB/s  ETA %s", bar.c_str(),
-                  static_cast<int>(fraction * 100.0), static_cast<double>(done) / mb, static_cast<double>(total) / mb,
-                  rate / mb, clockText(eta).c_str());
+    char buf[200];
+    if (unit.empty())
+        std::snprintf(buf, sizeof buf, " [%s] %3d%%  %.1f/%.1f MB  %.1f MB/s  ETA %s", bar.c_str(),
+                      static_cast<int>(fraction * 100.0), static_cast<double>(done) / mb, static_cast<double>(total) / mb,
+                      rate / mb, clockText(eta).c_str());
+    else
+        std::snprintf(buf, sizeof buf, " [%s] %3d%%  %llu/%llu %.*s  %.0f %.*s/s  ETA %s", bar.c_str(),
+                      static_cast<int>(fraction * 100.0), static_cast<unsigned long long>(done), static_cast<unsigned long long>(total),
+                      int(unit.size()), unit.data(), rate, int(unit.size()), unit.data(), clockText(eta).c_str());
     return std::string(label) + buf;
 }
 
@@ -130,7 +135,7 @@ void ProgressBar::draw(bool final) noexcept
             return;
         }
         const double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - m_start).count();
-        std::string text = frame(m_label, done(), m_total, seconds);
+        std::string text = frame(m_label, done(), m_total, seconds, m_unit);
         // Pad over what the last frame left, so a shorter line leaves no stale characters
         // (no terminal escapes: the line may go to a file with --progress).
         const std::size_t width = text.size();

@@ -18,7 +18,9 @@ namespace vx::storage {
 class ProgressBar {
 public:
     /// enabled: callers pass `forced || stderrIsTerminal()`, so a pipe gets nothing unless asked.
-    ProgressBar(std::string label, std::uint64_t totalBytes, bool enabled);
+    /// unit: what is counted where it is not bytes ("rays"): counts and rates then print as
+    /// whole numbers of it.
+    ProgressBar(std::string label, std::uint64_t totalBytes, bool enabled, std::string unit = {});
     ProgressBar(const ProgressBar&) = delete;
     ProgressBar& operator=(const ProgressBar&) = delete;
     /// Ends the line (as abandon()) if finish() was not called.
@@ -36,13 +38,16 @@ public:
 
     static bool stderrIsTerminal() noexcept;
     /// One frame, without the leading carriage return:
-    /// "brick [##########..........]  50%  128.0/256.0 MB  85.3 MB/s  ETA 0:02".
-    static std::string frame(std::string_view label, std::uint64_t done, std::uint64_t total, double seconds);
+    /// "brick [##########..........]  50%  128.0/256.0 MB  85.3 MB/s  ETA 0:02"; with a unit,
+    /// "reference [...]  50%  8192/16384 rays  4096 rays/s  ETA 0:02".
+    static std::string frame(std::string_view label, std::uint64_t done, std::uint64_t total, double seconds,
+                             std::string_view unit = {});
 
 private:
     void draw(bool final) noexcept;
 
     std::string m_label;
+    std::string m_unit;
     std::uint64_t m_total;
     bool m_enabled;
     std::chrono::steady_clock::time_point m_start;

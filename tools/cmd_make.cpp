@@ -15,6 +15,7 @@
 
 #include "pipeline/error.hpp"
 #include "storage/dtype.hpp"
+#include "storage/progress.hpp"
 #include "storage/synthetic.hpp"
 #include "storage/volume.hpp"
 #include "storage/brick_store.hpp"
@@ -97,7 +98,7 @@ int runMake(const MakeOptions& o)
         options.chunk = o.chunk;
         options.zstdLevel = o.zstd;
         options.memoryBytes = o.memoryBytes;
-        options.progress = isatty(STDERR_FILENO) != 0;
+        options.progress = ProgressBar::stderrIsTerminal();
         const BrickStoreReport report = writeBrickStore(*source, o.output, options);
         if (o.verbose)
             std::cout << "make: wrote store " << o.output << " (" << syntheticKindName(kind) << ", " << dimsText(dims) << " "
@@ -125,6 +126,7 @@ int runMake(const MakeOptions& o)
         std::clamp<std::int64_t>(kSlabBytes / (slice * static_cast<std::int64_t>(sizeof(float))), 1, dims[2]);
     std::vector<float> slab(static_cast<std::size_t>(slabZ * slice));
     Range range;
+    ProgressBar progress("make", std::uint64_t(dims[2]) * std::uint64_t(slice) * dtypeSize(dtype), ProgressBar::stderrIsTerminal());
     for (std::int64_t z0 = 0; z0 < dims[2]; z0 += slabZ) {
         const std::int64_t nz = std::min(slabZ, dims[2] - z0);
         const std::span<float> part(slab.data(), static_cast<std::size_t>(nz * slice));
@@ -133,7 +135,9 @@ int runMake(const MakeOptions& o)
         range.lo = std::min(range.lo, r.lo);
         range.hi = std::max(range.hi, r.hi);
         writer->writeSlab(z0, nz, part);
+        progress.add(std::uint64_t(nz) * std::uint64_t(slice) * dtypeSize(dtype));
     }
+    progress.finish();
     // Quantization is monotone, so the stored min/max are the quantized float min/max.
     writer->setValueRange({quantize(dtype, range.lo), quantize(dtype, range.hi)});
     writer->commit();

@@ -122,7 +122,8 @@ Runner addRender(CLI::App& app)
         ->check(CLI::Range(1, 100000))
         ->capture_default_str();
     cmd->add_flag("-v,--verbose", args->verbose, "print a per-stage summary on stderr");
-    cmd->add_flag("--progress", args->progress, "progress bar for frames of over 256 MiB of voxels even when stderr is not a terminal");
+    cmd->add_flag("--progress", args->progress, "progress bars (on a terminal without asking): frames of over 256 MiB of voxels, long --reference renders and "
+                  "--max-error's reference");
     cmd->add_flag("--reference", args->reference, "ground truth: double precision, one brick, step / 8, exact TF, no early termination, LOD or skipping");
     return [args] {
         args->outputs = {args->output};

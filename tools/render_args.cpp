@@ -15,6 +15,7 @@
 #include "stages/transfer_function.hpp"
 #include "storage/brick_store.hpp"
 #include "storage/dtype.hpp"
+#include "storage/progress.hpp"
 #include "storage/volume_detail.hpp"
 #include "storage/volume_spec.hpp"
 #include "tools/cli.hpp"
@@ -197,7 +198,10 @@ void addRenderOptions(CLI::App* cmd, const std::shared_ptr<RenderArgs>& args)
     cmd->add_flag("--preintegrate", args->preintegrate,
                   "DVR: pre-integrated transfer function (keeps narrow opacity spikes at coarse steps)");
     cmd->add_option("--max-error", args->maxError,
-                    "choose the cheapest --step and --lod whose p99 error vs the reference stays under E (1 = full scale; 0.0039 = 1/255)");
+                    "choose the cheapest --step and --lod whose p99 error vs the reference stays under E (1 = full scale; 0.0039 = 1/255). "
+                    "Calibrates on a smaller frame of the same view: the reference there, then each level's steps from 4 down to 0.125 "
+                    "until one is within 3/4 of E; the frame is as large as about 8 renders of the full frame allow (16 to 128 pixels a "
+                    "side), ert raised to 1 - E/4");
     addChoice(cmd, "--backend", args->backend, Names<O::Backend>{{"auto", O::Backend::Auto}, {"cpu", O::Backend::Cpu}, {"cuda", O::Backend::Cuda}},
               "where bricks are cast: auto (CUDA when a GPU is visible), cpu or cuda");
     cmd->add_option("--streams", args->streams, "CUDA streams that brick batches rotate over")->capture_default_str();
@@ -315,7 +319,9 @@ PreparedRender prepareRender(const RenderArgs& a, int rank, const char* command)
         if (o.ertPerRay) throw InputError("--max-error and --ert-scope ray exclude each other");
         if (!(a.maxError > 0 && a.maxError <= 1)) throw InputError("--max-error must be in (0, 1] (e.g. 0.0039 for 1/255)");
         // Every rank calibrates alike (deterministic renders), so they agree without talking.
-        const stages::MaxErrorChoice choice = stages::chooseForMaxError(*p.volume, o, a.maxError);
+        stages::RenderOptions calibrated = o; // (its reference, the long part, shows progress on a terminal)
+        calibrated.progress = rank == 0 && (a.progress || storage::ProgressBar::stderrIsTerminal());
+        const stages::MaxErrorChoice choice = stages::chooseForMaxError(*p.volume, calibrated, a.maxError);
         o.step = choice.step;
         o.ert = choice.ert;
         if (o.store) o.lod = choice.lod;

@@ -214,5 +214,55 @@ class Memory(unittest.TestCase):
         self.assertFalse(os.path.exists(path("never.png")))
 
 
+def run_on_a_terminal(*args):
+    """Runs voxstream with stderr on a pseudo-terminal; returns (exit status, what it drew there)."""
+    import pty
+    import subprocess
+    master, slave = pty.openpty()
+    p = subprocess.Popen([vxtest.BIN, *map(str, args)], stdout=subprocess.DEVNULL, stderr=slave)
+    os.close(slave)
+    out = b""
+    while True:
+        try:
+            chunk = os.read(master, 4096)
+        except OSError:  # the child closed its end
+            break
+        if not chunk:
+            break
+        out += chunk
+    os.close(master)
+    return p.wait(timeout=300), out.decode(errors="replace")
+
+
+class Progress(unittest.TestCase):
+    @classmethod
+    def setUpClass(cls):
+        cls.h5 = path("prog.h5")
+        run("make", "sphere", "-o", f"{cls.h5}:/v", "--dims", "40,30,20")
+
+    def test_make_shows_progress_on_a_terminal_only(self):
+        rc, drawn = run_on_a_terminal("make", "sphere", "-o", path("made.h5") + ":/v", "--dims", "64,64,64")
+        self.assertEqual(rc, 0, drawn)
+        self.assertRegex(drawn, r"make \[#+\] 100%")
+        self.assertEqual(run("make", "sphere", "-o", path("made2.h5") + ":/v", "--dims", "64,64,64").stderr, "")
+
+    def test_a_long_reference_shows_progress_in_rays_on_a_terminal_only(self):
+        view = ["--width", 128, "--height", 128, "--reference"]  # every ray across the volume: over 1e7 samples
+        rc, drawn = run_on_a_terminal("render", f"{self.h5}:/v", "-o", path("ref.png"), *view)
+        self.assertEqual(rc, 0, drawn)
+        self.assertRegex(drawn, r"reference \[#+\] 100%  16384/16384 rays")
+        self.assertEqual(run("render", f"{self.h5}:/v", "-o", path("ref2.png"), *view).stderr, "")
+        # A short one says nothing, even on a terminal.
+        rc, drawn = run_on_a_terminal("render", f"{self.h5}:/v", "-o", path("ref3.png"), "--width", 16, "--height", 16, "--reference")
+        self.assertEqual((rc, drawn), (0, ""))
+
+    def test_max_error_shows_its_reference_on_a_terminal(self):
+        rc, drawn = run_on_a_terminal("render", f"{self.h5}:/v", "-o", path("auto.png"), "--width", 1024, "--height", 1024,
+                                      "--max-error", 4 / 255)
+        self.assertEqual(rc, 0, drawn)
+        self.assertIn("reference [", drawn)
+        self.assertIn("--max-error", drawn.splitlines()[-1])  # the choice, after the bar's line
+
+
 if __name__ == "__main__":
     vxtest.main()

@@ -201,3 +201,33 @@ TEST_CASE("--max-error: the chosen step keeps the full frame's p99 error under E
     CHECK_THROWS_AS(stages::chooseForMaxError(volume, o, 0), InputError);
     CHECK_THROWS_AS(stages::chooseForMaxError(volume, o, 2), InputError);
 }
+
+TEST_CASE("--max-error calibrates at a bounded multiple of one render's samples")
+{
+    //! Samples are what the calibration frame is sized by (counting a reference sample as
+    //! kReferenceSampleCost of the renderer's): a frame 4 times larger calibrates on a frame
+    //! about 4 times larger, for at most the same multiple of its own render, and still meets E
+    //! (frames large enough that the calibration frame's least size does not decide it).
+    const auto volume = test::MemoryVolume::synthetic(storage::SyntheticKind::MarschnerLobb, {40, 40, 40});
+    const double E = 4.0 / 255;
+    for (int side : {256, 512}) {
+        CAPTURE(side);
+        stages::RenderOptions o;
+        o.camera.width = o.camera.height = side;
+        o.camera.azimuth = 30;
+        o.camera.elevation = 20;
+        o.ert = 1; // (every sample counted in both: the reference terminates no ray)
+        o.skipEmpty = false;
+        const stages::MaxErrorChoice c = stages::chooseForMaxError(volume, o, E);
+        pipeline::LocalTransport local;
+        const std::int64_t one = stages::render(volume, o, local).stats.samples;
+        double calibration = stages::kReferenceSampleCost * double(c.referenceSamples);
+        for (const stages::MaxErrorTrial& t : c.trials) calibration += double(t.samples);
+        MESSAGE(side << "x" << side << ": " << stages::describe(c) << "; " << calibration / double(one) << " renders");
+        CHECK(c.met);
+        // The calibration frame's rays cross the same view at a coarser pixel pitch: their mean
+        // length matches the full frame's to a few percent, not exactly.
+        CHECK(calibration <= 1.1 * stages::kCalibrationRenders * double(one));
+        CHECK(c.width < side / 4);
+    }
+}
