@@ -24,7 +24,10 @@ struct RankCounters {
     std::int64_t bricksCast = 0;
     std::int64_t bricksEmpty = 0;       ///< found to show nothing under the TF when read, this frame or an earlier one
     std::int64_t bricksKnownEmpty = 0;  ///< of those, known from an earlier frame: not read again
-    std::int64_t bricksOccluded = 0;    ///< behind rays that already terminated: never read
+    /// Behind rays that already terminated: never read. Under --ert-scope fragment (the
+    /// default) a ray terminates only where one brick's own segment reaches ert, so volumes
+    /// that grow opaque across bricks (a homogeneous medium) report none.
+    std::int64_t bricksOccluded = 0;
     std::int64_t bricksFromCache = 0;   ///< taken from the brick cache (not assembled this frame)
     std::vector<std::int64_t> bricksPerLevel; ///< bricks loaded at each level of detail
     std::int64_t samples = 0;

@@ -154,7 +154,9 @@ void addRenderOptions(CLI::App* cmd, const std::shared_ptr<RenderArgs>& args)
     cmd->add_option("--iso", args->iso, "--mode iso: V[,V2,...] the isosurface values (up to 8), in data units")->type_name("V[,V2...]");
     cmd->add_option("--ert", args->ert, "early ray termination opacity; 1 disables it")->capture_default_str();
     addChoice(cmd, "--ert-scope", args->ertPerRay, Names<bool>{{"fragment", false}, {"ray", true}},
-              "fragment: each brick's fragment terminates on its own opacity (the image is the same for any schedule); "
+              "fragment: each brick's fragment terminates on its own opacity (the image is the same for any schedule; bricks are "
+              "left unread as occluded only behind a brick whose own opacity reached --ert, so a medium that grows opaque across "
+              "bricks occludes none); "
               "ray (CPU DVR): also counting the bricks in front already cast, fewer samples, the image varies within 1 - ert");
     cmd->add_option_function<int>(
            "--brick", [args](int v) { args->brick = v, args->brickGiven = true; },

@@ -120,6 +120,19 @@ class Messages(unittest.TestCase):
         p = run("render", raw, "-o", path("never.png"), "--dims", "9,9,9", "--dtype", "u8", check=False)
         one_error_line(self, p, "expected 729 for 9x9x9 u8 (from --dims and --dtype)")
 
+    def test_a_baseline_that_is_not_a_profile_json_is_refused_naming_the_file(self):
+        for name, text, says in (("list.json", "[1, 2]", "a JSON array, not an object"),
+                                 ("nomedian.json", '{"frames": 3}', "no median_frame_ms"),
+                                 ("string.json", '{"median_frame_ms": "fast"}', 'median_frame_ms is "fast", not a positive number'),
+                                 ("ranks.json", '{"median_frame_ms": 2.5, "ranks": 0.5}', "ranks is 0.5, not a rank count"),
+                                 ("text.json", "median 2.5 ms", "not JSON")):
+            base = path(name)
+            with open(base, "w") as f:
+                f.write(text)
+            p = run("profile", f"{self.h5}:/v", "--width", 16, "--height", 16, "--frames", 1, "--baseline", base, check=False)
+            one_error_line(self, p, f"--baseline {base}: {says}", command="profile")
+            self.assertNotIn("json.exception", p.stderr.split(": not JSON")[0])
+
 
 class Work(unittest.TestCase):
     @classmethod
