@@ -1,6 +1,5 @@
 // `voxstream info INPUT`: what a volume is (shape, type, geometry, layout, value range).
 #include <array>
-#include <charconv>
 #include <cstdint>
 #include <iostream>
 #include <memory>
@@ -19,6 +18,7 @@
 #include <cmath>
 #include <limits>
 #include "pipeline/error.hpp"
+#include "stages/render.hpp"
 #include "storage/dtype.hpp"
 #include "storage/volume.hpp"
 #include "storage/volume_spec.hpp"
@@ -52,11 +52,8 @@ CLI::App* subcommandOf(CLI::App& app, const char* name, const char* description)
 /// from f32 volumes print as 0.99999994, not 0.9999999403953552).
 std::string number(double v)
 {
-    char buf[32];
     const auto f = static_cast<float>(v);
-    const auto [end, ec] =
-        static_cast<double>(f) == v ? std::to_chars(buf, buf + sizeof buf, f) : std::to_chars(buf, buf + sizeof buf, v);
-    return ec == std::errc() ? std::string(buf, end) : std::to_string(v);
+    return static_cast<double>(f) == v ? numberText(f) : numberText(v);
 }
 
 std::string triple(const std::array<double, 3>& v)
@@ -136,7 +133,7 @@ Scan scanVolume(const VolumeSource& source, int threads, int block)
     s.hi = mm.lo <= mm.hi ? mm.hi : 0;
     s.storedBytes = std::uint64_t(info.voxelCount()) * dtypeSize(info.dtype);
     s.io = source.ioCounters();
-    s.threads = threads > 0 ? threads : tbb::info::default_concurrency();
+    s.threads = stages::workerThreads(); // (under the limit above: what --threads left of the cores)
     return s;
 }
 

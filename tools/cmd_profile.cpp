@@ -7,6 +7,7 @@
 #include <unistd.h>
 
 #include <algorithm>
+#include <cmath>
 #include <cstdio>
 #include <cstring>
 #include <iostream>
@@ -203,29 +204,53 @@ nlohmann::json measureOverhead(const storage::VolumeSource& volume, stages::Rend
             {"goal_pct", 2.0}};
 }
 
+/// What profile takes from a 1-rank profile --json (--baseline).
+struct Baseline {
+    double medianFrameMs = 0;
+    int ranks = 1;
+};
+
+/// @throw vx::InputError naming the file for anything but a profile --json's figures.
+Baseline readBaseline(const std::string& path)
+{
+    std::string text;
+    try {
+        text = storage::posix::readSmallFile(path, 16u << 20, "larger than 16 MiB, not a profile --json");
+    } catch (const InputError& e) {
+        throw InputError(std::string("--baseline ") + e.what());
+    }
+    nlohmann::json j;
+    try {
+        j = nlohmann::json::parse(text);
+    } catch (const std::exception& e) {
+        throw InputError("--baseline " + path + ": not JSON (" + e.what() + ")");
+    }
+    const auto bad = [&](const std::string& what) { return InputError("--baseline " + path + ": " + what + " (not a profile --json)"); };
+    if (!j.is_object()) throw bad("a JSON " + std::string(j.type_name()) + ", not an object");
+    const auto t = j.find("median_frame_ms");
+    if (t == j.end()) throw bad("no median_frame_ms");
+    if (!t->is_number() || !(t->get<double>() > 0) || !std::isfinite(t->get<double>()))
+        throw bad("median_frame_ms is " + printableText(t->dump()) + ", not a positive number of milliseconds");
+    Baseline b;
+    b.medianFrameMs = t->get<double>();
+    if (const auto r = j.find("ranks"); r != j.end()) {
+        if (!r->is_number_integer() || r->get<std::int64_t>() < 1 || r->get<std::int64_t>() > (1 << 24))
+            throw bad("ranks is " + printableText(r->dump()) + ", not a rank count");
+        b.ranks = int(r->get<std::int64_t>());
+    }
+    return b;
+}
+
 int runProfile(const ProfileArgs& p)
 {
     const RenderArgs& a = *p.render;
     pipeline::Transport& transport = pipeline::processTransport(transportOptions(a));
     const int rank = transport.rank();
+    // The baseline is read first: a bad one is known before --max-error calibrates.
+    const Baseline baseline = p.baseline.empty() ? Baseline{} : readBaseline(p.baseline);
     PreparedRender prepared = prepareRender(a, rank, "profile"); // checks a.outputs against the inputs
     const stages::RenderOptions& o = prepared.options;
     const bool jsonToStdout = p.jsonPath == "-";
-    nlohmann::json baseline;
-    if (!p.baseline.empty()) {
-        std::string text;
-        try {
-            text = storage::posix::readSmallFile(p.baseline, 16u << 20, "larger than 16 MiB, not a profile --json");
-        } catch (const InputError& e) {
-            throw InputError(std::string("--baseline ") + e.what());
-        }
-        try {
-            baseline = nlohmann::json::parse(text);
-        } catch (const std::exception& e) {
-            throw InputError("--baseline " + p.baseline + ": not JSON (" + e.what() + ")");
-        }
-        if (!baseline.contains("median_frame_ms")) throw InputError("--baseline " + p.baseline + ": no median_frame_ms (not a profile --json)");
-    }
 
     // Profile keeps tracing on for the whole run, so render() neither turns it on nor off and
     // the frame spans below land in the same buffers.
@@ -318,7 +343,7 @@ int runProfile(const ProfileArgs& p)
         {"mode", a.mode},
         {"step", o.step},
         {"brick", frames.empty() ? o.brickSize : frames.front().stats.brickSize},
-        {"threads", a.threads},
+        {"threads", stages::workerThreads()}, // (what --threads left of the cores)
         {"ranks", ranks},
         {"transport", pipeline::describeTransport(&transport)},
         {"backend", frames.empty() ? std::string("cpu") : frames.front().stats.backend},
@@ -372,9 +397,9 @@ int runProfile(const ProfileArgs& p)
         }
         out["per_rank"] = rj;
     }
-    if (!baseline.is_null()) {
-        const double t1 = baseline["median_frame_ms"].get<double>();
-        out["baseline"] = {{"path", p.baseline}, {"median_frame_ms", t1}, {"ranks", baseline.value("ranks", 1)}};
+    if (!p.baseline.empty()) {
+        const double t1 = baseline.medianFrameMs;
+        out["baseline"] = {{"path", p.baseline}, {"median_frame_ms", t1}, {"ranks", baseline.ranks}};
         out["parallel_efficiency"] = medianMs > 0 ? t1 / (ranks * medianMs) : 0.0;
         out["speedup"] = medianMs > 0 ? t1 / medianMs : 0.0;
     }
@@ -390,9 +415,10 @@ int runProfile(const ProfileArgs& p)
     if (!p.quiet && !jsonToStdout) {
         std::printf("%s: %d frames, %dx%d %s, brick %d, %d rank%s, orbit %g deg/frame\n", a.input.c_str(), a.frames, a.width,
                     a.height, a.mode.c_str(), frames.empty() ? o.brickSize : frames.front().stats.brickSize, ranks, ranks == 1 ? "" : "s", p.orbit);
-        std::printf("%-10s %8s %10s %9s %9s %9s %10s\n", "stage", "count", "total ms", "mean ms", "p50 ms", "p95 ms", "MB/s");
+        const int w = trace::stageColumnWidth(summary);
+        std::printf("%-*s %8s %10s %9s %9s %9s %10s\n", w, "stage", "count", "total ms", "mean ms", "p50 ms", "p95 ms", "MB/s");
         for (const auto& st : stagesJson)
-            std::printf("%-10s %8llu %10.2f %9.3f %9.3f %9.3f %10.1f\n", st["stage"].get<std::string>().c_str(),
+            std::printf("%-*s %8llu %10.2f %9.3f %9.3f %9.3f %10.1f\n", w, st["stage"].get<std::string>().c_str(),
                         (unsigned long long)st["count"].get<std::uint64_t>(), st["total_ms"].get<double>(),
                         st["mean_ms"].get<double>(), st["p50_ms"].get<double>(), st["p95_ms"].get<double>(),
                         st["mb_per_s"].get<double>());

@@ -56,6 +56,7 @@ nlohmann::json statsJson(const RenderArgs& a, const stages::RenderOptions& o, co
     j["height"] = a.height;
     j["mode"] = a.mode;
     j["step"] = o.step;
+    j["threads"] = stages::workerThreads();
     j["frames"] = frameMs.size();
     j["frame_ms"] = frameMs;
     j["median_frame_ms"] = median(frameMs);
@@ -96,8 +97,7 @@ int runRender(const RenderArgs& a)
     if (transport.rank() == 0) {
         // Once per run, on rank 0 (stats are summed over ranks there), not once per brick.
         if (result.stats.nonFiniteVoxels > 0)
-            std::fprintf(stderr, "voxstream render: note: %lld NaN/Inf voxels in the bricks read, rendered transparent\n",
-                         (long long)result.stats.nonFiniteVoxels);
+            note("render", std::to_string(result.stats.nonFiniteVoxels) + " NaN/Inf voxels in the bricks read, rendered transparent");
         // Both outputs written, then both moved into place: neither appears if either fails.
         pipeline::AtomicFile image(a.output);
         stages::writeImage(image, result.image, bg);
@@ -131,7 +131,8 @@ Runner addRender(CLI::App& app)
         ->check(CLI::Range(1, 100000))
         ->capture_default_str();
     cmd->add_flag("-v,--verbose", args->verbose, "print a per-stage summary on stderr");
-    cmd->add_flag("--progress", args->progress, "progress bar for frames of over 256 MiB of voxels even when stderr is not a terminal");
+    cmd->add_flag("--progress", args->progress, "progress bars (on a terminal without asking): frames of over 256 MiB of voxels, long --reference renders and "
+                  "--max-error's reference");
     cmd->add_flag("--reference", args->reference, "ground truth: double precision, one brick, step / 8, exact TF, no early termination, LOD or skipping");
     return [args] {
         args->outputs = {args->output};

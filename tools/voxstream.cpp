@@ -6,6 +6,7 @@
 #include <iostream>
 #include <map>
 #include <string>
+#include <vector>
 
 #include <CLI/CLI.hpp>
 
@@ -54,16 +55,22 @@ int report(const std::string& command, const std::string& message, bool input)
 }
 
 /// What a command line that CLI11 refused says: CLI11's message, but for a missing or unknown
-/// subcommand, where CLI11 says "A subcommand is required" for both.
+/// command, where CLI11 says "A subcommand is required" for both; those list the commands.
 std::string parseErrorMessage(CLI::App& app, const std::string& command, const CLI::ParseError& e, int argc, char** argv)
 {
     if (!command.empty()) return std::string(e.what()) + " (see voxstream " + command + " --help)";
-    if (argc > 1 && argv[1][0] != '-') return "unknown subcommand '" + vx::printableText(argv[1]) + "' (see --help)";
-    if (argc > 1) return std::string(e.what()) + " (see --help)";
     std::string names;
     for (const CLI::App* sub : app.get_subcommands([](const CLI::App*) { return true; }))
         names += (names.empty() ? "" : ", ") + sub->get_name();
-    return "a subcommand is required: " + names + " (see --help)";
+    if (argc > 1 && argv[1][0] != '-') return "unknown command '" + vx::printableText(argv[1]) + "'; the commands: " + names;
+    if (argc > 1) return std::string(e.what()) + " (see --help)";
+    return "a command is required: " + names + " (see --help)";
+}
+
+std::vector<std::string>& heldNotes()
+{
+    static std::vector<std::string> notes;
+    return notes;
 }
 
 int versionCommand()
@@ -84,6 +91,21 @@ int versionCommand()
 }
 
 } // namespace
+
+namespace vx::cli {
+
+void note(const std::string& command, const std::string& text)
+{
+    heldNotes().push_back("voxstream " + command + ": note: " + oneLine(text));
+}
+
+void printNotes()
+{
+    for (const std::string& n : heldNotes()) std::fprintf(stderr, "%s\n", n.c_str());
+    heldNotes().clear();
+}
+
+} // namespace vx::cli
 
 int main(int argc, char** argv)
 {
@@ -134,7 +156,9 @@ int main(int argc, char** argv)
     for (auto& [name, run] : runners) {
         if (!app.got_subcommand(name)) continue;
         try {
-            return run();
+            const int status = run();
+            if (status == 0) vx::cli::printNotes();
+            return status;
         } catch (const std::exception& e) {
             return report(name, e.what(), dynamic_cast<const vx::InputError*>(&e) != nullptr);
         }

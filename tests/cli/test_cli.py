@@ -97,7 +97,7 @@ class Render(unittest.TestCase):
             with h5py.File(h5, "w", **kw) as f:
                 f.create_dataset("v", data=vol.astype(np.float32), chunks=(8, 8, 8), compression="gzip", shuffle=True)
             out = path(name + ".npy")
-            run("render", f"{h5}:/v", "-o", out, "--width", 32, "--height", 32, "--brick", 8, "--memory", 0)
+            run("render", f"{h5}:/v", "-o", out, "--width", 32, "--height", 32, "--brick", 8, "--memory", "512K")
             images.append(np.load(out))
         self.assertGreater(images[0][..., 3].max(), 0.1)
         np.testing.assert_array_equal(images[0], images[1])
@@ -105,7 +105,7 @@ class Render(unittest.TestCase):
     def test_stats_json(self):
         stats = path("stats.json")
         run("render", f"{self.h5}:/density", "-o", path("s.png"), "--width", 32, "--height", 32,
-            "--brick", 16, "--memory", 0, "--stats", stats)
+            "--brick", 16, "--memory", "512K", "--stats", stats)
         with open(stats) as f:
             s = json.load(f)
         self.assertEqual(s["bricks"]["total"], 27)
@@ -121,7 +121,7 @@ class Render(unittest.TestCase):
         run("render", f"{self.h5}:/density", "-o", a, "--width", 48, "--height", 40, "--brick", 8,
             "--azimuth", 33, "--frames", 2)
         run("render", f"{self.h5}:/density", "-o", b, "--width", 48, "--height", 40, "--brick", 8,
-            "--azimuth", 33, "--memory", 0)
+            "--azimuth", 33, "--memory", "512K")  # (streamed: the volume is over half of what the frame leaves)
         np.testing.assert_array_equal(np.load(a), np.load(b))
 
     def test_verbose_prints_stage_times(self):
@@ -195,10 +195,13 @@ class Render(unittest.TestCase):
 
     def test_unknown_subcommands_and_bad_option_values_are_one_line_errors(self):
         p = run("bogus", check=False)
-        self.assertEqual((p.returncode, p.stderr), (2, "voxstream: error: unknown subcommand 'bogus' (see --help)\n"))
+        self.assertEqual((p.returncode, p.stderr),
+                         (2, "voxstream: error: unknown command 'bogus'; the commands: make, info, render, brick, profile, "
+                             "compare, version\n"))
         p = run(check=False)
-        self.assertEqual(p.returncode, 2)
-        self.assertIn("a subcommand is required: make, info, render", p.stderr)
+        self.assertEqual((p.returncode, p.stderr),
+                         (2, "voxstream: error: a command is required: make, info, render, brick, profile, compare, version "
+                             "(see --help)\n"))
         for args, says in ((["--threads", "2147483647"], "--threads: Value 2147483647 not in range 0 to 4096"),
                            (["--slots", "100000000"], "--slots: Value 100000000 not in range 1 to 1024"),
                            (["--slots", "-1"], "--slots: Value -1 not in range 1 to 1024"),
