@@ -753,7 +753,7 @@ TransferFunction TransferFunction::overRange(double lo, double hi) const
         if (last - first + 1 > kMaxLabels) {
             throw InputError((source.empty() ? name : source) + ": preset \"" + name +
                              "\" is indexed without Annotations, so its colors go to the integers of the value range, and " +
-                             formatNumber(lo) + " .. " + formatNumber(hi) + " holds " + formatNumber(last - first + 1) +
+                             numberText(lo) + " .. " + numberText(hi) + " holds " + numberText(last - first + 1) +
                              " of them, more than 2048 (add Annotations to the preset, or narrow --tf-range)");
         }
         for (double v = first; v <= last; v += 1.0) {
