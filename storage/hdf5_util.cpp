@@ -12,6 +12,8 @@
 #include "pipeline/error.hpp"
 #include "pipeline/trace.hpp"
 #include "storage/dtype.hpp"
+#include "storage/posix_file.hpp"
+#include "storage/volume_detail.hpp"
 
 namespace vx::storage::h5 {
 
@@ -111,6 +113,18 @@ std::string errorStackMessage()
     return message;
 }
 
+void rethrowAsInputError()
+{
+    try {
+        throw;
+    } catch (const InputError&) {
+        throw;
+    } catch (const Error& e) {
+        if (std::string_view(e.what()).find("errno") != std::string_view::npos) throw;
+        throw InputError(std::string(e.what()) + " (corrupt file?)");
+    }
+}
+
 Id& Id::operator=(Id&& other) noexcept
 {
     if (this != &other) {
@@ -173,6 +187,21 @@ bool linkExists(hid_t loc, const std::string& name, std::string_view context)
 {
     Lock lock;
     return check(H5Lexists(loc, name.c_str(), H5P_DEFAULT), "H5Lexists", context) > 0;
+}
+
+std::optional<std::string> externalLinkFile(hid_t loc, const std::string& name, std::string_view context)
+{
+    Lock lock;
+    H5L_info_t info{};
+    check(H5Lget_info(loc, name.c_str(), &info, H5P_DEFAULT), "H5Lget_info", context);
+    if (info.type != H5L_TYPE_EXTERNAL) return std::nullopt;
+    std::vector<char> value(info.u.val_size + 1, '\0');
+    check(H5Lget_val(loc, name.c_str(), value.data(), value.size(), H5P_DEFAULT), "H5Lget_val", context);
+    unsigned flags = 0;
+    const char* file = nullptr;
+    const char* object = nullptr;
+    check(H5Lunpack_elink_val(value.data(), info.u.val_size, &flags, &file, &object), "H5Lunpack_elink_val", context);
+    return std::string(file ? file : "");
 }
 
 Id objectOpen(hid_t loc, const std::string& name, std::string_view context)
@@ -517,21 +546,181 @@ std::vector<std::string> plistExternalFiles(hid_t dcpl, std::string_view context
     return names;
 }
 
-std::vector<std::string> plistVirtualFiles(hid_t dcpl, std::string_view context)
+namespace {
+
+/// "/a/b" for "a//b/": how HDF5 resolves a virtual source's dataset name (from the root).
+std::string absoluteName(const std::string& name)
+{
+    std::string out;
+    for (std::size_t i = 0; i < name.size();) {
+        const std::size_t j = std::min(name.find('/', i), name.size());
+        if (j > i) out.append(1, '/').append(name, i, j - i);
+        i = j + 1;
+    }
+    return out.empty() ? "/" : out;
+}
+
+std::string virtualString(hid_t dcpl, std::size_t i, bool file, std::string_view context)
+{
+    const auto get = [&](char* buf, std::size_t size) {
+        return file ? H5Pget_virtual_filename(dcpl, i, buf, size) : H5Pget_virtual_dsetname(dcpl, i, buf, size);
+    };
+    const char* call = file ? "H5Pget_virtual_filename" : "H5Pget_virtual_dsetname";
+    const ssize_t length = check(get(nullptr, 0), call, context);
+    std::string text(std::size_t(length) + 1, '\0');
+    check(get(text.data(), text.size()), call, context);
+    text.resize(std::size_t(length));
+    return text;
+}
+
+struct VirtualWalk {
+    const std::string& context;
+    bool allowExternal;
+    std::vector<std::string>* files;
+    std::vector<std::string> path; ///< "canonical file:/dataset" from the top down to here
+    std::size_t mappings = 0;
+};
+
+/// More mappings than this in all are refused: each opens a file and a dataset here.
+constexpr std::size_t kMaxVirtualMappings = 4096;
+
+void walkVirtual(hid_t dcpl, const fs::path& file, VirtualWalk& walk)
+{
+    std::vector<std::pair<std::string, std::string>> sources; // (file as stored, dataset)
+    {
+        Lock lock;
+        if (check(H5Pget_layout(dcpl), "H5Pget_layout", walk.context) != H5D_VIRTUAL) return;
+        std::size_t n = 0;
+        check(H5Pget_virtual_count(dcpl, &n), "H5Pget_virtual_count", walk.context);
+        for (std::size_t i = 0; i < n; ++i) {
+            if (++walk.mappings > kMaxVirtualMappings)
+                throw InputError(walk.context + ": a virtual dataset of more than " + std::to_string(kMaxVirtualMappings) +
+                                 " mappings");
+            sources.emplace_back(virtualString(dcpl, i, true, walk.context), virtualString(dcpl, i, false, walk.context));
+        }
+    }
+    if (int(walk.path.size()) > kMaxVirtualDepth)
+        throw InputError(walk.context + ": virtual dataset sources nest more than " + std::to_string(kMaxVirtualDepth) +
+                         " deep");
+    // HDF5_VDS_PREFIX, when set, is where HDF5 looks for relative names first.
+    const char* env = std::getenv("HDF5_VDS_PREFIX");
+    for (const auto& [storedFile, storedName] : sources) {
+        const std::string shown = printableText(storedFile) + ":" + printableText(storedName);
+        // printf-style names (%b: one source per block of an unlimited dataset) name files
+        // and datasets that HDF5 makes up as it reads: none of them can be checked here.
+        if (storedFile.find('%') != std::string::npos || storedName.find('%') != std::string::npos)
+            throw InputError(walk.context + ": a virtual dataset whose source " + shown +
+                             " is a printf-style pattern (not supported)");
+        fs::path source = file;
+        if (storedFile != ".") {
+            fs::path named(storedFile);
+            if (!named.is_absolute() && env && *env) {
+                std::string prefix = env;
+                const fs::path folder = file.has_parent_path() ? file.parent_path() : fs::path(".");
+                if (prefix.rfind("${ORIGIN}", 0) == 0) prefix = folder.string() + prefix.substr(9);
+                named = fs::absolute(fs::path(prefix) / named);
+            }
+            source = detail::referencedFile(file, named, walk.allowExternal);
+            posix::openInput(source, " (a source of the virtual dataset " + walk.context + ")");
+            if (walk.files) walk.files->push_back(source.string());
+        }
+        std::error_code ec;
+        const fs::path canonical = fs::weakly_canonical(source, ec);
+        const std::string key = (ec ? source : canonical).string() + ":" + absoluteName(storedName);
+        if (std::find(walk.path.begin(), walk.path.end(), key) != walk.path.end())
+            throw InputError(walk.context + ": a virtual dataset that reads itself (its source " + shown +
+                             " leads back to it)");
+        if (!fileIsHdf5(source.string()))
+            throw InputError(walk.context + ": the virtual dataset's source " + shown + " is not an HDF5 file");
+        Id f = fileOpenReadOnly(source.string());
+        const std::string name = absoluteName(storedName);
+        // Each parent must exist and be a group before H5Lexists may look inside it.
+        bool exists = true;
+        for (std::size_t at = name.find('/', 1); exists; at = name.find('/', at + 1)) {
+            const std::string prefix = name.substr(0, at);
+            Lock lock;
+            const htri_t found = prefix.size() > 1 ? H5Lexists(f.get(), prefix.c_str(), H5P_DEFAULT) : 1;
+            if (found < 0) H5Eclear2(H5E_DEFAULT);
+            exists = found > 0;
+            if (exists && at != std::string::npos) {
+                const Id group(H5Oopen(f.get(), prefix.c_str(), H5P_DEFAULT));
+                exists = group && H5Iget_type(group.get()) == H5I_GROUP;
+                if (!group) H5Eclear2(H5E_DEFAULT);
+            }
+            if (at == std::string::npos) break;
+        }
+        if (!exists) throw InputError(walk.context + ": the virtual dataset's source " + shown + " does not exist");
+        Id dset;
+        Id sourceDcpl;
+        {
+            Lock lock;
+            dset = Id(H5Dopen2(f.get(), name.c_str(), H5P_DEFAULT));
+            if (!dset) {
+                H5Eclear2(H5E_DEFAULT);
+                throw InputError(walk.context + ": the virtual dataset's source " + shown + " is not a dataset");
+            }
+            sourceDcpl = checkId(H5Dget_create_plist(dset.get()), "H5Dget_create_plist", walk.context);
+        }
+        walk.path.push_back(key);
+        walkVirtual(sourceDcpl.get(), source, walk);
+        walk.path.pop_back();
+    }
+}
+
+} // namespace
+
+void checkVirtualSources(hid_t dcpl, const fs::path& file, const std::string& dataset, const std::string& context,
+                         bool allowExternal, std::vector<std::string>* files)
+{
+    VirtualWalk walk{context, allowExternal, files, {}, 0};
+    std::error_code ec;
+    const fs::path canonical = fs::weakly_canonical(file, ec);
+    walk.path.push_back((ec ? file : canonical).string() + ":" + absoluteName(dataset));
+    walkVirtual(dcpl, file, walk);
+}
+
+void plistSetVirtualPrefix(hid_t dapl, const std::string& prefix, std::string_view context)
 {
     Lock lock;
-    if (check(H5Pget_layout(dcpl), "H5Pget_layout", context) != H5D_VIRTUAL) return {};
-    std::size_t n = 0;
-    check(H5Pget_virtual_count(dcpl, &n), "H5Pget_virtual_count", context);
-    std::vector<std::string> names;
-    for (std::size_t i = 0; i < n; ++i) {
-        const ssize_t length = check(H5Pget_virtual_filename(dcpl, i, nullptr, 0), "H5Pget_virtual_filename", context);
-        std::string name(std::size_t(length) + 1, '\0');
-        check(H5Pget_virtual_filename(dcpl, i, name.data(), name.size()), "H5Pget_virtual_filename", context);
-        name.resize(std::size_t(length));
-        names.push_back(std::move(name));
+    check(H5Pset_virtual_prefix(dapl, prefix.c_str()), "H5Pset_virtual_prefix", context);
+}
+
+std::vector<std::byte> plistFillValue(hid_t dcpl, hid_t memType, std::size_t size, std::string_view context)
+{
+    std::vector<std::byte> value(size, std::byte{0});
+    Lock lock;
+    H5D_fill_value_t status = H5D_FILL_VALUE_UNDEFINED;
+    check(H5Pfill_value_defined(dcpl, &status), "H5Pfill_value_defined", context);
+    if (status != H5D_FILL_VALUE_UNDEFINED) check(H5Pget_fill_value(dcpl, memType, value.data()), "H5Pget_fill_value", context);
+    return value;
+}
+
+bool datasetAllocated(hid_t dset, std::string_view context)
+{
+    Lock lock;
+    H5D_space_status_t status = H5D_SPACE_STATUS_ERROR;
+    check(H5Dget_space_status(dset, &status), "H5Dget_space_status", context);
+    return status != H5D_SPACE_STATUS_NOT_ALLOCATED;
+}
+
+std::optional<std::vector<std::vector<hsize_t>>> writtenChunkOffsets(hid_t dset, std::size_t maxCount, std::string_view context)
+{
+    Lock lock;
+    hsize_t n = 0;
+    check(H5Dget_num_chunks(dset, H5S_ALL, &n), "H5Dget_num_chunks", context);
+    if (n > maxCount) return std::nullopt;
+    const Id space = checkId(H5Dget_space(dset), "H5Dget_space", context);
+    const int rank = check(H5Sget_simple_extent_ndims(space.get()), "H5Sget_simple_extent_ndims", context);
+    std::vector<std::vector<hsize_t>> offsets;
+    for (hsize_t i = 0; i < n; ++i) {
+        std::vector<hsize_t> offset(std::size_t(std::max(rank, 1)), 0);
+        unsigned mask = 0;
+        haddr_t addr = 0;
+        hsize_t size = 0;
+        check(H5Dget_chunk_info(dset, H5S_ALL, i, offset.data(), &mask, &addr, &size), "H5Dget_chunk_info", context);
+        offsets.push_back(std::move(offset));
     }
-    return names;
+    return offsets;
 }
 
 bool filterAvailable(H5Z_filter_t id) noexcept

@@ -48,6 +48,13 @@ private:
 /// Call with the Lock held, right after the failing call.
 std::string errorStackMessage();
 
+/// The one rule for HDF5 failures on an input: called inside a catch of vx::Error raised while
+/// opening or reading a file the user gave, it rethrows an InputError as it is, an Error that
+/// quotes an errno (HDF5's I/O errors do: a failure of the system, exit 1) as it is, and any
+/// other Error (a checksum, address, link or message that does not hold) as an InputError with
+/// the same text: the file is at fault, exit 2.
+[[noreturn]] void rethrowAsInputError();
+
 /// A move-only HDF5 identifier that closes itself (H5Idec_ref, under the lock; failures are
 /// logged, never thrown, since this runs in destructors).
 class Id {
@@ -81,6 +88,9 @@ Id fileCreateTruncate(const std::string& path);
 /// H5Lexists for one path component (parents must exist).
 bool linkExists(hid_t loc, const std::string& name, std::string_view context);
 Id objectOpen(hid_t loc, const std::string& name, std::string_view context);
+/// The file an external link at name (whose parents exist) points into, as stored; nullopt for
+/// any other kind of link.
+std::optional<std::string> externalLinkFile(hid_t loc, const std::string& name, std::string_view context);
 /// H5Iget_type: H5I_DATASET, H5I_GROUP, H5I_DATATYPE, ...
 H5I_type_t identifierType(hid_t id) noexcept;
 /// Names (with a leading "/") of all datasets below the root, up to maxCount.
@@ -147,9 +157,35 @@ std::vector<FilterInfo> plistFilters(hid_t dcpl, std::string_view context);
 void plistSetEfilePrefix(hid_t dapl, const std::string& prefix, std::string_view context);
 /// The files of a dataset's external storage, as stored (H5Pget_external); empty: none.
 std::vector<std::string> plistExternalFiles(hid_t dcpl, std::string_view context);
-/// The source files of a virtual dataset's mappings, as stored ("." is the file itself);
-/// empty for any other layout.
-std::vector<std::string> plistVirtualFiles(hid_t dcpl, std::string_view context);
+/// Follows what a virtual dataset reads (dcpl: its creation property list; file: the file
+/// that holds it, as named; context names it) before HDF5 reads any of it: every mapping's
+/// source file lies inside file's folder unless allowExternal (referencedFile) and is a
+/// regular file, every source dataset exists, and sources that are virtual themselves are
+/// followed too, at most kMaxVirtualDepth deep, a source that leads back to a dataset on the
+/// path refused (HDF5 recurses without end there and overflows the stack). The files read
+/// besides `file` are appended to *files. Does nothing for other layouts.
+/// @throw vx::InputError naming the dataset and the offending source.
+inline constexpr int kMaxVirtualDepth = 8;
+void checkVirtualSources(hid_t dcpl, const std::filesystem::path& file, const std::string& dataset,
+                         const std::string& context, bool allowExternal, std::vector<std::string>* files);
+/// Sets dapl so that HDF5 looks for a virtual dataset's relative source names in the folder of
+/// the file that holds it first, where checkVirtualSources looked.
+void plistSetVirtualPrefix(hid_t dapl, const std::string& prefix, std::string_view context);
+
+/// A dataset's fill value as `memType` values of `size` bytes (H5Pget_fill_value): what HDF5
+/// reads where nothing was written. A fill value left undefined reads as zero bytes, as h5py
+/// shows it.
+std::vector<std::byte> plistFillValue(hid_t dcpl, hid_t memType, std::size_t size, std::string_view context);
+
+/// Whether a dataset's storage exists (H5Dget_space_status): false for a dataset of which
+/// nothing was ever written (contiguous or chunked), which reads as its fill value throughout.
+bool datasetAllocated(hid_t dset, std::string_view context);
+/// The first element (dataset order, slowest first) of each chunk written, in index order,
+/// when there are at most maxCount (H5Dget_num_chunks, H5Dget_chunk_info); nullopt when more:
+/// H5Dget_chunk_info walks the index from its start on each call in HDF5 1.10.
+std::optional<std::vector<std::vector<hsize_t>>> writtenChunkOffsets(hid_t dset, std::size_t maxCount,
+                                                                     std::string_view context);
+
 /// H5Zfilter_avail (may load a plugin from HDF5_PLUGIN_PATH); false when the check fails.
 bool filterAvailable(H5Z_filter_t id) noexcept;
 

@@ -171,6 +171,10 @@ private:
 
 } // namespace
 
+namespace {
+std::unique_ptr<OpenedStore> openStoreChecked(const std::string& path, const OpenOptions& options);
+} // namespace
+
 namespace store_checks {
 
 Root checkRoot(double formatVersion, double chunk, double levels, const std::string& path)
@@ -249,6 +253,17 @@ std::vector<float> statsToFloat(std::span<const double> values, const std::strin
 
 std::unique_ptr<OpenedStore> openStore(const std::string& path, const OpenOptions& options)
 {
+    try {
+        return openStoreChecked(path, options);
+    } catch (const Error&) {
+        h5::rethrowAsInputError();
+    }
+}
+
+namespace {
+
+std::unique_ptr<OpenedStore> openStoreChecked(const std::string& path, const OpenOptions& options)
+{
     auto store = std::make_unique<OpenedStore>();
     store->path = path;
     int levels = 0;
@@ -276,9 +291,15 @@ std::unique_ptr<OpenedStore> openStore(const std::string& path, const OpenOption
         const std::string statsName = "/stats/" + std::to_string(k);
         const std::string context = path + ":" + statsName;
         h5::Id file = h5::fileOpenReadOnly(path);
-        if (!h5::linkExists(file.get(), "/stats", context) || !h5::linkExists(file.get(), statsName, context))
-            throw InputError(context + ": missing");
+        if (!h5::linkExists(file.get(), "/stats", context)) throw InputError(context + ": missing");
+        if (h5::identifierType(h5::objectOpen(file.get(), "/stats", context).get()) != H5I_GROUP)
+            throw InputError(path + ":/stats: not a group");
+        if (!h5::linkExists(file.get(), statsName, context)) throw InputError(context + ": missing");
+        if (h5::identifierType(h5::objectOpen(file.get(), statsName, context).get()) != H5I_DATASET)
+            throw InputError(context + ": not a dataset");
         h5::Id dset = h5::datasetOpen(file.get(), statsName, H5P_DEFAULT, context);
+        h5::checkVirtualSources(h5::datasetCreatePlist(dset.get(), context).get(), path, statsName, context,
+                                options.allowExternalFiles, nullptr);
         h5::Id type = h5::datasetType(dset.get(), context);
         const H5T_class_t cls = h5::typeClass(type.get(), context);
         if (cls != H5T_INTEGER && cls != H5T_FLOAT) throw InputError(context + ": statistics are not numeric");
@@ -293,5 +314,7 @@ std::unique_ptr<OpenedStore> openStore(const std::string& path, const OpenOption
     }
     return store;
 }
+
+} // namespace
 
 } // namespace vx::storage

@@ -43,6 +43,7 @@ struct VolumeInfo {
     std::optional<std::pair<double, double>> valueRange; ///< from an attribute/sidecar, if stored
     std::string name;                                   ///< what the user named: "f.h5:/density"
     std::string readPath;                               ///< how read() gets voxels, for info/notes
+    std::string format;                                 ///< "hdf5", "brick store", "raw", "nrrd", "npy"
     /// Every file the volume reads besides the one named (a raw file behind its sidecar, the
     /// sidecar beside a raw file, a detached NRRD data file, HDF5 external storage): outputs
     /// must not overwrite them.

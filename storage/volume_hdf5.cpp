@@ -185,6 +185,17 @@ Hdf5VolumeSource::Hdf5VolumeSource(const std::string& file, const std::string& d
     : m_options(options), m_dataset(dataset)
 {
     m_info.name = name;
+    m_info.format = "hdf5";
+    try {
+        open(file, dataset);
+    } catch (const Error&) {
+        h5::rethrowAsInputError();
+    }
+}
+
+void Hdf5VolumeSource::open(const std::string& file, const std::string& dataset)
+{
+    const std::string& name = m_info.name;
     openFile(file);
     checkPath(dataset);
     m_dset = h5::datasetOpen(m_file.get(), dataset, H5P_DEFAULT, name);
@@ -215,12 +226,16 @@ void Hdf5VolumeSource::checkOtherFiles(const std::string& file)
     const std::string& name = m_info.name;
     h5::Id dcpl = h5::datasetCreatePlist(m_dset.get(), name);
     const std::vector<std::string> externalFiles = h5::plistExternalFiles(dcpl.get(), name);
-    const std::vector<std::string> virtualFiles = h5::plistVirtualFiles(dcpl.get(), name);
-    // A virtual dataset's sources are looked up along a search path (HDF5_VDS_PREFIX, the
-    // file's folder, the working directory), so where one would be read from is not known here.
-    if (!virtualFiles.empty() && !m_options.allowExternalFiles) {
-        throw InputError(name + ": a virtual dataset, which reads other files (" + printableText(virtualFiles.front()) +
-                         (virtualFiles.size() > 1 ? ", ..." : "") + "); pass --allow-external-files to read it");
+    if (h5::plistLayout(dcpl.get(), name) == H5D_VIRTUAL) {
+        h5::checkVirtualSources(dcpl.get(), file, m_dataset, name, m_options.allowExternalFiles, &m_info.files);
+        // Relative source names resolve against this file's folder, where they were checked
+        // (HDF5 would also try the working directory).
+        dcpl = h5::Id();
+        m_dset.close(name);
+        h5::Id dapl = h5::plistCreate(H5P_DATASET_ACCESS, name);
+        h5::plistSetVirtualPrefix(dapl.get(), "${ORIGIN}", name);
+        m_dset = h5::datasetOpen(m_file.get(), m_dataset, dapl.get(), name);
+        return;
     }
     // External storage: HDF5_EXTFILE_PREFIX, when set, overrides the prefix set at open.
     std::string prefix = "${ORIGIN}";
@@ -250,6 +265,7 @@ void Hdf5VolumeSource::openFile(const std::string& file)
 {
     // Opened here first, as every input is (a FIFO would block HDF5's open forever); the
     // descriptor then serves the chunk table's reads.
+    m_fileName = file;
     m_fd = posix::openInput(file).fd;
     bool isHdf5 = false;
     try {
@@ -267,23 +283,49 @@ void Hdf5VolumeSource::openFile(const std::string& file)
     }
 }
 
+h5::Id Hdf5VolumeSource::openLinked(const std::string& path)
+{
+    try {
+        return h5::objectOpen(m_file.get(), path, m_info.name);
+    } catch (const Error&) {
+        // The link exists (checked before): what it leads to does not open.
+        throw InputError(m_info.name + ": " + path +
+                         " is a link that leads to no object (a loop of soft links, a dangling or an external link)");
+    }
+}
+
 void Hdf5VolumeSource::checkPath(const std::string& dataset)
 {
     const std::string& name = m_info.name;
-    // H5Lexists needs every parent to exist, so walk the path one component at a time.
+    // H5Lexists needs every parent to exist and be a group, so walk the path one component
+    // at a time.
     std::size_t pos = 0;
     while (pos < dataset.size()) {
         const std::size_t next = dataset.find('/', pos + 1);
         const std::string prefix = dataset.substr(0, next);
-        if (prefix.size() > 1 && prefix.back() != '/' && !h5::linkExists(m_file.get(), prefix, name)) {
-            throw InputError(name + ": no such dataset");
+        if (prefix.size() > 1 && prefix.back() != '/') {
+            if (!h5::linkExists(m_file.get(), prefix, name)) throw InputError(name + ": no such dataset");
+            // An external link opens another file: held to the rule for files an input refers to.
+            if (const std::optional<std::string> target = h5::externalLinkFile(m_file.get(), prefix, name)) {
+                const fs::path path = referencedFile(m_file.get() >= 0 ? fs::path(m_fileName) : fs::path(), *target,
+                                                     m_options.allowExternalFiles);
+                posix::openInput(path, " (the external link " + prefix + " of " + name + ")");
+                m_info.files.push_back(path.string());
+            }
+            if (next != std::string::npos && next + 1 < dataset.size()) {
+                const h5::Id parent = openLinked(prefix);
+                if (h5::identifierType(parent.get()) != H5I_GROUP)
+                    throw InputError(name + ": " + prefix + " is a " +
+                                     (h5::identifierType(parent.get()) == H5I_DATASET ? "dataset" : "named datatype") +
+                                     ", not a group");
+            }
         }
         if (next == std::string::npos) {
             break;
         }
         pos = next;
     }
-    h5::Id obj = h5::objectOpen(m_file.get(), dataset, name);
+    h5::Id obj = openLinked(dataset);
     switch (h5::identifierType(obj.get())) {
     case H5I_DATASET:
         return;

@@ -68,7 +68,11 @@ private:
     void loadChunk(const Index3& ci, std::uint64_t key, ChunkCache::Bytes& decoded) const;
     std::uint64_t chunkKey(const Index3& ci) const noexcept;
 
+    /// The constructor's work; HDF5 failures become InputErrors in the constructor.
+    void open(const std::string& file, const std::string& dataset);
     void openFile(const std::string& file);
+    /// Opens the object at path, whose link exists. @throw vx::InputError when it leads nowhere.
+    h5::Id openLinked(const std::string& path);
     void checkPath(const std::string& dataset);
     void readShapeAndType();
     void readLayout();
@@ -83,6 +87,7 @@ private:
     VolumeInfo m_info;
     OpenOptions m_options;
     std::string m_dataset;
+    std::string m_fileName; ///< the file as named
     std::string m_missingFilter; ///< a filter HDF5 cannot apply here; reads will fail
     h5::Id m_file;
     h5::Id m_dset;
