@@ -439,7 +439,12 @@ struct Renderer::State {
         const std::size_t before = plan.bricks.size();
         std::erase_if(plan.bricks, [&](const BrickTask& t) {
             const BrickRange& r = brickRanges[std::size_t(t.level)][std::size_t(t.id)];
-            return r.known && (!r.anyFinite || (options.skipEmpty && !shows(r.lo, r.hi)));
+            if (r.known) return !r.anyFinite || (options.skipEmpty && !shows(r.lo, r.hi));
+            // A brick inside chunks never written holds the fill value: known without reading it.
+            const std::optional<float> v = storage::uniformValue(*levels[std::size_t(t.level)], t.dataLo, t.dataCount);
+            if (!v) return false;
+            const float scaled = *v * valueScale;
+            return !std::isfinite(scaled) || (options.skipEmpty && !shows(scaled, scaled));
         });
         const auto dropped = std::int64_t(before - plan.bricks.size());
         stats.bricksRead -= dropped;

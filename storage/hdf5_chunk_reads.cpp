@@ -5,6 +5,7 @@
 #include "storage/volume_hdf5.hpp"
 
 #include <algorithm>
+#include <cstring>
 
 #include <tbb/parallel_for.h>
 
@@ -112,7 +113,13 @@ void Hdf5VolumeSource::loadChunk(const Index3& ci, std::uint64_t key, ChunkCache
         span.setBytes(raw.size());
     }
     if (!stored) {
-        decoded.assign(bytes, std::byte{0}); // never written: the fill value
+        decoded.resize(bytes); // never written: the fill value
+        const std::size_t elem = m_fill.size();
+        if (std::all_of(m_fill.begin(), m_fill.end(), [](std::byte b) { return b == std::byte{0}; })) {
+            std::fill(decoded.begin(), decoded.begin() + std::ptrdiff_t(bytes), std::byte{0});
+        } else {
+            for (std::size_t i = 0; i + elem <= bytes; i += elem) std::memcpy(decoded.data() + i, m_fill.data(), elem);
+        }
         if (m_chunkCheck) m_chunkCheck(ci, m_info.dtype, std::span<const std::byte>(decoded.data(), bytes));
         return;
     }

@@ -706,10 +706,11 @@ bool datasetAllocated(hid_t dset, std::string_view context)
 std::optional<std::vector<std::vector<hsize_t>>> writtenChunkOffsets(hid_t dset, std::size_t maxCount, std::string_view context)
 {
     Lock lock;
-    hsize_t n = 0;
-    check(H5Dget_num_chunks(dset, H5S_ALL, &n), "H5Dget_num_chunks", context);
-    if (n > maxCount) return std::nullopt;
+    // (HDF5 1.10 takes no H5S_ALL for the dataspace here)
     const Id space = checkId(H5Dget_space(dset), "H5Dget_space", context);
+    hsize_t n = 0;
+    check(H5Dget_num_chunks(dset, space.get(), &n), "H5Dget_num_chunks", context);
+    if (n > maxCount) return std::nullopt;
     const int rank = check(H5Sget_simple_extent_ndims(space.get()), "H5Sget_simple_extent_ndims", context);
     std::vector<std::vector<hsize_t>> offsets;
     for (hsize_t i = 0; i < n; ++i) {
@@ -717,7 +718,7 @@ std::optional<std::vector<std::vector<hsize_t>>> writtenChunkOffsets(hid_t dset,
         unsigned mask = 0;
         haddr_t addr = 0;
         hsize_t size = 0;
-        check(H5Dget_chunk_info(dset, H5S_ALL, i, offset.data(), &mask, &addr, &size), "H5Dget_chunk_info", context);
+        check(H5Dget_chunk_info(dset, space.get(), i, offset.data(), &mask, &addr, &size), "H5Dget_chunk_info", context);
         offsets.push_back(std::move(offset));
     }
     return offsets;

@@ -302,10 +302,7 @@ void applyField(NrrdHeader& h, const std::string& field, std::string_view value,
                     throw InputError(what + ": oblique space directions are not supported (need a diagonal matrix)");
                 }
             }
-            if ((*d)[a] < 0.0) {
-                throw InputError(what + ": space directions with a negative entry (a flipped axis) are not supported");
-            }
-            diagonal[a] = (*d)[a];
+            diagonal[a] = (*d)[a]; // negative: a flipped axis (the reader mirrors it)
         }
         h.directions = diagonal;
     } else if (field == "space origin") {
@@ -418,10 +415,24 @@ NrrdHeader parseNrrdHeader(std::istream& in, const fs::path& path, bool detached
     probe.dtype = *h.dtype;
     probe.spacing = h.directions ? *h.directions : h.spacings.value_or(Vec3d{1.0, 1.0, 1.0});
     probe.origin = h.origin;
+    if (h.directions) probe = unflipped(probe);
     checkedVoxelCount(probe.dims, probe.dtype, h.what);
     checkedVoxelCount(probe.dims, DType::F64, h.what); // float buffers sized from dims must fit too
     checkGeometry(probe, h.what);
     return h;
+}
+
+VolumeInfo unflipped(const VolumeInfo& info)
+{
+    VolumeInfo out = info;
+    for (std::size_t a = 0; a < 3; ++a) {
+        if (!(info.spacing[a] < 0)) continue;
+        // Voxel i sits at o + i d (d < 0); read mirrored, voxel i is file voxel n - 1 - i, at
+        // o + (n - 1) d + i |d|.
+        out.origin[a] = info.origin[a] + double(info.dims[a] - 1) * info.spacing[a];
+        out.spacing[a] = -info.spacing[a];
+    }
+    return out;
 }
 
 } // namespace vx::storage::detail

@@ -54,8 +54,10 @@ class StatsCheckedLevel final : public VolumeSource {
 public:
     StatsCheckedLevel(std::unique_ptr<VolumeSource> level, std::vector<float> stats, const Index3& grid,
                       std::string context)
-        : m_level(std::move(level)), m_stats(std::move(stats)), m_grid(grid), m_context(std::move(context))
+        : m_level(std::move(level)), m_info(m_level->info()), m_stats(std::move(stats)), m_grid(grid),
+          m_context(std::move(context))
     {
+        m_info.format = "brick store";
         VX_CHECK(m_level->info().chunk.has_value());
         VX_CHECK(m_stats.size() == std::size_t(grid[0] * grid[1] * grid[2]) * 2);
         // Where the level decodes its own chunks, each is checked once, as decoded, against
@@ -64,8 +66,9 @@ public:
             [this](const Index3& ci, DType dtype, std::span<const std::byte> values) { checkChunk(ci, dtype, values); });
     }
 
-    const VolumeInfo& info() const noexcept override { return m_level->info(); }
+    const VolumeInfo& info() const noexcept override { return m_info; }
     IoCounters ioCounters() const override { return m_level->ioCounters(); }
+    const UnwrittenChunks* unwrittenChunks() const noexcept override { return m_level->unwrittenChunks(); }
     void setCacheCapacity(std::size_t bytes) override { m_level->setCacheCapacity(bytes); }
     std::size_t cacheCapacity() const noexcept override { return m_level->cacheCapacity(); }
     void prefetch(const Index3& lo, const Index3& count) const override { m_level->prefetch(lo, count); }
@@ -163,6 +166,7 @@ private:
     }
 
     std::unique_ptr<VolumeSource> m_level;
+    VolumeInfo m_info; ///< the level's, as a store's
     std::vector<float> m_stats; ///< a copy: OpenedStore::stats is the renderer's to use
     Index3 m_grid;
     std::string m_context;

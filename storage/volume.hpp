@@ -52,6 +52,18 @@ struct VolumeInfo {
     std::int64_t voxelCount() const noexcept { return dims[0] * dims[1] * dims[2]; }
 };
 
+/// What a source knows of its voxels without reading them: the chunks of an HDF5 dataset that
+/// were never written hold its fill value, and the chunk index says which those are.
+struct UnwrittenChunks {
+    Index3 chunk{0, 0, 0}; ///< chunk shape (x, y, z); the whole volume for unallocated contiguous storage
+    Index3 grid{0, 0, 0};  ///< chunks per axis
+    float fill = 0;        ///< what every voxel of an unwritten chunk reads as
+    std::vector<std::uint64_t> written; ///< linear indices ((z * ny + y) * nx + x) of the chunks written, sorted
+
+    bool isWritten(const Index3& ci) const noexcept;
+    std::int64_t chunkCount() const noexcept { return grid[0] * grid[1] * grid[2]; }
+};
+
 /// A readable 3-D scalar volume. Implementations are thread-safe: read() may be called from
 /// many threads at once (HDF5 calls are serialized inside behind one storage mutex).
 class VolumeSource {
@@ -104,6 +116,8 @@ public:
         std::uint64_t cacheMisses = 0;
     };
     virtual IoCounters ioCounters() const { return {}; }
+    /// The chunks known unwritten (nullptr: nothing is known, every voxel must be read).
+    virtual const UnwrittenChunks* unwrittenChunks() const noexcept { return nullptr; }
     /// Bytes the source may keep in its chunk cache (sources without one have nothing to
     /// bound). Call before the first read().
     virtual void setCacheCapacity(std::size_t bytes) { (void)bytes; }
@@ -160,10 +174,17 @@ struct OpenOptions {
 /// @throw vx::InputError with a one-line message naming the input.
 std::unique_ptr<VolumeSource> openVolume(std::string_view spec, const OpenOptions& options = {});
 
+/// The value every voxel of the box holds when the source knows it without reading (each chunk
+/// the box touches was never written: the fill value); nullopt otherwise.
+std::optional<float> uniformValue(const VolumeSource& source, const Index3& lo, const Index3& count);
+
 /// [min, max] over all finite voxels (NaN and +-Inf ignored). Uses info().valueRange when the
 /// file stores one; otherwise streams the volume in z-slabs of at most maxSlabBytes, in parallel.
+/// Chunks the source knows unwritten (unwrittenChunks) are not read: they add the fill value.
 /// Returns {0, 0} for a volume without finite values.
 std::pair<double, double> valueRange(const VolumeSource& source, std::size_t maxSlabBytes = 64u << 20);
+/// As valueRange, nullopt for a volume without any finite value (all NaN or +-inf).
+std::optional<std::pair<double, double>> finiteRange(const VolumeSource& source, std::size_t maxSlabBytes = 64u << 20);
 
 /// Writes a volume slab by slab (memory does not grow with its size).
 /// Output appears at its name only after commit(): written as pipeline::AtomicFile temporaries

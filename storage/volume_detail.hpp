@@ -43,7 +43,7 @@ struct NrrdHeader {
     std::optional<std::endian> endian;
     std::optional<NrrdEncoding> encoding;
     std::optional<Vec3d> spacings;
-    std::optional<Vec3d> directions; ///< diagonals of "space directions"
+    std::optional<Vec3d> directions; ///< diagonals of "space directions" (negative: a flipped axis)
     Vec3d origin{0.0, 0.0, 0.0};
     std::int64_t byteSkip = 0;
     std::int64_t lineSkip = 0;
@@ -56,6 +56,10 @@ struct NrrdHeader {
 /// fields are present and sizes and geometry are checked (checkedVoxelCount, checkGeometry).
 /// @throw vx::InputError naming path.
 NrrdHeader parseNrrdHeader(std::istream& in, const std::filesystem::path& path, bool detachedName);
+
+/// info with each axis of negative spacing mirrored: positive spacing, the origin at what was
+/// the far end (the NRRD reader reads such an axis back to front).
+VolumeInfo unflipped(const VolumeInfo& info);
 
 /// A raw volume's JSON sidecar as read (storage/volume_raw.cpp).
 struct RawSidecar {

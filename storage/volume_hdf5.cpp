@@ -218,7 +218,45 @@ void Hdf5VolumeSource::open(const std::string& file, const std::string& dataset)
     if (m_fastPath) {
         readChunkIndex();
     }
+    readFillAndPresence();
     if (!m_keepFd) m_fd.closeNothrow();
+}
+
+void Hdf5VolumeSource::readFillAndPresence()
+{
+    const std::string& name = m_info.name;
+    h5::Id dcpl = h5::datasetCreatePlist(m_dset.get(), name);
+    const std::size_t elem = dtypeSize(m_info.dtype);
+    m_fill = h5::plistFillValue(dcpl.get(), memoryType(m_info.dtype), elem, name);
+    UnwrittenChunks u;
+    convertToFloat(m_info.dtype, m_fill, std::span<float>(&u.fill, 1));
+    const H5D_layout_t layout = h5::plistLayout(dcpl.get(), name);
+    if (layout != H5D_CHUNKED && layout != H5D_CONTIGUOUS) return; // compact is stored whole; virtual reads its sources
+    u.chunk = m_info.chunk.value_or(m_info.dims);
+    for (int a = 0; a < 3; ++a) u.grid[a] = (m_info.dims[a] + u.chunk[a] - 1) / u.chunk[a];
+    if (!h5::datasetAllocated(m_dset.get(), name)) { // nothing written at all
+        m_unwritten = std::move(u);
+        return;
+    }
+    if (layout != H5D_CHUNKED) return;
+    if (!m_chunkTable.empty()) {
+        for (std::size_t i = 0; i < m_chunkTable.size(); ++i)
+            if (m_chunkTable[i].size != 0) u.written.push_back(i);
+    } else {
+        // HDF5's own index: listed only when few chunks were written (see writtenChunkOffsets).
+        constexpr std::size_t kMaxListed = 4096;
+        const auto offsets = h5::writtenChunkOffsets(m_dset.get(), kMaxListed, name);
+        if (!offsets) return;
+        for (const std::vector<hsize_t>& o : *offsets) {
+            if (o.size() != 3) return;
+            const Index3 ci{std::int64_t(o[2]) / u.chunk[0], std::int64_t(o[1]) / u.chunk[1], std::int64_t(o[0]) / u.chunk[2]};
+            if (ci[0] >= u.grid[0] || ci[1] >= u.grid[1] || ci[2] >= u.grid[2]) return; // not trusted: read everything
+            u.written.push_back(std::uint64_t((ci[2] * u.grid[1] + ci[1]) * u.grid[0] + ci[0]));
+        }
+        std::sort(u.written.begin(), u.written.end());
+        u.written.erase(std::unique(u.written.begin(), u.written.end()), u.written.end());
+    }
+    if (std::int64_t(u.written.size()) < u.chunkCount()) m_unwritten = std::move(u);
 }
 
 void Hdf5VolumeSource::checkOtherFiles(const std::string& file)

@@ -9,6 +9,7 @@
 #include <cstdint>
 #include <memory>
 #include <mutex>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -53,6 +54,7 @@ public:
         return true;
     }
     void prefetch(const Index3& lo, const Index3& count) const override;
+    const UnwrittenChunks* unwrittenChunks() const noexcept override { return m_unwritten ? &*m_unwritten : nullptr; }
 
 private:
     /// The chunks a read of the box touches, z slowest; whole: the box is exactly one chunk
@@ -83,6 +85,8 @@ private:
     /// Builds m_chunkTable from the file's own chunk index when it is one voxstream reads
     /// (h5::readChunkTable); otherwise leaves it empty: chunks then go through H5Dread_chunk.
     void readChunkIndex();
+    /// The fill value (m_fill) and, from the chunk index, which chunks were written (m_unwritten).
+    void readFillAndPresence();
 
     VolumeInfo m_info;
     OpenOptions m_options;
@@ -92,6 +96,8 @@ private:
     h5::Id m_file;
     h5::Id m_dset;
     std::vector<FilterStep> m_pipeline;
+    std::vector<std::byte> m_fill; ///< one value of the dtype: what unwritten chunks hold
+    std::optional<UnwrittenChunks> m_unwritten;
     bool m_fastPath = false;
     /// Set: chunk linear index -> place in the file, read from m_map (else with pread on m_fd), no HDF5 call.
     std::vector<h5::ChunkLocation> m_chunkTable;

@@ -5,6 +5,7 @@
 // '>' dtypes) through the dense-box reader the raw and NRRD back-ends use, so it is
 // thread-safe without a lock and reads only what is asked for. A file that shrinks while it
 // is read gives a one-line error (the read comes up short), never a signal.
+#include <atomic>
 #include <filesystem>
 #include <span>
 #include <string>
@@ -29,9 +30,12 @@ public:
 
     const VolumeInfo& info() const noexcept override { return m_info; }
     void read(const Index3& lo, const Index3& count, std::span<float> dst) const override;
+    /// Stored bytes are the values: as many decoded as read.
+    IoCounters ioCounters() const override { return {m_bytesRead.load(), m_bytesRead.load(), 0, 0}; }
 
 private:
     VolumeInfo m_info;
+    mutable std::atomic<std::uint64_t> m_bytesRead{0};
     std::string m_what; ///< the file, for messages
     posix::Fd m_fd;
     std::int64_t m_dataOffset = 0;
@@ -41,6 +45,7 @@ private:
 NpyVolumeSource::NpyVolumeSource(const fs::path& path, const std::string& name) : m_what(path.string())
 {
     m_info.name = name;
+    m_info.format = "npy";
     posix::InputFile in = posix::openInput(path);
     const npy::Header h = npy::readHeader(in.fd.get(), static_cast<std::uint64_t>(in.size), m_what);
     m_info.dtype = npy::scalarType(h.descr, m_swap, m_what);
@@ -73,6 +78,7 @@ void NpyVolumeSource::read(const Index3& lo, const Index3& count, std::span<floa
     }
     readDenseBox(m_info.dims, m_info.dtype, m_swap, lo, count, dst, [&](std::int64_t offset, std::span<std::byte> bytes) {
         posix::preadAll(m_fd.get(), bytes.data(), bytes.size(), m_dataOffset + offset, m_what);
+        m_bytesRead.fetch_add(bytes.size(), std::memory_order_relaxed);
     });
 }
 

@@ -19,6 +19,8 @@
 #include <zlib.h>
 
 #include <algorithm>
+#include <array>
+#include <atomic>
 #include <bit>
 #include <cctype>
 #include <cerrno>
@@ -87,8 +89,10 @@ void zInflateEndNothrow(z_stream& z) noexcept
 class GzipCursor {
 public:
     /// [begin, end): the compressed bytes; total: decompressed bytes the reader needs.
-    GzipCursor(int fd, std::int64_t begin, std::int64_t end, std::int64_t total, std::string what)
-        : m_fd(fd), m_begin(begin), m_end(end), m_total(total), m_what(std::move(what)), m_in(kGzipInputBytes)
+    GzipCursor(int fd, std::int64_t begin, std::int64_t end, std::int64_t total, std::string what,
+               std::atomic<std::uint64_t>* bytesRead)
+        : m_fd(fd), m_begin(begin), m_end(end), m_total(total), m_what(std::move(what)), m_bytesRead(bytesRead),
+          m_in(kGzipInputBytes)
     {
         zInflateInit(m_z, m_what);
         m_inPos = m_begin;
@@ -147,6 +151,7 @@ private:
         const std::size_t want =
             static_cast<std::size_t>(std::min<std::int64_t>(m_end - m_inPos, static_cast<std::int64_t>(m_in.size())));
         const std::size_t got = want == 0 ? 0 : preadSome(m_fd, m_in.data(), want, m_inPos, m_what);
+        m_bytesRead->fetch_add(got, std::memory_order_relaxed);
         m_inPos += static_cast<std::int64_t>(got);
         m_z.next_in = m_in.data();
         m_z.avail_in = static_cast<uInt>(got);
@@ -233,6 +238,7 @@ private:
     std::int64_t m_total;
     std::string m_what;
     z_stream m_z{};
+    std::atomic<std::uint64_t>* m_bytesRead; ///< the volume's count of compressed bytes read
     std::vector<unsigned char> m_in;
     std::vector<std::byte> m_skip; ///< scratch for bytes skipped over, allocated on first skip
     std::int64_t m_inPos = 0;
@@ -244,8 +250,9 @@ private:
 /// held only while choosing, never while inflating.
 class GzipPool {
 public:
-    GzipPool(int fd, std::int64_t begin, std::int64_t end, std::int64_t total, std::string what)
-        : m_fd(fd), m_begin(begin), m_end(end), m_total(total), m_what(std::move(what))
+    GzipPool(int fd, std::int64_t begin, std::int64_t end, std::int64_t total, std::string what,
+             std::atomic<std::uint64_t>* bytesRead)
+        : m_fd(fd), m_begin(begin), m_end(end), m_total(total), m_what(std::move(what)), m_bytesRead(bytesRead)
     {
     }
 
@@ -289,7 +296,7 @@ public:
                 }
             }
             if (!best && m_slots.size() < kMaxGzipDecoders) {
-                m_slots.push_back(Slot{std::make_unique<GzipCursor>(m_fd, m_begin, m_end, m_total, m_what)});
+                m_slots.push_back(Slot{std::make_unique<GzipCursor>(m_fd, m_begin, m_end, m_total, m_what, m_bytesRead)});
                 best = m_slots.size() - 1;
             }
             if (!best) {
@@ -326,6 +333,7 @@ private:
     std::int64_t m_total;
     std::string m_what;
     std::mutex m_mutex; ///< guards m_slots (not the cursors' contents) and m_tick
+    std::atomic<std::uint64_t>* m_bytesRead;
     std::condition_variable m_idle;
     std::vector<Slot> m_slots;
     std::uint64_t m_tick = 0;
@@ -349,6 +357,13 @@ private:
     std::int64_t m_dataStart = 0;          ///< raw: file offset of voxel 0; gzip: of the compressed data
     std::int64_t m_skip = 0;               ///< gzip: decompressed bytes before voxel 0
     std::unique_ptr<GzipPool> m_gzip;      ///< gzip only
+    std::array<bool, 3> m_flip{};          ///< axes stored back to front (negative space direction)
+    mutable std::atomic<std::uint64_t> m_bytesRead{0}, m_bytesDecoded{0};
+
+    void readStored(const Index3& lo, const Index3& count, std::span<float> dst) const;
+
+public:
+    IoCounters ioCounters() const override { return {m_bytesRead.load(), m_bytesDecoded.load(), 0, 0}; }
 };
 
 /// File offset after skipping `lines` newline-terminated lines from offset.
@@ -383,10 +398,13 @@ NrrdVolumeSource::NrrdVolumeSource(const fs::path& headerPath, const std::string
         h = parseNrrdHeader(in, headerPath, ext == ".nhdr");
     }
     m_info.name = name;
+    m_info.format = "nrrd";
     m_info.dims = *h.sizes;
     m_info.dtype = *h.dtype;
     m_info.spacing = h.directions ? *h.directions : h.spacings.value_or(Vec3d{1.0, 1.0, 1.0});
     m_info.origin = h.origin;
+    for (std::size_t a = 0; a < 3; ++a) m_flip[a] = m_info.spacing[a] < 0;
+    m_info = unflipped(m_info);
     m_encoding = *h.encoding;
     if (m_encoding == Encoding::Gzip) {
         m_info.filters.push_back("gzip");
@@ -463,7 +481,7 @@ NrrdVolumeSource::NrrdVolumeSource(const fs::path& headerPath, const std::string
                              " (truncated, or wrong sizes/type?)");
         }
     }
-    m_gzip = std::make_unique<GzipPool>(m_fd.get(), start, fileSize, m_skip + payload, m_dataName);
+    m_gzip = std::make_unique<GzipPool>(m_fd.get(), start, fileSize, m_skip + payload, m_dataName, &m_bytesRead);
 }
 
 void NrrdVolumeSource::read(const Index3& lo, const Index3& count, std::span<float> dst) const
@@ -472,9 +490,35 @@ void NrrdVolumeSource::read(const Index3& lo, const Index3& count, std::span<flo
     if (!detail::checkReadBox(m_info, lo, count, dst)) {
         return;
     }
+    if (!m_flip[0] && !m_flip[1] && !m_flip[2]) {
+        readStored(lo, count, dst);
+        return;
+    }
+    // The mirrored box as stored, then reversed along each flipped axis.
+    Index3 stored = lo;
+    for (std::size_t a = 0; a < 3; ++a)
+        if (m_flip[a]) stored[a] = m_info.dims[a] - lo[a] - count[a];
+    readStored(stored, count, dst);
+    const std::int64_t nx = count[0], ny = count[1], nz = count[2];
+    float* v = dst.data();
+    if (m_flip[0])
+        for (std::int64_t r = 0; r < ny * nz; ++r) std::reverse(v + r * nx, v + (r + 1) * nx);
+    if (m_flip[1])
+        for (std::int64_t z = 0; z < nz; ++z)
+            for (std::int64_t y = 0; y < ny / 2; ++y)
+                std::swap_ranges(v + (z * ny + y) * nx, v + (z * ny + y + 1) * nx, v + (z * ny + ny - 1 - y) * nx);
+    if (m_flip[2])
+        for (std::int64_t z = 0; z < nz / 2; ++z)
+            std::swap_ranges(v + z * ny * nx, v + (z + 1) * ny * nx, v + (nz - 1 - z) * ny * nx);
+}
+
+void NrrdVolumeSource::readStored(const Index3& lo, const Index3& count, std::span<float> dst) const
+{
     if (m_encoding == Encoding::Raw) {
         readDenseBox(m_info.dims, m_info.dtype, m_swap, lo, count, dst, [&](std::int64_t offset, std::span<std::byte> bytes) {
             preadAll(m_fd.get(), bytes.data(), bytes.size(), m_dataStart + offset, m_dataName);
+            m_bytesRead.fetch_add(bytes.size(), std::memory_order_relaxed);
+            m_bytesDecoded.fetch_add(bytes.size(), std::memory_order_relaxed);
         });
         return;
     }
@@ -484,6 +528,7 @@ void NrrdVolumeSource::read(const Index3& lo, const Index3& count, std::span<flo
     readDenseBox(m_info.dims, m_info.dtype, m_swap, lo, count, dst, [&](std::int64_t offset, std::span<std::byte> bytes) {
         cursor->seek(m_skip + offset);
         cursor->read(bytes);
+        m_bytesDecoded.fetch_add(bytes.size(), std::memory_order_relaxed);
     });
 }
 

@@ -1,5 +1,6 @@
 // Raw back-end: a headerless little-endian file, x fastest, described by a JSON sidecar
 // ({"format": "voxstream-raw", "version": 1, ...}) or by OpenOptions.
+#include <atomic>
 #include <unistd.h>
 
 #include <algorithm>
@@ -200,9 +201,12 @@ public:
 
     const VolumeInfo& info() const noexcept override { return m_info; }
     void read(const Index3& lo, const Index3& count, std::span<float> dst) const override;
+    /// Stored bytes are the values: as many decoded as read.
+    IoCounters ioCounters() const override { return {m_bytesRead.load(), m_bytesRead.load(), 0, 0}; }
 
 private:
     VolumeInfo m_info;
+    mutable std::atomic<std::uint64_t> m_bytesRead{0};
     std::string m_rawName; ///< the raw file's path, for messages
     Fd m_fd;
 };
@@ -210,6 +214,7 @@ private:
 RawVolumeSource::RawVolumeSource(const std::string& spec, const OpenOptions& options, const std::string& name)
 {
     m_info.name = name;
+    m_info.format = "raw";
     const fs::path path(spec);
     std::error_code ec;
     if (!fs::exists(path, ec)) {
@@ -274,6 +279,7 @@ void RawVolumeSource::read(const Index3& lo, const Index3& count, std::span<floa
     // Little-endian, as the sidecar says and the host is (storage/dtype.cpp): no swap.
     readDenseBox(m_info.dims, m_info.dtype, false, lo, count, dst, [&](std::int64_t offset, std::span<std::byte> bytes) {
         preadAll(m_fd.get(), bytes.data(), bytes.size(), offset, m_rawName);
+        m_bytesRead.fetch_add(bytes.size(), std::memory_order_relaxed);
     });
 }
 

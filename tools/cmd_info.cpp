@@ -19,7 +19,9 @@
 #include <cmath>
 #include <limits>
 #include "pipeline/error.hpp"
+#include "storage/brick_store.hpp"
 #include "storage/dtype.hpp"
+#include "storage/store_reader.hpp"
 #include "storage/volume.hpp"
 #include "storage/volume_spec.hpp"
 #include "tools/cli.hpp"
@@ -84,7 +86,9 @@ std::string humanBytes(std::int64_t bytes)
 struct Scan {
     double seconds = 0;
     double lo = 0, hi = 0;
-    std::uint64_t storedBytes = 0;
+    bool anyFinite = false;
+    std::int64_t unreadVoxels = 0; ///< in chunks never written: the fill value, not read
+    std::uint64_t storedBytes = 0; ///< of the voxels read, in the stored dtype
     VolumeSource::IoCounters io;
     int threads = 0;
 };
@@ -101,7 +105,9 @@ Scan scanVolume(const VolumeSource& source, int threads, int block)
     const std::int64_t blocks = grid[0] * grid[1] * grid[2];
     struct MinMax {
         double lo = std::numeric_limits<double>::infinity(), hi = -std::numeric_limits<double>::infinity();
+        std::int64_t unreadVoxels = 0;
     };
+    const VolumeSource::IoCounters before = source.ioCounters(); // (valueRange may have read already)
     const auto start = std::chrono::steady_clock::now();
     const MinMax mm = tbb::parallel_reduce(
         tbb::blocked_range<std::int64_t>(0, blocks, 1), MinMax{},
@@ -113,6 +119,12 @@ Scan scanVolume(const VolumeSource& source, int threads, int block)
                 for (int a = 0; a < 3; ++a) {
                     lo[a] = c[a] * block;
                     count[a] = std::min<std::int64_t>(block, info.dims[a] - lo[a]);
+                }
+                // Chunks never written hold the fill value: known without reading them.
+                if (const std::optional<float> v = uniformValue(source, lo, count)) {
+                    if (std::isfinite(*v)) m.lo = std::min(m.lo, double(*v)), m.hi = std::max(m.hi, double(*v));
+                    m.unreadVoxels += count[0] * count[1] * count[2];
+                    continue;
                 }
                 buf.resize(std::size_t(count[0] * count[1] * count[2]));
                 source.read(lo, count, buf);
@@ -129,13 +141,21 @@ Scan scanVolume(const VolumeSource& source, int threads, int block)
             }
             return m;
         },
-        [](MinMax a, const MinMax& b) { return MinMax{std::min(a.lo, b.lo), std::max(a.hi, b.hi)}; });
+        [](MinMax a, const MinMax& b) {
+            return MinMax{std::min(a.lo, b.lo), std::max(a.hi, b.hi), a.unreadVoxels + b.unreadVoxels};
+        });
     Scan s;
     s.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
-    s.lo = mm.lo <= mm.hi ? mm.lo : 0;
-    s.hi = mm.lo <= mm.hi ? mm.hi : 0;
-    s.storedBytes = std::uint64_t(info.voxelCount()) * dtypeSize(info.dtype);
+    s.anyFinite = mm.lo <= mm.hi;
+    s.lo = s.anyFinite ? mm.lo : 0;
+    s.hi = s.anyFinite ? mm.hi : 0;
+    s.unreadVoxels = mm.unreadVoxels;
+    s.storedBytes = std::uint64_t(info.voxelCount() - mm.unreadVoxels) * dtypeSize(info.dtype);
     s.io = source.ioCounters();
+    s.io.bytesRead -= before.bytesRead;
+    s.io.bytesDecoded -= before.bytesDecoded;
+    s.io.cacheHits -= before.cacheHits;
+    s.io.cacheMisses -= before.cacheMisses;
     s.threads = threads > 0 ? threads : tbb::info::default_concurrency();
     return s;
 }
@@ -149,14 +169,20 @@ int runInfo(const InfoOptions& o)
     const std::unique_ptr<VolumeSource> source = openVolume(o.input, options);
     const VolumeInfo& info = source->info();
 
-    const std::string format = splitVolumeSpec(o.input).isHdf5() ? "hdf5" : "raw";
+    const std::string format = info.format.empty() ? std::string("raw") : info.format;
+    // A store's levels of detail, each as `render --lod K` reads it.
+    std::vector<Index3> levels;
+    if (format == "brick store") {
+        for (const LevelGeometry& g : openStore(splitVolumeSpec(o.input).file, options)->geometry) levels.push_back(g.dims);
+    }
     const std::int64_t bytes = info.voxelCount() * static_cast<std::int64_t>(dtypeSize(info.dtype));
     Vec3d upper{};
     for (int a = 0; a < 3; ++a) {
         upper[a] = info.origin[a] + static_cast<double>(info.dims[a] - 1) * info.spacing[a];
     }
     const bool stored = info.valueRange.has_value();
-    const std::pair<double, double> range = valueRange(*source);
+    const std::optional<std::pair<double, double>> finite = finiteRange(*source);
+    const std::pair<double, double> range = finite.value_or(std::pair<double, double>{0, 0});
     // (a plain Scan, read where o.scan: GCC 12 warns about std::optional<Scan>'s payload in the json below)
     const Scan scan = o.scan ? scanVolume(*source, o.threads, o.block) : Scan{};
 
@@ -179,11 +205,20 @@ int runInfo(const InfoOptions& o)
         }
         j["filters"] = info.filters;
         j["read_path"] = info.readPath;
-        j["value_range"] = {range.first, range.second};
+        if (!levels.empty()) {
+            j["levels"] = nlohmann::ordered_json::array();
+            for (const Index3& d : levels) j["levels"].push_back({d[0], d[1], d[2]});
+        }
+        if (finite) {
+            j["value_range"] = {range.first, range.second};
+        } else {
+            j["value_range"] = nullptr; // no finite voxel
+        }
         j["value_range_source"] = stored ? "stored" : "scanned";
         if (o.scan) {
-            j["scan"] = {{"seconds", scan.seconds}, {"threads", scan.threads}, {"range", {scan.lo, scan.hi}},
-                         {"stored_bytes", scan.storedBytes}, {"bytes_read", scan.io.bytesRead},
+            j["scan"] = {{"seconds", scan.seconds}, {"threads", scan.threads},
+                         {"range", scan.anyFinite ? nlohmann::ordered_json{scan.lo, scan.hi} : nlohmann::ordered_json()},
+                         {"stored_bytes", scan.storedBytes}, {"unread_voxels", scan.unreadVoxels}, {"bytes_read", scan.io.bytesRead},
                          {"bytes_decoded", scan.io.bytesDecoded}, {"cache_hits", scan.io.cacheHits},
                          {"cache_misses", scan.io.cacheMisses},
                          {"decoded_gb_per_s", double(scan.storedBytes) / scan.seconds * 1e-9}};
@@ -211,14 +246,24 @@ int runInfo(const InfoOptions& o)
                                 : std::string("contiguous")},
         {"filters", filters.empty() ? std::string("none") : filters},
         {"read path", info.readPath.empty() ? std::string("direct") : info.readPath},
-        {"value range", number(range.first) + " .. " + number(range.second) + (stored ? " (stored)" : " (scanned)")},
+        {"value range", finite ? number(range.first) + " .. " + number(range.second) + (stored ? " (stored)" : " (scanned)")
+                               : std::string("none: no finite voxel (all NaN or +-inf)")},
     };
     std::vector<std::pair<std::string, std::string>> all = rows;
+    if (!levels.empty()) {
+        std::string text = std::to_string(levels.size()) + " (";
+        for (std::size_t k = 0; k < levels.size(); ++k) text += (k ? ", " : "") + dimsText(levels[k]);
+        all.insert(all.begin() + 3, {"levels", text + ")"});
+    }
     if (o.scan) {
-        char line[256];
-        std::snprintf(line, sizeof line, "%.3f s on %d threads, %.2f GB/s of voxels, %s read from the file, exact range %s .. %s",
+        char line[512];
+        const std::string exact = scan.anyFinite ? "exact range " + number(scan.lo) + " .. " + number(scan.hi) : "no finite voxel";
+        const std::string unread = scan.unreadVoxels == 0 ? std::string()
+                                   : " (" + std::to_string(scan.unreadVoxels) + " voxels in chunks never written: the fill value, not read)";
+        std::snprintf(line, sizeof line, "%.3f s on %d threads, %.2f GB/s of voxels, %s read from the file, %s decoded%s, %s",
                       scan.seconds, scan.threads, double(scan.storedBytes) / scan.seconds * 1e-9,
-                      humanBytes(std::int64_t(scan.io.bytesRead)).c_str(), number(scan.lo).c_str(), number(scan.hi).c_str());
+                      humanBytes(std::int64_t(scan.io.bytesRead)).c_str(), humanBytes(std::int64_t(scan.io.bytesDecoded)).c_str(),
+                      unread.c_str(), exact.c_str());
         all.emplace_back("scan", line);
     }
     std::size_t width = 0;
