@@ -20,6 +20,7 @@
 #pragma once
 
 #include <cstdint>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -48,6 +49,9 @@ struct BrickStoreOptions {
     bool shuffle = false;
     std::uint64_t memoryBytes = 1ull << 30; ///< peak working memory the writer may use
     bool progress = false;               ///< progress bar on stderr
+    /// Level 0's spacing and origin instead of the input's (`brick --spacing/--origin`): the
+    /// store records them, and coarser levels derive theirs from them.
+    std::optional<Vec3d> spacing, origin;
 };
 
 struct BrickStoreReport {

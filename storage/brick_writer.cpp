@@ -264,7 +264,7 @@ BrickWriter::BrickWriter(const VolumeSource& input, const fs::path& target, cons
       m_xdmfTarget(xdmfTargetOf(target)), m_dtype(m_info.dtype), m_esize(dtypeSize(m_info.dtype)),
       m_chunk(options.chunk)
 {
-    LevelGeometry g0{m_info.dims, m_info.spacing, m_info.origin};
+    LevelGeometry g0{m_info.dims, options.spacing.value_or(m_info.spacing), options.origin.value_or(m_info.origin)};
     const int maxLevels = options.levels < 0 ? 64 : options.levels - 1;
     for (const LevelGeometry& g : levelPyramid(g0, m_chunk, maxLevels)) {
         Level level;

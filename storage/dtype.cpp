@@ -82,6 +82,17 @@ template <class T> void toFloat(const std::byte* src, float* dst, std::size_t n)
 {
     if constexpr (std::is_same_v<T, float>) {
         std::memcpy(dst, src, n * sizeof(float));
+    } else if constexpr (std::is_same_v<T, double>) {
+        // Beyond float32's range a value becomes +-inf, as IEEE rounding of the conversion has it
+        // (a plain cast would be undefined behaviour): every reader converts here, so info,
+        // render and brick see the same voxels.
+        constexpr double kMax = double(std::numeric_limits<float>::max());
+        constexpr float kInf = std::numeric_limits<float>::infinity();
+        for (std::size_t i = 0; i < n; ++i) {
+            double v;
+            std::memcpy(&v, src + i * sizeof(double), sizeof(double));
+            dst[i] = v > kMax ? kInf : v < -kMax ? -kInf : static_cast<float>(v);
+        }
     } else {
         for (std::size_t i = 0; i < n; ++i) {
             T v;

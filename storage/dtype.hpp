@@ -14,7 +14,9 @@
 namespace vx::storage {
 
 /// Converts values stored as t (little-endian, which is the host order) to float32:
-/// dst.size() values from src.size() == dst.size() * dtypeSize(t) bytes. Thread-safe.
+/// dst.size() values from src.size() == dst.size() * dtypeSize(t) bytes. f64 values beyond
+/// float32's range (|v| > 3.4028235e38) become +-inf, rounded as IEEE rounds them; NaN stays
+/// NaN. Every reader converts here. Thread-safe.
 void convertToFloat(DType t, std::span<const std::byte> src, std::span<float> dst);
 
 /// Converts float32 to t: integers are rounded to nearest (halves away from zero) and

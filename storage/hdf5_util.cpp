@@ -428,6 +428,31 @@ H5T_sign_t typeSign(hid_t type, std::string_view context)
     return sign;
 }
 
+bool typeIsBoolEnum(hid_t type, std::string_view context)
+{
+    Lock lock;
+    if (H5Tget_class(type) != H5T_ENUM || H5Tget_size(type) != 1) return false;
+    if (check(H5Tget_nmembers(type), "H5Tget_nmembers", context) != 2) return false;
+    const Id base = checkId(H5Tget_super(type), "H5Tget_super", context);
+    if (H5Tget_class(base.get()) != H5T_INTEGER) return false;
+    for (unsigned i = 0; i < 2; ++i) {
+        char* member = H5Tget_member_name(type, i);
+        if (member == nullptr) check(-1, "H5Tget_member_name", context);
+        const std::string text(member);
+        H5free_memory(member);
+        std::int8_t value = -1; // in the base type: one byte
+        check(H5Tget_member_value(type, i, &value), "H5Tget_member_value", context);
+        if (!((text == "FALSE" && value == 0) || (text == "TRUE" && value == 1))) return false;
+    }
+    return true;
+}
+
+Id typeNative(hid_t type, std::string_view context)
+{
+    Lock lock;
+    return checkId(H5Tget_native_type(type, H5T_DIR_ASCEND), "H5Tget_native_type", context);
+}
+
 H5T_order_t typeOrder(hid_t type, std::string_view context)
 {
     Lock lock;

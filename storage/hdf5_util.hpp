@@ -134,6 +134,11 @@ hid_t fileType(DType dt) noexcept;
 H5T_class_t typeClass(hid_t type, std::string_view context);
 std::size_t typeSize(hid_t type, std::string_view context);
 H5T_sign_t typeSign(hid_t type, std::string_view context);
+/// True for the enum h5py writes numpy bool as: a one-byte integer base, members FALSE = 0
+/// and TRUE = 1 (read as its 0 and 1).
+bool typeIsBoolEnum(hid_t type, std::string_view context);
+/// H5Tget_native_type (ascending): the memory type HDF5 reads type into without converting.
+Id typeNative(hid_t type, std::string_view context);
 /// H5Tget_order: H5T_ORDER_LE, H5T_ORDER_BE, H5T_ORDER_NONE (one-byte types).
 H5T_order_t typeOrder(hid_t type, std::string_view context);
 

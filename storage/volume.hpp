@@ -164,6 +164,9 @@ struct OpenOptions {
     /// beside the one they did.
     bool allowExternalFiles = false;
     ChunkReads chunkReads = ChunkReads::Mapped;
+    /// A 4-D HDF5 dataset (t, z, y, x): the time step read as the volume (`--time T`). Set for
+    /// any other input, or unset for a 4-D one, it is an InputError naming what applies.
+    std::optional<std::int64_t> timeStep;
 };
 
 /// Opens "file.h5:/path/to/dataset", "file.json" (a raw sidecar), or a raw file (with

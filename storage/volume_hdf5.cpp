@@ -227,14 +227,23 @@ void Hdf5VolumeSource::readFillAndPresence()
     const std::string& name = m_info.name;
     h5::Id dcpl = h5::datasetCreatePlist(m_dset.get(), name);
     const std::size_t elem = dtypeSize(m_info.dtype);
-    m_fill = h5::plistFillValue(dcpl.get(), memoryType(m_info.dtype), elem, name);
+    m_fill = h5::plistFillValue(dcpl.get(), m_memType ? m_memType.get() : memoryType(m_info.dtype), elem, name);
     UnwrittenChunks u;
     convertToFloat(m_info.dtype, m_fill, std::span<float>(&u.fill, 1));
     const H5D_layout_t layout = h5::plistLayout(dcpl.get(), name);
+    if (m_time >= 0) return; // (chunks of several time steps: not mapped)
     if (layout != H5D_CHUNKED && layout != H5D_CONTIGUOUS) return; // compact is stored whole; virtual reads its sources
     u.chunk = m_info.chunk.value_or(m_info.dims);
     for (int a = 0; a < 3; ++a) u.grid[a] = (m_info.dims[a] + u.chunk[a] - 1) / u.chunk[a];
-    if (!h5::datasetAllocated(m_dset.get(), name)) { // nothing written at all
+    // The index is only consulted here: a corrupt one is left for the reads to report (they
+    // name the chunk), and every chunk is read.
+    bool allocated = true;
+    try {
+        allocated = h5::datasetAllocated(m_dset.get(), name);
+    } catch (const Error&) {
+        return;
+    }
+    if (!allocated) { // nothing written at all
         m_unwritten = std::move(u);
         return;
     }
@@ -245,7 +254,12 @@ void Hdf5VolumeSource::readFillAndPresence()
     } else {
         // HDF5's own index: listed only when few chunks were written (see writtenChunkOffsets).
         constexpr std::size_t kMaxListed = 4096;
-        const auto offsets = h5::writtenChunkOffsets(m_dset.get(), kMaxListed, name);
+        std::optional<std::vector<std::vector<hsize_t>>> offsets;
+        try {
+            offsets = h5::writtenChunkOffsets(m_dset.get(), kMaxListed, name);
+        } catch (const Error&) {
+            return;
+        }
         if (!offsets) return;
         for (const std::vector<hsize_t>& o : *offsets) {
             if (o.size() != 3) return;
@@ -408,6 +422,11 @@ void Hdf5VolumeSource::readShapeAndType()
         } else if (size == 8) {
             dtype = DType::F64;
         }
+    } else if (h5::typeIsBoolEnum(type.get(), name)) {
+        // numpy bool through h5py: its bytes are 0 and 1, read as such; HDF5 converts no enum
+        // to a number, so hyperslab reads take it as it is stored (m_memType).
+        dtype = DType::U8;
+        m_memType = h5::typeNative(type.get(), name);
     } else {
         throw InputError(name + ": dataset type is not numeric (" + typeClassName(tcls) + ")");
     }
@@ -424,9 +443,24 @@ void Hdf5VolumeSource::readShapeAndType()
     if (cls == H5S_NULL) {
         throw InputError(name + ": dataset has no dataspace (null), need 3-D");
     }
-    const std::vector<hsize_t> dims = h5::spaceDims(space.get(), name);
+    std::vector<hsize_t> dims = h5::spaceDims(space.get(), name);
+    if (dims.size() == 4) {
+        // (t, z, y, x): one time step is the volume.
+        const std::string steps = std::to_string(dims[0]) + " time step" + (dims[0] == 1 ? "" : "s");
+        if (!m_options.timeStep)
+            throw InputError(name + ": dataset is 4-D (t, z, y, x) with " + steps + ": pick one with --time T (0.." +
+                             std::to_string(std::max<hsize_t>(dims[0], 1) - 1) + ")");
+        if (*m_options.timeStep < 0 || hsize_t(*m_options.timeStep) >= dims[0])
+            throw InputError(name + ": --time " + std::to_string(*m_options.timeStep) + " is not one of its " + steps +
+                             (dims[0] ? " (0.." + std::to_string(dims[0] - 1) + ")" : ""));
+        m_time = *m_options.timeStep;
+        dims.erase(dims.begin());
+    } else if (m_options.timeStep) {
+        throw InputError(name + ": --time applies to 4-D datasets (t, z, y, x); this one is " + std::to_string(dims.size()) +
+                         "-D");
+    }
     if (dims.size() != 3) {
-        throw InputError(name + ": dataset is " + std::to_string(dims.size()) + "-D, need 3-D");
+        throw InputError(name + ": dataset is " + std::to_string(dims.size()) + "-D, need 3-D (or 4-D with --time)");
     }
     m_info.dims = {static_cast<std::int64_t>(dims[2]), static_cast<std::int64_t>(dims[1]),
                    static_cast<std::int64_t>(dims[0])};
@@ -450,11 +484,20 @@ void Hdf5VolumeSource::readLayout()
     const std::string& name = m_info.name;
     h5::Id dcpl = h5::datasetCreatePlist(m_dset.get(), name);
     if (h5::plistLayout(dcpl.get(), name) == H5D_CHUNKED) {
-        const std::vector<hsize_t> chunk = h5::plistChunk(dcpl.get(), 3, name);
-        if (chunk.size() == 3) {
+        const int rank = m_time >= 0 ? 4 : 3;
+        std::vector<hsize_t> chunk = h5::plistChunk(dcpl.get(), rank, name);
+        if (chunk.size() == std::size_t(rank)) {
+            // A 4-D chunk spans time steps too: all of it is read and cached, so all of it counts.
+            std::uint64_t steps = 1;
+            if (rank == 4) {
+                steps = chunk[0];
+                chunk.erase(chunk.begin());
+                if (steps == 0 || steps > (hsize_t(1) << 32))
+                    throw InputError(name + ": chunk shape holds " + std::to_string(steps) + " time steps, not valid");
+            }
             // Chunk buffers are sized from these: HDF5 itself bounds a chunk to 2^32 - 1 bytes
             // and each axis to 32 bits, but a crafted file is not held to what HDF5 writes.
-            std::uint64_t bytes = dtypeSize(m_info.dtype);
+            std::uint64_t bytes = dtypeSize(m_info.dtype) * steps;
             for (hsize_t c : chunk) {
                 if (c == 0 || c > (hsize_t(1) << 32)) {
                     throw InputError(name + ": chunk shape " + std::to_string(chunk[2]) + "x" + std::to_string(chunk[1]) +
@@ -482,7 +525,8 @@ void Hdf5VolumeSource::readLayout()
         }
     }
     // Big-endian chunks would need swapping after decoding: HDF5 converts those itself.
-    m_fastPath = m_info.chunk.has_value() && canDecode(m_pipeline) && m_nativeOrder;
+    // 4-D datasets go through HDF5, which selects the time step.
+    m_fastPath = m_info.chunk.has_value() && canDecode(m_pipeline) && m_nativeOrder && m_time < 0;
     if (m_fastPath) {
         m_info.readPath = "chunks decoded by voxstream";
     } else if (m_info.chunk) {
@@ -490,6 +534,8 @@ void Hdf5VolumeSource::readLayout()
     } else {
         m_info.readPath = "HDF5 hyperslabs (contiguous)";
     }
+    if (m_time >= 0) m_info.readPath += ", time step " + std::to_string(m_time);
+    if (m_memType) m_info.readPath += "; h5py bool, read as u8 0 and 1";
 }
 
 void Hdf5VolumeSource::readAttributes()
@@ -517,18 +563,32 @@ void Hdf5VolumeSource::read(const Index3& lo, const Index3& count, std::span<flo
         return;
     }
     const std::string& name = m_info.name;
-    m_bytesRead.fetch_add(dst.size() * dtypeSize(m_info.dtype), std::memory_order_relaxed);
-    const std::vector<hsize_t> start{static_cast<hsize_t>(lo[2]), static_cast<hsize_t>(lo[1]),
-                                     static_cast<hsize_t>(lo[0])};
-    const std::vector<hsize_t> extent{static_cast<hsize_t>(count[2]), static_cast<hsize_t>(count[1]),
-                                      static_cast<hsize_t>(count[0])};
+    const std::size_t elem = dtypeSize(m_info.dtype);
+    // HDF5 reads (and decodes, for its own filters) what it stores; the stored values convert
+    // to float here, as every other reader's do (convertToFloat).
+    m_bytesRead.fetch_add(dst.size() * elem, std::memory_order_relaxed);
+    m_bytesDecoded.fetch_add(dst.size() * elem, std::memory_order_relaxed);
+    std::vector<hsize_t> start{static_cast<hsize_t>(lo[2]), static_cast<hsize_t>(lo[1]), static_cast<hsize_t>(lo[0])};
+    std::vector<hsize_t> extent{static_cast<hsize_t>(count[2]), static_cast<hsize_t>(count[1]), static_cast<hsize_t>(count[0])};
+    const std::vector<hsize_t> memExtent = extent;
+    if (m_time >= 0) {
+        start.insert(start.begin(), hsize_t(m_time));
+        extent.insert(extent.begin(), 1);
+    }
     try {
-        pipeline::trace::ScopedSpan span("read", -1, dst.size() * dtypeSize(m_info.dtype));
+        pipeline::trace::ScopedSpan span("read", -1, dst.size() * elem);
         // A fresh file dataspace per call: selections are state, and read() runs on many threads.
         h5::Id fileSpace = h5::datasetSpace(m_dset.get(), name);
         h5::spaceSelectHyperslab(fileSpace.get(), start, extent, name);
-        h5::Id memSpace = h5::spaceCreateSimple(extent, name);
-        h5::datasetRead(m_dset.get(), H5T_NATIVE_FLOAT, memSpace.get(), fileSpace.get(), dst.data(), name);
+        h5::Id memSpace = h5::spaceCreateSimple(memExtent, name);
+        const hid_t memType = m_memType ? m_memType.get() : memoryType(m_info.dtype);
+        if (m_info.dtype == DType::F32 && !m_memType) {
+            h5::datasetRead(m_dset.get(), memType, memSpace.get(), fileSpace.get(), dst.data(), name);
+        } else {
+            std::vector<std::byte> stored(dst.size() * elem);
+            h5::datasetRead(m_dset.get(), memType, memSpace.get(), fileSpace.get(), stored.data(), name);
+            convertToFloat(m_info.dtype, stored, dst);
+        }
     } catch (const Error& e) {
         if (!m_missingFilter.empty()) {
             throw InputError(name + ": cannot decode: HDF5 has no " + m_missingFilter +

@@ -96,6 +96,8 @@ private:
     h5::Id m_file;
     h5::Id m_dset;
     std::vector<FilterStep> m_pipeline;
+    h5::Id m_memType;                ///< set: hyperslabs read in this type (h5py bool), else memoryType(dtype)
+    std::int64_t m_time = -1;        ///< the time step of a 4-D dataset (t, z, y, x); -1: 3-D
     std::vector<std::byte> m_fill; ///< one value of the dtype: what unwritten chunks hold
     std::optional<UnwrittenChunks> m_unwritten;
     bool m_fastPath = false;

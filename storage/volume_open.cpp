@@ -23,15 +23,6 @@ namespace vx::storage {
 
 namespace fs = std::filesystem;
 
-VolumeSpec splitVolumeSpec(std::string_view spec)
-{
-    const std::size_t colon = spec.find(":/");
-    if (colon == std::string_view::npos) {
-        return VolumeSpec{std::string(spec), {}};
-    }
-    return VolumeSpec{std::string(spec.substr(0, colon)), std::string(spec.substr(colon + 1))};
-}
-
 namespace {
 
 /// ".nrrd" for "dir/Head.NRRD".
@@ -44,7 +35,30 @@ std::string lowerExtension(const std::string& file)
     return ext;
 }
 
+bool namedAsHdf5(const std::string& file)
+{
+    const std::string ext = lowerExtension(file);
+    return ext == ".h5" || ext == ".hdf5" || ext == ".hdf" || ext == ".he5" || ext == ".nc";
+}
+
 } // namespace
+
+VolumeSpec splitVolumeSpec(std::string_view spec)
+{
+    const std::size_t colon = spec.find(":/");
+    if (colon != std::string_view::npos) {
+        return VolumeSpec{std::string(spec.substr(0, colon)), std::string(spec.substr(colon + 1))};
+    }
+    // "f.h5:ct", as h5py and ParaView users write it: a path relative to the root.
+    for (std::size_t c = spec.find(':'); c != std::string_view::npos && c + 1 < spec.size(); c = spec.find(':', c + 1)) {
+        std::string file(spec.substr(0, c));
+        if (!namedAsHdf5(file)) continue;
+        std::error_code ec;
+        if (fs::exists(fs::path(std::string(spec)), ec)) break; // a file whose name holds ':'
+        return VolumeSpec{std::move(file), "/" + std::string(spec.substr(c + 1))};
+    }
+    return VolumeSpec{std::string(spec), {}};
+}
 
 std::unique_ptr<VolumeSource> openVolume(std::string_view spec, const OpenOptions& options)
 {
@@ -58,6 +72,9 @@ std::unique_ptr<VolumeSource> openVolume(std::string_view spec, const OpenOption
             throw InputError(name + ": dims and dtype options apply to raw files only");
         }
         return detail::openHdf5Volume(parts.file, parts.dataset, name, options);
+    }
+    if (options.timeStep) {
+        throw InputError(name + ": --time applies to 4-D HDF5 datasets (file.h5:/dataset), not to this input");
     }
     const std::string ext = lowerExtension(parts.file);
     if (ext == ".nrrd" || ext == ".nhdr" || ext == ".npy") {
@@ -92,7 +109,7 @@ std::unique_ptr<VolumeWriter> createVolume(std::string_view spec, const VolumeIn
     }
     // A raw file named like HDF5 is almost always a forgotten ":/dataset".
     const std::string ext = lowerExtension(parts.file);
-    if (ext == ".h5" || ext == ".hdf5" || ext == ".hdf" || ext == ".he5") {
+    if (namedAsHdf5(parts.file)) {
         throw InputError(name + ": name the dataset to write, e.g. " + parts.file + ":/density");
     }
     // NRRD and .npy are read-only here; a raw file under such a name would not read back.

@@ -9,6 +9,9 @@
 namespace vx::storage {
 
 /// A spec split at its first ":/": "f.h5:/a/b" -> {"f.h5", "/a/b"}; "vol.raw" -> {"vol.raw", ""}.
+/// Without ":/", a spec whose text before a ':' is a file named as HDF5 (.h5, .hdf5, .hdf,
+/// .he5, .nc) names the dataset after it from the root, as h5py does: "f.h5:ct" -> {"f.h5",
+/// "/ct"}, unless the whole spec is an existing file.
 struct VolumeSpec {
     std::string file;
     std::string dataset; ///< absolute HDF5 path, empty for raw inputs

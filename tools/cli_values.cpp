@@ -7,6 +7,7 @@
 
 #include "pipeline/error.hpp"
 #include "storage/dtype.hpp"
+#include "storage/volume_detail.hpp"
 
 namespace vx::cli {
 namespace {
@@ -137,6 +138,25 @@ Parsed<int> parseAutoOrInt(std::string_view text, int lo, int hi)
     const std::optional<int> v = parseNumber<int>(text);
     if (!v || *v < lo || *v > hi) return failed<int>(text, autoOrIntRange(lo, hi));
     return {*v, {}};
+}
+
+void addGeometryOptions(CLI::App* cmd, std::optional<storage::Vec3d>& spacing, std::optional<storage::Vec3d>& origin)
+{
+    using storage::detail::kMaxCoordinate;
+    using storage::detail::kMinSpacing;
+    addParsed(cmd, "--spacing", spacing, [](std::string_view t) { return parseVec3(t, kMinSpacing, kMaxCoordinate); },
+              "X,Y,Z voxel spacing (overrides the file's)")
+        ->type_name("X,Y,Z");
+    addParsed(cmd, "--origin", origin, [](std::string_view t) { return parseVec3(t, -kMaxCoordinate, kMaxCoordinate); },
+              "X,Y,Z world position of voxel (0,0,0) (overrides the file's)")
+        ->type_name("X,Y,Z");
+}
+
+void addTimeOption(CLI::App* cmd, std::optional<std::int64_t>& timeStep)
+{
+    cmd->add_option("--time", timeStep, "4-D HDF5 dataset (t, z, y, x): the time step T to read, 0..steps-1")
+        ->type_name("T")
+        ->check(CLI::NonNegativeNumber);
 }
 
 Names<storage::DType> dtypeNames()

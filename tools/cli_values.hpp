@@ -89,6 +89,14 @@ CLI::Option* addChoice(CLI::App* cmd, const std::string& name, Out& out, const N
     return opt;
 }
 
+/// --spacing X,Y,Z and --origin X,Y,Z (overrides of the input's geometry) into spacing and
+/// origin, in the bounds storage::detail::checkGeometry holds a file to: render, profile and
+/// brick take them alike.
+void addGeometryOptions(CLI::App* cmd, std::optional<storage::Vec3d>& spacing, std::optional<storage::Vec3d>& origin);
+
+/// --time T (storage::OpenOptions::timeStep): the time step of a 4-D HDF5 dataset.
+void addTimeOption(CLI::App* cmd, std::optional<std::int64_t>& timeStep);
+
 /// Every dtype under its name (dtypeName), for --dtype.
 Names<storage::DType> dtypeNames();
 /// text as dtypeName spells it when storage::parseDType knows it (numpy's "float32" is "f32"),

@@ -36,6 +36,8 @@ struct BrickArgs {
     bool progress = false;
     bool verbose = false;
     bool allowExternalFiles = false;
+    std::optional<Vec3d> spacing, origin;
+    std::optional<std::int64_t> timeStep;
 };
 
 std::string megabytes(double bytes)
@@ -60,6 +62,9 @@ int runBrick(const BrickArgs& a)
     open.allowExternalFiles = a.allowExternalFiles;
     open.dims = a.dims;
     open.dtype = a.dtype;
+    open.timeStep = a.timeStep;
+    options.spacing = a.spacing;
+    options.origin = a.origin;
     std::unique_ptr<VolumeSource> source = openVolume(a.input, open);
     // The input's chunk cache is part of the budget (writeBrickStore counts it).
     source->setCacheCapacity(static_cast<std::size_t>(brickInputCacheBytes(source->info(), options)));
@@ -88,11 +93,15 @@ Runner addBrick(CLI::App& app)
     auto a = std::make_shared<BrickArgs>();
     CLI::App* cmd = app.add_subcommand(
         "brick", "Convert a volume into the brick store: chunked, zstd, level-of-detail pyramid, per-chunk stats");
-    cmd->add_option("input", a->input, "file.h5:/dataset, a raw file (with its .json sidecar or --dims/--dtype), ...")
+    cmd->add_option("input", a->input,
+                    "file.h5:/dataset (or file.h5:dataset; 4-D with --time), a brick store, NRRD, .npy, a raw file (with its "
+                    ".json sidecar or --dims/--dtype); f64 is read as float32, values beyond its range as +-Inf")
         ->required();
     cmd->add_option("-o,--output", a->output, "the store to write: STORE.h5 (and STORE.xdmf beside it)")->required();
     addParsed(cmd, "--dims", a->dims, parseIndex3, "raw input without sidecar: X,Y,Z voxels")->type_name("X,Y,Z");
     addChoice(cmd, "--dtype", a->dtype, dtypeNames(), "raw input without sidecar: the voxel type", canonicalDType);
+    addGeometryOptions(cmd, a->spacing, a->origin);
+    addTimeOption(cmd, a->timeStep);
     cmd->add_option("--chunk", a->chunk, "chunk edge in voxels, even, 8..1024")->capture_default_str();
     addParsed(cmd, "--levels", a->levels, [](std::string_view t) { return parseAutoOrInt(t, 1, 64); },
               "levels in all, 1..64 (1 = full resolution only), or auto: down to one chunk")

@@ -40,6 +40,7 @@ struct InfoOptions {
     bool json = false;
     bool scan = false;
     bool allowExternalFiles = false;
+    std::optional<std::int64_t> timeStep;
     int threads = 0;
     int block = 64;
 };
@@ -88,6 +89,7 @@ struct Scan {
     double lo = 0, hi = 0;
     bool anyFinite = false;
     std::int64_t unreadVoxels = 0; ///< in chunks never written: the fill value, not read
+    std::int64_t nonFinite = 0;    ///< NaN and +-Inf voxels (f64 beyond float32's range included)
     std::uint64_t storedBytes = 0; ///< of the voxels read, in the stored dtype
     VolumeSource::IoCounters io;
     int threads = 0;
@@ -105,7 +107,7 @@ Scan scanVolume(const VolumeSource& source, int threads, int block)
     const std::int64_t blocks = grid[0] * grid[1] * grid[2];
     struct MinMax {
         double lo = std::numeric_limits<double>::infinity(), hi = -std::numeric_limits<double>::infinity();
-        std::int64_t unreadVoxels = 0;
+        std::int64_t unreadVoxels = 0, nonFinite = 0;
     };
     const VolumeSource::IoCounters before = source.ioCounters(); // (valueRange may have read already)
     const auto start = std::chrono::steady_clock::now();
@@ -123,6 +125,7 @@ Scan scanVolume(const VolumeSource& source, int threads, int block)
                 // Chunks never written hold the fill value: known without reading them.
                 if (const std::optional<float> v = uniformValue(source, lo, count)) {
                     if (std::isfinite(*v)) m.lo = std::min(m.lo, double(*v)), m.hi = std::max(m.hi, double(*v));
+                    else m.nonFinite += count[0] * count[1] * count[2];
                     m.unreadVoxels += count[0] * count[1] * count[2];
                     continue;
                 }
@@ -131,18 +134,21 @@ Scan scanVolume(const VolumeSource& source, int threads, int block)
                 // Comparisons that NaN and +-Inf fail, in float: the loop vectorizes.
                 float vlo = std::numeric_limits<float>::infinity(), vhi = -vlo;
                 constexpr float kMax = std::numeric_limits<float>::max();
+                std::int64_t nonFinite = 0;
                 for (float v : buf) {
                     const bool finite = v >= -kMax && v <= kMax;
                     vlo = finite && v < vlo ? v : vlo;
                     vhi = finite && v > vhi ? v : vhi;
+                    nonFinite += finite ? 0 : 1;
                 }
+                m.nonFinite += nonFinite;
                 m.lo = std::min(m.lo, double(vlo));
                 m.hi = std::max(m.hi, double(vhi));
             }
             return m;
         },
         [](MinMax a, const MinMax& b) {
-            return MinMax{std::min(a.lo, b.lo), std::max(a.hi, b.hi), a.unreadVoxels + b.unreadVoxels};
+            return MinMax{std::min(a.lo, b.lo), std::max(a.hi, b.hi), a.unreadVoxels + b.unreadVoxels, a.nonFinite + b.nonFinite};
         });
     Scan s;
     s.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
@@ -150,6 +156,7 @@ Scan scanVolume(const VolumeSource& source, int threads, int block)
     s.lo = s.anyFinite ? mm.lo : 0;
     s.hi = s.anyFinite ? mm.hi : 0;
     s.unreadVoxels = mm.unreadVoxels;
+    s.nonFinite = mm.nonFinite;
     s.storedBytes = std::uint64_t(info.voxelCount() - mm.unreadVoxels) * dtypeSize(info.dtype);
     s.io = source.ioCounters();
     s.io.bytesRead -= before.bytesRead;
@@ -166,6 +173,7 @@ int runInfo(const InfoOptions& o)
     options.allowExternalFiles = o.allowExternalFiles;
     options.dims = o.dims;
     options.dtype = o.dtype;
+    options.timeStep = o.timeStep;
     const std::unique_ptr<VolumeSource> source = openVolume(o.input, options);
     const VolumeInfo& info = source->info();
 
@@ -173,7 +181,8 @@ int runInfo(const InfoOptions& o)
     // A store's levels of detail, each as `render --lod K` reads it.
     std::vector<Index3> levels;
     if (format == "brick store") {
-        for (const LevelGeometry& g : openStore(splitVolumeSpec(o.input).file, options)->geometry) levels.push_back(g.dims);
+        const std::unique_ptr<OpenedStore> store = openStore(splitVolumeSpec(o.input).file, options);
+        for (const LevelGeometry& g : store->geometry) levels.push_back(g.dims);
     }
     const std::int64_t bytes = info.voxelCount() * static_cast<std::int64_t>(dtypeSize(info.dtype));
     Vec3d upper{};
@@ -218,7 +227,7 @@ int runInfo(const InfoOptions& o)
         if (o.scan) {
             j["scan"] = {{"seconds", scan.seconds}, {"threads", scan.threads},
                          {"range", scan.anyFinite ? nlohmann::ordered_json{scan.lo, scan.hi} : nlohmann::ordered_json()},
-                         {"stored_bytes", scan.storedBytes}, {"unread_voxels", scan.unreadVoxels}, {"bytes_read", scan.io.bytesRead},
+                         {"stored_bytes", scan.storedBytes}, {"unread_voxels", scan.unreadVoxels}, {"non_finite_voxels", scan.nonFinite}, {"bytes_read", scan.io.bytesRead},
                          {"bytes_decoded", scan.io.bytesDecoded}, {"cache_hits", scan.io.cacheHits},
                          {"cache_misses", scan.io.cacheMisses},
                          {"decoded_gb_per_s", double(scan.storedBytes) / scan.seconds * 1e-9}};
@@ -236,7 +245,8 @@ int runInfo(const InfoOptions& o)
         {"format", format},
         {"dims", std::to_string(info.dims[0]) + " " + std::to_string(info.dims[1]) + " " +
                      std::to_string(info.dims[2]) + " (" + std::to_string(info.voxelCount()) + " voxels)"},
-        {"dtype", std::string(dtypeName(info.dtype))},
+        {"dtype", std::string(dtypeName(info.dtype)) +
+                      (info.dtype == DType::F64 ? " (read as float32: values beyond +-3.4028235e38 as +-Inf)" : "")},
         {"bytes", std::to_string(bytes) + " (" + humanBytes(bytes) + ")"},
         {"spacing", triple(info.spacing)},
         {"origin", triple(info.origin)},
@@ -257,7 +267,8 @@ int runInfo(const InfoOptions& o)
     }
     if (o.scan) {
         char line[512];
-        const std::string exact = scan.anyFinite ? "exact range " + number(scan.lo) + " .. " + number(scan.hi) : "no finite voxel";
+        std::string exact = scan.anyFinite ? "exact range " + number(scan.lo) + " .. " + number(scan.hi) : "no finite voxel";
+        if (scan.nonFinite > 0 && scan.anyFinite) exact += ", " + std::to_string(scan.nonFinite) + " voxels NaN or +-Inf";
         const std::string unread = scan.unreadVoxels == 0 ? std::string()
                                    : " (" + std::to_string(scan.unreadVoxels) + " voxels in chunks never written: the fill value, not read)";
         std::snprintf(line, sizeof line, "%.3f s on %d threads, %.2f GB/s of voxels, %s read from the file, %s decoded%s, %s",
@@ -282,9 +293,12 @@ Runner addInfo(CLI::App& app)
 {
     auto o = std::make_shared<InfoOptions>();
     CLI::App* sub = subcommandOf(app, "info", "Describe a volume: shape, type, geometry, layout, value range");
-    sub->add_option("input", o->input, "file.h5:/dataset, a raw file, or its .json sidecar")->required();
+    sub->add_option("input", o->input,
+                    "file.h5:/dataset (or file.h5:dataset; 4-D with --time), a brick store, NRRD, .npy, a raw file or its "
+                    ".json sidecar; f64 is read as float32, values beyond its range as +-Inf")->required();
     addParsed(sub, "--dims", o->dims, parseIndex3, "raw file without sidecar: size X,Y,Z")->type_name("X,Y,Z");
     addChoice(sub, "--dtype", o->dtype, dtypeNames(), "raw file without sidecar: the voxel type", canonicalDType);
+    addTimeOption(sub, o->timeStep);
     sub->add_flag("--json", o->json, "print one JSON object instead of aligned lines");
     sub->add_flag("--allow-external-files", o->allowExternalFiles,
                   "read files the input refers to (a sidecar's file, an NRRD data file, HDF5 external storage) outside its folder");

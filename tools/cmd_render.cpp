@@ -87,8 +87,9 @@ int runRender(const RenderArgs& a)
     if (transport.rank() == 0) {
         // Once per run, on rank 0 (stats are summed over ranks there), not once per brick.
         if (result.stats.nonFiniteVoxels > 0)
-            std::fprintf(stderr, "voxstream render: note: %lld NaN/Inf voxels in the bricks read, rendered transparent\n",
-                         (long long)result.stats.nonFiniteVoxels);
+            std::fprintf(stderr, "voxstream render: note: %lld NaN/Inf voxels in the bricks read, rendered transparent%s\n",
+                         (long long)result.stats.nonFiniteVoxels,
+                         prepared.volume->info().dtype == storage::DType::F64 ? " (f64 beyond float32's range reads as +-Inf)" : "");
         // Both outputs written, then both moved into place: neither appears if either fails.
         pipeline::AtomicFile image(a.output);
         stages::writeImage(image, result.image, {float(bg[0]), float(bg[1]), float(bg[2])});

@@ -121,19 +121,13 @@ pipeline::TransportOptions transportOptions(const RenderArgs& a)
 
 void addRenderOptions(CLI::App* cmd, const std::shared_ptr<RenderArgs>& args)
 {
-    using storage::detail::kMaxCoordinate;
-    using storage::detail::kMinSpacing;
     using O = stages::RenderOptions;
     cmd->add_option("input", args->input, "file.h5:/dataset, a raw file (with its .json sidecar or --dims/--dtype), or a sidecar .json")
         ->required();
     addParsed(cmd, "--dims", args->dims, parseIndex3, "raw input: X,Y,Z voxels")->type_name("X,Y,Z");
     addChoice(cmd, "--dtype", args->dtype, dtypeNames(), "raw input: the voxel type", canonicalDType);
-    addParsed(cmd, "--spacing", args->spacing, [](std::string_view t) { return parseVec3(t, kMinSpacing, kMaxCoordinate); },
-              "X,Y,Z voxel spacing (overrides the file's)")
-        ->type_name("X,Y,Z");
-    addParsed(cmd, "--origin", args->origin, [](std::string_view t) { return parseVec3(t, -kMaxCoordinate, kMaxCoordinate); },
-              "X,Y,Z world position of voxel (0,0,0) (overrides the file's)")
-        ->type_name("X,Y,Z");
+    addGeometryOptions(cmd, args->spacing, args->origin);
+    addTimeOption(cmd, args->timeStep);
     cmd->add_option("--width", args->width, "image width in pixels")->capture_default_str();
     cmd->add_option("--height", args->height, "image height in pixels")->capture_default_str();
     cmd->add_option("--azimuth", args->azimuth, "degrees about the view-up, as ParaView's camera")->capture_default_str();
@@ -240,6 +234,7 @@ PreparedRender prepareRender(const RenderArgs& a, int rank, const char* command)
     open.dtype = a.dtype;
     open.allowExternalFiles = a.allowExternalFiles;
     open.chunkReads = a.chunkReads;
+    open.timeStep = a.timeStep;
 
     stages::RenderOptions& o = p.options;
     o.technique = techniqueFrom(a);
@@ -281,7 +276,7 @@ PreparedRender prepareRender(const RenderArgs& a, int rank, const char* command)
     const std::uint64_t memory = a.memoryBytes;
     // A brick store is named by its file alone (or file:/levels/K, an ordinary dataset).
     if (a.input.find(":/") == std::string::npos && storage::isBrickStore(a.input)) {
-        p.store = storage::openStore(a.input, {{}, {}, open.allowExternalFiles, open.chunkReads});
+        p.store = storage::openStore(a.input, open);
         p.volume = std::move(p.store->levels[0]);
         if (!a.brickGiven) o.brickSize = p.store->chunk; // bricks = chunks: statistics apply
         o.store = p.store.get();

@@ -29,6 +29,7 @@ struct RenderArgs {
     std::optional<storage::Index3> dims;
     std::optional<storage::DType> dtype;
     std::optional<storage::Vec3d> spacing, origin;
+    std::optional<std::int64_t> timeStep; ///< --time (storage::OpenOptions::timeStep)
     int width = 512, height = 512;
     double azimuth = 0, elevation = 0, zoom = 1, dolly = 1;
     bool ortho = false;

@@ -290,6 +290,30 @@ TEST_CASE("Attached raw NRRD files open with their sizes, type, spacing and orig
         CHECK(source->info().origin == Vec3d{10.0, 20.0, 30.0});
         checkBoxes(*source, values);
     }
+    SUBCASE("negative space directions read mirrored along those axes, over the same world box")
+    {
+        //! A flipped axis is stored from its far end: voxel 0 of the volume is the file's last
+        //! along it, at origin + (n - 1) * direction, and the spacing is the direction's length.
+        const std::vector<float> values = pattern(DType::F32, kDims);
+        const fs::path p = dir / "flipped.nrrd";
+        writeFile(p, nrrdHeader("float", kDims, "raw", "little",
+                                "space dimension: 3\nspace directions: (-0.5,0,0) (0,2,0) (0,0,-4)\n"
+                                "space origin: (10,20,30)\n") +
+                         encode(DType::F32, values, false));
+        const auto source = openVolume(p.string());
+        CHECK(source->info().spacing == Vec3d{0.5, 2.0, 4.0});
+        CHECK(source->info().origin == Vec3d{10.0 - 0.5 * double(kDims[0] - 1), 20.0, 30.0 - 4.0 * double(kDims[2] - 1)});
+        std::vector<float> got(values.size());
+        source->read({0, 0, 0}, kDims, got);
+        std::size_t wrong = 0;
+        for (std::int64_t z = 0; z < kDims[2]; ++z)
+            for (std::int64_t y = 0; y < kDims[1]; ++y)
+                for (std::int64_t x = 0; x < kDims[0]; ++x) {
+                    const std::size_t file = std::size_t(((kDims[2] - 1 - z) * kDims[1] + y) * kDims[0] + (kDims[0] - 1 - x));
+                    wrong += got[std::size_t((z * kDims[1] + y) * kDims[0] + x)] != values[file];
+                }
+        CHECK(wrong == 0);
+    }
     SUBCASE("line skip and byte skip after an attached header, and byte skip -1")
     {
         const std::vector<float> values = pattern(DType::I16, kDims);
@@ -523,10 +547,6 @@ TEST_CASE("Bad NRRD inputs throw an InputError that names the file")
                                                     "space directions: (1,0.1,0) (0,1,0) (0,0,1)\n") +
                                              payload),
                    {named("oblique.nrrd"), "oblique space directions are not supported"});
-    checkOpenFails(write("flipped.nrrd", nrrdHeader("ushort", kDims, "raw", "little",
-                                                    "space directions: (-1,0,0) (0,1,0) (0,0,1)\n") +
-                                             payload),
-                   {named("flipped.nrrd"), "flipped"});
     checkOpenFails(write("zero_spacing.nrrd", nrrdHeader("ushort", kDims, "raw", "little", "spacings: 1 0 1\n") + payload),
                    {named("zero_spacing.nrrd"), "spacing"});
     checkOpenFails(write("zero_size.nrrd", nrrdHeader("ushort", {11, 0, 5}, "raw", "little")),
