@@ -1,5 +1,6 @@
 /// @file storage/codec.cpp
-/// @brief zstd, deflate and shuffle as HDF5 filters 32015, 1 and 2 lay them out. Host only.
+/// @brief zstd, deflate, shuffle and fletcher32 as HDF5 filters 32015, 1, 2 and 3 lay them
+///        out. Host only.
 ///
 /// Error tier (STYLE.md habit 4): bytes that do not decode are the file's fault, so they
 /// throw vx::InputError("corrupt chunk: ..."); a library that cannot get memory or a context
@@ -360,13 +361,59 @@ std::span<std::byte> atLeast(std::vector<std::byte>& v, std::size_t n)
 
 } // namespace
 
+std::uint32_t fletcher32(std::span<const std::byte> data) noexcept
+{
+    const auto* p = reinterpret_cast<const std::uint8_t*>(data.data());
+    std::size_t words = data.size() / 2;
+    std::uint32_t sum1 = 0, sum2 = 0;
+    while (words) {
+        // 360 sums are the most that cannot overflow 32 bits before folding.
+        std::size_t n = words > 360 ? 360 : words;
+        words -= n;
+        do {
+            sum1 += std::uint32_t(p[0]) << 8 | p[1];
+            p += 2;
+            sum2 += sum1;
+        } while (--n);
+        sum1 = (sum1 & 0xffff) + (sum1 >> 16);
+        sum2 = (sum2 & 0xffff) + (sum2 >> 16);
+    }
+    if (data.size() % 2) {
+        sum1 += std::uint32_t(*p) << 8;
+        sum2 += sum1;
+        sum1 = (sum1 & 0xffff) + (sum1 >> 16);
+        sum2 = (sum2 & 0xffff) + (sum2 >> 16);
+    }
+    sum1 = (sum1 & 0xffff) + (sum1 >> 16);
+    sum2 = (sum2 & 0xffff) + (sum2 >> 16);
+    return sum2 << 16 | sum1;
+}
+
+namespace {
+
+/// The chunk without its fletcher32 checksum, once the checksum matches (HDF5 also accepts
+/// the byte-swapped value files of HDF5 1.6 carry).
+std::span<const std::byte> checkedFletcher32(std::span<const std::byte> chunk)
+{
+    if (chunk.size() < 4) corrupt("fletcher32 chunk of " + sizeText(chunk.size()) + " has no checksum");
+    const std::span<const std::byte> body = chunk.first(chunk.size() - 4);
+    std::uint32_t stored = 0;
+    for (int i = 3; i >= 0; --i) stored = stored << 8 | std::uint32_t(chunk[body.size() + std::size_t(i)]);
+    const std::uint32_t sum = fletcher32(body);
+    const std::uint32_t swapped = (sum & 0x00ff00ffu) << 8 | (sum >> 8 & 0x00ff00ffu);
+    if (stored != sum && stored != swapped) corrupt("fletcher32 checksum does not match");
+    return body;
+}
+
+} // namespace
+
 bool canDecode(std::span<const FilterStep> pipeline) noexcept
 {
     if (pipeline.size() > kMaxFilters) {
         return false;
     }
     return std::all_of(pipeline.begin(), pipeline.end(), [](const FilterStep& s) {
-        return s.id == kFilterDeflate || s.id == kFilterShuffle || s.id == kFilterZstd;
+        return s.id == kFilterDeflate || s.id == kFilterShuffle || s.id == kFilterZstd || s.id == kFilterFletcher32;
     });
 }
 
@@ -400,7 +447,7 @@ void decodeChunk(std::span<const std::byte> raw, std::span<const FilterStep> pip
             continue;
         }
         order[count++] = i;
-        if (pipeline[i].id != kFilterShuffle) {
+        if (pipeline[i].id != kFilterShuffle && pipeline[i].id != kFilterFletcher32) {
             firstCompressor = i;
         }
     }
@@ -419,6 +466,16 @@ void decodeChunk(std::span<const std::byte> raw, std::span<const FilterStep> pip
     for (std::size_t t = 0; t < count; ++t) {
         const FilterStep& step = pipeline[order[t]];
         const bool last = t + 1 == count;
+        if (step.id == kFilterFletcher32) { // checked and dropped in place: nothing decodes
+            cur = checkedFletcher32(cur);
+            if (last) {
+                if (cur.size() != expectedBytes) {
+                    corrupt("checksummed chunk holds " + sizeText(cur.size()) + ", expected " + sizeText(expectedBytes));
+                }
+                std::copy(cur.begin(), cur.end(), out.begin());
+            }
+            continue;
+        }
         std::vector<std::byte>& dstVec = scratch.buffers[t % 2]; // (out when last and the size is known)
         // Only the compressor nearest the data decodes to a size known in advance.
         const bool sizeKnown = step.id == kFilterShuffle || order[t] == firstCompressor;

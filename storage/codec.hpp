@@ -1,6 +1,6 @@
 /// @file storage/codec.hpp
 /// @brief Chunk codecs: the HDF5 filters the fast read path decodes itself (zstd 32015,
-///        deflate 1, shuffle 2) and the encoders `voxstream brick` writes with. Thread-safe,
+///        deflate 1, shuffle 2, fletcher32 3) and the encoders `voxstream brick` writes with. Thread-safe,
 ///        no HDF5 calls (they run in parallel tasks outside the storage mutex). Host only.
 #pragma once
 
@@ -15,6 +15,7 @@ namespace vx::storage {
 /// HDF5 filter ids (the registered ones).
 inline constexpr unsigned kFilterDeflate = 1;
 inline constexpr unsigned kFilterShuffle = 2;
+inline constexpr unsigned kFilterFletcher32 = 3;
 inline constexpr unsigned kFilterZstd = 32015;
 
 /// One filter of a dataset's pipeline, in the order HDF5 applies it when writing.
@@ -23,10 +24,15 @@ struct FilterStep {
     std::vector<unsigned> params; ///< cd_values
 };
 
+/// HDF5's Fletcher-32 (H5_checksum_fletcher32): 16-bit big-endian words, an odd last byte
+/// as the high half of one. The fletcher32 filter stores it after the chunk, little-endian.
+std::uint32_t fletcher32(std::span<const std::byte> data) noexcept;
+
 /// True when decodeChunk handles every filter in the pipeline (else: HDF5 hyperslab reads).
 bool canDecode(std::span<const FilterStep> pipeline) noexcept;
 
-/// Undoes the pipeline on one raw chunk as H5Dread_chunk returns it. filterMask is the
+/// Undoes the pipeline on one raw chunk as H5Dread_chunk returns it; a fletcher32 step checks
+/// the chunk's checksum (unless masked off) and drops it. filterMask is the
 /// chunk's mask (bit i set: filter i was skipped for this chunk). elementSize is the dtype
 /// size (shuffle's unit; a shuffle step with cd_values[0], which HDF5 stores, uses that
 /// instead, as HDF5 does). The result must be exactly expectedBytes, out.size(). raw must

@@ -2,6 +2,7 @@
 // zstd, level-of-detail pyramid, per-chunk statistics), never holding it in memory.
 
 #include <cstdint>
+#include <filesystem>
 #include <iomanip>
 #include <iostream>
 #include <memory>
@@ -72,16 +73,24 @@ int runBrick(const BrickArgs& a)
     const BrickStoreReport report = writeBrickStore(*source, a.output, options);
 
     if (a.verbose) {
+        // Figures of what happened: bytes the input's reader took from its files, the store's
+        // size on disk, and the chunks (all levels) before and after zstd.
         const VolumeInfo& info = source->info();
-        const double inputBytes = static_cast<double>(info.voxelCount()) * static_cast<double>(dtypeSize(info.dtype));
+        const VolumeSource::IoCounters io = source->ioCounters();
+        std::error_code ec;
+        const std::uintmax_t storeBytes = std::filesystem::file_size(a.output, ec);
         const double ratio = report.bytesOut > 0 ? static_cast<double>(report.bytesIn) / report.bytesOut : 0.0;
         std::cout << "brick: wrote " << a.output << " (" << dimsText(info.dims) << " " << dtypeName(info.dtype) << ", "
                   << report.levels << " levels, " << report.chunks << " chunks of " << options.chunk << "^3, zstd "
                   << options.zstdLevel << (options.shuffle ? " + shuffle" : "") << ")\n";
-        std::cout << "brick: " << megabytes(static_cast<double>(report.bytesIn)) << " -> "
-                  << megabytes(static_cast<double>(report.bytesOut)) << " (ratio " << std::fixed << std::setprecision(2)
-                  << ratio << ") in " << std::setprecision(2) << report.seconds << " s, input " << std::setprecision(1)
-                  << (report.seconds > 0 ? inputBytes / 1e6 / report.seconds : 0.0) << " MB/s\n";
+        std::cout << "brick: read " << megabytes(static_cast<double>(io.bytesRead)) << " from the input ("
+                  << megabytes(static_cast<double>(io.bytesDecoded)) << " decoded), wrote "
+                  << megabytes(ec ? 0.0 : static_cast<double>(storeBytes)) << " (chunks of all levels: "
+                  << megabytes(static_cast<double>(report.bytesIn)) << " -> " << megabytes(static_cast<double>(report.bytesOut))
+                  << ", ratio " << std::fixed << std::setprecision(2) << ratio << ") in " << std::setprecision(2)
+                  << report.seconds << " s, " << std::setprecision(1)
+                  << (report.seconds > 0 ? static_cast<double>(io.bytesRead) / 1e6 / report.seconds : 0.0)
+                  << " MB/s read\n";
     }
     return 0;
 }
@@ -113,7 +122,7 @@ Runner addBrick(CLI::App& app)
         ->type_name("SIZE")
         ->default_str("1G");
     cmd->add_flag("--progress", a->progress, "progress bar on stderr even when it is not a terminal");
-    cmd->add_flag("-v,--verbose", a->verbose, "print what was written, the compression ratio and input MB/s");
+    cmd->add_flag("-v,--verbose", a->verbose, "print what was read from the input, the store's size, the chunks' compression ratio and MB/s read");
     cmd->add_flag("--allow-external-files", a->allowExternalFiles,
                   "read files the input refers to (a sidecar's file, an NRRD data file, HDF5 external storage) outside its folder");
     return [a] { return runBrick(*a); };

@@ -190,10 +190,17 @@ int runInfo(const InfoOptions& o)
         upper[a] = info.origin[a] + static_cast<double>(info.dims[a] - 1) * info.spacing[a];
     }
     const bool stored = info.valueRange.has_value();
-    const std::optional<std::pair<double, double>> finite = finiteRange(*source);
-    const std::pair<double, double> range = finite.value_or(std::pair<double, double>{0, 0});
     // (a plain Scan, read where o.scan: GCC 12 warns about std::optional<Scan>'s payload in the json below)
     const Scan scan = o.scan ? scanVolume(*source, o.threads, o.block) : Scan{};
+    // A scan reads every voxel: its range is the value range, and its figures are all that
+    // was read (no earlier pass filled the chunk cache).
+    std::optional<std::pair<double, double>> finite;
+    if (!o.scan || stored) {
+        finite = finiteRange(*source);
+    } else if (scan.anyFinite) {
+        finite = std::pair<double, double>{scan.lo, scan.hi};
+    }
+    const std::pair<double, double> range = finite.value_or(std::pair<double, double>{0, 0});
 
     if (o.json) {
         nlohmann::ordered_json j;

@@ -929,7 +929,7 @@ def main():
                 print(f"       {pr}", flush=True)
             if problems:
                 failures.append((c.name, command, problems))
-    for name, problems in output_safety() + file_handling():
+    for name, problems in output_safety() + file_handling() + __import__("cases_storage_input").run(sys.modules[__name__]):
         if problems is None:
             print(f"note   {name}", flush=True)
             continue
