@@ -10,6 +10,7 @@
 #include <array>
 #include <cstring>
 #include <filesystem>
+#include <fstream>
 #include <string>
 #include <thread>
 #include <utility>
@@ -20,6 +21,7 @@
 #include "pipeline/error.hpp"
 #include "storage/codec.hpp"
 #include "storage/hdf5_util.hpp"
+#include "storage/volume.hpp"
 #include "../scratch_dir.hpp"
 
 namespace fs = std::filesystem;
@@ -451,4 +453,101 @@ TEST_CASE("decodeChunk gives what H5Dread gives for chunks HDF5 wrote with shuff
     }
     CHECK(skipped == 1);
     CHECK(whole[(8 * dims[1] + 8) * dims[2] + 8] == 1000.0f);
+}
+
+TEST_CASE("fletcher32 chunks HDF5 wrote decode as H5Dread reads them, and a flipped byte fails the checksum")
+{
+    //! Shuffle + deflate + fletcher32 (h5py's order) and fletcher32 alone on odd-sized u8
+    //! chunks (the checksum's odd last byte): voxstream's decoder reads them (no HDF5 filter
+    //! call, so no output HDF5 does not bound), agrees with H5Dread, and refuses a chunk
+    //! whose checksum does not match unless the chunk's mask says fletcher32 was skipped.
+    const fs::path dir = scratch("codec_fletcher32");
+    const std::array<hsize_t, 3> dims{9, 10, 11}; // (z, y, x)
+    const std::array<hsize_t, 3> chunk{3, 5, 7};  // 105 bytes of u8: odd
+    std::vector<std::uint8_t> values(dims[0] * dims[1] * dims[2]);
+    for (std::size_t i = 0; i < values.size(); ++i) values[i] = static_cast<std::uint8_t>((i * 37) % 251);
+    for (const bool compressed : {true, false}) {
+        CAPTURE(compressed);
+        const fs::path file = dir / (compressed ? "deflate.h5" : "plain.h5");
+        using vx::storage::h5::Id;
+        haddr_t firstChunk = 0;
+        {
+            const vx::storage::h5::Lock lock;
+            Id f(H5Fcreate(file.c_str(), H5F_ACC_TRUNC, H5P_DEFAULT, H5P_DEFAULT));
+            Id dcpl(H5Pcreate(H5P_DATASET_CREATE));
+            REQUIRE(H5Pset_chunk(dcpl.get(), 3, chunk.data()) >= 0);
+            if (compressed) {
+                REQUIRE(H5Pset_shuffle(dcpl.get()) >= 0);
+                REQUIRE(H5Pset_deflate(dcpl.get(), 4) >= 0);
+            }
+            REQUIRE(H5Pset_fletcher32(dcpl.get()) >= 0);
+            Id space(H5Screate_simple(3, dims.data(), nullptr));
+            Id dset(H5Dcreate2(f.get(), "/v", H5T_STD_U8LE, space.get(), H5P_DEFAULT, dcpl.get(), H5P_DEFAULT));
+            REQUIRE(H5Dwrite(dset.get(), H5T_NATIVE_UINT8, H5S_ALL, H5S_ALL, H5P_DEFAULT, values.data()) >= 0);
+            Id fspace(H5Dget_space(dset.get()));
+            std::array<hsize_t, 3> offset{};
+            unsigned mask = 0;
+            hsize_t size = 0;
+            REQUIRE(H5Dget_chunk_info(dset.get(), fspace.get(), 0, offset.data(), &mask, &firstChunk, &size) >= 0);
+        }
+        {
+            const auto v = openVolume(file.string() + ":/v");
+            CHECK(v->info().readPath.rfind("chunks decoded by voxstream", 0) == 0);
+            std::vector<float> got(values.size());
+            v->read({0, 0, 0}, {11, 10, 9}, got);
+            std::size_t wrong = 0;
+            for (std::size_t i = 0; i < values.size(); ++i) wrong += got[i] != float(values[i]);
+            CHECK(wrong == 0);
+        }
+        {
+            std::fstream f(file, std::ios::in | std::ios::out | std::ios::binary);
+            f.seekg(std::streamoff(firstChunk + 2));
+            char c = 0;
+            f.get(c);
+            f.seekp(std::streamoff(firstChunk + 2));
+            f.put(char(c ^ 0x10));
+        }
+        const auto v = openVolume(file.string() + ":/v");
+        std::vector<float> got(3 * 5 * 7);
+        try {
+            v->read({0, 0, 0}, {7, 5, 3}, got);
+            FAIL("a chunk whose checksum does not match was read");
+        } catch (const vx::InputError& e) {
+            CHECK(std::string(e.what()).find("fletcher32") != std::string::npos);
+        }
+    }
+}
+
+TEST_CASE("fletcher32 is HDF5's: known sums, odd lengths, and the byte-swapped legacy form accepted")
+{
+    //! Values from HDF5's own definition (16-bit big-endian words; an odd last byte is a
+    //! word's high half): "abcde" pads as 0x6162 0x6364 0x6500.
+    const auto sum = [](std::string_view text) {
+        return fletcher32(std::span<const std::byte>(reinterpret_cast<const std::byte*>(text.data()), text.size()));
+    };
+    CHECK(sum("") == 0u);
+    CHECK(sum("ab") == ((0x6162u << 16) | 0x6162u));
+    const std::uint32_t s1 = (0x6162u + 0x6364u + 0x6500u) % 0xffffu;
+    const std::uint32_t s2 = (0x6162u + (0x6162u + 0x6364u) + (0x6162u + 0x6364u + 0x6500u)) % 0xffffu;
+    CHECK(sum("abcde") == ((s2 << 16) | s1));
+    // A chunk as the filter lays it out: data, then the sum little-endian; and with the
+    // sum's bytes swapped pairwise, as HDF5 1.6 wrote it.
+    const std::string data = "voxstream checks chunks";
+    const std::uint32_t s = sum(data);
+    for (const std::uint32_t stored : {s, (s & 0x00ff00ffu) << 8 | (s >> 8 & 0x00ff00ffu)}) {
+        Bytes chunkBytes(data.size() + 4);
+        std::memcpy(chunkBytes.data(), data.data(), data.size());
+        for (int i = 0; i < 4; ++i) chunkBytes[data.size() + std::size_t(i)] = std::byte((stored >> (8 * i)) & 0xff);
+        Bytes out;
+        decodeChunk(chunkBytes, std::vector<FilterStep>{{kFilterFletcher32, {}}}, 0, 1, data.size(), out);
+        CHECK(std::string(reinterpret_cast<const char*>(out.data()), out.size()) == data);
+    }
+    Bytes bad(data.size() + 4);
+    std::memcpy(bad.data(), data.data(), data.size());
+    Bytes out;
+    CHECK_THROWS_AS(decodeChunk(bad, std::vector<FilterStep>{{kFilterFletcher32, {}}}, 0, 1, data.size(), out), vx::InputError);
+    // masked off: taken as it is
+    decodeChunk(std::span<const std::byte>(bad.data(), data.size()), std::vector<FilterStep>{{kFilterFletcher32, {}}}, 1, 1,
+                data.size(), out);
+    CHECK(out.size() == data.size());
 }
