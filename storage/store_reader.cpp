@@ -253,6 +253,39 @@ std::vector<float> statsToFloat(std::span<const double> values, const std::strin
     return stats;
 }
 
+void checkStatsRange(const std::string& context, std::span<const double> values,
+                     const std::optional<std::pair<double, double>>& levelRange, const std::string& levelName)
+{
+    if (!levelRange) return; // (a level without value_range: the reads check each chunk)
+    double lo = std::numeric_limits<double>::infinity(), hi = -lo;
+    for (std::size_t i = 0; i + 1 < values.size(); i += 2) {
+        if (values[i] > values[i + 1]) continue; // no finite voxel
+        lo = std::min(lo, values[i]);
+        hi = std::max(hi, values[i + 1]);
+    }
+    const auto text = [](double a, double b) { return "[" + std::to_string(a) + ", " + std::to_string(b) + "]"; };
+    if (lo > hi) {
+        if (levelRange->first == 0 && levelRange->second == 0) return;
+        throw InputError(context + ": statistics say no chunk holds a finite value, but " + levelName + " has value_range " +
+                         text(levelRange->first, levelRange->second));
+    }
+    if (lo != levelRange->first || hi != levelRange->second)
+        throw InputError(context + ": statistics span " + text(lo, hi) + ", but " + levelName + " has value_range " +
+                         text(levelRange->first, levelRange->second));
+}
+
+void checkLevelGeometry(const std::string& name, const LevelGeometry& level, const LevelGeometry& parent)
+{
+    const auto near = [](double a, double b) { return std::abs(a - b) <= 1e-9 * std::max(std::abs(a), std::abs(b)) + 1e-300; };
+    for (int a = 0; a < 3; ++a) {
+        const std::size_t ua = std::size_t(a);
+        if (!near(level.spacing[ua], 2 * parent.spacing[ua]))
+            throw InputError(name + ": spacing is not twice the finer level's");
+        if (!near(level.origin[ua], parent.origin[ua] + 0.5 * parent.spacing[ua]))
+            throw InputError(name + ": origin is not the finer level's moved half a finer voxel");
+    }
+}
+
 } // namespace store_checks
 
 std::unique_ptr<OpenedStore> openStore(const std::string& path, const OpenOptions& options)
@@ -289,6 +322,7 @@ std::unique_ptr<OpenedStore> openStoreChecked(const std::string& path, const Ope
         const Index3 grid = store_checks::checkLevel(name, k, info.dims, info.chunk,
                                                      k > 0 ? &store->geometry.back().dims : nullptr, store->chunk);
         store->geometry.push_back({info.dims, info.spacing, info.origin});
+        if (k > 0) store_checks::checkLevelGeometry(name, store->geometry.back(), store->geometry[std::size_t(k - 1)]);
         store->chunkGrid.push_back(grid);
 
         // Statistics: (ncz, ncy, ncx, 2) float64; kept as float (skipping needs no more).
@@ -314,6 +348,7 @@ std::unique_ptr<OpenedStore> openStoreChecked(const std::string& path, const Ope
         std::vector<double> values(std::size_t(grid[0] * grid[1] * grid[2]) * 2); // <= 2^25 values (checkLevel)
         h5::datasetRead(dset.get(), H5T_NATIVE_DOUBLE, H5S_ALL, H5S_ALL, values.data(), context);
         store->stats.push_back(store_checks::statsToFloat(values, context));
+        store_checks::checkStatsRange(context, values, info.valueRange, name);
         store->levels.push_back(std::make_unique<StatsCheckedLevel>(std::move(level), store->stats.back(), grid, context));
     }
     return store;

@@ -52,6 +52,18 @@ void checkStatsShape(const std::string& context, std::span<const std::uint64_t> 
 /// no finite voxel (lo = +inf, hi = -inf).
 std::vector<float> statsToFloat(std::span<const double> values, const std::string& context);
 
+/// /stats/K against level K's value_range attribute (levelName: where it is): the writer
+/// derives one from the other, so the finite statistics span exactly [lo, hi], and a level
+/// with no finite statistic stores [0, 0]. Statistics that claim every chunk empty (or
+/// narrower) where the level's range says otherwise are refused here, before any frame
+/// skips what they would hide.
+void checkStatsRange(const std::string& context, std::span<const double> values,
+                     const std::optional<std::pair<double, double>>& levelRange, const std::string& levelName);
+
+/// Level k's spacing and origin against level k - 1's, as the pyramid derives them: twice the
+/// spacing, the origin half a finer voxel further.
+void checkLevelGeometry(const std::string& name, const LevelGeometry& level, const LevelGeometry& parent);
+
 } // namespace store_checks
 
 /// options apply to every level (dims and dtype must be unset: a store describes itself).

@@ -72,6 +72,19 @@ def _cases(h):
     p = h.edit_store("store_stats_vds_self.h5", stats_vds)
     case("store statistics: a virtual dataset whose source is itself", p, [p, "/stats/0", "virtual"])
 
+    # -- store metadata that contradicts itself --
+    def stats_all_empty(f):
+        v = f["stats/0"][...]
+        v[..., 0], v[..., 1] = np.inf, -np.inf  # "no finite voxel in any chunk"
+        f["stats/0"][...] = v
+    p = h.edit_store("store_stats_all_empty.h5", stats_all_empty)
+    case("store statistics claiming every chunk empty", p, [p, "/stats/0", "value_range"])
+
+    def level1_spacing(f):
+        f["levels/1"].attrs["spacing"] = [1.0, 1.0, 1.0]
+    p = h.edit_store("store_level1_spacing.h5", level1_spacing)
+    case("store level 1 whose spacing is level 0's", p, [p, "/levels/1", "spacing"])
+
     # -- links and groups where a dataset should be --
     def soft_loop(f):
         f["a"] = h5py.SoftLink("/b")

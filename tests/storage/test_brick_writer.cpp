@@ -730,6 +730,20 @@ TEST_CASE("Store metadata checks refuse what a crafted file may declare before a
     CHECK(stats[7] == 5.0f);
     refused([] { sc::statsToFloat(std::vector<double>{std::nan(""), 1}, "s.h5:/stats/0"); }, "NaN");
     refused([] { sc::statsToFloat(std::vector<double>{1, 0}, "s.h5:/stats/0"); }, "min");
+
+    // statistics against the level's value_range: exactly its span, or [0, 0] where no chunk
+    // holds a finite value
+    sc::checkStatsRange("s.h5:/stats/0", std::vector<double>{0.5, 1, inf, -inf, 0.25, 0.75}, std::pair{0.25, 1.0}, "s.h5:/levels/0");
+    sc::checkStatsRange("s.h5:/stats/0", std::vector<double>{inf, -inf, inf, -inf}, std::pair{0.0, 0.0}, "s.h5:/levels/0");
+    refused([&] { sc::checkStatsRange("s.h5:/stats/0", std::vector<double>{inf, -inf, inf, -inf}, std::pair{0.0, 1.0}, "s.h5:/levels/0"); },
+            "no chunk holds a finite value");
+    refused([&] { sc::checkStatsRange("s.h5:/stats/0", std::vector<double>{0, 1e-3, 0, 1e-3}, std::pair{0.0, 1.0}, "s.h5:/levels/0"); },
+            "s.h5:/levels/0 has value_range");
+    sc::checkLevelGeometry("s.h5:/levels/1", {{20, 15, 10}, {2, 4, 1}, {10.5, 1, -0.75}}, {{40, 30, 20}, {1, 2, 0.5}, {10, 0, -1}});
+    refused([] { sc::checkLevelGeometry("s.h5:/levels/1", {{20, 15, 10}, {1, 4, 1}, {10.5, 1, -0.75}}, {{40, 30, 20}, {1, 2, 0.5}, {10, 0, -1}}); },
+            "spacing");
+    refused([] { sc::checkLevelGeometry("s.h5:/levels/1", {{20, 15, 10}, {2, 4, 1}, {10, 1, -0.75}}, {{40, 30, 20}, {1, 2, 0.5}, {10, 0, -1}}); },
+            "origin");
 }
 
 TEST_CASE("A store whose statistics are narrower than its data is refused where the data is read")
