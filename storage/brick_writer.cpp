@@ -157,12 +157,13 @@ std::string lowerExtension(const fs::path& p)
     return ext;
 }
 
-fs::path xdmfTargetOf(const fs::path& target)
+/// The levels a store of this input gets (BrickWriter builds the same pyramid).
+int levelCount(const VolumeInfo& info, const BrickStoreOptions& options)
 {
-    return fs::path(target).replace_extension(".xdmf");
+    return int(levelPyramid({info.dims, info.spacing, info.origin}, options.chunk, options.levels < 0 ? 64 : options.levels - 1).size());
 }
 
-void checkTarget(const VolumeSource& input, const fs::path& target)
+void checkTarget(const VolumeSource& input, const fs::path& target, const BrickStoreOptions& options)
 {
     const std::string name = target.string();
     if (name.empty()) {
@@ -181,7 +182,9 @@ void checkTarget(const VolumeSource& input, const fs::path& target)
     std::vector<pipeline::ReadFile> inputs;
     if (!info.name.empty()) inputs.push_back({splitVolumeSpec(info.name).file, ""});
     for (const std::string& f : info.files) inputs.push_back({f, info.name});
-    pipeline::checkOutputs(inputs, {name, xdmfTargetOf(target).string()});
+    std::vector<std::string> outputs{name};
+    for (int k = 0; k < levelCount(info, options); ++k) outputs.push_back(xdmfPathOf(target, k).string());
+    pipeline::checkOutputs(inputs, outputs);
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -230,7 +233,7 @@ private:
     const VolumeInfo& m_info;
     BrickStoreOptions m_options;
     fs::path m_target;
-    fs::path m_xdmfTarget;
+    std::vector<fs::path> m_xdmfTargets; ///< one a level (xdmfPathOf)
     DType m_dtype;
     std::size_t m_esize;
     int m_chunk;
@@ -238,7 +241,7 @@ private:
     // Declared before the HDF5 objects (m_levels holds the datasets), so destroyed after them:
     // datasets close, then the file, then the temporaries are removed.
     std::unique_ptr<pipeline::AtomicFile> m_storeFile;
-    std::unique_ptr<pipeline::AtomicFile> m_xdmfFile;
+    std::vector<std::unique_ptr<pipeline::AtomicFile>> m_xdmfFiles;
     h5::OutputFile m_file;
 
     std::vector<Level> m_levels;
@@ -261,7 +264,7 @@ private:
 
 BrickWriter::BrickWriter(const VolumeSource& input, const fs::path& target, const BrickStoreOptions& options)
     : m_input(input), m_info(input.info()), m_options(options), m_target(target),
-      m_xdmfTarget(xdmfTargetOf(target)), m_dtype(m_info.dtype), m_esize(dtypeSize(m_info.dtype)),
+      m_dtype(m_info.dtype), m_esize(dtypeSize(m_info.dtype)),
       m_chunk(options.chunk)
 {
     LevelGeometry g0{m_info.dims, options.spacing.value_or(m_info.spacing), options.origin.value_or(m_info.origin)};
@@ -278,6 +281,7 @@ BrickWriter::BrickWriter(const VolumeSource& input, const fs::path& target, cons
         m_levels.push_back(std::move(level));
     }
     m_top = static_cast<int>(m_levels.size()) - 1;
+    for (int k = 0; k <= m_top; ++k) m_xdmfTargets.push_back(xdmfPathOf(target, k));
     plan();
 }
 
@@ -387,7 +391,7 @@ BrickStoreReport BrickWriter::run()
     const auto start = Clock::now();
     // The temporaries first (AtomicFile also removes those that dead runs left here).
     m_storeFile = std::make_unique<pipeline::AtomicFile>(m_target);
-    m_xdmfFile = std::make_unique<pipeline::AtomicFile>(m_xdmfTarget);
+    for (const fs::path& x : m_xdmfTargets) m_xdmfFiles.push_back(std::make_unique<pipeline::AtomicFile>(x));
 
     // Memory is taken up front, all of it: the regions and parents at their largest, the
     // working sets as they first fill (then reused, so the allocator never churns).
@@ -664,16 +668,19 @@ void BrickWriter::commit()
     if (spec.isHdf5()) {
         attribute = spec.dataset.substr(spec.dataset.find_last_of('/') + 1);
     }
-    m_xdmfFile->write(brickStoreXdmf(m_target.filename().string(), attribute, m_dtype, geometry));
+    for (std::size_t k = 0; k < m_xdmfFiles.size(); ++k)
+        m_xdmfFiles[k]->write(brickStoreXdmf(m_target.filename().string(), attribute, m_dtype, geometry[k], int(k)));
 
     // The sidecar first, the store last: a store at the target is always complete, with its
     // sidecar beside it.
-    m_xdmfFile->commit();
+    std::size_t committed = 0;
     try {
+        for (; committed < m_xdmfFiles.size(); ++committed) m_xdmfFiles[committed]->commit();
         m_storeFile->commit();
     } catch (...) {
         std::error_code ec;
-        fs::remove(m_xdmfTarget, ec); // best effort: a sidecar without its store describes nothing
+        // best effort: a sidecar without its store describes nothing
+        for (std::size_t k = 0; k < committed; ++k) fs::remove(m_xdmfTargets[k], ec);
         throw;
     }
 }
@@ -704,7 +711,7 @@ BrickStoreReport writeBrickStore(const VolumeSource& input, const std::string& o
 {
     checkOptions(options);
     const fs::path target(output);
-    checkTarget(input, target);
+    checkTarget(input, target, options);
     try {
         BrickWriter writer(input, target, options);
         return writer.run();

@@ -106,7 +106,7 @@ Runner addBrick(CLI::App& app)
                     "file.h5:/dataset (or file.h5:dataset; 4-D with --time), a brick store, NRRD, .npy, a raw file (with its "
                     ".json sidecar or --dims/--dtype); f64 is read as float32, values beyond its range as +-Inf")
         ->required();
-    cmd->add_option("-o,--output", a->output, "the store to write: STORE.h5 (and STORE.xdmf beside it)")->required();
+    cmd->add_option("-o,--output", a->output, "the store to write: STORE.h5, with STORE.xdmf (level 0, for ParaView and VisIt) and STORE.lodK.xdmf (level K) beside it")->required();
     addParsed(cmd, "--dims", a->dims, parseIndex3, "raw input without sidecar: X,Y,Z voxels")->type_name("X,Y,Z");
     addChoice(cmd, "--dtype", a->dtype, dtypeNames(), "raw input without sidecar: the voxel type", canonicalDType);
     addGeometryOptions(cmd, a->spacing, a->origin);

@@ -194,16 +194,22 @@ class Store(unittest.TestCase):
             np.testing.assert_allclose(l1["origin"], [1.25, 2.5, 4])
             self.assertEqual(f["levels/0"].chunks, (32, 32, 32))
 
-    def test_xdmf_names_every_level(self):
+    def test_each_level_has_an_xdmf_file_of_its_own(self):
+        # STORE.xdmf is level 0 alone; level K is STORE.lodK.xdmf: one Domain, one Grid each
+        # (a Domain of several grids is loaded by ParaView as pieces of one dataset, overlaid)
         for key in self.stores:
             with self.subTest(key):
                 store = self.stores[key][1]
-                root = ET.parse(os.path.splitext(store)[0] + ".xdmf").getroot()
-                self.assertEqual(root.tag, "Xdmf")
-                grids = root.findall("./Domain/Grid")
+                stem = os.path.splitext(store)[0]
                 with h5py.File(store, "r") as f:
-                    self.assertEqual(len(grids), len(f["levels"]))
-                    for k, g in enumerate(grids):
+                    n = len(f["levels"])
+                    self.assertFalse(os.path.exists(f"{stem}.lod{n}.xdmf"))
+                    for k in range(n):
+                        root = ET.parse(f"{stem}.xdmf" if k == 0 else f"{stem}.lod{k}.xdmf").getroot()
+                        self.assertEqual(root.tag, "Xdmf")
+                        grids = root.findall("./Domain/Grid")
+                        self.assertEqual(len(grids), 1)
+                        g = grids[0]
                         topo = g.find("Topology")
                         self.assertEqual(topo.get("TopologyType"), "3DCoRectMesh")
                         shape = tuple(map(int, topo.get("Dimensions").split()))
@@ -219,6 +225,73 @@ class Store(unittest.TestCase):
         for _, store, _ in self.stores.values():
             self.assertEqual(leftovers(store), sorted([os.path.basename(store),
                                                        os.path.basename(os.path.splitext(store)[0]) + ".xdmf"]))
+
+
+PVPYTHON_READ = """
+import sys
+from paraview.simple import Xdmf3ReaderS, servermanager
+for name in sys.argv[1:]:
+    r = Xdmf3ReaderS(FileName=[name])
+    r.UpdatePipeline()
+    d = servermanager.Fetch(r)
+    a = d.GetPointData().GetArray(0) if d.IsA("vtkImageData") else None
+    if a is None:
+        print(name, d.GetClassName(), "-", "-", "-", "-", "-")
+    else:
+        lo, hi = a.GetRange()
+        x, y, z = d.GetDimensions()
+        print(name, d.GetClassName(), a.GetDataTypeAsString().replace(" ", "_"), a.GetDataTypeSize(), f"{x},{y},{z}", lo, hi)
+"""
+
+
+class ParaView(unittest.TestCase):
+    def test_paraview_reads_each_dtype_at_its_width_from_another_folder(self):
+        # ParaView 5.11's Xdmf3ReaderS, run from a folder other than the stores': STORE.xdmf is
+        # one image (not a multiblock of levels), each dtype is the VTK array of its own width
+        # (u16 was read as 32-bit), and the relative HDF5 path resolves against the .xdmf
+        import shutil
+        pvpython, xvfb = shutil.which("pvpython"), shutil.which("xvfb-run")
+        if not pvpython or not xvfb:
+            self.skipTest("pvpython or xvfb-run is not installed: ParaView's reading of the XDMF files not checked")
+        folder = path("pv_stores")
+        os.makedirs(folder, exist_ok=True)
+        sizes = {"u8": 1, "i8": 1, "u16": 2, "i16": 2, "u32": 4, "i32": 4, "f32": 4, "f64": 8}
+        names = []
+        numpy_type = {"u8": "u1", "i8": "i1", "u16": "u2", "i16": "i2", "u32": "u4", "i32": "i4", "f32": "f4", "f64": "f8"}
+        ramp = np.arange(16 * 18 * 20).reshape(16, 18, 20) % 101 - 50
+        for dtype in sizes:
+            store = os.path.join(folder, f"{dtype}.h5")
+            source = os.path.join(folder, f"{dtype}.npy")
+            np.save(source, (ramp if dtype[0] != "u" else ramp + 50).astype(numpy_type[dtype]))
+            run("brick", source, "-o", store, "--chunk", "8")
+            names += [f"pv_stores/{dtype}.xdmf", f"pv_stores/{dtype}.lod1.xdmf"]
+        script = path("pv_read.py")
+        with open(script, "w") as f:
+            f.write(PVPYTHON_READ)
+        elsewhere = path("pv_cwd")
+        os.makedirs(elsewhere, exist_ok=True)
+        env = dict(os.environ, HDF5_PLUGIN_PATH=os.path.join(os.path.dirname(os.path.abspath(vxtest.BIN)), "..", "lib", "plugin"))
+        p = subprocess.run([xvfb, "-a", pvpython, script, *[os.path.join("..", n) for n in names]], cwd=elsewhere,
+                           capture_output=True, text=True, timeout=600, env=env)
+        self.assertEqual(p.returncode, 0, p.stderr[-2000:])
+        got = {}
+        for line in p.stdout.splitlines():
+            fields = line.split()
+            if len(fields) == 7 and fields[0].startswith("../pv_stores/"):
+                got[fields[0][len("../"):]] = fields[1:]
+        for dtype, size in sizes.items():
+            with self.subTest(dtype):
+                store = os.path.join(folder, f"{dtype}.h5")
+                with h5py.File(store, "r") as f:
+                    for k, name in enumerate((f"pv_stores/{dtype}.xdmf", f"pv_stores/{dtype}.lod1.xdmf")):
+                        self.assertIn(name, got, p.stdout[-2000:] + p.stderr[-2000:])
+                        cls, vtk_type, vtk_size, dims, lo, hi = got[name]
+                        self.assertIn(cls, ("vtkImageData", "vtkUniformGrid"), f"{name}: one image, not {cls}")
+                        self.assertEqual(int(vtk_size), size, f"{name}: ParaView reads {vtk_type}")
+                        level = f[f"levels/{k}"]
+                        self.assertEqual(tuple(map(int, dims.split(","))), level.shape[::-1])
+                        self.assertEqual((float(lo), float(hi)), tuple(level.attrs["value_range"]))
+                        print(f"ParaView: {name}: {vtk_type.replace('_', ' ')}", file=sys.stderr)
 
 
 class Failures(unittest.TestCase):

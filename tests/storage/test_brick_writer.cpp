@@ -457,7 +457,11 @@ TEST_CASE("Every level of a u8, u16 and f32 store round-trips exactly, with exac
         CHECK(r.bytesOut > 0);
         CHECK(r.bytesOut < r.bytesIn + std::uint64_t(r.chunks) * 64);
         checkStore(store, volume, o);
-        CHECK(folderEntries(dir) == std::vector<std::string>{"store.h5", "store.xdmf"}); // no temporaries
+        std::vector<std::string> files{"store.h5", "store.xdmf"}; // and no temporaries
+        for (int k = 1; k < r.levels; ++k) files.push_back("store.lod" + std::to_string(k) + ".xdmf");
+        std::sort(files.begin(), files.end());
+        CHECK(folderEntries(dir) == files);
+        for (std::string& f : files) fs::remove(dir / f); // (the next case may have fewer levels)
     }
 }
 
@@ -533,31 +537,50 @@ TEST_CASE("The root attributes describe the store and isBrickStore recognizes it
     CHECK_FALSE(isBrickStore(plain.string()));
 }
 
-TEST_CASE("The XDMF sidecar names every level with its geometry in z y x order")
+TEST_CASE("Each level's XDMF file describes that level alone, with its geometry in z y x order")
 {
-    //! ParaView opens STORE.xdmf: one 3DCoRectMesh grid per level pointing at STORE.h5:/levels/K.
+    //! ParaView opens STORE.xdmf as level 0 alone (one Domain, one 3DCoRectMesh grid pointing at
+    //! STORE.h5:/levels/0): a Domain of several grids would load them as pieces of one dataset,
+    //! overlaid. Level K has STORE.lodK.xdmf. ParaView's own reading of them is tests/cli's.
     const fs::path dir = scratch("xdmf");
     const MemoryVolume volume = patternVolume(DType::U8, {100, 37, 250});
     BrickStoreOptions o;
     o.chunk = 32;
     writeBrickStore(volume, (dir / "v.h5").string(), o);
-    const std::string x = fileText(dir / "v.xdmf");
-    CHECK(x.find("<Xdmf Version=\"3.0\"") != std::string::npos);
+    CHECK(xdmfPathOf(dir / "v.h5", 0) == dir / "v.xdmf");
+    CHECK(xdmfPathOf(dir / "v.h5", 2) == dir / "v.lod2.xdmf");
     for (int k = 0; k < 4; ++k) {
+        CAPTURE(k);
+        const std::string x = fileText(xdmfPathOf(dir / "v.h5", k));
+        CHECK(x.find("<Xdmf Version=\"3.0\"") != std::string::npos);
         CHECK(x.find("v.h5:/levels/" + std::to_string(k) + "<") != std::string::npos);
         CHECK(x.find("Name=\"level" + std::to_string(k) + "\"") != std::string::npos);
+        std::size_t grids = 0;
+        for (std::size_t at = x.find("<Grid "); at != std::string::npos; at = x.find("<Grid ", at + 1)) ++grids;
+        CHECK(grids == 1);
+        CHECK(x.find("NumberType=\"UChar\" Precision=\"1\"") != std::string::npos);
     }
-    CHECK(x.find("v.h5:/levels/4") == std::string::npos);
-    CHECK(x.find("Dimensions=\"250 37 100\"") != std::string::npos);
-    CHECK(x.find("Dimensions=\"125 19 50\"") != std::string::npos);
-    CHECK(x.find(">10 0 -1<") != std::string::npos); // level-0 origin, z y x
-    CHECK(x.find(">2 1 0.5<") != std::string::npos); // level-0 spacing, z y x
-    CHECK(x.find("NumberType=\"UChar\" Precision=\"1\"") != std::string::npos);
+    CHECK_FALSE(fs::exists(dir / "v.lod4.xdmf"));
+    const std::string x0 = fileText(dir / "v.xdmf");
+    CHECK(x0.find("Dimensions=\"250 37 100\"") != std::string::npos);
+    CHECK(x0.find(">10 0 -1<") != std::string::npos); // level-0 origin, z y x
+    CHECK(x0.find(">2 1 0.5<") != std::string::npos); // level-0 spacing, z y x
+    CHECK(fileText(dir / "v.lod1.xdmf").find("Dimensions=\"125 19 50\"") != std::string::npos);
     const LevelGeometry one{{2, 3, 4}, {1, 1, 1}, {0, 0, 0}};
-    const std::string escaped = brickStoreXdmf("a&b.h5", "d<1>", DType::F32, std::span(&one, 1));
+    const std::string escaped = brickStoreXdmf("a&b.h5", "d<1>", DType::F32, one, 0);
     CHECK(escaped.find("a&amp;b.h5:/levels/0") != std::string::npos);
     CHECK(escaped.find("Name=\"d&lt;1&gt;\"") != std::string::npos);
     CHECK(escaped.find("Dimensions=\"4 3 2\"") != std::string::npos);
+    // the types ParaView's XDMF 3 reader reads at their own width
+    const std::pair<DType, const char*> types[] = {
+        {DType::U8, "\"UChar\" Precision=\"1\""}, {DType::I8, "\"Char\" Precision=\"1\""},
+        {DType::U16, "\"UShort\" Precision=\"2\""}, {DType::I16, "\"Short\" Precision=\"2\""},
+        {DType::U32, "\"UInt\" Precision=\"4\""}, {DType::I32, "\"Int\" Precision=\"4\""},
+        {DType::F32, "\"Float\" Precision=\"4\""}, {DType::F64, "\"Float\" Precision=\"8\""}};
+    for (const auto& [t, text] : types) {
+        CAPTURE(text);
+        CHECK(brickStoreXdmf("a.h5", "v", t, one, 0).find(std::string("NumberType=") + text) != std::string::npos);
+    }
 }
 
 TEST_CASE("Bad options and targets throw InputError and leave no file")
@@ -651,7 +674,7 @@ TEST_CASE("A temporary left by a killed run is removed by the next run, a live o
     BrickStoreOptions o;
     o.chunk = 8;
     writeBrickStore(patternVolume(DType::U8, {9, 9, 9}), (dir / "s.h5").string(), o);
-    CHECK(folderEntries(dir) == std::vector<std::string>{".s.h5.tmp-1", "s.h5", "s.xdmf"});
+    CHECK(folderEntries(dir) == std::vector<std::string>{".s.h5.tmp-1", "s.h5", "s.lod1.xdmf", "s.xdmf"});
 }
 
 TEST_CASE("A volume many times the memory budget is written chunk by chunk")

@@ -306,16 +306,16 @@ TEST_CASE("Corrupt chunks throw an InputError that says corrupt")
                          vx::InputError);
 }
 
-TEST_CASE("canDecode accepts pipelines made only of zstd, deflate and shuffle")
+TEST_CASE("canDecode accepts pipelines made only of zstd, deflate, shuffle and fletcher32")
 {
-    //! Anything else (blosc 32001, szip 4, fletcher32 3, lz4 32004) goes to HDF5's own reads.
+    //! Anything else (blosc 32001, szip 4, lz4 32004) goes to HDF5's own reads.
     CHECK(canDecode({}));
     CHECK(canDecode(kShuffleZstd));
     CHECK(canDecode(kShuffleDeflate));
     CHECK(canDecode(std::vector<FilterStep>{{kFilterZstd, {}}}));
     CHECK_FALSE(canDecode(std::vector<FilterStep>{{32001, {2, 2, 4, 0, 5, 1, 1}}}));
     CHECK_FALSE(canDecode(std::vector<FilterStep>{{4, {141, 32}}}));
-    CHECK_FALSE(canDecode(std::vector<FilterStep>{{kFilterShuffle, {4}}, {3, {}}}));
+    CHECK(canDecode(std::vector<FilterStep>{{kFilterShuffle, {4}}, {kFilterDeflate, {4}}, {kFilterFletcher32, {}}}));
     CHECK_FALSE(canDecode(std::vector<FilterStep>{{32004, {}}}));
     CHECK_FALSE(canDecode(std::vector<FilterStep>(33, FilterStep{kFilterShuffle, {4}})));
 }
