@@ -357,6 +357,44 @@ def _checks(h):
         os.remove(os.path.join(h.OUT, f))
     check("brick --spacing/--origin: the store records them (coarser levels too)", problems)
 
+    # -- a nearly full disk under `make` to HDF5 (the data fits, the metadata may not), and a
+    # disk without a free inode: one line, exit 1, nothing left behind --
+    disk = h.scratch("nearly_full")
+    if h.mount_tmpfs(disk, "size=2M"):
+        try:
+            for slack in (0, 4096, 16384, 65536, 200000, 300000):
+                problems = []
+                for f in os.listdir(disk):
+                    os.remove(os.path.join(disk, f))
+                with open(os.path.join(disk, "filler"), "wb") as f:  # leaves 1 MiB + slack free
+                    f.write(b"\0" * (1048576 - slack))
+                p = h.vox("make", "sphere", "-o", f"{disk}/m.h5:/v", "--dims", "64,64,64")
+                left = sorted(set(os.listdir(disk)) - {"filler"})
+                if p.returncode == 0:
+                    if left != ["m.h5"]:
+                        problems.append(f"succeeded, leaving {left}")
+                else:
+                    problems += h.one_line_error(p, [f"{disk}/m.h5"], (1,))
+                    if left:
+                        problems.append(f"left {left}")
+                check(f"make of 1 MiB into HDF5 with 1 MiB + {slack} bytes free", problems)
+        finally:
+            h.unmount(disk)
+        if h.mount_tmpfs(disk, "size=2M,nr_inodes=2"):
+            try:
+                open(os.path.join(disk, "only"), "w").close()
+                for args in (["make", "sphere", "-o", f"{disk}/m.h5:/v", "--dims", "16,16,16"],
+                             ["brick", f"{h.GOOD_H5}:/v", "-o", f"{disk}/s.h5"]):
+                    p = h.vox(*args)
+                    problems = h.one_line_error(p, [f"{disk}/"], (1,))
+                    if sorted(os.listdir(disk)) != ["only"]:
+                        problems.append(f"left {sorted(os.listdir(disk))}")
+                    check(f"{args[0]} onto a disk without a free inode", problems)
+            finally:
+                h.unmount(disk)
+    else:
+        check("nearly full disk: skipped, cannot mount a small tmpfs here (needs root)", None)
+
     # -- honest numbers: bytes read and decoded against the files' sizes --
     def scan_bytes(spec):
         j, pr = _info_json(h, spec, "--scan")
@@ -452,8 +490,8 @@ if __name__ == "__main__":
     h.build_corpus()
     bad = 0
     for name, problems in run(h):
-        print(f"{'ok  ' if not problems else 'FAIL'} {name}", flush=True)
-        for pr in problems:
+        print(f"{'note' if problems is None else 'ok  ' if not problems else 'FAIL'} {name}", flush=True)
+        for pr in problems or []:
             print(f"       {pr}", flush=True)
         bad += bool(problems)
     sys.exit(1 if bad else 0)
