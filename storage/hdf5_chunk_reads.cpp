@@ -140,6 +140,9 @@ void Hdf5VolumeSource::loadChunk(const Index3& ci, std::uint64_t key, ChunkCache
             throw InputError(where() + ": " + e.what());
         }
         if (mapped && !m_map.intact()) throw InputError(where() + ": " + kShrank);
+        if (!m_nativeOrder) { // big-endian: to the host's order, as HDF5's conversion would
+            for (std::size_t i = 0; i + elem <= bytes; i += elem) std::reverse(decoded.data() + i, decoded.data() + i + elem);
+        }
     }
     m_bytesDecoded.fetch_add(bytes, std::memory_order_relaxed);
     // While the chunk is still in this core's cache (a check of each read box afterwards was

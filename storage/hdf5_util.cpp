@@ -645,7 +645,13 @@ void walkVirtual(hid_t dcpl, const fs::path& file, VirtualWalk& walk)
                 if (prefix.rfind("${ORIGIN}", 0) == 0) prefix = folder.string() + prefix.substr(9);
                 named = fs::absolute(fs::path(prefix) / named);
             }
-            source = detail::referencedFile(file, named, walk.allowExternal);
+            try {
+                source = detail::referencedFile(file, named, walk.allowExternal);
+            } catch (const InputError& e) { // said of the dataset, not of the file alone
+                const std::string why = e.what(), prefix = file.string() + ": ";
+                throw InputError(walk.context + ": virtual dataset source: " +
+                                 (why.rfind(prefix, 0) == 0 ? why.substr(prefix.size()) : why));
+            }
             posix::openInput(source, " (a source of the virtual dataset " + walk.context + ")");
             if (walk.files) walk.files->push_back(source.string());
         }

@@ -498,6 +498,8 @@ void Hdf5VolumeSource::readLayout()
             // Chunk buffers are sized from these: HDF5 itself bounds a chunk to 2^32 - 1 bytes
             // and each axis to 32 bits, but a crafted file is not held to what HDF5 writes.
             std::uint64_t bytes = dtypeSize(m_info.dtype) * steps;
+            if (bytes > kMaxChunkBytes)
+                throw InputError(name + ": chunk shape holds " + std::to_string(steps) + " time steps, more than 256 MiB");
             for (hsize_t c : chunk) {
                 if (c == 0 || c > (hsize_t(1) << 32)) {
                     throw InputError(name + ": chunk shape " + std::to_string(chunk[2]) + "x" + std::to_string(chunk[1]) +
@@ -524,9 +526,10 @@ void Hdf5VolumeSource::readLayout()
             m_missingFilter = m_info.filters.back();
         }
     }
-    // Big-endian chunks would need swapping after decoding: HDF5 converts those itself.
+    // Big-endian chunks are swapped after decoding (loadChunk): voxstream's bounded decoder
+    // reads them too.
     // 4-D datasets go through HDF5, which selects the time step.
-    m_fastPath = m_info.chunk.has_value() && canDecode(m_pipeline) && m_nativeOrder && m_time < 0;
+    m_fastPath = m_info.chunk.has_value() && canDecode(m_pipeline) && m_time < 0;
     if (m_fastPath) {
         m_info.readPath = "chunks decoded by voxstream";
     } else if (m_info.chunk) {

@@ -113,6 +113,14 @@ def _cases(h):
     case("deflate bomb through HDF5's filters (fletcher32 masked off)", f"{p}:/v", [p, "/v"],
          args=h.READ_ALL)
 
+    # the same bomb in big-endian data (decoded by voxstream too, then swapped)
+    for label, shape, dtype, extra in (("big-endian f32", (64, 64, 64), ">f4", []),):
+        p = h.scratch(f"h5_bomb_{len(C)}.h5")
+        with h5py.File(p, "w") as f:
+            d = f.create_dataset("v", shape=shape, dtype=dtype, chunks=shape, compression="gzip")
+            d.id.write_direct_chunk((0,) * len(shape), bomb, filter_mask=0)
+        case(f"deflate bomb ({label})", f"{p}:/v", [p, "/v"], args=[*extra, *h.READ_ALL])
+
     # -- 4-D datasets --
     p = h.scratch("t4.h5")
     with h5py.File(p, "w") as f:

@@ -80,8 +80,11 @@ public:
             }
         }
     }
+    /// f runs on the n-th read from now (counted afresh: reads of an earlier, failed run may
+    /// still have been in flight when it stopped).
     void onRead(int n, std::function<void()> f)
     {
+        m_reads = 0;
         m_onReadAt = n;
         m_onRead = std::move(f);
     }

@@ -418,6 +418,8 @@ TEST_CASE("HDF5 inputs report the chunking and filters of datasets other tools w
     REQUIRE(packed->info().chunk.has_value());
     CHECK(*packed->info().chunk == Index3{4, 3, 2});
     CHECK(packed->info().filters == std::vector<std::string>{"shuffle", "deflate(4)"});
+    // big-endian chunks through voxstream's own (bounded) decoder, swapped after it
+    CHECK(packed->info().readPath.rfind("chunks decoded by voxstream", 0) == 0);
     CHECK(readAll(*packed) == expected);
 
     const auto plain = openVolume(specOf(file, "/plain"));
