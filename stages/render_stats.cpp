@@ -45,12 +45,17 @@ void mapReduceJson(nlohmann::json& j, const pipeline::MapReduceStats& m)
     forEachMapReduceStat([&](const StatInfo& info, const auto& v) { put(j, info, v); }, m);
 }
 
-/// "12.5 MB" for bytes, "3.20 ms" for times, the number otherwise.
+/// "12.5 MB" for bytes (in kB below 0.1 MB, bytes below 1 kB: a small input's figures are not
+/// rounded to 0.0), "3.20 ms" for times, the number otherwise.
 std::string shown(const StatInfo& info, double v)
 {
     char buf[64];
     switch (info.unit) {
-    case StatUnit::Bytes: std::snprintf(buf, sizeof buf, "%.1f MB", v * 1e-6); break;
+    case StatUnit::Bytes:
+        if (v < 1e3) std::snprintf(buf, sizeof buf, "%.0f B", v);
+        else if (v < 1e5) std::snprintf(buf, sizeof buf, "%.1f kB", v * 1e-3);
+        else std::snprintf(buf, sizeof buf, "%.1f MB", v * 1e-6);
+        break;
     case StatUnit::Ms: std::snprintf(buf, sizeof buf, "%.2f ms", v); break;
     case StatUnit::Count: std::snprintf(buf, sizeof buf, "%.0f", v); break;
     }

@@ -436,6 +436,15 @@ def _checks(h):
     check("info --scan: bytes read and decoded are the files' (raw, npy, gzip HDF5); formats and levels named", problems)
 
     problems = []
+    r = h.vox("render", h.GOOD_RAW, "-o", os.path.join(h.OUT, "numbers.png"), "--width", 32, "--height", 32, "-v", *h.READ_ALL)
+    want = f"{raw_size / 1e3:.1f} kB read from the file" if raw_size < 1e5 else f"{raw_size / 1e6:.1f} MB read from the file"
+    if r.returncode != 0 or want not in r.stdout + r.stderr:
+        problems.append(f"render -v of a {raw_size}-byte raw file does not say {want!r}: {(r.stdout + r.stderr)[-400:]!r}")
+    for f in os.listdir(h.OUT):
+        os.remove(os.path.join(h.OUT, f))
+    check("render -v: bytes read from a raw file are its size", problems)
+
+    problems = []
     store = os.path.join(h.OUT, "v_store.h5")
     args = [h.BIN, "brick", npy, "-o", store, "-v", "--chunk", "16"]
     strace = shutil.which("strace")
