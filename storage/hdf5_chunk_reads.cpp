@@ -17,7 +17,8 @@ namespace vx::storage::detail {
 
 void Hdf5VolumeSource::readChunkIndex()
 {
-    if (m_options.chunkReads == ChunkReads::Locked || m_fd.get() < 0) {
+    // (4-D datasets: their chunks are found by H5Dread_chunk, which takes the time offset)
+    if (m_options.chunkReads == ChunkReads::Locked || m_fd.get() < 0 || m_time >= 0) {
         return;
     }
     const Index3& C = *m_info.chunk;
@@ -97,9 +98,11 @@ void Hdf5VolumeSource::loadChunk(const Index3& ci, std::uint64_t key, ChunkCache
         span.setBytes(storedBytes.size());
     } else {
         pipeline::trace::ScopedSpan span("read", std::int64_t(key), 0);
-        const std::vector<hsize_t> offset{hsize_t(ci[2] * C[2]), hsize_t(ci[1] * C[1]), hsize_t(ci[0] * C[0])};
+        std::vector<hsize_t> offset{hsize_t(ci[2] * C[2]), hsize_t(ci[1] * C[1]), hsize_t(ci[0] * C[0])};
+        // A 4-D chunk holds m_chunkSteps time steps: the one starting at or before m_time.
+        if (m_time >= 0) offset.insert(offset.begin(), hsize_t(m_time) / m_chunkSteps * m_chunkSteps);
         try {
-            stored = h5::datasetReadChunk(m_dset.get(), offset, raw, mask, maxStoredBytes(bytes), m_info.name);
+            stored = h5::datasetReadChunk(m_dset.get(), offset, raw, mask, maxStoredBytes(bytes * m_chunkSteps), m_info.name);
         } catch (const InputError&) {
             throw;
         } catch (const Error& e) {
@@ -128,12 +131,21 @@ void Hdf5VolumeSource::loadChunk(const Index3& ci, std::uint64_t key, ChunkCache
         pipeline::trace::ScopedSpan span("decode", std::int64_t(key), bytes);
         try {
             if (m_pipeline.empty()) {
-                if (storedBytes.size() != bytes)
-                    throw InputError("corrupt chunk: " + std::to_string(storedBytes.size()) + " bytes, expected " + std::to_string(bytes));
-                decoded.assign(storedBytes.begin(), storedBytes.end());
-            } else {
+                if (storedBytes.size() != bytes * m_chunkSteps)
+                    throw InputError("corrupt chunk: " + std::to_string(storedBytes.size()) + " bytes, expected " +
+                                     std::to_string(bytes * m_chunkSteps));
+                const std::size_t at = m_time < 0 ? 0 : std::size_t(std::uint64_t(m_time) % m_chunkSteps) * bytes;
+                decoded.assign(storedBytes.begin() + std::ptrdiff_t(at), storedBytes.begin() + std::ptrdiff_t(at + bytes));
+            } else if (m_chunkSteps == 1) {
                 decoded.resize(bytes); // (no zero-filling: ChunkAllocator)
                 decodeChunk(storedBytes, m_pipeline, mask, elem, bytes, std::span<std::byte>(decoded.data(), bytes));
+            } else {
+                // All the chunk's time steps decode (to their known size, bounded as any
+                // chunk's); the one read is kept.
+                thread_local std::vector<std::byte> steps;
+                decodeChunk(storedBytes, m_pipeline, mask, elem, bytes * m_chunkSteps, steps);
+                const std::size_t at = std::size_t(std::uint64_t(m_time) % m_chunkSteps) * bytes;
+                decoded.assign(steps.begin() + std::ptrdiff_t(at), steps.begin() + std::ptrdiff_t(at + bytes));
             }
         } catch (const InputError& e) {
             if (mapped && !m_map.intact()) throw InputError(where() + ": " + kShrank); // decoded zeros, not the file
@@ -144,7 +156,7 @@ void Hdf5VolumeSource::loadChunk(const Index3& ci, std::uint64_t key, ChunkCache
             for (std::size_t i = 0; i + elem <= bytes; i += elem) std::reverse(decoded.data() + i, decoded.data() + i + elem);
         }
     }
-    m_bytesDecoded.fetch_add(bytes, std::memory_order_relaxed);
+    m_bytesDecoded.fetch_add(bytes * m_chunkSteps, std::memory_order_relaxed); // (every time step of the chunk)
     // While the chunk is still in this core's cache (a check of each read box afterwards was
     // another pass over every brick, from memory); a span of its own, so that the decode
     // bound of benchmarks counts decoding alone.

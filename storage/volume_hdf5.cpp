@@ -487,11 +487,12 @@ void Hdf5VolumeSource::readLayout()
         const int rank = m_time >= 0 ? 4 : 3;
         std::vector<hsize_t> chunk = h5::plistChunk(dcpl.get(), rank, name);
         if (chunk.size() == std::size_t(rank)) {
-            // A 4-D chunk spans time steps too: all of it is read and cached, so all of it counts.
+            // A 4-D chunk spans time steps too: all of it is read and decoded, so all of it counts.
             std::uint64_t steps = 1;
             if (rank == 4) {
                 steps = chunk[0];
                 chunk.erase(chunk.begin());
+                m_chunkSteps = std::size_t(steps);
                 if (steps == 0 || steps > (hsize_t(1) << 32))
                     throw InputError(name + ": chunk shape holds " + std::to_string(steps) + " time steps, not valid");
             }
@@ -528,8 +529,7 @@ void Hdf5VolumeSource::readLayout()
     }
     // Big-endian chunks are swapped after decoding (loadChunk): voxstream's bounded decoder
     // reads them too.
-    // 4-D datasets go through HDF5, which selects the time step.
-    m_fastPath = m_info.chunk.has_value() && canDecode(m_pipeline) && m_time < 0;
+    m_fastPath = m_info.chunk.has_value() && canDecode(m_pipeline);
     if (m_fastPath) {
         m_info.readPath = "chunks decoded by voxstream";
     } else if (m_info.chunk) {

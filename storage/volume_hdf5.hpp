@@ -97,6 +97,7 @@ private:
     h5::Id m_dset;
     std::vector<FilterStep> m_pipeline;
     h5::Id m_memType;                ///< set: hyperslabs read in this type (h5py bool), else memoryType(dtype)
+    std::size_t m_chunkSteps = 1;    ///< time steps one chunk of a 4-D dataset holds
     std::int64_t m_time = -1;        ///< the time step of a 4-D dataset (t, z, y, x); -1: 3-D
     std::vector<std::byte> m_fill; ///< one value of the dtype: what unwritten chunks hold
     std::optional<UnwrittenChunks> m_unwritten;

@@ -113,8 +113,10 @@ def _cases(h):
     case("deflate bomb through HDF5's filters (fletcher32 masked off)", f"{p}:/v", [p, "/v"],
          args=h.READ_ALL)
 
-    # the same bomb in big-endian data (decoded by voxstream too, then swapped)
-    for label, shape, dtype, extra in (("big-endian f32", (64, 64, 64), ">f4", []),):
+    # the same bomb in big-endian data (decoded by voxstream too, then swapped) and as a time
+    # step of a 4-D dataset
+    for label, shape, dtype, extra in (("big-endian f32", (64, 64, 64), ">f4", []),
+                                       ("4-D, --time 0", (1, 64, 64, 64), "<f4", ["--time", "0"])):
         p = h.scratch(f"h5_bomb_{len(C)}.h5")
         with h5py.File(p, "w") as f:
             d = f.create_dataset("v", shape=shape, dtype=dtype, chunks=shape, compression="gzip")

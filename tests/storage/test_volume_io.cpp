@@ -430,6 +430,45 @@ TEST_CASE("HDF5 inputs report the chunking and filters of datasets other tools w
     CHECK(valueRange(*plain) == std::pair{-300.0, 119.0 * 7 - 300.0});
 }
 
+TEST_CASE("A 4-D dataset reads the time step OpenOptions names, chunked across steps or not, and refuses without one")
+{
+    //! (t, z, y, x): chunks of one step and of two (deflate; the second step of a chunk is
+    //! read from its middle), contiguous, and the refusals that name the steps.
+    const fs::path dir = scratch("four_d");
+    const fs::path file = dir / "t.h5";
+    const std::vector<hsize_t> dims{3, 4, 5, 6}; // t, z, y, x
+    std::vector<std::int16_t> data(3 * 4 * 5 * 6);
+    for (std::size_t i = 0; i < data.size(); ++i) data[i] = static_cast<std::int16_t>(int(i) * 3 - 200);
+    {
+        H5File f(file);
+        for (const auto& [name, chunk] : {std::pair{"/one", std::array<hsize_t, 4>{1, 2, 5, 4}},
+                                          std::pair{"/two", std::array<hsize_t, 4>{2, 3, 2, 6}}}) {
+            const hid_t dcpl = H5Pcreate(H5P_DATASET_CREATE);
+            H5Pset_chunk(dcpl, 4, chunk.data());
+            H5Pset_deflate(dcpl, 3);
+            writeNumeric(f.id, name, H5T_STD_I16LE, H5T_NATIVE_INT16, dims, data.data(), dcpl);
+            H5Pclose(dcpl);
+        }
+        writeNumeric(f.id, "/plain", H5T_STD_I16LE, H5T_NATIVE_INT16, dims, data.data());
+    }
+    for (const char* name : {"/one", "/two", "/plain"}) {
+        CAPTURE(name);
+        for (std::int64_t t = 0; t < 3; ++t) {
+            OpenOptions o;
+            o.timeStep = t;
+            const auto v = openVolume(specOf(file, name), o);
+            CHECK(v->info().dims == Index3{6, 5, 4});
+            if (std::string(name) != "/plain") CHECK(v->info().readPath.rfind("chunks decoded by voxstream", 0) == 0);
+            const std::vector<float> expected(data.begin() + t * 120, data.begin() + (t + 1) * 120);
+            CHECK(readAll(*v) == expected);
+        }
+    }
+    CHECK_THROWS_WITH_AS(openVolume(specOf(file, "/two")), doctest::Contains("3 time steps"), vx::InputError);
+    OpenOptions past;
+    past.timeStep = 3;
+    CHECK_THROWS_WITH_AS(openVolume(specOf(file, "/two"), past), doctest::Contains("--time 3"), vx::InputError);
+}
+
 TEST_CASE("Raw volumes open through a sidecar beside them, the sidecar itself, or dims and dtype options")
 {
     //! "vol.raw" finds "vol.raw.json" or "vol.json"; options describe or override a raw file.
