@@ -33,6 +33,8 @@
 #include <chrono>
 #include <condition_variable>
 #include <filesystem>
+#include <fstream>
+#include <iterator>
 #include <memory>
 #include <mutex>
 #include <optional>
@@ -219,6 +221,7 @@ private:
     void writeStats();
     void writeAttributes();
     void commit();
+    void removeStaleLevelFiles() const noexcept;
 
     /// Runs body(i) for i in [0, n) on the writer's threads, nested parallelism isolated.
     template <class F> void parallel(std::size_t n, F&& body)
@@ -383,6 +386,21 @@ void BrickWriter::createDatasets()
         level.dset = h5::datasetCreate(m_file.get(), level.name, h5::fileType(m_dtype), space.get(), lcpl.get(), dcpl.get(),
                                        dapl.get(), ctx + ":" + level.name);
         level.summaries.assign(static_cast<std::size_t>(product(level.grid)), Summary{});
+    }
+}
+
+void BrickWriter::removeStaleLevelFiles() const noexcept
+{
+    // An earlier store of more levels under this name left STORE.lodK.xdmf files for levels
+    // this one lacks: removed where they are ours (they name this store's /levels/K), so that
+    // none points at a level that is not there. Best effort: the store is complete already.
+    for (int k = m_top + 1; k < 64; ++k) {
+        const fs::path p = xdmfPathOf(m_target, k);
+        std::error_code ec;
+        if (!fs::is_regular_file(p, ec) || fs::file_size(p, ec) > (64u << 10)) continue;
+        std::ifstream in(p);
+        const std::string text((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+        if (isBrickStoreXdmf(text, m_target.filename().string(), k)) fs::remove(p, ec);
     }
 }
 
@@ -683,6 +701,7 @@ void BrickWriter::commit()
         for (std::size_t k = 0; k < committed; ++k) fs::remove(m_xdmfTargets[k], ec);
         throw;
     }
+    removeStaleLevelFiles();
 }
 
 } // namespace

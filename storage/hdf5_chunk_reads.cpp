@@ -117,10 +117,9 @@ void Hdf5VolumeSource::loadChunk(const Index3& ci, std::uint64_t key, ChunkCache
     }
     if (!stored) {
         decoded.resize(bytes); // never written: the fill value
-        const std::size_t elem = m_fill.size();
         if (std::all_of(m_fill.begin(), m_fill.end(), [](std::byte b) { return b == std::byte{0}; })) {
             std::fill(decoded.begin(), decoded.begin() + std::ptrdiff_t(bytes), std::byte{0});
-        } else {
+        } else { // (m_fill: one value of the dtype, elem bytes)
             for (std::size_t i = 0; i + elem <= bytes; i += elem) std::memcpy(decoded.data() + i, m_fill.data(), elem);
         }
         if (m_chunkCheck) m_chunkCheck(ci, m_info.dtype, std::span<const std::byte>(decoded.data(), bytes));

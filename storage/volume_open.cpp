@@ -55,7 +55,9 @@ VolumeSpec splitVolumeSpec(std::string_view spec)
         if (!namedAsHdf5(file)) continue;
         std::error_code ec;
         if (fs::exists(fs::path(std::string(spec)), ec)) break; // a file whose name holds ':'
-        return VolumeSpec{std::move(file), "/" + std::string(spec.substr(c + 1))};
+        std::string dataset(1, '/'); // (appended: GCC 12 warns, falsely, of "literal" + std::string&&)
+        dataset += spec.substr(c + 1);
+        return VolumeSpec{std::move(file), std::move(dataset)};
     }
     return VolumeSpec{std::string(spec), {}};
 }

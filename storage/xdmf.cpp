@@ -103,6 +103,14 @@ std::string brickStoreXdmf(std::string_view h5FileName, std::string_view attribu
     return x;
 }
 
+bool isBrickStoreXdmf(std::string_view text, std::string_view h5FileName, int level)
+{
+    std::string item(1, '>'); // (appended: GCC 12 warns, falsely, of "literal" + std::string&&)
+    item += xmlEscaped(h5FileName);
+    item += ":/levels/" + std::to_string(level) + "</DataItem>";
+    return text.rfind("<?xml", 0) == 0 && text.find("<Xdmf ") != std::string_view::npos && text.find(item) != std::string_view::npos;
+}
+
 std::filesystem::path xdmfPathOf(const std::filesystem::path& store, int level)
 {
     std::filesystem::path p = store;

@@ -26,6 +26,10 @@ namespace vx::storage {
 std::string brickStoreXdmf(std::string_view h5FileName, std::string_view attribute, DType dtype, const LevelGeometry& geometry,
                            int level);
 
+/// True when text is what brickStoreXdmf writes for `level` of the store named h5FileName
+/// (its HDF5 path names that store's /levels/K): a file the writer may replace or remove.
+bool isBrickStoreXdmf(std::string_view text, std::string_view h5FileName, int level);
+
 /// Where level `level`'s XDMF file of the store at `store` goes: STORE.xdmf for level 0,
 /// STORE.lodK.xdmf for K >= 1 (the `render --lod K` of the same data).
 std::filesystem::path xdmfPathOf(const std::filesystem::path& store, int level);

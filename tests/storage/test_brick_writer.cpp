@@ -564,6 +564,19 @@ TEST_CASE("Each level's XDMF file describes that level alone, with its geometry 
         CHECK(x.find("NumberType=\"UChar\" Precision=\"1\"") != std::string::npos);
     }
     CHECK_FALSE(fs::exists(dir / "v.lod4.xdmf"));
+    // The same name again with fewer levels: the level files it no longer has are removed,
+    // a file of that name that is not one of them stays.
+    {
+        std::ofstream(dir / "v.lod9.xdmf") << "<?xml version=\"1.0\" ?>\n<Xdmf>someone else's</Xdmf>\n";
+        BrickStoreOptions fewer;
+        fewer.chunk = 64;
+        writeBrickStore(volume, (dir / "v.h5").string(), fewer);
+        CHECK(fs::exists(dir / "v.lod2.xdmf"));
+        CHECK_FALSE(fs::exists(dir / "v.lod3.xdmf"));
+        CHECK(fs::exists(dir / "v.lod9.xdmf"));
+        writeBrickStore(volume, (dir / "v.h5").string(), o);
+        fs::remove(dir / "v.lod9.xdmf");
+    }
     const std::string x0 = fileText(dir / "v.xdmf");
     CHECK(x0.find("Dimensions=\"250 37 100\"") != std::string::npos);
     CHECK(x0.find(">10 0 -1<") != std::string::npos); // level-0 origin, z y x
