@@ -16,8 +16,8 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
     FuzzedDataProvider in(data, size);
     std::vector<FilterStep> pipeline(in.ConsumeIntegralInRange<std::size_t>(0, 4));
     for (FilterStep& s : pipeline) {
-        static constexpr unsigned kIds[] = {kFilterDeflate, kFilterShuffle, kFilterZstd};
-        s.id = kIds[in.ConsumeIntegralInRange(0, 2)];
+        static constexpr unsigned kIds[] = {kFilterDeflate, kFilterShuffle, kFilterZstd, kFilterFletcher32};
+        s.id = kIds[in.ConsumeIntegralInRange(0, 3)];
         s.params.resize(in.ConsumeIntegralInRange<std::size_t>(0, 2));
         for (unsigned& p : s.params) p = in.ConsumeBool() ? in.ConsumeIntegralInRange(0u, 9u) : in.ConsumeIntegral<unsigned>();
     }

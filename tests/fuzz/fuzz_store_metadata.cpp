@@ -97,6 +97,19 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t byte
                     VX_FUZZ_EXPECT(stats[i] <= stats[i + 1]);
                 }
             }
+            // against the level's value_range, and the level's geometry against a parent's
+            // (refusals here end no iteration: the next levels are still checked)
+            try {
+                sc::checkStatsRange("fuzz.h5:/stats/" + std::to_string(k), values,
+                                    in.ConsumeBool() ? std::optional(std::pair{anyDouble(in), anyDouble(in)}) : std::nullopt,
+                                    "fuzz.h5:/levels/" + std::to_string(k));
+                const vx::storage::LevelGeometry fine{dims, {anyDouble(in), anyDouble(in), anyDouble(in)},
+                                                      {anyDouble(in), anyDouble(in), anyDouble(in)}};
+                const vx::storage::LevelGeometry coarse{dims, {anyDouble(in), anyDouble(in), anyDouble(in)},
+                                                        {anyDouble(in), anyDouble(in), anyDouble(in)}};
+                sc::checkLevelGeometry("fuzz.h5:/levels/" + std::to_string(k), coarse, fine);
+            } catch (const vx::InputError&) {
+            }
             parent = dims;
         }
     });
