@@ -54,8 +54,10 @@ class StatsCheckedLevel final : public VolumeSource {
 public:
     StatsCheckedLevel(std::unique_ptr<VolumeSource> level, std::vector<float> stats, const Index3& grid,
                       std::string context)
-        : m_level(std::move(level)), m_stats(std::move(stats)), m_grid(grid), m_context(std::move(context))
+        : m_level(std::move(level)), m_info(m_level->info()), m_stats(std::move(stats)), m_grid(grid),
+          m_context(std::move(context))
     {
+        m_info.format = "brick store";
         VX_CHECK(m_level->info().chunk.has_value());
         VX_CHECK(m_stats.size() == std::size_t(grid[0] * grid[1] * grid[2]) * 2);
         // Where the level decodes its own chunks, each is checked once, as decoded, against
@@ -64,8 +66,9 @@ public:
             [this](const Index3& ci, DType dtype, std::span<const std::byte> values) { checkChunk(ci, dtype, values); });
     }
 
-    const VolumeInfo& info() const noexcept override { return m_level->info(); }
+    const VolumeInfo& info() const noexcept override { return m_info; }
     IoCounters ioCounters() const override { return m_level->ioCounters(); }
+    const UnwrittenChunks* unwrittenChunks() const noexcept override { return m_level->unwrittenChunks(); }
     void setCacheCapacity(std::size_t bytes) override { m_level->setCacheCapacity(bytes); }
     std::size_t cacheCapacity() const noexcept override { return m_level->cacheCapacity(); }
     void prefetch(const Index3& lo, const Index3& count) const override { m_level->prefetch(lo, count); }
@@ -162,12 +165,17 @@ private:
     }
 
     std::unique_ptr<VolumeSource> m_level;
+    VolumeInfo m_info; ///< the level's, as a store's
     std::vector<float> m_stats; ///< a copy: OpenedStore::stats is the renderer's to use
     Index3 m_grid;
     std::string m_context;
     bool m_perChunk = false; ///< the level checks each chunk it decodes (checkChunk), not each read
 };
 
+} // namespace
+
+namespace {
+std::unique_ptr<OpenedStore> openStoreChecked(const std::string& path, const OpenOptions& options);
 } // namespace
 
 namespace store_checks {
@@ -243,9 +251,53 @@ std::vector<float> statsToFloat(std::span<const double> values, const std::strin
     return stats;
 }
 
+void checkStatsRange(const std::string& context, std::span<const double> values,
+                     const std::optional<std::pair<double, double>>& levelRange, const std::string& levelName)
+{
+    if (!levelRange) return; // (a level without value_range: the reads check each chunk)
+    double lo = std::numeric_limits<double>::infinity(), hi = -lo;
+    for (std::size_t i = 0; i + 1 < values.size(); i += 2) {
+        if (values[i] > values[i + 1]) continue; // no finite voxel
+        lo = std::min(lo, values[i]);
+        hi = std::max(hi, values[i + 1]);
+    }
+    const auto text = [](double a, double b) { return "[" + std::to_string(a) + ", " + std::to_string(b) + "]"; };
+    if (lo > hi) {
+        if (levelRange->first == 0 && levelRange->second == 0) return;
+        throw InputError(context + ": statistics say no chunk holds a finite value, but " + levelName + " has value_range " +
+                         text(levelRange->first, levelRange->second));
+    }
+    if (lo != levelRange->first || hi != levelRange->second)
+        throw InputError(context + ": statistics span " + text(lo, hi) + ", but " + levelName + " has value_range " +
+                         text(levelRange->first, levelRange->second));
+}
+
+void checkLevelGeometry(const std::string& name, const LevelGeometry& level, const LevelGeometry& parent)
+{
+    const auto near = [](double a, double b) { return std::abs(a - b) <= 1e-9 * std::max(std::abs(a), std::abs(b)) + 1e-300; };
+    for (int a = 0; a < 3; ++a) {
+        const std::size_t ua = std::size_t(a);
+        if (!near(level.spacing[ua], 2 * parent.spacing[ua]))
+            throw InputError(name + ": spacing is not twice the finer level's");
+        if (!near(level.origin[ua], parent.origin[ua] + 0.5 * parent.spacing[ua]))
+            throw InputError(name + ": origin is not the finer level's moved half a finer voxel");
+    }
+}
+
 } // namespace store_checks
 
 std::unique_ptr<OpenedStore> openStore(const std::string& path, const OpenOptions& options)
+{
+    try {
+        return openStoreChecked(path, options);
+    } catch (const Error&) {
+        h5::rethrowAsInputError();
+    }
+}
+
+namespace {
+
+std::unique_ptr<OpenedStore> openStoreChecked(const std::string& path, const OpenOptions& options)
 {
     auto store = std::make_unique<OpenedStore>();
     store->path = path;
@@ -268,15 +320,22 @@ std::unique_ptr<OpenedStore> openStore(const std::string& path, const OpenOption
         const Index3 grid = store_checks::checkLevel(name, k, info.dims, info.chunk,
                                                      k > 0 ? &store->geometry.back().dims : nullptr, store->chunk);
         store->geometry.push_back({info.dims, info.spacing, info.origin});
+        if (k > 0) store_checks::checkLevelGeometry(name, store->geometry.back(), store->geometry[std::size_t(k - 1)]);
         store->chunkGrid.push_back(grid);
 
         // Statistics: (ncz, ncy, ncx, 2) float64; kept as float (skipping needs no more).
         const std::string statsName = "/stats/" + std::to_string(k);
         const std::string context = path + ":" + statsName;
         h5::Id file = h5::fileOpenReadOnly(path);
-        if (!h5::linkExists(file.get(), "/stats", context) || !h5::linkExists(file.get(), statsName, context))
-            throw InputError(context + ": missing");
+        if (!h5::linkExists(file.get(), "/stats", context)) throw InputError(context + ": missing");
+        if (h5::identifierType(h5::objectOpen(file.get(), "/stats", context).get()) != H5I_GROUP)
+            throw InputError(path + ":/stats: not a group");
+        if (!h5::linkExists(file.get(), statsName, context)) throw InputError(context + ": missing");
+        if (h5::identifierType(h5::objectOpen(file.get(), statsName, context).get()) != H5I_DATASET)
+            throw InputError(context + ": not a dataset");
         h5::Id dset = h5::datasetOpen(file.get(), statsName, H5P_DEFAULT, context);
+        h5::checkVirtualSources(h5::datasetCreatePlist(dset.get(), context).get(), path, statsName, context,
+                                options.allowExternalFiles, nullptr);
         h5::Id type = h5::datasetType(dset.get(), context);
         const H5T_class_t cls = h5::typeClass(type.get(), context);
         if (cls != H5T_INTEGER && cls != H5T_FLOAT) throw InputError(context + ": statistics are not numeric");
@@ -287,9 +346,12 @@ std::unique_ptr<OpenedStore> openStore(const std::string& path, const OpenOption
         std::vector<double> values(std::size_t(grid[0] * grid[1] * grid[2]) * 2); // <= 2^25 values (checkLevel)
         h5::datasetRead(dset.get(), H5T_NATIVE_DOUBLE, H5S_ALL, H5S_ALL, values.data(), context);
         store->stats.push_back(store_checks::statsToFloat(values, context));
+        store_checks::checkStatsRange(context, values, info.valueRange, name);
         store->levels.push_back(std::make_unique<StatsCheckedLevel>(std::move(level), store->stats.back(), grid, context));
     }
     return store;
 }
+
+} // namespace
 
 } // namespace vx::storage

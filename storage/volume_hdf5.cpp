@@ -185,6 +185,17 @@ Hdf5VolumeSource::Hdf5VolumeSource(const std::string& file, const std::string& d
     : m_options(options), m_dataset(dataset)
 {
     m_info.name = name;
+    m_info.format = "hdf5";
+    try {
+        open(file, dataset);
+    } catch (const Error&) {
+        h5::rethrowAsInputError();
+    }
+}
+
+void Hdf5VolumeSource::open(const std::string& file, const std::string& dataset)
+{
+    const std::string& name = m_info.name;
     openFile(file);
     checkPath(dataset);
     m_dset = h5::datasetOpen(m_file.get(), dataset, H5P_DEFAULT, name);
@@ -207,7 +218,59 @@ Hdf5VolumeSource::Hdf5VolumeSource(const std::string& file, const std::string& d
     if (m_fastPath) {
         readChunkIndex();
     }
+    readFillAndPresence();
     if (!m_keepFd) m_fd.closeNothrow();
+}
+
+void Hdf5VolumeSource::readFillAndPresence()
+{
+    const std::string& name = m_info.name;
+    h5::Id dcpl = h5::datasetCreatePlist(m_dset.get(), name);
+    const std::size_t elem = dtypeSize(m_info.dtype);
+    m_fill = h5::plistFillValue(dcpl.get(), m_memType ? m_memType.get() : memoryType(m_info.dtype), elem, name);
+    UnwrittenChunks u;
+    convertToFloat(m_info.dtype, m_fill, std::span<float>(&u.fill, 1));
+    const H5D_layout_t layout = h5::plistLayout(dcpl.get(), name);
+    if (m_time >= 0) return; // (chunks of several time steps: not mapped)
+    if (layout != H5D_CHUNKED && layout != H5D_CONTIGUOUS) return; // compact is stored whole; virtual reads its sources
+    u.chunk = m_info.chunk.value_or(m_info.dims);
+    for (int a = 0; a < 3; ++a) u.grid[a] = (m_info.dims[a] + u.chunk[a] - 1) / u.chunk[a];
+    // The index is only consulted here: a corrupt one is left for the reads to report (they
+    // name the chunk), and every chunk is read.
+    bool allocated = true;
+    try {
+        allocated = h5::datasetAllocated(m_dset.get(), name);
+    } catch (const Error&) {
+        return;
+    }
+    if (!allocated) { // nothing written at all
+        m_unwritten = std::move(u);
+        return;
+    }
+    if (layout != H5D_CHUNKED) return;
+    if (!m_chunkTable.empty()) {
+        for (std::size_t i = 0; i < m_chunkTable.size(); ++i)
+            if (m_chunkTable[i].size != 0) u.written.push_back(i);
+    } else {
+        // HDF5's own index: listed only when few chunks were written (see writtenChunkOffsets).
+        constexpr std::size_t kMaxListed = 4096;
+        std::optional<std::vector<std::vector<hsize_t>>> offsets;
+        try {
+            offsets = h5::writtenChunkOffsets(m_dset.get(), kMaxListed, name);
+        } catch (const Error&) {
+            return;
+        }
+        if (!offsets) return;
+        for (const std::vector<hsize_t>& o : *offsets) {
+            if (o.size() != 3) return;
+            const Index3 ci{std::int64_t(o[2]) / u.chunk[0], std::int64_t(o[1]) / u.chunk[1], std::int64_t(o[0]) / u.chunk[2]};
+            if (ci[0] >= u.grid[0] || ci[1] >= u.grid[1] || ci[2] >= u.grid[2]) return; // not trusted: read everything
+            u.written.push_back(std::uint64_t((ci[2] * u.grid[1] + ci[1]) * u.grid[0] + ci[0]));
+        }
+        std::sort(u.written.begin(), u.written.end());
+        u.written.erase(std::unique(u.written.begin(), u.written.end()), u.written.end());
+    }
+    if (std::int64_t(u.written.size()) < u.chunkCount()) m_unwritten = std::move(u);
 }
 
 void Hdf5VolumeSource::checkOtherFiles(const std::string& file)
@@ -215,12 +278,16 @@ void Hdf5VolumeSource::checkOtherFiles(const std::string& file)
     const std::string& name = m_info.name;
     h5::Id dcpl = h5::datasetCreatePlist(m_dset.get(), name);
     const std::vector<std::string> externalFiles = h5::plistExternalFiles(dcpl.get(), name);
-    const std::vector<std::string> virtualFiles = h5::plistVirtualFiles(dcpl.get(), name);
-    // A virtual dataset's sources are looked up along a search path (HDF5_VDS_PREFIX, the
-    // file's folder, the working directory), so where one would be read from is not known here.
-    if (!virtualFiles.empty() && !m_options.allowExternalFiles) {
-        throw InputError(name + ": a virtual dataset, which reads other files (" + printableText(virtualFiles.front()) +
-                         (virtualFiles.size() > 1 ? ", ..." : "") + "); pass --allow-external-files to read it");
+    if (h5::plistLayout(dcpl.get(), name) == H5D_VIRTUAL) {
+        h5::checkVirtualSources(dcpl.get(), file, m_dataset, name, m_options.allowExternalFiles, &m_info.files);
+        // Relative source names resolve against this file's folder, where they were checked
+        // (HDF5 would also try the working directory).
+        dcpl = h5::Id();
+        m_dset.close(name);
+        h5::Id dapl = h5::plistCreate(H5P_DATASET_ACCESS, name);
+        h5::plistSetVirtualPrefix(dapl.get(), "${ORIGIN}", name);
+        m_dset = h5::datasetOpen(m_file.get(), m_dataset, dapl.get(), name);
+        return;
     }
     // External storage: HDF5_EXTFILE_PREFIX, when set, overrides the prefix set at open.
     std::string prefix = "${ORIGIN}";
@@ -250,6 +317,7 @@ void Hdf5VolumeSource::openFile(const std::string& file)
 {
     // Opened here first, as every input is (a FIFO would block HDF5's open forever); the
     // descriptor then serves the chunk table's reads.
+    m_fileName = file;
     m_fd = posix::openInput(file).fd;
     bool isHdf5 = false;
     try {
@@ -267,23 +335,49 @@ void Hdf5VolumeSource::openFile(const std::string& file)
     }
 }
 
+h5::Id Hdf5VolumeSource::openLinked(const std::string& path)
+{
+    try {
+        return h5::objectOpen(m_file.get(), path, m_info.name);
+    } catch (const Error&) {
+        // The link exists (checked before): what it leads to does not open.
+        throw InputError(m_info.name + ": " + path +
+                         " is a link that leads to no object (a loop of soft links, a dangling or an external link)");
+    }
+}
+
 void Hdf5VolumeSource::checkPath(const std::string& dataset)
 {
     const std::string& name = m_info.name;
-    // H5Lexists needs every parent to exist, so walk the path one component at a time.
+    // H5Lexists needs every parent to exist and be a group, so walk the path one component
+    // at a time.
     std::size_t pos = 0;
     while (pos < dataset.size()) {
         const std::size_t next = dataset.find('/', pos + 1);
         const std::string prefix = dataset.substr(0, next);
-        if (prefix.size() > 1 && prefix.back() != '/' && !h5::linkExists(m_file.get(), prefix, name)) {
-            throw InputError(name + ": no such dataset");
+        if (prefix.size() > 1 && prefix.back() != '/') {
+            if (!h5::linkExists(m_file.get(), prefix, name)) throw InputError(name + ": no such dataset");
+            // An external link opens another file: held to the rule for files an input refers to.
+            if (const std::optional<std::string> target = h5::externalLinkFile(m_file.get(), prefix, name)) {
+                const fs::path path = referencedFile(m_file.get() >= 0 ? fs::path(m_fileName) : fs::path(), *target,
+                                                     m_options.allowExternalFiles);
+                posix::openInput(path, " (the external link " + prefix + " of " + name + ")");
+                m_info.files.push_back(path.string());
+            }
+            if (next != std::string::npos && next + 1 < dataset.size()) {
+                const h5::Id parent = openLinked(prefix);
+                if (h5::identifierType(parent.get()) != H5I_GROUP)
+                    throw InputError(name + ": " + prefix + " is a " +
+                                     (h5::identifierType(parent.get()) == H5I_DATASET ? "dataset" : "named datatype") +
+                                     ", not a group");
+            }
         }
         if (next == std::string::npos) {
             break;
         }
         pos = next;
     }
-    h5::Id obj = h5::objectOpen(m_file.get(), dataset, name);
+    h5::Id obj = openLinked(dataset);
     switch (h5::identifierType(obj.get())) {
     case H5I_DATASET:
         return;
@@ -328,6 +422,11 @@ void Hdf5VolumeSource::readShapeAndType()
         } else if (size == 8) {
             dtype = DType::F64;
         }
+    } else if (h5::typeIsBoolEnum(type.get(), name)) {
+        // numpy bool through h5py: its bytes are 0 and 1, read as such; HDF5 converts no enum
+        // to a number, so hyperslab reads take it as it is stored (m_memType).
+        dtype = DType::U8;
+        m_memType = h5::typeNative(type.get(), name);
     } else {
         throw InputError(name + ": dataset type is not numeric (" + typeClassName(tcls) + ")");
     }
@@ -344,9 +443,24 @@ void Hdf5VolumeSource::readShapeAndType()
     if (cls == H5S_NULL) {
         throw InputError(name + ": dataset has no dataspace (null), need 3-D");
     }
-    const std::vector<hsize_t> dims = h5::spaceDims(space.get(), name);
+    std::vector<hsize_t> dims = h5::spaceDims(space.get(), name);
+    if (dims.size() == 4) {
+        // (t, z, y, x): one time step is the volume.
+        const std::string steps = std::to_string(dims[0]) + " time step" + (dims[0] == 1 ? "" : "s");
+        if (!m_options.timeStep)
+            throw InputError(name + ": dataset is 4-D (t, z, y, x) with " + steps + ": pick one with --time T (0.." +
+                             std::to_string(std::max<hsize_t>(dims[0], 1) - 1) + ")");
+        if (*m_options.timeStep < 0 || hsize_t(*m_options.timeStep) >= dims[0])
+            throw InputError(name + ": --time " + std::to_string(*m_options.timeStep) + " is not one of its " + steps +
+                             (dims[0] ? " (0.." + std::to_string(dims[0] - 1) + ")" : ""));
+        m_time = *m_options.timeStep;
+        dims.erase(dims.begin());
+    } else if (m_options.timeStep) {
+        throw InputError(name + ": --time applies to 4-D datasets (t, z, y, x); this one is " + std::to_string(dims.size()) +
+                         "-D");
+    }
     if (dims.size() != 3) {
-        throw InputError(name + ": dataset is " + std::to_string(dims.size()) + "-D, need 3-D");
+        throw InputError(name + ": dataset is " + std::to_string(dims.size()) + "-D, need 3-D (or 4-D with --time)");
     }
     m_info.dims = {static_cast<std::int64_t>(dims[2]), static_cast<std::int64_t>(dims[1]),
                    static_cast<std::int64_t>(dims[0])};
@@ -370,11 +484,23 @@ void Hdf5VolumeSource::readLayout()
     const std::string& name = m_info.name;
     h5::Id dcpl = h5::datasetCreatePlist(m_dset.get(), name);
     if (h5::plistLayout(dcpl.get(), name) == H5D_CHUNKED) {
-        const std::vector<hsize_t> chunk = h5::plistChunk(dcpl.get(), 3, name);
-        if (chunk.size() == 3) {
+        const int rank = m_time >= 0 ? 4 : 3;
+        std::vector<hsize_t> chunk = h5::plistChunk(dcpl.get(), rank, name);
+        if (chunk.size() == std::size_t(rank)) {
+            // A 4-D chunk spans time steps too: all of it is read and decoded, so all of it counts.
+            std::uint64_t steps = 1;
+            if (rank == 4) {
+                steps = chunk[0];
+                chunk.erase(chunk.begin());
+                m_chunkSteps = std::size_t(steps);
+                if (steps == 0 || steps > (hsize_t(1) << 32))
+                    throw InputError(name + ": chunk shape holds " + std::to_string(steps) + " time steps, not valid");
+            }
             // Chunk buffers are sized from these: HDF5 itself bounds a chunk to 2^32 - 1 bytes
             // and each axis to 32 bits, but a crafted file is not held to what HDF5 writes.
-            std::uint64_t bytes = dtypeSize(m_info.dtype);
+            std::uint64_t bytes = dtypeSize(m_info.dtype) * steps;
+            if (bytes > kMaxChunkBytes)
+                throw InputError(name + ": chunk shape holds " + std::to_string(steps) + " time steps, more than 256 MiB");
             for (hsize_t c : chunk) {
                 if (c == 0 || c > (hsize_t(1) << 32)) {
                     throw InputError(name + ": chunk shape " + std::to_string(chunk[2]) + "x" + std::to_string(chunk[1]) +
@@ -401,8 +527,9 @@ void Hdf5VolumeSource::readLayout()
             m_missingFilter = m_info.filters.back();
         }
     }
-    // Big-endian chunks would need swapping after decoding: HDF5 converts those itself.
-    m_fastPath = m_info.chunk.has_value() && canDecode(m_pipeline) && m_nativeOrder;
+    // Big-endian chunks are swapped after decoding (loadChunk): voxstream's bounded decoder
+    // reads them too.
+    m_fastPath = m_info.chunk.has_value() && canDecode(m_pipeline);
     if (m_fastPath) {
         m_info.readPath = "chunks decoded by voxstream";
     } else if (m_info.chunk) {
@@ -410,6 +537,8 @@ void Hdf5VolumeSource::readLayout()
     } else {
         m_info.readPath = "HDF5 hyperslabs (contiguous)";
     }
+    if (m_time >= 0) m_info.readPath += ", time step " + std::to_string(m_time);
+    if (m_memType) m_info.readPath += "; h5py bool, read as u8 0 and 1";
 }
 
 void Hdf5VolumeSource::readAttributes()
@@ -437,18 +566,32 @@ void Hdf5VolumeSource::read(const Index3& lo, const Index3& count, std::span<flo
         return;
     }
     const std::string& name = m_info.name;
-    m_bytesRead.fetch_add(dst.size() * dtypeSize(m_info.dtype), std::memory_order_relaxed);
-    const std::vector<hsize_t> start{static_cast<hsize_t>(lo[2]), static_cast<hsize_t>(lo[1]),
-                                     static_cast<hsize_t>(lo[0])};
-    const std::vector<hsize_t> extent{static_cast<hsize_t>(count[2]), static_cast<hsize_t>(count[1]),
-                                      static_cast<hsize_t>(count[0])};
+    const std::size_t elem = dtypeSize(m_info.dtype);
+    // HDF5 reads (and decodes, for its own filters) what it stores; the stored values convert
+    // to float here, as every other reader's do (convertToFloat).
+    m_bytesRead.fetch_add(dst.size() * elem, std::memory_order_relaxed);
+    m_bytesDecoded.fetch_add(dst.size() * elem, std::memory_order_relaxed);
+    std::vector<hsize_t> start{static_cast<hsize_t>(lo[2]), static_cast<hsize_t>(lo[1]), static_cast<hsize_t>(lo[0])};
+    std::vector<hsize_t> extent{static_cast<hsize_t>(count[2]), static_cast<hsize_t>(count[1]), static_cast<hsize_t>(count[0])};
+    const std::vector<hsize_t> memExtent = extent;
+    if (m_time >= 0) {
+        start.insert(start.begin(), hsize_t(m_time));
+        extent.insert(extent.begin(), 1);
+    }
     try {
-        pipeline::trace::ScopedSpan span("read", -1, dst.size() * dtypeSize(m_info.dtype));
+        pipeline::trace::ScopedSpan span("read", -1, dst.size() * elem);
         // A fresh file dataspace per call: selections are state, and read() runs on many threads.
         h5::Id fileSpace = h5::datasetSpace(m_dset.get(), name);
         h5::spaceSelectHyperslab(fileSpace.get(), start, extent, name);
-        h5::Id memSpace = h5::spaceCreateSimple(extent, name);
-        h5::datasetRead(m_dset.get(), H5T_NATIVE_FLOAT, memSpace.get(), fileSpace.get(), dst.data(), name);
+        h5::Id memSpace = h5::spaceCreateSimple(memExtent, name);
+        const hid_t memType = m_memType ? m_memType.get() : memoryType(m_info.dtype);
+        if (m_info.dtype == DType::F32 && !m_memType) {
+            h5::datasetRead(m_dset.get(), memType, memSpace.get(), fileSpace.get(), dst.data(), name);
+        } else {
+            std::vector<std::byte> stored(dst.size() * elem);
+            h5::datasetRead(m_dset.get(), memType, memSpace.get(), fileSpace.get(), stored.data(), name);
+            convertToFloat(m_info.dtype, stored, dst);
+        }
     } catch (const Error& e) {
         if (!m_missingFilter.empty()) {
             throw InputError(name + ": cannot decode: HDF5 has no " + m_missingFilter +

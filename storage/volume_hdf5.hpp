@@ -9,6 +9,7 @@
 #include <cstdint>
 #include <memory>
 #include <mutex>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -53,6 +54,7 @@ public:
         return true;
     }
     void prefetch(const Index3& lo, const Index3& count) const override;
+    const UnwrittenChunks* unwrittenChunks() const noexcept override { return m_unwritten ? &*m_unwritten : nullptr; }
 
 private:
     /// The chunks a read of the box touches, z slowest; whole: the box is exactly one chunk
@@ -68,7 +70,11 @@ private:
     void loadChunk(const Index3& ci, std::uint64_t key, ChunkCache::Bytes& decoded) const;
     std::uint64_t chunkKey(const Index3& ci) const noexcept;
 
+    /// The constructor's work; HDF5 failures become InputErrors in the constructor.
+    void open(const std::string& file, const std::string& dataset);
     void openFile(const std::string& file);
+    /// Opens the object at path, whose link exists. @throw vx::InputError when it leads nowhere.
+    h5::Id openLinked(const std::string& path);
     void checkPath(const std::string& dataset);
     void readShapeAndType();
     void readLayout();
@@ -79,14 +85,22 @@ private:
     /// Builds m_chunkTable from the file's own chunk index when it is one voxstream reads
     /// (h5::readChunkTable); otherwise leaves it empty: chunks then go through H5Dread_chunk.
     void readChunkIndex();
+    /// The fill value (m_fill) and, from the chunk index, which chunks were written (m_unwritten).
+    void readFillAndPresence();
 
     VolumeInfo m_info;
     OpenOptions m_options;
     std::string m_dataset;
+    std::string m_fileName; ///< the file as named
     std::string m_missingFilter; ///< a filter HDF5 cannot apply here; reads will fail
     h5::Id m_file;
     h5::Id m_dset;
     std::vector<FilterStep> m_pipeline;
+    h5::Id m_memType;                ///< set: hyperslabs read in this type (h5py bool), else memoryType(dtype)
+    std::size_t m_chunkSteps = 1;    ///< time steps one chunk of a 4-D dataset holds
+    std::int64_t m_time = -1;        ///< the time step of a 4-D dataset (t, z, y, x); -1: 3-D
+    std::vector<std::byte> m_fill; ///< one value of the dtype: what unwritten chunks hold
+    std::optional<UnwrittenChunks> m_unwritten;
     bool m_fastPath = false;
     /// Set: chunk linear index -> place in the file, read from m_map (else with pread on m_fd), no HDF5 call.
     std::vector<h5::ChunkLocation> m_chunkTable;

@@ -2,6 +2,7 @@
 // zstd, level-of-detail pyramid, per-chunk statistics), never holding it in memory.
 
 #include <cstdint>
+#include <filesystem>
 #include <iomanip>
 #include <iostream>
 #include <memory>
@@ -36,6 +37,8 @@ struct BrickArgs {
     bool progress = false;
     bool verbose = false;
     bool allowExternalFiles = false;
+    std::optional<Vec3d> spacing, origin;
+    std::optional<std::int64_t> timeStep;
 };
 
 std::string megabytes(double bytes)
@@ -60,6 +63,9 @@ int runBrick(const BrickArgs& a)
     open.allowExternalFiles = a.allowExternalFiles;
     open.dims = a.dims;
     open.dtype = a.dtype;
+    open.timeStep = a.timeStep;
+    options.spacing = a.spacing;
+    options.origin = a.origin;
     std::unique_ptr<VolumeSource> source = openVolume(a.input, open);
     // The input's chunk cache is part of the budget (writeBrickStore counts it).
     source->setCacheCapacity(static_cast<std::size_t>(brickInputCacheBytes(source->info(), options)));
@@ -67,16 +73,24 @@ int runBrick(const BrickArgs& a)
     const BrickStoreReport report = writeBrickStore(*source, a.output, options);
 
     if (a.verbose) {
+        // Figures of what happened: bytes the input's reader took from its files, the store's
+        // size on disk, and the chunks (all levels) before and after zstd.
         const VolumeInfo& info = source->info();
-        const double inputBytes = static_cast<double>(info.voxelCount()) * static_cast<double>(dtypeSize(info.dtype));
+        const VolumeSource::IoCounters io = source->ioCounters();
+        std::error_code ec;
+        const std::uintmax_t storeBytes = std::filesystem::file_size(a.output, ec);
         const double ratio = report.bytesOut > 0 ? static_cast<double>(report.bytesIn) / report.bytesOut : 0.0;
         std::cout << "brick: wrote " << a.output << " (" << dimsText(info.dims) << " " << dtypeName(info.dtype) << ", "
                   << report.levels << " levels, " << report.chunks << " chunks of " << options.chunk << "^3, zstd "
                   << options.zstdLevel << (options.shuffle ? " + shuffle" : "") << ")\n";
-        std::cout << "brick: " << megabytes(static_cast<double>(report.bytesIn)) << " -> "
-                  << megabytes(static_cast<double>(report.bytesOut)) << " (ratio " << std::fixed << std::setprecision(2)
-                  << ratio << ") in " << std::setprecision(2) << report.seconds << " s, input " << std::setprecision(1)
-                  << (report.seconds > 0 ? inputBytes / 1e6 / report.seconds : 0.0) << " MB/s\n";
+        std::cout << "brick: read " << megabytes(static_cast<double>(io.bytesRead)) << " from the input ("
+                  << megabytes(static_cast<double>(io.bytesDecoded)) << " decoded), wrote "
+                  << megabytes(ec ? 0.0 : static_cast<double>(storeBytes)) << " (chunks of all levels: "
+                  << megabytes(static_cast<double>(report.bytesIn)) << " -> " << megabytes(static_cast<double>(report.bytesOut))
+                  << ", ratio " << std::fixed << std::setprecision(2) << ratio << ") in " << std::setprecision(2)
+                  << report.seconds << " s, " << std::setprecision(1)
+                  << (report.seconds > 0 ? static_cast<double>(io.bytesRead) / 1e6 / report.seconds : 0.0)
+                  << " MB/s read\n";
     }
     return 0;
 }
@@ -88,11 +102,15 @@ Runner addBrick(CLI::App& app)
     auto a = std::make_shared<BrickArgs>();
     CLI::App* cmd = app.add_subcommand(
         "brick", "Convert a volume into the brick store: chunked, zstd, level-of-detail pyramid, per-chunk stats");
-    cmd->add_option("input", a->input, "file.h5:/dataset, a raw file (with its .json sidecar or --dims/--dtype), ...")
+    cmd->add_option("input", a->input,
+                    "file.h5:/dataset (or file.h5:dataset; 4-D with --time), a brick store, NRRD, .npy, a raw file (with its "
+                    ".json sidecar or --dims/--dtype); f64 is read as float32, values beyond its range as +-Inf")
         ->required();
-    cmd->add_option("-o,--output", a->output, "the store to write: STORE.h5 (and STORE.xdmf beside it)")->required();
+    cmd->add_option("-o,--output", a->output, "the store to write: STORE.h5, with STORE.xdmf (level 0, for ParaView and VisIt) and STORE.lodK.xdmf (level K) beside it")->required();
     addParsed(cmd, "--dims", a->dims, parseIndex3, "raw input without sidecar: X,Y,Z voxels")->type_name("X,Y,Z");
     addChoice(cmd, "--dtype", a->dtype, dtypeNames(), "raw input without sidecar: the voxel type", canonicalDType);
+    addGeometryOptions(cmd, a->spacing, a->origin);
+    addTimeOption(cmd, a->timeStep);
     cmd->add_option("--chunk", a->chunk, "chunk edge in voxels, even, 8..1024")->capture_default_str();
     addParsed(cmd, "--levels", a->levels, [](std::string_view t) { return parseAutoOrInt(t, 1, 64); },
               "levels in all, 1..64 (1 = full resolution only), or auto: down to one chunk")
@@ -104,7 +122,7 @@ Runner addBrick(CLI::App& app)
         ->type_name("SIZE")
         ->default_str("1G");
     cmd->add_flag("--progress", a->progress, "progress bar on stderr even when it is not a terminal");
-    cmd->add_flag("-v,--verbose", a->verbose, "print what was written, the compression ratio and input MB/s");
+    cmd->add_flag("-v,--verbose", a->verbose, "print what was read from the input, the store's size, the chunks' compression ratio and MB/s read");
     cmd->add_flag("--allow-external-files", a->allowExternalFiles,
                   "read files the input refers to (a sidecar's file, an NRRD data file, HDF5 external storage) outside its folder");
     return [a] { return runBrick(*a); };

@@ -19,7 +19,9 @@
 #include <limits>
 #include "pipeline/error.hpp"
 #include "stages/render.hpp"
+#include "storage/brick_store.hpp"
 #include "storage/dtype.hpp"
+#include "storage/store_reader.hpp"
 #include "storage/volume.hpp"
 #include "storage/volume_spec.hpp"
 #include "tools/cli.hpp"
@@ -38,6 +40,7 @@ struct InfoOptions {
     bool json = false;
     bool scan = false;
     bool allowExternalFiles = false;
+    std::optional<std::int64_t> timeStep;
     int threads = 0;
     int block = 64;
 };
@@ -81,7 +84,10 @@ std::string humanBytes(std::int64_t bytes)
 struct Scan {
     double seconds = 0;
     double lo = 0, hi = 0;
-    std::uint64_t storedBytes = 0;
+    bool anyFinite = false;
+    std::int64_t unreadVoxels = 0; ///< in chunks never written: the fill value, not read
+    std::int64_t nonFinite = 0;    ///< NaN and +-Inf voxels (f64 beyond float32's range included)
+    std::uint64_t storedBytes = 0; ///< of the voxels read, in the stored dtype
     VolumeSource::IoCounters io;
     int threads = 0;
 };
@@ -98,7 +104,9 @@ Scan scanVolume(const VolumeSource& source, int threads, int block)
     const std::int64_t blocks = grid[0] * grid[1] * grid[2];
     struct MinMax {
         double lo = std::numeric_limits<double>::infinity(), hi = -std::numeric_limits<double>::infinity();
+        std::int64_t unreadVoxels = 0, nonFinite = 0;
     };
+    const VolumeSource::IoCounters before = source.ioCounters(); // (valueRange may have read already)
     const auto start = std::chrono::steady_clock::now();
     const MinMax mm = tbb::parallel_reduce(
         tbb::blocked_range<std::int64_t>(0, blocks, 1), MinMax{},
@@ -111,28 +119,47 @@ Scan scanVolume(const VolumeSource& source, int threads, int block)
                     lo[a] = c[a] * block;
                     count[a] = std::min<std::int64_t>(block, info.dims[a] - lo[a]);
                 }
+                // Chunks never written hold the fill value: known without reading them.
+                if (const std::optional<float> v = uniformValue(source, lo, count)) {
+                    if (std::isfinite(*v)) m.lo = std::min(m.lo, double(*v)), m.hi = std::max(m.hi, double(*v));
+                    else m.nonFinite += count[0] * count[1] * count[2];
+                    m.unreadVoxels += count[0] * count[1] * count[2];
+                    continue;
+                }
                 buf.resize(std::size_t(count[0] * count[1] * count[2]));
                 source.read(lo, count, buf);
                 // Comparisons that NaN and +-Inf fail, in float: the loop vectorizes.
                 float vlo = std::numeric_limits<float>::infinity(), vhi = -vlo;
                 constexpr float kMax = std::numeric_limits<float>::max();
+                std::int64_t nonFinite = 0;
                 for (float v : buf) {
                     const bool finite = v >= -kMax && v <= kMax;
                     vlo = finite && v < vlo ? v : vlo;
                     vhi = finite && v > vhi ? v : vhi;
+                    nonFinite += finite ? 0 : 1;
                 }
+                m.nonFinite += nonFinite;
                 m.lo = std::min(m.lo, double(vlo));
                 m.hi = std::max(m.hi, double(vhi));
             }
             return m;
         },
-        [](MinMax a, const MinMax& b) { return MinMax{std::min(a.lo, b.lo), std::max(a.hi, b.hi)}; });
+        [](MinMax a, const MinMax& b) {
+            return MinMax{std::min(a.lo, b.lo), std::max(a.hi, b.hi), a.unreadVoxels + b.unreadVoxels, a.nonFinite + b.nonFinite};
+        });
     Scan s;
     s.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
-    s.lo = mm.lo <= mm.hi ? mm.lo : 0;
-    s.hi = mm.lo <= mm.hi ? mm.hi : 0;
-    s.storedBytes = std::uint64_t(info.voxelCount()) * dtypeSize(info.dtype);
+    s.anyFinite = mm.lo <= mm.hi;
+    s.lo = s.anyFinite ? mm.lo : 0;
+    s.hi = s.anyFinite ? mm.hi : 0;
+    s.unreadVoxels = mm.unreadVoxels;
+    s.nonFinite = mm.nonFinite;
+    s.storedBytes = std::uint64_t(info.voxelCount() - mm.unreadVoxels) * dtypeSize(info.dtype);
     s.io = source.ioCounters();
+    s.io.bytesRead -= before.bytesRead;
+    s.io.bytesDecoded -= before.bytesDecoded;
+    s.io.cacheHits -= before.cacheHits;
+    s.io.cacheMisses -= before.cacheMisses;
     s.threads = stages::workerThreads(); // (under the limit above: what --threads left of the cores)
     return s;
 }
@@ -143,19 +170,34 @@ int runInfo(const InfoOptions& o)
     options.allowExternalFiles = o.allowExternalFiles;
     options.dims = o.dims;
     options.dtype = o.dtype;
+    options.timeStep = o.timeStep;
     const std::unique_ptr<VolumeSource> source = openVolume(o.input, options);
     const VolumeInfo& info = source->info();
 
-    const std::string format = splitVolumeSpec(o.input).isHdf5() ? "hdf5" : "raw";
+    const std::string format = info.format.empty() ? std::string("raw") : info.format;
+    // A store's levels of detail, each as `render --lod K` reads it.
+    std::vector<Index3> levels;
+    if (format == "brick store") {
+        const std::unique_ptr<OpenedStore> store = openStore(splitVolumeSpec(o.input).file, options);
+        for (const LevelGeometry& g : store->geometry) levels.push_back(g.dims);
+    }
     const std::int64_t bytes = info.voxelCount() * static_cast<std::int64_t>(dtypeSize(info.dtype));
     Vec3d upper{};
     for (int a = 0; a < 3; ++a) {
         upper[a] = info.origin[a] + static_cast<double>(info.dims[a] - 1) * info.spacing[a];
     }
     const bool stored = info.valueRange.has_value();
-    const std::pair<double, double> range = valueRange(*source);
     // (a plain Scan, read where o.scan: GCC 12 warns about std::optional<Scan>'s payload in the json below)
     const Scan scan = o.scan ? scanVolume(*source, o.threads, o.block) : Scan{};
+    // A scan reads every voxel: its range is the value range, and its figures are all that
+    // was read (no earlier pass filled the chunk cache).
+    std::optional<std::pair<double, double>> finite;
+    if (!o.scan || stored) {
+        finite = finiteRange(*source);
+    } else if (scan.anyFinite) {
+        finite = std::pair<double, double>{scan.lo, scan.hi};
+    }
+    const std::pair<double, double> range = finite.value_or(std::pair<double, double>{0, 0});
 
     if (o.json) {
         nlohmann::ordered_json j;
@@ -176,11 +218,20 @@ int runInfo(const InfoOptions& o)
         }
         j["filters"] = info.filters;
         j["read_path"] = info.readPath;
-        j["value_range"] = {range.first, range.second};
+        if (!levels.empty()) {
+            j["levels"] = nlohmann::ordered_json::array();
+            for (const Index3& d : levels) j["levels"].push_back({d[0], d[1], d[2]});
+        }
+        if (finite) {
+            j["value_range"] = {range.first, range.second};
+        } else {
+            j["value_range"] = nullptr; // no finite voxel
+        }
         j["value_range_source"] = stored ? "stored" : "scanned";
         if (o.scan) {
-            j["scan"] = {{"seconds", scan.seconds}, {"threads", scan.threads}, {"range", {scan.lo, scan.hi}},
-                         {"stored_bytes", scan.storedBytes}, {"bytes_read", scan.io.bytesRead},
+            j["scan"] = {{"seconds", scan.seconds}, {"threads", scan.threads},
+                         {"range", scan.anyFinite ? nlohmann::ordered_json{scan.lo, scan.hi} : nlohmann::ordered_json()},
+                         {"stored_bytes", scan.storedBytes}, {"unread_voxels", scan.unreadVoxels}, {"non_finite_voxels", scan.nonFinite}, {"bytes_read", scan.io.bytesRead},
                          {"bytes_decoded", scan.io.bytesDecoded}, {"cache_hits", scan.io.cacheHits},
                          {"cache_misses", scan.io.cacheMisses},
                          {"decoded_gb_per_s", double(scan.storedBytes) / scan.seconds * 1e-9}};
@@ -198,7 +249,8 @@ int runInfo(const InfoOptions& o)
         {"format", format},
         {"dims", std::to_string(info.dims[0]) + " " + std::to_string(info.dims[1]) + " " +
                      std::to_string(info.dims[2]) + " (" + std::to_string(info.voxelCount()) + " voxels)"},
-        {"dtype", std::string(dtypeName(info.dtype))},
+        {"dtype", std::string(dtypeName(info.dtype)) +
+                      (info.dtype == DType::F64 ? " (read as float32: values beyond +-3.4028235e38 as +-Inf)" : "")},
         {"bytes", std::to_string(bytes) + " (" + humanBytes(bytes) + ")"},
         {"spacing", triple(info.spacing)},
         {"origin", triple(info.origin)},
@@ -208,14 +260,25 @@ int runInfo(const InfoOptions& o)
                                 : std::string("contiguous")},
         {"filters", filters.empty() ? std::string("none") : filters},
         {"read path", info.readPath.empty() ? std::string("direct") : info.readPath},
-        {"value range", number(range.first) + " .. " + number(range.second) + (stored ? " (stored)" : " (scanned)")},
+        {"value range", finite ? number(range.first) + " .. " + number(range.second) + (stored ? " (stored)" : " (scanned)")
+                               : std::string("none: no finite voxel (all NaN or +-inf)")},
     };
     std::vector<std::pair<std::string, std::string>> all = rows;
+    if (!levels.empty()) {
+        std::string text = std::to_string(levels.size()) + " (";
+        for (std::size_t k = 0; k < levels.size(); ++k) text += (k ? ", " : "") + dimsText(levels[k]);
+        all.insert(all.begin() + 3, {"levels", text + ")"});
+    }
     if (o.scan) {
-        char line[256];
-        std::snprintf(line, sizeof line, "%.3f s on %d threads, %.2f GB/s of voxels, %s read from the file, exact range %s .. %s",
+        char line[512];
+        std::string exact = scan.anyFinite ? "exact range " + number(scan.lo) + " .. " + number(scan.hi) : "no finite voxel";
+        if (scan.nonFinite > 0 && scan.anyFinite) exact += ", " + std::to_string(scan.nonFinite) + " voxels NaN or +-Inf";
+        const std::string unread = scan.unreadVoxels == 0 ? std::string()
+                                   : " (" + std::to_string(scan.unreadVoxels) + " voxels in chunks never written: the fill value, not read)";
+        std::snprintf(line, sizeof line, "%.3f s on %d threads, %.2f GB/s of voxels, %s read from the file, %s decoded%s, %s",
                       scan.seconds, scan.threads, double(scan.storedBytes) / scan.seconds * 1e-9,
-                      humanBytes(std::int64_t(scan.io.bytesRead)).c_str(), number(scan.lo).c_str(), number(scan.hi).c_str());
+                      humanBytes(std::int64_t(scan.io.bytesRead)).c_str(), humanBytes(std::int64_t(scan.io.bytesDecoded)).c_str(),
+                      unread.c_str(), exact.c_str());
         all.emplace_back("scan", line);
     }
     std::size_t width = 0;
@@ -234,9 +297,12 @@ Runner addInfo(CLI::App& app)
 {
     auto o = std::make_shared<InfoOptions>();
     CLI::App* sub = subcommandOf(app, "info", "Describe a volume: shape, type, geometry, layout, value range");
-    sub->add_option("input", o->input, "file.h5:/dataset, a raw file, or its .json sidecar")->required();
+    sub->add_option("input", o->input,
+                    "file.h5:/dataset (or file.h5:dataset; 4-D with --time), a brick store, NRRD, .npy, a raw file or its "
+                    ".json sidecar; f64 is read as float32, values beyond its range as +-Inf")->required();
     addParsed(sub, "--dims", o->dims, parseIndex3, "raw file without sidecar: size X,Y,Z")->type_name("X,Y,Z");
     addChoice(sub, "--dtype", o->dtype, dtypeNames(), "raw file without sidecar: the voxel type", canonicalDType);
+    addTimeOption(sub, o->timeStep);
     sub->add_flag("--json", o->json, "print one JSON object instead of aligned lines");
     sub->add_flag("--allow-external-files", o->allowExternalFiles,
                   "read files the input refers to (a sidecar's file, an NRRD data file, HDF5 external storage) outside its folder");

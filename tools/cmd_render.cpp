@@ -97,7 +97,8 @@ int runRender(const RenderArgs& a)
     if (transport.rank() == 0) {
         // Once per run, on rank 0 (stats are summed over ranks there), not once per brick.
         if (result.stats.nonFiniteVoxels > 0)
-            note("render", std::to_string(result.stats.nonFiniteVoxels) + " NaN/Inf voxels in the bricks read, rendered transparent");
+            note("render", std::to_string(result.stats.nonFiniteVoxels) + " NaN/Inf voxels in the bricks read, rendered transparent" +
+                               (prepared.volume->info().dtype == storage::DType::F64 ? " (f64 beyond float32's range reads as +-Inf)" : ""));
         // Both outputs written, then both moved into place: neither appears if either fails.
         pipeline::AtomicFile image(a.output);
         stages::writeImage(image, result.image, bg);

@@ -932,7 +932,9 @@ def main():
                 print(f"       {pr}", flush=True)
             if problems:
                 failures.append((c.name, command, problems))
-    for name, problems in output_safety() + file_handling() + __import__("cases_camera_conventions").run(sys.modules[__name__]):
+    here = sys.modules[__name__]
+    for name, problems in (output_safety() + file_handling() + __import__("cases_camera_conventions").run(here) +
+                           __import__("cases_storage_input").run(here)):
         if problems is None:
             print(f"note   {name}", flush=True)
             continue
