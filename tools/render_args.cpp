@@ -134,7 +134,7 @@ void addRenderOptions(CLI::App* cmd, const std::shared_ptr<RenderArgs>& args)
               Names<V>{{"+x", V::PlusX}, {"-x", V::MinusX}, {"+y", V::PlusY}, {"-y", V::MinusY}, {"+z", V::PlusZ}, {"-z", V::MinusZ}},
               "start from ParaView's toolbar view: look along that axis (+x: looking down +x, from the -x side) with "
               "view-up +z (x, y) or +y (z), fitted to the bounds; default -z with view-up +y");
-    const auto world = [](std::string_view t) { return parseVec3(t, -kMaxCoordinate, kMaxCoordinate); };
+    const auto world = [](std::string_view t) { return parseVec3(t, -storage::detail::kMaxCoordinate, storage::detail::kMaxCoordinate); };
     addParsed(cmd, "--position", args->position, world, "X,Y,Z camera position in world coordinates (ParaView's CameraPosition)")
         ->type_name("X,Y,Z");
     addParsed(cmd, "--focal-point", args->focalPoint, world, "X,Y,Z point looked at, world coordinates (ParaView's CameraFocalPoint)")
