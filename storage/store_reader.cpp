@@ -261,7 +261,7 @@ void checkStatsRange(const std::string& context, std::span<const double> values,
         lo = std::min(lo, values[i]);
         hi = std::max(hi, values[i + 1]);
     }
-    const auto text = [](double a, double b) { return "[" + std::to_string(a) + ", " + std::to_string(b) + "]"; };
+    const auto text = [](double a, double b) { return "[" + numberText(a) + ", " + numberText(b) + "]"; };
     if (lo > hi) {
         if (levelRange->first == 0 && levelRange->second == 0) return;
         throw InputError(context + ": statistics say no chunk holds a finite value, but " + levelName + " has value_range " +

@@ -342,7 +342,7 @@ h5::Id Hdf5VolumeSource::openLinked(const std::string& path)
     } catch (const Error&) {
         // The link exists (checked before): what it leads to does not open.
         throw InputError(m_info.name + ": " + path +
-                         " is a link that leads to no object (a loop of soft links, a dangling or an external link)");
+                         " does not open: a loop of soft links, a dangling or external link, or a damaged object header");
     }
 }
 

@@ -94,10 +94,11 @@ class Messages(unittest.TestCase):
             v[..., 1] = np.minimum(v[..., 1], below)
             d[...] = v
         p = run("render", store, "-o", path("never.png"), "--lod", 0, "--no-empty-skip", "--ert", 1, check=False)
-        line = one_error_line(self, p, store, "statistics disagree")
+        # The store's own check when it opens: its statistics against level 0's value_range.
+        line = one_error_line(self, p, store, "statistics span")
         said = [float(x) for pair in re.findall(r"\[([^,\]]+), ([^\]]+)\]", line) for x in pair]
-        self.assertEqual(np.float32(said[1]), np.float32(top), line)  # the data's largest value, exactly
-        self.assertEqual(np.float32(said[3]), below, line)             # what the statistics say, exactly
+        self.assertEqual(np.float32(said[1]), below, line)             # what the statistics say, exactly
+        self.assertEqual(np.float32(said[3]), np.float32(top), line)  # the level's value_range (the data's), exactly
         self.assertFalse(os.path.exists(path("never.png")))
 
     def test_a_raw_file_of_the_wrong_size_names_where_the_size_came_from(self):

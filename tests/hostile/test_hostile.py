@@ -160,6 +160,17 @@ def build_corpus():
     p = copy(STORE, "store_garbage_chunk.h5")
     patch(p, info.byte_offset, bytes(range(256))[:info.size] if info.size <= 256 else bytes(range(256)) * (info.size // 256))
     case("store chunk overwritten with other bytes", p, [p, "/levels/0"], args=READ_ALL)
+    # A damaged object header: HDF5 gives up on its checksum (and, in 1.10, leaks a cache entry
+    # doing so: tests/hostile/lsan.supp).
+    with h5py.File(STORE, "r") as f:
+        header = h5py.h5o.get_info(f["levels/1"].id).addr
+    p = copy(STORE, "store_level_header.h5")
+    with open(p, "r+b") as f:
+        f.seek(header + 20)
+        b = f.read(1)
+        f.seek(header + 20)
+        f.write(bytes([b[0] ^ 0xFF]))
+    case("store level 1 with a damaged object header", p, [p, "/levels/1"], args=["--lod", "1"])
     for label, src, dset, spec_of in (("store", STORE, "levels/0", lambda q: q),
                                       ("deflate", gz, "v", lambda q: f"{q}:/v")):
         info = chunk_info(src, dset, 1)
