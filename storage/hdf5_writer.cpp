@@ -42,9 +42,8 @@ private:
     h5::Id m_dset;
     std::unique_ptr<h5::WriteRoom> m_room;
     std::uint64_t m_bytesWritten = 0; ///< given to H5Dwrite so far (HDF5 may hold some in its cache)
-    std::mutex m_mutex;               ///< guards m_written, m_writtenCount, m_bytesWritten and m_committed
-    std::vector<std::uint8_t> m_written;
-    std::int64_t m_writtenCount = 0;
+    std::mutex m_mutex;               ///< guards m_written, m_bytesWritten and m_committed
+    detail::WrittenSlices m_written;
     bool m_committed = false;
 };
 
@@ -120,7 +119,7 @@ Hdf5VolumeWriter::Hdf5VolumeWriter(const std::string& file, const std::string& d
     h5::plistSetChunkCache(dapl.get(), chunkCacheSlots(cacheBytes, chunkBytes), cacheBytes, 1.0, m_name);
     m_dset = h5::datasetCreate(m_file.get(), dataset, h5::fileType(m_info.dtype), space.get(), lcpl.get(), dcpl.get(),
                                dapl.get(), m_name);
-    m_written.assign(static_cast<std::size_t>(d[2]), 0);
+    m_written.reset(d[2]);
 }
 
 Hdf5VolumeWriter::~Hdf5VolumeWriter()
@@ -174,11 +173,7 @@ void Hdf5VolumeWriter::writeSlab(std::int64_t z0, std::int64_t nz, std::span<con
     }
 
     std::lock_guard lock(m_mutex);
-    for (std::int64_t z = z0; z < z0 + nz; ++z) {
-        std::uint8_t& w = m_written[static_cast<std::size_t>(z)];
-        m_writtenCount += w == 0 ? 1 : 0;
-        w = 1;
-    }
+    m_written.mark(z0, nz);
 }
 
 void Hdf5VolumeWriter::setValueRange(std::pair<double, double> range)
@@ -194,10 +189,7 @@ void Hdf5VolumeWriter::commit()
 {
     std::lock_guard lock(m_mutex);
     VX_CHECK(!m_committed);
-    if (m_writtenCount != m_info.dims[2]) {
-        throw Error(m_name + ": commit after writing " + std::to_string(m_writtenCount) + " of " +
-                    std::to_string(m_info.dims[2]) + " z-slices");
-    }
+    m_written.checkComplete(m_name);
     const Vec3d& s = m_info.spacing;
     const Vec3d& o = m_info.origin;
     try {

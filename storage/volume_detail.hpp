@@ -14,7 +14,9 @@
 #include <string>
 #include <string_view>
 #include <utility>
+#include <vector>
 
+#include "pipeline/error.hpp"
 #include "storage/volume.hpp"
 
 namespace vx::storage::detail {
@@ -108,5 +110,35 @@ inline constexpr double kMaxCoordinate = 1e100;
 /// kMaxCoordinate), value range (finite, lo <= hi, inside float32's range).
 /// @throw vx::InputError naming what.
 void checkGeometry(const VolumeInfo& info, const std::string& what);
+
+/// The z-slices a VolumeWriter has written (each exactly once, in any order, all of them
+/// before commit). Not synchronized: the writer holds its own lock around it.
+class WrittenSlices {
+public:
+    void reset(std::int64_t slices)
+    {
+        m_written.assign(static_cast<std::size_t>(slices), 0);
+        m_count = 0;
+    }
+    void mark(std::int64_t z0, std::int64_t nz)
+    {
+        for (std::int64_t z = z0; z < z0 + nz; ++z) {
+            std::uint8_t& w = m_written[static_cast<std::size_t>(z)];
+            m_count += w == 0 ? 1 : 0;
+            w = 1;
+        }
+    }
+    /// @throw vx::Error "<target>: commit after writing K of N z-slices" unless all were.
+    void checkComplete(const std::string& target) const
+    {
+        if (m_count != std::int64_t(m_written.size()))
+            throw Error(target + ": commit after writing " + std::to_string(m_count) + " of " + std::to_string(m_written.size()) +
+                        " z-slices");
+    }
+
+private:
+    std::vector<std::uint8_t> m_written;
+    std::int64_t m_count = 0;
+};
 
 } // namespace vx::storage::detail

@@ -266,10 +266,10 @@ RawVolumeSource::RawVolumeSource(const std::string& spec, const OpenOptions& opt
     if (raw.size != expected) {
         // Name where the size came from, which is where the mistake may be: options or sidecar.
         const std::string sidecarName = sidecar ? sidecar->path.string() : std::string();
-        const std::string dimsFrom = options.dims ? "--dims" : sidecarName, dtypeFrom = options.dtype ? "--dtype" : sidecarName;
+        const std::string dimsSource = options.dims ? "--dims" : sidecarName, dtypeSource = options.dtype ? "--dtype" : sidecarName;
         const std::string from = options.dims && options.dtype ? "from --dims and --dtype"
-                                 : dimsFrom == dtypeFrom     ? "as " + sidecarName + " says"
-                                                             : "dims from " + dimsFrom + ", dtype from " + dtypeFrom;
+                                 : dimsSource == dtypeSource ? "as " + sidecarName + " says"
+                                                             : "dims from " + dimsSource + ", dtype from " + dtypeSource;
         throw InputError(m_rawName + ": size " + std::to_string(raw.size) + " bytes, expected " + std::to_string(expected) + " for " +
                          dimsText(m_info.dims) + " " + std::string(dtypeName(m_info.dtype)) + " (" + from + ")");
     }
@@ -304,9 +304,8 @@ private:
     fs::path m_sidecar;
     std::unique_ptr<pipeline::AtomicFile> m_rawFile;
     std::unique_ptr<pipeline::AtomicFile> m_sidecarFile;
-    std::mutex m_mutex; ///< guards m_written, m_writtenCount, m_committed, m_info.valueRange
-    std::vector<std::uint8_t> m_written;
-    std::int64_t m_writtenCount = 0;
+    std::mutex m_mutex; ///< guards m_written, m_committed, m_info.valueRange
+    detail::WrittenSlices m_written;
     bool m_committed = false;
 };
 
@@ -331,7 +330,7 @@ RawVolumeWriter::RawVolumeWriter(const std::string& path, const VolumeInfo& info
     if (::ftruncate(m_rawFile->fd(), static_cast<off_t>(bytes)) != 0) {
         throw Error(m_raw.string() + ": cannot write: cannot size to " + std::to_string(bytes) + " bytes: " + errnoText());
     }
-    m_written.assign(static_cast<std::size_t>(m_info.dims[2]), 0);
+    m_written.reset(m_info.dims[2]);
 }
 
 void RawVolumeWriter::writeSlab(std::int64_t z0, std::int64_t nz, std::span<const float> values)
@@ -360,11 +359,7 @@ void RawVolumeWriter::writeSlab(std::int64_t z0, std::int64_t nz, std::span<cons
         }
     }
     std::lock_guard lock(m_mutex);
-    for (std::int64_t z = z0; z < z0 + nz; ++z) {
-        std::uint8_t& w = m_written[static_cast<std::size_t>(z)];
-        m_writtenCount += w == 0 ? 1 : 0;
-        w = 1;
-    }
+    m_written.mark(z0, nz);
 }
 
 void RawVolumeWriter::setValueRange(std::pair<double, double> range)
@@ -380,10 +375,7 @@ void RawVolumeWriter::commit()
 {
     std::lock_guard lock(m_mutex);
     VX_CHECK(!m_committed);
-    if (m_writtenCount != m_info.dims[2]) {
-        throw Error(m_raw.string() + ": commit after writing " + std::to_string(m_writtenCount) + " of " +
-                    std::to_string(m_info.dims[2]) + " z-slices");
-    }
+    m_written.checkComplete(m_raw.string());
     nlohmann::ordered_json j;
     j["format"] = "voxstream-raw";
     j["version"] = kSidecarVersion;
