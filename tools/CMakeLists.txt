@@ -17,6 +17,9 @@ add_executable(voxstream
 target_link_libraries(voxstream PRIVATE vx_cli_values vx_stages vx_storage vx_pipeline CLI11::CLI11
   nlohmann_json::nlohmann_json vx_warnings vx_flags)
 target_compile_definitions(voxstream PRIVATE VOXSTREAM_VERSION="${PROJECT_VERSION}")
+# The stores voxstream writes are zstd-filtered: the plugin that lets h5py, h5dump and ParaView
+# read them (build/*/lib/plugin, HDF5_PLUGIN_PATH) is built with it, whatever target is asked for.
+add_dependencies(voxstream h5zstd)
 
 # The host's memcpy and zstd-decode ceilings per thread count (tools/bench/gpu runs it there).
 add_executable(host-probe bench/host_probe.cpp)
