@@ -450,9 +450,11 @@ def _checks(h):
     store = os.path.join(h.OUT, "v_store.h5")
     args = [h.BIN, "brick", npy, "-o", store, "-v", "--chunk", "16"]
     strace = shutil.which("strace")
-    # strace counts the bytes the kernel handed over from the input: what brick must report
+    # strace counts the bytes the kernel handed over from the input: what brick must report.
+    # LeakSanitizer cannot run under ptrace (the asan preset): leaks are checked by every other run.
+    env = dict(os.environ, ASAN_OPTIONS=(os.environ.get("ASAN_OPTIONS", "") + ":detect_leaks=0").lstrip(":")) if strace else None
     b = subprocess.run(([strace, "-f", "-qq", "-y", "-e", "trace=pread64,read", "-o", h.scratch("brick.strace")] if strace else [])
-                       + args, capture_output=True, text=True, timeout=h.RUN_TIMEOUT)
+                       + args, capture_output=True, text=True, timeout=h.RUN_TIMEOUT, env=env)
     if b.returncode != 0:
         problems.append(f"brick exit {b.returncode}: {b.stderr.strip()[:300]!r}")
     else:
