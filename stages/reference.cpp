@@ -50,25 +50,10 @@ struct ExactClassifier {
     }
 };
 
-VolumeGeometry geometryOf(const storage::VolumeInfo& info, const RenderOptions& o)
-{
-    VolumeGeometry g{info.dims, o.spacing.value_or(info.spacing), o.origin.value_or(info.origin)};
-    for (std::size_t a = 0; a < 3; ++a) {
-        if (!(g.spacing[a] > 0) || !std::isfinite(g.spacing[a])) throw InputError(info.name + ": spacing must be positive and finite");
-        if (!std::isfinite(g.origin[a])) throw InputError(info.name + ": origin must be finite");
-        if (g.dims[a] < 1) throw InputError(info.name + ": empty volume");
-    }
-    return g;
-}
-
 void validate(const RenderOptions& o, const VolumeGeometry& g, double dt)
 {
     const CameraOptions& c = o.camera;
-    if (c.width < 1 || c.height < 1) throw InputError("--width and --height must be at least 1");
-    if (c.width > 32768 || c.height > 32768) throw InputError("--width and --height must be at most 32768");
-    if (!(o.step > 0) || !std::isfinite(o.step)) throw InputError("--step must be a positive number");
-    if (o.opacityUnit && (!(*o.opacityUnit > 0) || !std::isfinite(*o.opacityUnit)))
-        throw InputError("--opacity-unit must be a positive number");
+    validateFrameOptions(o, g);
     // Every ray marches the whole volume's box: at most its diagonal.
     const Bounds b = g.bounds();
     const double diagonal = hd::length(b.hi - b.lo);
@@ -118,7 +103,7 @@ ImageRGBA64 renderReferenceDouble(const storage::VolumeSource& volume, const Ren
 {
     const auto t0 = std::chrono::steady_clock::now();
     const storage::VolumeInfo& info = volume.info();
-    const VolumeGeometry geometry = geometryOf(info, options);
+    const VolumeGeometry geometry = volumeGeometry(info, options);
     const double dt = options.step / kReferenceStepDivisor * geometry.minSpacing();
     validate(options, geometry, dt);
     const double unit = options.opacityUnit.value_or(geometry.defaultOpacityUnit());

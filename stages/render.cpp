@@ -56,14 +56,23 @@ void validateCamera(const CameraOptions& c)
     if (c.width > 32768 || c.height > 32768) throw InputError("--width and --height must be at most 32768");
 }
 
-void validate(const RenderOptions& o, const VolumeGeometry& g, double dt)
+} // namespace
+
+void validateFrameOptions(const RenderOptions& o, const VolumeGeometry& g)
 {
     validateCamera(o.camera);
     Camera(g.bounds(), o.camera); // refuses contradictory cameras before any work
     if (!(o.step > 0) || !std::isfinite(o.step)) throw InputError("--step must be a positive number");
-    if (!(o.ert > 0 && o.ert <= 1)) throw InputError("--ert must be in (0, 1]");
     if (o.opacityUnit && (!(*o.opacityUnit > 0) || !std::isfinite(*o.opacityUnit)))
         throw InputError("--opacity-unit must be a positive number");
+}
+
+namespace {
+
+void validate(const RenderOptions& o, const VolumeGeometry& g, double dt)
+{
+    validateFrameOptions(o, g);
+    if (!(o.ert > 0 && o.ert <= 1)) throw InputError("--ert must be in (0, 1]");
     if (o.brickSize < 1 || o.brickSize > 4096) throw InputError("--brick must be in [1, 4096]");
     // Every frame plans one task per brick: bound them before planning allocates.
     double bricks = 1;

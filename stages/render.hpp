@@ -143,6 +143,11 @@ private:
 /// @throw vx::InputError for a spacing that is not positive and finite, a non-finite origin, an empty volume.
 VolumeGeometry volumeGeometry(const storage::VolumeInfo& info, const RenderOptions& options);
 
+/// The checks of options every way of rendering a frame makes before any work (the renderer,
+/// the reference): image size, a camera without contradictions, step, opacity unit.
+/// @throw vx::InputError naming the option.
+void validateFrameOptions(const RenderOptions& options, const VolumeGeometry& volume);
+
 /// The threads a frame runs on: the cores this process may use, or fewer where a
 /// tbb::global_control limits them (the CLI's --threads).
 int workerThreads();
