@@ -153,18 +153,6 @@ def run(h):
 
 if __name__ == "__main__":
     sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-    import shutil
+    import test_hostile
 
-    import test_hostile as h
-    h.BIN, h.SCRATCH = sys.argv[1], sys.argv[2]
-    shutil.rmtree(h.SCRATCH, ignore_errors=True)
-    os.makedirs(h.SCRATCH)
-    h.OUT = h.scratch("out")
-    os.makedirs(h.OUT)
-    bad = 0
-    for name, problems in run(h):
-        print(f"{'ok  ' if not problems else 'FAIL'} {name}", flush=True)
-        for pr in problems:
-            print(f"       {pr}", flush=True)
-        bad += bool(problems)
-    sys.exit(1 if bad else 0)
+    test_hostile.run_standalone(run)

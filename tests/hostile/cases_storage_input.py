@@ -502,17 +502,6 @@ def run(h):
 
 if __name__ == "__main__":
     sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-    import test_hostile as h
-    h.BIN, h.SCRATCH = sys.argv[1], sys.argv[2]
-    shutil.rmtree(h.SCRATCH, ignore_errors=True)
-    os.makedirs(h.SCRATCH)
-    h.OUT = h.scratch("out")
-    os.makedirs(h.OUT)
-    h.build_corpus()
-    bad = 0
-    for name, problems in run(h):
-        print(f"{'note' if problems is None else 'ok  ' if not problems else 'FAIL'} {name}", flush=True)
-        for pr in problems or []:
-            print(f"       {pr}", flush=True)
-        bad += bool(problems)
-    sys.exit(1 if bad else 0)
+    import test_hostile
+
+    test_hostile.run_standalone(run, corpus=True)

@@ -915,6 +915,26 @@ def file_handling():
     return results
 
 
+def run_standalone(run, corpus=False):
+    """A cases_*.py module's checks alone: `cases_X.py BIN SCRATCH` (corpus: build the shared
+    corpus first, for modules that take files from it). Exit status 1 if any check failed."""
+    global BIN, SCRATCH, OUT
+    BIN, SCRATCH = sys.argv[1], sys.argv[2]
+    shutil.rmtree(SCRATCH, ignore_errors=True)
+    os.makedirs(SCRATCH)
+    OUT = scratch("out")
+    os.makedirs(OUT)
+    if corpus:
+        build_corpus()
+    bad = 0
+    for name, problems in run(sys.modules[__name__]):
+        print(f"{'note' if problems is None else 'ok  ' if not problems else 'FAIL'} {name}", flush=True)
+        for pr in problems or []:
+            print(f"       {pr}", flush=True)
+        bad += bool(problems)
+    sys.exit(1 if bad else 0)
+
+
 def main():
     global BIN, SCRATCH, OUT
     BIN, SCRATCH = sys.argv[1], sys.argv[2]
