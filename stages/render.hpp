@@ -180,7 +180,6 @@ void checkSamples(const RenderOptions& options, const SampleWork& work);
 ///        range is widened to a unit range about its value, as a constant volume's is.
 std::pair<double, double> transferRange(const storage::VolumeSource& volume, const RenderOptions& options);
 
-struct VolumeGeometry;
 /// The SampleWork of a frame of volume's (diagonal and spacings from it).
 SampleWork sampleWork(const VolumeGeometry& volume, const std::string& stepText, double dt, double frameSamples, int width, int height);
 

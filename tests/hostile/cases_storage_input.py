@@ -33,6 +33,17 @@ def _info_json(h, spec, *args):
     return json.loads(p.stdout), []
 
 
+def _brick_level0(h, what, *args):
+    """`brick ARGS` into a store in h.OUT: its level 0 and that level's attributes as h5py reads
+    them, or None, None and the problem (`what` names the run in it)."""
+    store = os.path.join(h.OUT, "level0_store.h5")
+    b = h.vox("brick", *args, "-o", store)
+    if b.returncode != 0:
+        return None, None, [f"{what} exit {b.returncode}: {b.stderr.strip()[:300]!r}"]
+    with h5py.File(store, "r") as f:
+        return f["levels/0"][...], dict(f["levels/0"].attrs), []
+
+
 def _cases(h):
     """Inputs every command must refuse (exit 2, one line naming them), and ones they must read."""
     C = []
@@ -163,13 +174,10 @@ def _checks(h):
         if j is not None:
             if j["value_range"] != [lo, hi] or j["scan"]["range"] != [lo, hi]:
                 problems.append(f"info: range {j['value_range']}, scan {j['scan']['range']}; h5py reads {lo} .. {hi}")
-        store = os.path.join(h.OUT, "fill_store.h5")
-        b = h.vox("brick", f"{p}:/v", "-o", store, "--chunk", "8")
-        if b.returncode != 0:
-            problems.append(f"brick exit {b.returncode}: {b.stderr.strip()[:300]!r}")
-        else:
-            with h5py.File(store, "r") as f:
-                got = f["levels/0"][...].astype(np.float64)
+        got, _, pr = _brick_level0(h, "brick", f"{p}:/v", "--chunk", "8")
+        problems += pr
+        if got is not None:
+            got = got.astype(np.float64)
             if not np.array_equal(got, want):
                 problems.append(f"brick: level 0 differs from h5py's read ({int((got != want).sum())} voxels)")
         for f in os.listdir(h.OUT):
@@ -235,15 +243,10 @@ def _checks(h):
     r = h.vox("render", f"{p}:/v", "-o", os.path.join(h.OUT, "f64.png"), "--width", 32, "--height", 32, *h.READ_ALL)
     if r.returncode != 0 or "3 NaN/Inf voxels" not in r.stderr:
         problems.append(f"render: exit {r.returncode}, {r.stderr.strip()[:300]!r} (expected a note of 3 NaN/Inf voxels)")
-    store = os.path.join(h.OUT, "f64_store.h5")
-    b = h.vox("brick", f"{p}:/v", "-o", store)
-    if b.returncode != 0:
-        problems.append(f"brick exit {b.returncode}: {b.stderr.strip()[:300]!r}")
-    else:
-        with h5py.File(store, "r") as f:
-            got = f["levels/0"][...]
-        if not (got[0, 0, 0] == np.inf and got[1, 2, 3] == -np.inf and np.isnan(got[4, 5, 6])):
-            problems.append(f"brick stored {got[0, 0, 0]}, {got[1, 2, 3]}, {got[4, 5, 6]} for 1e300, -1e300, NaN")
+    got, _, pr = _brick_level0(h, "brick", f"{p}:/v")
+    problems += pr
+    if got is not None and not (got[0, 0, 0] == np.inf and got[1, 2, 3] == -np.inf and np.isnan(got[4, 5, 6])):
+        problems.append(f"brick stored {got[0, 0, 0]}, {got[1, 2, 3]}, {got[4, 5, 6]} for 1e300, -1e300, NaN")
     for f in os.listdir(h.OUT):
         os.remove(os.path.join(h.OUT, f))
     check("f64 +-1e300: info, render and brick read +-Inf alike", problems)
@@ -268,14 +271,10 @@ def _checks(h):
         problems += pr
         if j is not None and (j["dtype"] != "u8" or j["scan"]["range"] != [0, 1]):
             problems.append(f"/{dset}: dtype {j['dtype']}, range {j['scan']['range']}; expected u8 0 .. 1")
-        store = os.path.join(h.OUT, "bool_store.h5")
-        b = h.vox("brick", f"{p}:/{dset}", "-o", store, "--chunk", "8")
-        if b.returncode != 0:
-            problems.append(f"brick /{dset}: exit {b.returncode}: {b.stderr.strip()[:300]!r}")
-        else:
-            with h5py.File(store, "r") as f:
-                if not np.array_equal(f["levels/0"][...], mask.astype(np.uint8)):
-                    problems.append(f"brick /{dset}: level 0 is not the mask as 0 and 1")
+        got, _, pr = _brick_level0(h, f"brick /{dset}:", f"{p}:/{dset}", "--chunk", "8")
+        problems += pr
+        if got is not None and not np.array_equal(got, mask.astype(np.uint8)):
+            problems.append(f"brick /{dset}: level 0 is not the mask as 0 and 1")
         for f in os.listdir(h.OUT):
             os.remove(os.path.join(h.OUT, f))
     check("h5py boolean datasets (contiguous, gzip-chunked) read as u8 0 and 1", problems)
@@ -293,14 +292,10 @@ def _checks(h):
             want = [float(t4[t].min()), float(t4[t].max())]
             if j is not None and (j["dims"] != [8, 7, 6] or j["scan"]["range"] != want):
                 problems.append(f"/{dset} --time {t}: dims {j['dims']}, range {j['scan']['range']}; expected [8, 7, 6], {want}")
-        store = os.path.join(h.OUT, "t4_store.h5")
-        b = h.vox("brick", f"{p}:/{dset}", "--time", 1, "-o", store, "--chunk", "8")
-        if b.returncode != 0:
-            problems.append(f"brick /{dset} --time 1: exit {b.returncode}: {b.stderr.strip()[:300]!r}")
-        else:
-            with h5py.File(store, "r") as f:
-                if not np.array_equal(f["levels/0"][...], t4[1]):
-                    problems.append(f"brick /{dset} --time 1: level 0 is not time step 1")
+        got, _, pr = _brick_level0(h, f"brick /{dset} --time 1:", f"{p}:/{dset}", "--time", 1, "--chunk", "8")
+        problems += pr
+        if got is not None and not np.array_equal(got, t4[1]):
+            problems.append(f"brick /{dset} --time 1: level 0 is not time step 1")
         for f in os.listdir(h.OUT):
             os.remove(os.path.join(h.OUT, f))
     check("4-D datasets (contiguous, chunked across steps): --time T reads step T", problems)
@@ -329,14 +324,11 @@ def _checks(h):
             f.write(f"NRRD0004\ntype: uchar\ndimension: 3\nsizes: 7 6 5\nencoding: raw\nspace dimension: 3\n"
                     f"space directions: {directions}\nspace origin: (10,20,30)\n\n".encode())
             f.write(vol.tobytes())
-        store = os.path.join(h.OUT, "flip_store.h5")
-        b = h.vox("brick", p, "-o", store, "--chunk", "8")
-        if b.returncode != 0:
-            problems.append(f"{directions}: brick exit {b.returncode}: {b.stderr.strip()[:300]!r}")
+        got, attrs, pr = _brick_level0(h, f"{directions}: brick", p, "--chunk", "8")
+        problems += pr
+        if got is None:
             continue
-        with h5py.File(store, "r") as f:
-            got = f["levels/0"][...]
-            spacing, origin = list(f["levels/0"].attrs["spacing"]), list(f["levels/0"].attrs["origin"])
+        spacing, origin = list(attrs["spacing"]), list(attrs["origin"])
         if not np.array_equal(got, np.flip(vol, flip)):
             problems.append(f"{directions}: voxels not mirrored along axes {flip} (z, y, x)")
         steps = [1, 2 if 1 in flip else 1, 1]
