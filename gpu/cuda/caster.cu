@@ -115,15 +115,9 @@ struct TexSampler {
         const float x0 = origin.x + float(ix), y0 = origin.y + float(iy), z0 = origin.z + float(iz);
         const float x1 = x0 + (nx > 1 ? 1.0f : 0.0f), y1 = y0 + (ny > 1 ? 1.0f : 0.0f), z1 = z0 + (nz > 1 ? 1.0f : 0.0f);
         const auto at = [&](float tx, float ty, float tz) { return tex3D<float>(tex, tx, ty, tz); };
-        const float c000 = at(x0, y0, z0), c100 = at(x1, y0, z0), c010 = at(x0, y1, z0), c110 = at(x1, y1, z0);
-        const float c001 = at(x0, y0, z1), c101 = at(x1, y0, z1), c011 = at(x0, y1, z1), c111 = at(x1, y1, z1);
-        const float c00 = c000 + (c100 - c000) * fx;
-        const float c10 = c010 + (c110 - c010) * fx;
-        const float c01 = c001 + (c101 - c001) * fx;
-        const float c11 = c011 + (c111 - c011) * fx;
-        const float c0 = c00 + (c10 - c00) * fy;
-        const float c1 = c01 + (c11 - c01) * fy;
-        return c0 + (c1 - c0) * fz;
+        const float v[8] = {at(x0, y0, z0), at(x1, y0, z0), at(x0, y1, z0), at(x1, y1, z0),
+                            at(x0, y0, z1), at(x1, y0, z1), at(x0, y1, z1), at(x1, y1, z1)};
+        return hd::trilinear(v, fx, fy, fz);
     }
 };
 

@@ -240,6 +240,19 @@ VX_HD_INLINE bool ownedRange(const BrickBox<T>& box, const RaySetup<T>& r, const
     return true;
 }
 
+/// Trilinear interpolation of a cell's corners v000 v100 v010 v110 v001 v101 v011 v111 (x
+/// fastest) at fractions fx, fy, fz: x first, then y, then z. One order of operations for every
+/// sampler that interpolates itself (BrickView, its gradient, the CUDA sampler's exact()), so that
+/// they round alike.
+template <class T>
+VX_HD_INLINE T trilinear(const T v[8], T fx, T fy, T fz)
+{
+    const T c00 = v[0] + (v[1] - v[0]) * fx, c10 = v[2] + (v[3] - v[2]) * fx;
+    const T c01 = v[4] + (v[5] - v[4]) * fx, c11 = v[6] + (v[7] - v[6]) * fx;
+    const T c0 = c00 + (c10 - c00) * fy, c1 = c01 + (c11 - c01) * fy;
+    return c0 + (c1 - c0) * fz;
+}
+
 /// Trilinear interpolation in a brick of float voxels (x fastest) whose voxel (0,0,0) sits at
 /// index-space position lo. The brick may be a window into a larger array (strides), and an
 /// axis of one voxel has stride 0, so the same arithmetic serves every shape. p must lie in
@@ -274,13 +287,8 @@ struct BrickView {
         const T fx = x - T(ix), fy = y - T(iy), fz = z - T(iz);
         const long sx = nx > 1 ? 1 : 0, sy = ny > 1 ? strideY : 0, sz = nz > 1 ? strideZ : 0;
         const float* c = data + long(iz) * strideZ + long(iy) * strideY + ix;
-        const T c00 = T(c[0]) + (T(c[sx]) - T(c[0])) * fx;
-        const T c10 = T(c[sy]) + (T(c[sy + sx]) - T(c[sy])) * fx;
-        const T c01 = T(c[sz]) + (T(c[sz + sx]) - T(c[sz])) * fx;
-        const T c11 = T(c[sz + sy]) + (T(c[sz + sy + sx]) - T(c[sz + sy])) * fx;
-        const T c0 = c00 + (c10 - c00) * fy;
-        const T c1 = c01 + (c11 - c01) * fy;
-        return c0 + (c1 - c0) * fz;
+        const T v[8] = {T(c[0]), T(c[sx]), T(c[sy]), T(c[sy + sx]), T(c[sz]), T(c[sz + sx]), T(c[sz + sy]), T(c[sz + sy + sx])};
+        return trilinear(v, fx, fy, fz);
     }
 
     /// hd::gradientAt's gradient with probes one voxel either way, from the 32 voxels around
@@ -307,15 +315,7 @@ struct BrickView {
             d[1][k] = T(v[sy]) - T(v[-sy]);
             d[2][k] = T(v[sz]) - T(v[-sz]);
         }
-        T out[3];
-        for (int a = 0; a < 3; ++a) {
-            const T* e = d[a];
-            const T c00 = e[0] + (e[1] - e[0]) * fx, c10 = e[2] + (e[3] - e[2]) * fx;
-            const T c01 = e[4] + (e[5] - e[4]) * fx, c11 = e[6] + (e[7] - e[6]) * fx;
-            const T c0 = c00 + (c10 - c00) * fy, c1 = c01 + (c11 - c01) * fy;
-            out[a] = (c0 + (c1 - c0) * fz) * T(0.5);
-        }
-        g = Vec3<T>{out[0], out[1], out[2]};
+        g = Vec3<T>{trilinear(d[0], fx, fy, fz) * T(0.5), trilinear(d[1], fx, fy, fz) * T(0.5), trilinear(d[2], fx, fy, fz) * T(0.5)};
         return true;
     }
 };
